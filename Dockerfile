@@ -1,0 +1,14 @@
+# embody: the console and service, CPU build of PyTorch. Build: docker build -t embody .
+# Run: docker run -p 8000:8000 -p 8080:8080 -e EMBODY_API_TOKEN=change-me embody
+FROM python:3.11-slim
+ENV PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 PIP_NO_CACHE_DIR=1
+WORKDIR /opt/embody
+RUN pip install --index-url https://download.pytorch.org/whl/cpu "torch==2.13.0"
+COPY pyproject.toml README.md ./
+COPY app ./app
+COPY static ./static
+COPY models ./models
+RUN pip install -e . && mkdir -p recordings data
+EXPOSE 8000 8080
+# Bound to 0.0.0.0 the service refuses to start without EMBODY_API_TOKEN.
+CMD ["embody", "serve", "--host", "0.0.0.0", "--port", "8000", "--viser-port", "8080", "--demo"]

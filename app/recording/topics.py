@@ -1,0 +1,26 @@
+"""The MCAP recording contract: one channel per stream, JSON messages with a JSON schema.
+
+Recordings in `recordings/` open in Foxglove and any MCAP tool. Each channel carries the WebSocket message of
+the same name (app.teleop.messages) plus `recv_t`, the server's monotonic receive time in seconds. Log times are
+nanoseconds of the server's wall clock.
+
+| topic              | message                                   | written by                 |
+|--------------------|-------------------------------------------|----------------------------|
+| /operator/frame    | OperatorFrame + recv_t                    | every accepted frame       |
+| /robot/target      | TargetMessage + recv_t                    | every target sent          |
+| /robot/state       | {t, q, dq, tool}                          | the recorder at 50 Hz      |
+| /events            | EventMessage                              | every event                |
+| /demo/pair         | {t, angles, window (2x14), latent (10)}   | demonstration pairs        |
+| /meta              | {name, kind, robot, model_id, angle_names} | once at the start         |
+"""
+
+from typing import Final
+
+OPERATOR_FRAME: Final = "/operator/frame"
+ROBOT_TARGET: Final = "/robot/target"
+ROBOT_STATE: Final = "/robot/state"
+EVENTS: Final = "/events"
+DEMO_PAIR: Final = "/demo/pair"
+META: Final = "/meta"
+ALL_TOPICS: Final = (META, OPERATOR_FRAME, ROBOT_TARGET, ROBOT_STATE, EVENTS, DEMO_PAIR)
+RECORDING_KINDS: Final = ("teleop", "demonstration", "calibration")

@@ -1,0 +1,68 @@
+"""The robot driver interface: what every arm (simulated or real) offers the teleoperation pipeline.
+
+Modelled on LeRobot's `Robot`: connect, read the state, send a joint target and get back what was actually
+sent, disconnect. Drivers never see raw model output: the safety filter (`app.robots.safety`) sits between
+every source of targets and every driver. A real Kinova Kortex driver fits behind the same interface.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from types import TracebackType
+
+import numpy as np
+
+from app.robots.description import RobotDescription
+
+
+@dataclass(frozen=True)
+class ToolPose:
+    xyz: tuple[float, float, float]  # m, in the base frame
+    quat_wxyz: tuple[float, float, float, float]
+
+
+@dataclass(frozen=True)
+class RobotState:
+    """A snapshot of the arm."""
+
+    t: float  # s, the driver's monotonic clock (time.monotonic() for live drivers)
+    q: np.ndarray  # (dof,) rad, measured joint positions
+    dq: np.ndarray  # (dof,) rad/s, measured joint velocities
+    q_target: np.ndarray  # (dof,) rad, the last target the driver accepted
+    tool: ToolPose
+
+
+class RobotDriver(ABC):
+    """A robot arm. Use as a context manager: `with SimGen3() as robot: ...`."""
+
+    description: RobotDescription
+
+    @abstractmethod
+    def connect(self) -> None:
+        """Open the connection (start the control loop for a simulation)."""
+
+    @abstractmethod
+    def disconnect(self) -> None:
+        """Stop commanding and close; safe to call twice."""
+
+    @property
+    @abstractmethod
+    def is_connected(self) -> bool: ...
+
+    @abstractmethod
+    def read_state(self) -> RobotState:
+        """The latest measured state. Raises `DeviceNotConnectedError` when not connected."""
+
+    @abstractmethod
+    def send_target(self, q: np.ndarray) -> np.ndarray:
+        """Command joint positions (rad); returns what was actually sent to the arm (after the driver's own
+        clipping to its hard limits). Raises `DeviceNotConnectedError` when not connected."""
+
+    def __enter__(self) -> RobotDriver:
+        self.connect()
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.disconnect()

@@ -1,0 +1,40 @@
+"""Shared fixtures: robot descriptions, kinematics, the shared motion-capture data folder."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+
+
+@pytest.fixture(scope="session")
+def gen3():
+    from app.robots.description import get_robot
+
+    return get_robot("gen3")
+
+
+@pytest.fixture(scope="session")
+def kin(gen3):
+    from app.robots.kinematics import Kinematics
+
+    return Kinematics(gen3)
+
+
+@pytest.fixture
+def rng() -> np.random.Generator:
+    return np.random.default_rng(1234)
+
+
+@pytest.fixture(scope="session")
+def shared_data() -> Path:
+    """`../shared/data/` (there in CI); tests that need it skip cleanly in a user's fresh clone."""
+    if not SHARED_DATA.is_dir():
+        pytest.skip(f"{SHARED_DATA} is not there (real motion-capture files are only in the team's checkout)")
+    return SHARED_DATA
