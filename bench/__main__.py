@@ -1,0 +1,79 @@
+"""Run every benchmark in bench/ and rewrite bench/RESULTS.md.
+
+Each benchmark is a module `bench/bench_<name>.py` with `run(quick: bool) -> str`, which measures (several runs,
+median and p99, compared side by side in the same run) and returns a Markdown section. Its section is also kept
+in `bench/results/<name>.md`, so one benchmark can be rerun alone: `python -m bench --only dataset`.
+
+    python -m bench            # everything (several minutes)
+    python -m bench --quick    # fewer repetitions, for a smoke run
+    python -m bench --only inference latency
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+RESULTS = HERE / "results"
+
+
+def machine() -> str:
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    import numpy
+    import torch
+
+    return (f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, numpy {numpy.__version__}, "
+            f"torch {torch.__version__}, {platform.system()} {platform.release()}")
+
+
+def discover() -> list[str]:
+    return sorted(p.stem.removeprefix("bench_") for p in HERE.glob("bench_*.py"))
+
+
+def write_results() -> None:
+    sections = [RESULTS / f"{name}.md" for name in discover()]
+    body = "\n\n".join(p.read_text().strip() for p in sections if p.exists())
+    (HERE / "RESULTS.md").write_text(
+        "# Benchmark results\n\n"
+        "Written by `python -m bench` (each section: `python -m bench --only NAME`). Every figure below was "
+        "measured by the command its section names, on the machine it names; comparisons were run side by side "
+        "in the same run.\n\n" + body + "\n"
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m bench", description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="fewer repetitions")
+    parser.add_argument("--only", nargs="*", default=None, help=f"some of: {', '.join(discover())}")
+    args = parser.parse_args(argv)
+    names = args.only or discover()
+    RESULTS.mkdir(exist_ok=True)
+    sys.path.insert(0, str(HERE.parent))
+    for name in names:
+        module = importlib.import_module(f"bench.bench_{name}")
+        print(f"== {name}", flush=True)
+        start = time.perf_counter()
+        section = module.run(quick=args.quick)
+        stamp = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
+        footer = f"\n\n_Measured {stamp} on {machine()}; {time.perf_counter() - start:.0f} s._\n"
+        (RESULTS / f"{name}.md").write_text(section.strip() + footer)
+        print(section)
+    write_results()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
