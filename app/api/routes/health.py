@@ -1,0 +1,27 @@
+from __future__ import annotations
+
+import time
+
+from fastapi import APIRouter
+
+from app import __version__
+from app.api.deps import ServiceDep
+
+router = APIRouter(prefix="/api", tags=["health"])
+
+
+@router.get("/health")
+def health(service: ServiceDep) -> dict:
+    """Liveness and a one-look summary: model, operator, subscribers, safety."""
+    return {
+        "status": "ok",
+        "version": __version__,
+        "robot": service.description.name,
+        "model": service.active.id if service.active else None,
+        "operator": service.live.source.public(),
+        "subscribers": len(service.hub.subscribers),
+        "estopped": service.safety.estopped,
+        "holding": service.safety.holding,
+        "counters": dict(service.counters),
+        "uptime_s": round(time.time() - service.started, 1),
+    }

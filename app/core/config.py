@@ -1,0 +1,71 @@
+"""Settings for `embody serve`: one pydantic-settings `Settings`, read from flags and the environment.
+
+Every field can be set as `EMBODY_<NAME>` (for example `EMBODY_API_TOKEN`, `EMBODY_PORT`, `EMBODY_SMOOTHING`).
+"""
+
+from __future__ import annotations
+
+import ipaddress
+from pathlib import Path
+from typing import Literal
+
+from pydantic import Field, model_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+from app.core import paths
+
+
+def is_loopback(host: str) -> bool:
+    if host in ("localhost", "ip6-localhost"):
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+class Settings(BaseSettings):
+    model_config = SettingsConfigDict(env_prefix="EMBODY_", extra="ignore")
+
+    host: str = "127.0.0.1"
+    port: int = Field(8000, ge=0, le=65535)
+    viser_port: int = Field(8080, ge=0, le=65535)
+    #: Start the Viser scene (the console). Tests of the service alone switch it off.
+    viser: bool = True
+    model: Path | None = Field(None, description="bundle to activate at start (default: models/default.safetensors)")
+    robot: str = "gen3"
+    demo: bool = Field(False, description="start the looping synthetic operator (profile 1) on /ws/operator")
+    api_token: str | None = Field(None, description="required when bound beyond loopback")
+
+    # safety
+    watchdog_timeout: float = Field(0.2, gt=0, le=5.0, description="s without a frame before the robot holds")
+    position_margin: float = Field(0.035, ge=0, le=0.5, description="rad kept inside each joint limit")
+    velocity_scale: float = Field(1.0, gt=0, le=1.0, description="fraction of the arm's velocity limits")
+    control_rate_hz: float = Field(250.0, gt=0, le=2000, description="simulated arm's control loop")
+
+    # input limits
+    max_message_bytes: int = Field(4096, ge=256, description="larger operator messages are refused")
+    max_frame_rate_hz: float = Field(2000.0, gt=0, description="frames beyond this rate are refused (flood)")
+    subscriber_queue: int = Field(256, ge=1, description="messages a slow /ws/robot subscriber may fall behind")
+
+    # smoothing of jittery IMU input (off by default): the One Euro filter
+    smoothing: Literal["none", "one_euro"] = "none"
+    one_euro_min_cutoff: float = Field(1.5, gt=0, description="Hz; lower: smoother when still")
+    one_euro_beta: float = Field(0.05, ge=0, description="speed coefficient; higher: less lag when moving")
+
+    # storage
+    models_dir: Path = Field(default_factory=paths.models_dir)
+    recordings_dir: Path = Field(default_factory=paths.recordings_dir)
+    max_upload_bytes: int = Field(20_000_000, ge=1024)
+
+    @model_validator(mode="after")
+    def _token_beyond_loopback(self) -> Settings:
+        if not is_loopback(self.host) and not self.api_token:
+            raise ValueError(
+                f"refusing to bind {self.host}: beyond loopback an API token is required "
+                "(--token or EMBODY_API_TOKEN); every mutating route and both sockets then require it"
+            )
+        return self
+
+    def model_path(self) -> Path:
+        return Path(self.model) if self.model else self.models_dir / "default.safetensors"

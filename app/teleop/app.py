@@ -1,0 +1,85 @@
+"""Wire the FastAPI app: the service, the routes, the sockets, the plain page at `/` and the Viser console."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+from collections.abc import AsyncIterator
+
+from fastapi import FastAPI
+from fastapi.responses import FileResponse, JSONResponse
+from fastapi.staticfiles import StaticFiles
+
+from app import __version__
+from app.api import ws
+from app.api.routes import health, models, robot, training
+from app.core.config import Settings
+from app.core.paths import static_dir
+from app.robots.driver import RobotDriver
+from app.teleop.service import TeleopService
+
+log = logging.getLogger("embody")
+
+
+def create_app(settings: Settings | None = None, driver: RobotDriver | None = None) -> FastAPI:
+    settings = settings or Settings()
+    service = TeleopService(settings, driver=driver)
+
+    @contextlib.asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        await service.start()
+        console = None
+        if settings.viser:
+            try:
+                from app.console.scene import start_console
+
+                console = start_console(service, settings.viser_port)
+            except ModuleNotFoundError as exc:
+                log.warning("console not available: %s", exc)
+        demo_task = None
+        if settings.demo:
+            from app.teleop.demo_feed import run_demo_operator
+
+            url = f"ws://127.0.0.1:{settings.port}/ws/operator"
+            demo_task = asyncio.create_task(run_demo_operator(url, settings.api_token), name="embody-demo")
+        app.state.console = console
+        try:
+            yield
+        finally:
+            if demo_task:
+                demo_task.cancel()
+            if console is not None:
+                console.stop()
+            for hook in getattr(app.state, "shutdown_hooks", []):
+                hook()
+            await service.stop()
+
+    app = FastAPI(title="embody", version=__version__, lifespan=lifespan,
+                  description="Teleoperate a redundant 7-DOF arm with a person's own arm. WebSockets: "
+                  "`/ws/operator` (frames in) and `/ws/robot` (targets and events out).")
+    app.state.service = service
+    app.state.shutdown_hooks = []
+    for module in (health, robot, models, training):
+        app.include_router(module.router)
+    try:  # the console's recording routes (app/api/routes/recordings.py) when present
+        from app.api.routes import recordings
+
+        app.include_router(recordings.router)
+    except ModuleNotFoundError:
+        pass
+    app.include_router(ws.router)
+
+    @app.exception_handler(ValueError)
+    async def _value_error(_, exc: ValueError) -> JSONResponse:
+        return JSONResponse({"detail": str(exc)}, status_code=422)
+
+    static = static_dir()
+    if (static / "index.html").exists():
+        app.mount("/static", StaticFiles(directory=static), name="static")
+
+        @app.get("/", include_in_schema=False)
+        def index() -> FileResponse:
+            return FileResponse(static / "index.html")
+
+    return app

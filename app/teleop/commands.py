@@ -1,0 +1,52 @@
+"""`embody serve`: FastAPI (REST + WebSockets) and the Viser scene in one process."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    serve = subparsers.add_parser("serve", help="start the service and the console")
+    serve.add_argument("--host", default=None, help="bind address (default 127.0.0.1; beyond loopback a token is "
+                       "required)")
+    serve.add_argument("--port", type=int, default=None, help="HTTP/WebSocket port (default 8000)")
+    serve.add_argument("--viser-port", type=int, default=None, help="3D scene port (default 8080)")
+    serve.add_argument("--model", default=None, help="bundle to activate (default models/default.safetensors)")
+    serve.add_argument("--robot", default=None, help="robot description (default gen3)")
+    serve.add_argument("--demo", action="store_true", default=None,
+                       help="also start a looping synthetic operator (profile 1) on /ws/operator")
+    serve.add_argument("--token", default=None, help="API token (or EMBODY_API_TOKEN)")
+    serve.add_argument("--no-viser", action="store_true", help="no 3D scene (headless service)")
+    serve.add_argument("--smoothing", choices=("none", "one_euro"), default=None,
+                       help="filter jittery IMU input (default none)")
+    serve.add_argument("--log-level", default="info")
+    serve.set_defaults(func=_serve)
+
+
+def _serve(args: argparse.Namespace) -> int:
+    import logging
+    import sys
+
+    import uvicorn
+    from pydantic import ValidationError
+
+    from app.core.config import Settings
+    from app.teleop.app import create_app
+
+    overrides = {"host": args.host, "port": args.port, "viser_port": args.viser_port, "model": args.model,
+                 "robot": args.robot, "demo": args.demo, "api_token": args.token, "smoothing": args.smoothing}
+    if args.no_viser:
+        overrides["viser"] = False
+    try:
+        settings = Settings(**{k: v for k, v in overrides.items() if v is not None})
+    except ValidationError as exc:
+        for err in exc.errors():
+            print(f"embody serve: {err['msg'].removeprefix('Value error, ')}", file=sys.stderr)
+        return 2
+    logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    app = create_app(settings)
+    print(f"embody: console http://{settings.host}:{settings.port}  scene http://{settings.host}:"
+          f"{settings.viser_port}  docs http://{settings.host}:{settings.port}/docs", flush=True)
+    uvicorn.run(app, host=settings.host, port=settings.port, log_level=args.log_level,
+                ws_max_size=1 << 20, ws_ping_interval=20, ws_ping_timeout=20)
+    return 0

@@ -1,0 +1,198 @@
+"""The teleoperation service: frame -> (cos, sin) -> mapper -> decoder -> joints -> safety -> driver -> subscribers.
+
+`TeleopService` owns the pieces and the hot path (`handle_frame`), which runs synchronously on the event loop
+inside the operator socket's task: it never awaits, never waits for rendering, recording, training or a slow
+client. Everything downstream reads what it leaves: `/ws/robot` subscribers through the hub's bounded queues,
+the Viser scene through `LiveState`, recorders through non-blocking taps.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from app.core.config import Settings
+from app.robots.description import get_robot
+from app.robots.driver import RobotDriver
+from app.robots.kinematics import Kinematics
+from app.robots.safety import SafetyConfig, SafetyFilter
+from app.teleop.hub import Hub
+from app.teleop.live_state import LiveState, Snapshot
+from app.teleop.messages import OperatorFrame, event
+from app.teleop.models_store import ActiveModel, ModelStore
+from app.teleop.operator_slot import OperatorSlot
+from app.teleop.smoothing import OneEuroFilter
+from app.teleop.training import TrainingManager
+
+log = logging.getLogger("embody.service")
+
+Tap = Callable[[str, dict[str, Any]], None]  # (topic, message) -> None; must not block
+
+
+def _quat_wxyz(rotation: np.ndarray) -> list[float]:
+    import pinocchio as pin
+
+    q = pin.Quaternion(rotation)
+    return [q.w, q.x, q.y, q.z]
+
+
+class TeleopService:
+    def __init__(self, settings: Settings, driver: RobotDriver | None = None) -> None:
+        self.settings = settings
+        self.description = get_robot(settings.robot)
+        if driver is None:
+            from app.robots.factory import make_driver
+
+            driver = make_driver("sim", robot=settings.robot, control_rate_hz=settings.control_rate_hz)
+        self.driver = driver
+        self.safety = SafetyFilter(self.description, SafetyConfig(
+            position_margin=settings.position_margin, velocity_scale=settings.velocity_scale,
+            watchdog_timeout=settings.watchdog_timeout))
+        self.kin = Kinematics(self.description)
+        self.models = ModelStore(settings.models_dir, self.description.name, settings.max_upload_bytes)
+        self.active: ActiveModel | None = None
+        self.previous_model_id: str | None = None
+        self.hub = Hub(settings.subscriber_queue)
+        self.operator = OperatorSlot()
+        self.live = LiveState()
+        self.taps: list[Tap] = []
+        self.training = TrainingManager(settings.models_dir, on_event=self.emit_threadsafe)
+        self.smoother = (OneEuroFilter(settings.one_euro_min_cutoff, settings.one_euro_beta)
+                         if settings.smoothing == "one_euro" else None)
+        self.counters = {"frames": 0, "targets": 0, "errors": 0, "held": 0}
+        self.started = time.time()
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._watchdog_task: asyncio.Task | None = None
+        self._switch_lock = asyncio.Lock()
+
+    # -- life cycle -------------------------------------------------------------------------------------------
+    async def start(self) -> None:
+        self._loop = asyncio.get_running_loop()
+        self.driver.connect()
+        self.safety.arm(self.driver.read_state().q, time.perf_counter())
+        path = self.settings.model_path()
+        if path.exists():
+            self.active = await asyncio.to_thread(self.models.prepare, None, path)
+            log.info("active model %s (%s)", self.active.id, path.name)
+        else:
+            log.warning("no model at %s: targets are refused until one is activated", path)
+        self._watchdog_task = asyncio.create_task(self._watchdog_loop(), name="embody-watchdog")
+
+    async def stop(self) -> None:
+        if self._watchdog_task:
+            self._watchdog_task.cancel()
+        self.training.shutdown()
+        self.driver.disconnect()
+
+    # -- events -----------------------------------------------------------------------------------------------
+    def emit(self, kind: str, detail: str | None = None, **extra: Any) -> None:
+        """Publish an event to subscribers, the console and recorders (event-loop thread)."""
+        msg = event(kind, detail, t=time.time(), **extra)
+        self.live.events.append(msg)
+        self.hub.publish(json.dumps(msg))
+        self._tap("/events", msg)
+
+    def emit_threadsafe(self, kind: str, detail: str | None = None, **extra: Any) -> None:
+        if self._loop and self._loop.is_running():
+            self._loop.call_soon_threadsafe(lambda: self.emit(kind, detail, **extra))
+
+    def _tap(self, topic: str, msg: dict[str, Any]) -> None:
+        for tap in self.taps:
+            try:
+                tap(topic, msg)
+            except Exception:  # a recorder must never break the control path
+                log.exception("tap failed on %s", topic)
+
+    # -- the hot path -----------------------------------------------------------------------------------------
+    def handle_frame(self, frame: OperatorFrame, recv_ns: int) -> dict[str, Any] | None:
+        """Turn one validated frame into a safe target, send it and publish it. Returns the target message,
+        or None when no model is active."""
+        active = self.active  # one read: a switch between frames is atomic for this frame
+        now = recv_ns * 1e-9
+        self.live.source.frame(now)
+        self.counters["frames"] += 1
+        angles = np.asarray(frame.angles, dtype=float)
+        if self.smoother is not None:
+            angles = self.smoother(angles, now)
+        if active is None:
+            return None
+        q_raw = active.pipeline(angles)
+        result = self.safety.filter(q_raw, now)
+        sent = self.driver.send_target(result.q)
+        pose = self.kin.tool_pose(sent)
+        msg: dict[str, Any] = {
+            "type": "target",
+            "seq": frame.seq,
+            "q": sent.tolist(),
+            "q_raw": q_raw.tolist(),
+            "tool": {"xyz": pose.translation.tolist(), "quat_wxyz": _quat_wxyz(pose.rotation)},
+            "latency_us": 0,
+            "safety": list(result.actions),
+        }
+        msg["latency_us"] = (time.perf_counter_ns() - recv_ns) // 1000
+        self.hub.publish(json.dumps(msg))
+        self.counters["targets"] += 1
+        if not result.accepted:
+            self.counters["held"] += 1
+        self.live.snapshot = Snapshot(t=now, seq=frame.seq, angles=angles, q=sent, q_raw=q_raw,
+                                      tool_xyz=pose.translation.copy(), safety=result.actions)
+        self.live.latency_us.append(msg["latency_us"])
+        self.live.trail.append(pose.translation.copy())
+        if self.taps:
+            recv_t = now
+            self._tap("/operator/frame", {**frame.model_dump(), "recv_t": recv_t})
+            self._tap("/robot/target", {**msg, "recv_t": recv_t})
+        return msg
+
+    async def _watchdog_loop(self) -> None:
+        period = min(0.02, self.settings.watchdog_timeout / 4)
+        while True:
+            await asyncio.sleep(period)
+            try:
+                result = self.safety.watchdog(time.perf_counter())
+                if result is not None:
+                    self.driver.send_target(result.q)
+                    self.counters["held"] += 1
+                    self.emit("watchdog_hold", f"no frame for {self.settings.watchdog_timeout * 1000:.0f} ms: "
+                              "holding the last safe pose", q=result.q.tolist())
+            except Exception:
+                log.exception("watchdog check failed")
+
+    # -- commands ---------------------------------------------------------------------------------------------
+    def estop(self, reason: str = "operator") -> None:
+        self.safety.estop()
+        self.driver.send_target(self.safety.last_command)
+        self.emit("estop", f"e-stop latched ({reason}); POST /api/robot/reset to clear")
+
+    def reset(self) -> None:
+        self.safety.reset(self.driver.read_state().q, time.perf_counter())
+        if self.smoother is not None:
+            self.smoother.reset()
+        self.emit("reset", "e-stop cleared; soft start from the current pose")
+
+    async def activate(self, model_id: str) -> ActiveModel:
+        """Load, prepare and swap in a stored model. The swap is one reference assignment on the loop."""
+        async with self._switch_lock:
+            prepared = await asyncio.to_thread(self.models.prepare, model_id)
+            previous = self.active
+            self.active = prepared
+            if previous is not None and previous.id != prepared.id:
+                self.previous_model_id = previous.id
+            self.emit("model_switch", f"active model {prepared.id}", model=prepared.id,
+                      previous=previous.id if previous else None)
+            return prepared
+
+    def robot_state(self) -> dict[str, Any]:
+        state = self.driver.read_state()
+        return {
+            "t": state.t, "q": state.q.tolist(), "dq": state.dq.tolist(), "q_target": state.q_target.tolist(),
+            "tool": {"xyz": list(state.tool.xyz), "quat_wxyz": list(state.tool.quat_wxyz)},
+            "joint_names": list(self.description.joint_names),
+            "estopped": self.safety.estopped, "holding": self.safety.holding, "armed": self.safety.armed,
+        }
