@@ -38,3 +38,22 @@ def shared_data() -> Path:
     if not SHARED_DATA.is_dir():
         pytest.skip(f"{SHARED_DATA} is not there (real motion-capture files are only in the team's checkout)")
     return SHARED_DATA
+
+
+@pytest.fixture
+def make_server(tmp_path):
+    """Start real servers with custom settings: `with make_server(watchdog_timeout=0.1) as live: ...`."""
+    from tests.live import run_server, server_settings
+
+    def start(driver=None, **overrides):
+        return run_server(server_settings(tmp_path, **overrides), driver=driver)
+
+    return start
+
+
+@pytest.fixture
+def live_server(make_server):
+    """A real uvicorn server (shipped model, simulated Gen3, no Viser) on a free loopback port:
+    `.http_url`, `.operator_url`, `.robot_url`, `.service`."""
+    with make_server() as live:
+        yield live

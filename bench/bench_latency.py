@@ -1,0 +1,247 @@
+"""End-to-end loopback latency: frame sent on /ws/operator -> target received on /ws/robot.
+
+One client sends at 200 Hz for 30 s and at 1 kHz for 10 s, against the service (`embody serve --no-viser` in
+its own process) and, side by side in the same run, against a bare websockets relay (bench/relay.py: receive,
+forward, nothing else), the floor of this machine and stack. Then again at 200 Hz while a mapper retrain runs,
+the server-side `latency_us`, the One Euro smoothing cost, and the throughput (frames per second, sent as
+fast as the server answers). `python -m bench --only latency` (`--quick`: 5 s per run).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+NEUTRAL = [0.0, 0.0, 0.0, 10.0, 0.0, 80.0, 5.0, 10.0, 70.0, 0.0, 0.0, 0.0]
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _wait_port(port: int, proc: subprocess.Popen, timeout: float = 60.0) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise RuntimeError(f"server exited with {proc.returncode}")
+        with contextlib.suppress(OSError), socket.create_connection(("127.0.0.1", port), timeout=0.2):
+            return
+        time.sleep(0.1)
+    raise TimeoutError("server did not start")
+
+
+@contextlib.contextmanager
+def service(extra: list[str] | None = None, env: dict | None = None):
+    port = _free_port()
+    tmp = Path(tempfile.mkdtemp(prefix="embody-bench-"))
+    (tmp / "models").mkdir()
+    (tmp / "models" / "default.safetensors").write_bytes((ROOT / "models" / "default.safetensors").read_bytes())
+    environ = {**os.environ, "EMBODY_MODELS_DIR": str(tmp / "models"), "EMBODY_RECORDINGS_DIR": str(tmp),
+               "OMP_NUM_THREADS": "1", **(env or {})}
+    proc = subprocess.Popen([sys.executable, "-m", "app.cli", "serve", "--no-viser", "--port", str(port),
+                             "--log-level", "warning", *(extra or [])], cwd=ROOT, env=environ,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        _wait_port(port, proc)
+        yield port
+    finally:
+        proc.terminate()
+        proc.wait(10)
+
+
+@contextlib.contextmanager
+def relay():
+    port = _free_port()
+    proc = subprocess.Popen([sys.executable, "-m", "bench.relay", "--port", str(port)], cwd=ROOT,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        _wait_port(port, proc)
+        yield port
+    finally:
+        proc.terminate()
+        proc.wait(10)
+
+
+def _angles(seq: int, rate: float) -> list[float]:
+    t = seq / rate
+    a = list(NEUTRAL)
+    a[3] += 20 * np.sin(0.7 * t)
+    a[5] += 25 * np.sin(0.5 * t)
+    a[8] += 20 * np.sin(0.9 * t)
+    return [round(float(x), 3) for x in a]
+
+
+async def measure(port: int, rate_hz: float, seconds: float) -> dict:
+    """Send at `rate_hz` for `seconds`; return latency stats (ms) and server-side latency_us."""
+    import websockets
+
+    n = int(rate_hz * seconds)
+    frames = [json.dumps({"type": "frame", "seq": i, "angles": _angles(i, rate_hz)}) for i in range(n)]
+    sent_at = np.zeros(n)
+    got_at = np.full(n, np.nan)
+    server_us = np.full(n, np.nan)
+    async with websockets.connect(f"ws://127.0.0.1:{port}/ws/robot", max_queue=None) as robot, \
+            websockets.connect(f"ws://127.0.0.1:{port}/ws/operator") as op:
+        await asyncio.sleep(0.3)
+        done = asyncio.Event()
+
+        async def receive() -> None:
+            count = 0
+            async for text in robot:
+                t = time.perf_counter()
+                msg = json.loads(text)
+                seq = msg.get("seq")
+                if msg.get("type") in ("target", "frame") and isinstance(seq, int) and 0 <= seq < n:
+                    if np.isnan(got_at[seq]):
+                        got_at[seq] = t
+                        server_us[seq] = msg.get("latency_us", np.nan)
+                        count += 1
+                        if count == n:
+                            done.set()
+                            return
+
+        async def drain_operator() -> None:
+            async for _ in op:
+                pass
+
+        rx = asyncio.create_task(receive())
+        drain = asyncio.create_task(drain_operator())
+        start = time.perf_counter() + 0.05
+        period = 1.0 / rate_hz
+        for i in range(n):
+            deadline = start + i * period
+            while (delay := deadline - time.perf_counter()) > 0.0015:
+                await asyncio.sleep(delay - 0.001)
+            while time.perf_counter() < deadline:
+                pass
+            sent_at[i] = time.perf_counter()
+            await op.send(frames[i])
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(done.wait(), 3.0)
+        rx.cancel()
+        drain.cancel()
+    lat = (got_at - sent_at) * 1000.0
+    ok = ~np.isnan(lat)
+    return {"n": n, "lost": int((~ok).sum()), "p50": float(np.median(lat[ok])), "p99": float(np.percentile(lat[ok], 99)),
+            "max": float(lat[ok].max()), "server_p50_us": float(np.nanmedian(server_us)),
+            "server_p99_us": float(np.nanpercentile(server_us, 99)) if np.isfinite(server_us).any() else float("nan")}
+
+
+async def throughput(port: int, n: int = 5000) -> float:
+    """Frames per second with a window of 32 frames in flight (send as fast as targets come back)."""
+    import websockets
+
+    async with websockets.connect(f"ws://127.0.0.1:{port}/ws/robot", max_queue=None) as robot, \
+            websockets.connect(f"ws://127.0.0.1:{port}/ws/operator") as op:
+        await asyncio.sleep(0.3)
+        frames = [json.dumps({"type": "frame", "seq": i, "angles": _angles(i, 1000.0)}) for i in range(n)]
+        window = asyncio.Semaphore(32)
+        received = 0
+        done = asyncio.Event()
+
+        async def receive() -> None:
+            nonlocal received
+            async for text in robot:
+                if '"target"' in text:
+                    received += 1
+                    window.release()
+                    if received == n:
+                        done.set()
+                        return
+
+        rx = asyncio.create_task(receive())
+        t0 = time.perf_counter()
+        for text in frames:
+            await window.acquire()
+            await op.send(text)
+        await asyncio.wait_for(done.wait(), 60)
+        elapsed = time.perf_counter() - t0
+        rx.cancel()
+    return n / elapsed
+
+
+def _row(label: str, r: dict) -> str:
+    return (f"| {label} | {r['n']} | {r['lost']} | {r['p50']:.3f} | {r['p99']:.3f} | {r['max']:.2f} | "
+            f"{r['server_p50_us']:.0f} | {r['server_p99_us']:.0f} |")
+
+
+def _start_retrain(port: int) -> str:
+    import httpx
+
+    r = httpx.post(f"http://127.0.0.1:{port}/api/training", json={"kind": "mapper", "steps": 200_000}, timeout=10)
+    r.raise_for_status()
+    return r.json()["id"]
+
+
+def run(quick: bool = False) -> str:
+    s200, s1k = (5.0, 5.0) if quick else (30.0, 10.0)
+    rows = []
+    results = {}
+    with relay() as rport:
+        results["relay200"] = asyncio.run(measure(rport, 200, s200))
+        results["relay1k"] = asyncio.run(measure(rport, 1000, s1k))
+    with service() as sport:
+        results["svc200"] = asyncio.run(measure(sport, 200, s200))
+        results["svc1k"] = asyncio.run(measure(sport, 1000, s1k))
+        results["fps"] = asyncio.run(throughput(sport, 2000 if quick else 5000))
+        job = _start_retrain(sport)
+        time.sleep(3.0)  # let the training process get going
+        results["svc200_train"] = asyncio.run(measure(sport, 200, s200))
+        import httpx
+
+        state = httpx.get(f"http://127.0.0.1:{sport}/api/training/{job}").json()
+        results["train_state"] = f"{state['state']}, step {state['step']}"
+        httpx.delete(f"http://127.0.0.1:{sport}/api/training/{job}")
+    with service(["--smoothing", "one_euro"]) as sport:
+        results["svc200_euro"] = asyncio.run(measure(sport, 200, s200))
+    rows.append(_row("relay (floor), 200 Hz", results["relay200"]))
+    rows.append(_row("service, 200 Hz", results["svc200"]))
+    rows.append(_row("relay (floor), 1 kHz", results["relay1k"]))
+    rows.append(_row("service, 1 kHz", results["svc1k"]))
+    rows.append(_row("service, 200 Hz, retrain running", results["svc200_train"]))
+    rows.append(_row("service, 200 Hz, One Euro smoothing", results["svc200_euro"]))
+    d200 = results["svc200"]["p50"] - results["relay200"]["p50"]
+    d1k = results["svc1k"]["p50"] - results["relay1k"]["p50"]
+    ratio = results["svc200_train"]["p99"] / results["svc200"]["p99"]
+    euro = results["svc200_euro"]["server_p50_us"] - results["svc200"]["server_p50_us"]
+
+    def verdict(ok: bool) -> str:
+        return "PASS" if ok else "MISS"
+
+    lines = [
+        "## End-to-end latency (frame sent -> target received, loopback)",
+        "",
+        "Command: `python -m bench --only latency`. Each client sends at a fixed rate and timestamps the target "
+        "with the same seq on `/ws/robot`; the relay rows are a bare websockets relay run in the same session.",
+        "",
+        "| run | frames | lost | p50 ms | p99 ms | max ms | server p50 us | server p99 us |",
+        "|---|---|---|---|---|---|---|---|",
+        *rows,
+        "",
+        f"- 200 Hz p99 {results['svc200']['p99']:.3f} ms (target <= 2 ms): "
+        f"{verdict(results['svc200']['p99'] <= 2.0)}; 1 kHz p99 {results['svc1k']['p99']:.3f} ms (<= 5 ms): "
+        f"{verdict(results['svc1k']['p99'] <= 5.0)}; frames lost: "
+        f"{results['svc200']['lost'] + results['svc1k']['lost']} (target 0).",
+        f"- service p50 above the relay's: {d200:.3f} ms at 200 Hz, {d1k:.3f} ms at 1 kHz (target <= 0.3 ms): "
+        f"{verdict(d200 <= 0.3 and d1k <= 0.3)}.",
+        f"- 200 Hz p99 while a retrain runs ({results['train_state']}): {ratio:.2f}x idle (target <= 2x): "
+        f"{verdict(ratio <= 2.0)}.",
+        f"- server-side latency_us p50 {results['svc200']['server_p50_us']:.0f} us (target <= 150 us): "
+        f"{verdict(results['svc200']['server_p50_us'] <= 150)}.",
+        f"- One Euro smoothing adds {euro:.1f} us server-side at p50 (plus its filter lag on the motion).",
+        f"- Throughput: {results['fps']:.0f} frames/s with 32 frames in flight.",
+    ]
+    return "\n".join(lines)

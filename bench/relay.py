@@ -1,0 +1,38 @@
+"""A bare websockets relay, the floor of this machine and stack: receive on /ws/operator, forward the text
+unchanged to every /ws/robot subscriber, nothing else. `python -m bench.relay --port 8765`."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+
+import websockets
+
+
+async def main(port: int) -> None:
+    subscribers: set = set()
+
+    async def handler(ws) -> None:
+        if ws.request.path.startswith("/ws/robot"):
+            subscribers.add(ws)
+            try:
+                await ws.wait_closed()
+            finally:
+                subscribers.discard(ws)
+        else:
+            async for message in ws:
+                for sub in list(subscribers):
+                    try:
+                        await sub.send(message)
+                    except websockets.ConnectionClosed:
+                        subscribers.discard(sub)
+
+    async with websockets.serve(handler, "127.0.0.1", port, max_size=1 << 20):
+        print("ready", flush=True)
+        await asyncio.Future()
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--port", type=int, required=True)
+    asyncio.run(main(parser.parse_args().port))

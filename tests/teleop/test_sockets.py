@@ -1,0 +1,313 @@
+"""The two WebSockets against a real uvicorn server on a free loopback port."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import time
+
+import numpy as np
+import pytest
+import websockets
+
+from tests.live import DEFAULT_BUNDLE
+from tests.teleop.helpers import NEUTRAL, frame, recv_json, recv_until, wave
+
+pytestmark = pytest.mark.skipif(not DEFAULT_BUNDLE.exists(), reason="no shipped bundle yet")
+
+
+def run(coro):
+    return asyncio.run(asyncio.wait_for(coro, 60))
+
+
+def _within_limits(service, q) -> bool:
+    lo, hi = service.description.limits()
+    return bool(np.all(np.asarray(q) >= lo) and np.all(np.asarray(q) <= hi))
+
+
+def test_frames_become_safe_targets_for_subscribers(live_server):
+    async def scenario():
+        async with websockets.connect(live_server.robot_url) as robot, \
+                websockets.connect(live_server.operator_url) as op:
+            welcome = await recv_json(op)
+            assert welcome["type"] == "welcome"
+            for seq in range(20):
+                await op.send(frame(seq, wave(seq)))
+            targets = []
+            while len(targets) < 20:
+                msg = await recv_json(robot)
+                if msg["type"] == "target":
+                    targets.append(msg)
+            return targets
+
+    targets = run(scenario())
+    assert [t["seq"] for t in targets] == list(range(20))
+    for t in targets:
+        assert len(t["q"]) == 7 and len(t["q_raw"]) == 7
+        assert len(t["tool"]["xyz"]) == 3 and len(t["tool"]["quat_wxyz"]) == 4
+        assert isinstance(t["latency_us"], int) and 0 <= t["latency_us"] < 50_000
+        assert isinstance(t["safety"], list)
+        assert _within_limits(live_server.service, t["q"])
+    assert any("soft_start" in a for a in targets[0]["safety"])  # the first target ramps, it does not jump
+
+
+BAD_INPUTS = [
+    ("not json at all", "not valid JSON"),
+    ("[1, 2, 3]", "JSON object"),
+    (json.dumps({"type": "frame", "seq": 5, "angles": [0.0] * 11}), "angles"),
+    (json.dumps({"type": "frame", "seq": 6, "angles": [0.0] * 11 + ["x"]}), "angles"),
+    ('{"type": "frame", "seq": 7, "angles": [0,0,0,0,0,0,0,0,0,0,0,NaN]}', "not finite"),
+    ('{"type": "frame", "seq": 8, "angles": [0,0,0,0,0,0,0,0,0,0,0,Infinity]}', "not finite"),
+    (json.dumps({"type": "frame", "seq": 9, "angles": NEUTRAL[:3] + [400.0] + NEUTRAL[4:]}), "plausible"),
+    (json.dumps({"type": "frame", "angles": NEUTRAL}), "seq"),
+    (json.dumps({"type": "teleport", "seq": 10}), "unknown message type"),
+    (json.dumps({"type": "frame", "seq": 11, "angles": NEUTRAL, "extra": 1}), "extra"),
+]
+
+
+def test_every_bad_input_is_answered_and_the_connection_stays_open(live_server):
+    async def scenario():
+        async with websockets.connect(live_server.operator_url) as op:
+            await recv_json(op)  # welcome
+            await op.send(frame(0))
+            await asyncio.sleep(0.05)
+            before = live_server.service.safety.last_command.copy()
+            replies = []
+            for text, _ in BAD_INPUTS:
+                await op.send(text)
+                replies.append(await recv_until(op, lambda m: m["type"] == "error"))
+            await op.send(b"\x00\x01binary")
+            replies.append(await recv_until(op, lambda m: m["type"] == "error"))
+            await op.send(json.dumps({"type": "frame", "seq": 99, "angles": NEUTRAL, "pad": "x" * 10_000}))
+            replies.append(await recv_until(op, lambda m: m["type"] == "error"))
+            after = live_server.service.safety.last_command.copy()
+            await op.send(frame(100))  # still open and serving
+            await asyncio.sleep(0.1)
+            return replies, before, after
+
+    replies, before, after = run(scenario())
+    for (text, needle), reply in zip(BAD_INPUTS, replies, strict=False):
+        assert needle.lower() in reply["detail"].lower(), (text, reply)
+    assert replies[2]["seq"] == 5 and replies[6]["seq"] == 9  # the seq is echoed when known
+    assert "binary" in replies[len(BAD_INPUTS)]["detail"]
+    assert "exceeds the limit" in replies[-1]["detail"]
+    assert np.array_equal(before, after), "bad frames moved the robot"
+    assert live_server.service.counters["targets"] >= 2
+
+
+def test_second_operator_is_refused_then_takes_over_and_first_is_told(live_server):
+    async def scenario():
+        async with websockets.connect(live_server.operator_url) as first:
+            assert (await recv_json(first))["type"] == "welcome"
+            async with websockets.connect(live_server.operator_url) as second:
+                refusal = await recv_json(second)
+                await second.send(frame(1))
+                not_active = await recv_json(second)
+                await second.send(json.dumps({"type": "hello", "takeover": True, "name": "second"}))
+                told = await recv_until(first, lambda m: m["type"] == "event")
+                welcome = await recv_until(second, lambda m: m["type"] == "welcome")
+                with pytest.raises(websockets.ConnectionClosed) as closed:
+                    await asyncio.wait_for(first.recv(), 2)
+                await second.send(frame(2))
+                return refusal, not_active, told, welcome, closed.value
+
+    refusal, not_active, told, welcome, closed = run(scenario())
+    assert refusal["type"] == "error" and "takeover" in refusal["detail"]
+    assert "not the active operator" in not_active["detail"]
+    assert told["kind"] == "operator" and "second" in told["detail"]
+    assert welcome["took_over"]
+    assert closed.rcvd.code == 4001
+
+
+def test_several_subscribers_all_receive_every_target(live_server):
+    async def scenario():
+        subs = [await websockets.connect(live_server.robot_url) for _ in range(5)]
+        try:
+            async with websockets.connect(live_server.operator_url) as op:
+                await recv_json(op)
+                for seq in range(30):
+                    await op.send(frame(seq, wave(seq)))
+                    await asyncio.sleep(0.002)
+                seen = []
+                for sub in subs:
+                    seqs = []
+                    while len(seqs) < 30:
+                        msg = await recv_json(sub)
+                        if msg["type"] == "target":
+                            seqs.append(msg["seq"])
+                    seen.append(seqs)
+                return seen
+        finally:
+            for sub in subs:
+                await sub.close()
+
+    for seqs in run(scenario()):
+        assert seqs == list(range(30))
+
+
+def test_slow_subscriber_drops_its_own_oldest_and_does_not_slow_others(make_server):
+    with make_server(subscriber_queue=8) as live:
+        async def scenario():
+            slow = await websockets.connect(live.robot_url, max_queue=1)
+            fast = await websockets.connect(live.robot_url)
+            async with websockets.connect(live.operator_url) as op:
+                await recv_json(op)
+                t0 = time.perf_counter()
+                for seq in range(400):
+                    await op.send(frame(seq, wave(seq)))
+                got = []
+                while len(got) < 400:
+                    msg = await recv_json(fast)
+                    if msg["type"] == "target":
+                        got.append(msg["seq"])
+                elapsed = time.perf_counter() - t0
+            subs = list(live.service.hub.subscribers)
+            await slow.close()
+            await fast.close()
+            return got, elapsed, subs
+
+        got, elapsed, subs = run(scenario())
+        assert got == list(range(400))
+        assert elapsed < 10
+        assert max(s.dropped for s in subs) > 0  # the slow one dropped its own oldest
+
+
+def test_disconnect_frees_the_slot_and_reconnect_drives_again(live_server):
+    async def scenario():
+        async with websockets.connect(live_server.operator_url) as op:
+            await recv_json(op)
+            await op.send(frame(0))
+            await asyncio.sleep(0.05)
+        await asyncio.sleep(0.1)
+        connected_after_close = live_server.service.live.source.connected
+        async with websockets.connect(live_server.operator_url) as op:
+            welcome = await recv_json(op)
+            await op.send(frame(1))
+            await asyncio.sleep(0.05)
+        return connected_after_close, welcome
+
+    connected_after_close, welcome = run(scenario())
+    assert connected_after_close is False
+    assert welcome["type"] == "welcome"
+
+
+def test_watchdog_holds_within_200ms_when_frames_stop(live_server):
+    async def scenario():
+        async with websockets.connect(live_server.robot_url) as robot, \
+                websockets.connect(live_server.operator_url) as op:
+            await recv_json(op)
+            for seq in range(10):
+                await op.send(frame(seq, wave(seq)))
+                await asyncio.sleep(0.01)
+            last_sent = time.perf_counter()
+            hold = await recv_until(robot, lambda m: m["type"] == "event" and m["kind"] == "watchdog_hold")
+            return time.perf_counter() - last_sent, hold
+
+    delay, hold = run(scenario())
+    assert 0.15 <= delay <= 0.35, delay  # 200 ms timeout, checked every 20 ms, plus loopback
+    assert live_server.service.safety.holding
+    assert len(hold["q"]) == 7
+
+
+def test_estop_refuses_targets_until_reset_then_soft_starts(live_server):
+    import httpx
+
+    async def scenario():
+        async with websockets.connect(live_server.robot_url) as robot, \
+                websockets.connect(live_server.operator_url) as op:
+            await recv_json(op)
+            await op.send(frame(0))
+            await recv_until(robot, lambda m: m["type"] == "target")
+            async with httpx.AsyncClient(base_url=live_server.http_url) as http:
+                assert (await http.post("/api/robot/estop")).status_code == 200
+                estop_event = await recv_until(robot, lambda m: m["type"] == "event" and m["kind"] == "estop")
+                held_q = live_server.service.safety.last_command.copy()
+                await op.send(frame(1, wave(50)))
+                refused = await recv_until(robot, lambda m: m["type"] == "target")
+                assert (await http.post("/api/robot/reset")).status_code == 200
+                reset_event = await recv_until(robot, lambda m: m["type"] == "event" and m["kind"] == "reset")
+                await op.send(frame(2, wave(50)))
+                after = await recv_until(robot, lambda m: m["type"] == "target")
+                return estop_event, held_q, refused, reset_event, after
+
+    estop_event, held_q, refused, reset_event, after = run(scenario())
+    assert "refused_estop" in refused["safety"]
+    assert np.allclose(refused["q"], held_q)
+    assert "soft_start" in after["safety"]
+
+
+def test_atomic_model_switch_under_a_running_stream(live_server, tmp_path):
+    """Stream at ~200 Hz while another bundle is activated: every frame gets exactly one target, each served
+    whole by the old or the new model."""
+    import httpx
+
+    from app.learning.bundle import load_bundle
+    from app.learning.fast_inference import FastPipeline
+    from tests.teleop.helpers import perturbed_bundle
+
+    service = live_server.service
+    new_path = service.settings.models_dir / "other.safetensors"
+    new_id = perturbed_bundle(DEFAULT_BUNDLE, new_path, scale=0.2)
+    old = FastPipeline(load_bundle(DEFAULT_BUNDLE))
+    new = FastPipeline(load_bundle(new_path))
+    n = 300
+
+    async def scenario():
+        async with websockets.connect(live_server.robot_url) as robot, \
+                websockets.connect(live_server.operator_url) as op:
+            await recv_json(op)
+
+            async def stream():
+                for seq in range(n):
+                    await op.send(frame(seq, wave(seq)))
+                    await asyncio.sleep(0.005)
+
+            async def switch():
+                await asyncio.sleep(0.5)
+                async with httpx.AsyncClient(base_url=live_server.http_url) as http:
+                    r = await http.post(f"/api/models/{new_id}/activate")
+                    assert r.status_code == 200
+
+            targets, switch_event = {}, None
+            streaming = asyncio.gather(stream(), switch())
+            while len(targets) < n:
+                msg = await recv_json(robot, 5)
+                if msg["type"] == "target":
+                    assert msg["seq"] not in targets
+                    targets[msg["seq"]] = msg
+                elif msg["kind"] == "model_switch":
+                    switch_event = msg
+            await streaming
+            return targets, switch_event
+
+    targets, switch_event = run(scenario())
+    assert sorted(targets) == list(range(n)), "a frame was lost"
+    assert switch_event is not None and switch_event["model"] == new_id
+    served_by = []
+    for seq in range(n):
+        raw = np.array(targets[seq]["q_raw"])
+        angles = np.array(wave(seq))
+        if np.allclose(raw, old(angles), atol=1e-9):
+            served_by.append("old")
+        elif np.allclose(raw, new(angles), atol=1e-9):
+            served_by.append("new")
+        else:
+            served_by.append("neither")
+    assert "neither" not in served_by
+    switch_at = served_by.index("new")
+    assert served_by[:switch_at] == ["old"] * switch_at and served_by[switch_at:] == ["new"] * (n - switch_at)
+
+
+def test_sockets_require_the_token_when_one_is_set(make_server):
+    with make_server(host="0.0.0.0", api_token="tok") as live:
+        async def scenario():
+            with pytest.raises(websockets.InvalidStatus):
+                async with websockets.connect(live.operator_url) as ws:
+                    await ws.recv()
+            async with websockets.connect(live.operator_url + "?token=tok") as ws:
+                assert (await recv_json(ws))["type"] == "welcome"
+            async with websockets.connect(live.robot_url,
+                                          additional_headers={"Authorization": "Bearer tok"}) as ws:
+                await ws.close()
+
+        run(scenario())
