@@ -66,6 +66,9 @@ class TeleopService:
         self.smoother = (OneEuroFilter(settings.one_euro_min_cutoff, settings.one_euro_beta)
                          if settings.smoothing == "one_euro" else None)
         self.counters = {"frames": 0, "targets": 0, "errors": 0, "held": 0}
+        #: "teleop": operator frames drive the robot. "demonstration": the robot plays a demonstration action
+        #: (through `command_direct`) and operator frames are only recorded, as in the paper's data collection.
+        self.mode = "teleop"
         self.started = time.time()
         self._loop: asyncio.AbstractEventLoop | None = None
         self._watchdog_task: asyncio.Task | None = None
@@ -120,34 +123,57 @@ class TeleopService:
         angles = np.asarray(frame.angles, dtype=float)
         if self.smoother is not None:
             angles = self.smoother(angles, now)
+        if self.mode == "demonstration":  # the operator mimics; the robot plays the action
+            snap = self.live.snapshot
+            self.live.snapshot = Snapshot(t=snap.t, seq=frame.seq, angles=angles, q=snap.q, q_raw=snap.q_raw,
+                                          tool_xyz=snap.tool_xyz, safety=snap.safety)
+            if self.taps:
+                self._tap("/operator/frame", {**frame.model_dump(), "recv_t": now})
+            return {"type": "recorded", "seq": frame.seq}
         if active is None:
             return None
         q_raw = active.pipeline(angles)
+        msg = self._command(q_raw, now, recv_ns, frame.seq, angles)
+        if self.taps:
+            self._tap("/operator/frame", {**frame.model_dump(), "recv_t": now})
+            self._tap("/robot/target", {**msg, "recv_t": now})
+        return msg
+
+    def command_direct(self, q: np.ndarray, source: str = "demonstration") -> dict[str, Any]:
+        """Command joint positions that come from the console itself (a demonstration action), through the
+        same safety filter and out to the same subscribers, with `seq` -1 and `source` set."""
+        recv_ns = time.perf_counter_ns()
+        msg = self._command(np.asarray(q, dtype=float), recv_ns * 1e-9, recv_ns, -1, self.live.snapshot.angles,
+                            source=source)
+        if self.taps:
+            self._tap("/robot/target", {**msg, "recv_t": recv_ns * 1e-9})
+        return msg
+
+    def _command(self, q_raw: np.ndarray, now: float, recv_ns: int, seq: int, angles: np.ndarray | None,
+                 source: str | None = None) -> dict[str, Any]:
         result = self.safety.filter(q_raw, now)
         sent = self.driver.send_target(result.q)
         pose = self.kin.tool_pose(sent)
         msg: dict[str, Any] = {
             "type": "target",
-            "seq": frame.seq,
+            "seq": seq,
             "q": sent.tolist(),
             "q_raw": q_raw.tolist(),
             "tool": {"xyz": pose.translation.tolist(), "quat_wxyz": _quat_wxyz(pose.rotation)},
             "latency_us": 0,
             "safety": list(result.actions),
         }
+        if source:
+            msg["source"] = source
         msg["latency_us"] = (time.perf_counter_ns() - recv_ns) // 1000
         self.hub.publish(json.dumps(msg))
         self.counters["targets"] += 1
         if not result.accepted:
             self.counters["held"] += 1
-        self.live.snapshot = Snapshot(t=now, seq=frame.seq, angles=angles, q=sent, q_raw=q_raw,
+        self.live.snapshot = Snapshot(t=now, seq=seq, angles=angles, q=sent, q_raw=q_raw,
                                       tool_xyz=pose.translation.copy(), safety=result.actions)
         self.live.latency_us.append(msg["latency_us"])
         self.live.trail.append(pose.translation.copy())
-        if self.taps:
-            recv_t = now
-            self._tap("/operator/frame", {**frame.model_dump(), "recv_t": recv_t})
-            self._tap("/robot/target", {**msg, "recv_t": recv_t})
         return msg
 
     async def _watchdog_loop(self) -> None:
