@@ -1,0 +1,43 @@
+"""Build a robot driver by kind: the one place that knows which drivers exist.
+
+    make_driver()                              # SimGen3, real-time, Gen3
+    make_driver("sim", realtime=False)         # stepped by the caller (tests, data generation)
+    make_driver("sim", robot="panda")          # the same simulation for another described arm
+
+A real Kinova Kortex driver is added here as another kind, behind the same `RobotDriver` interface.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+from app.core.errors import EmbodyError
+from app.robots.description import get_robot
+from app.robots.driver import RobotDriver
+
+
+class UnknownDriverError(EmbodyError, ValueError):
+    """A driver kind that is not registered; the message lists the ones that are."""
+
+
+def _sim(robot: str, **kw: Any) -> RobotDriver:
+    from app.robots.sim import SimGen3
+
+    return SimGen3(get_robot(robot), **kw)
+
+
+DRIVERS: dict[str, Callable[..., RobotDriver]] = {"sim": _sim}
+
+
+def driver_kinds() -> tuple[str, ...]:
+    return tuple(DRIVERS)
+
+
+def make_driver(kind: str = "sim", robot: str = "gen3", **kw: Any) -> RobotDriver:
+    """A new, not yet connected driver of `kind` for the described `robot`; `kw` go to its constructor."""
+    try:
+        factory = DRIVERS[kind]
+    except KeyError:
+        raise UnknownDriverError(f"unknown driver kind {kind!r}; kinds: {', '.join(DRIVERS)}") from None
+    return factory(robot, **kw)
