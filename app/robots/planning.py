@@ -4,7 +4,8 @@ A plan is one straight line in joint space from `q0` to `q1`, every joint synchr
 trapezoidal velocity profile along the line so that no joint exceeds its velocity or acceleration limit. Like a
 sampling planner's output, the plan is a list of waypoints spaced evenly along the path, so their *times* are
 uneven (dense in time where the arm is slow: at the start and the end). `resample` turns such a plan into the
-fixed-rate samples the datasets and the networks use, through a cubic spline in time.
+fixed-rate samples the datasets and the networks use, through a cubic spline in time. `braking_speed` is the
+stopping law the rate limiters (`SimGen3`, the safety filter) share.
 """
 
 from __future__ import annotations
@@ -66,6 +67,20 @@ def _waypoint_fractions(length: float, s_ramp: float, spacing: float, per_ramp: 
     parts.append(segment(1.0 - s_ramp, 1.0, per_ramp))
     parts.append(np.ones(1))
     return np.concatenate(parts)
+
+
+def braking_speed(distance: np.ndarray, accel: np.ndarray, dt: float) -> np.ndarray:
+    """The largest speed from which braking by `accel * dt` per step stops within `distance` (per joint).
+
+    Exact for a fixed-step rate limiter whose step moves by the new velocity times dt (`SimGen3`, the safety
+    filter): from `v` the joint covers `dt * sum_j max(v - j a dt, 0)`, piecewise linear in `v`; this inverts
+    it. Never above the continuous `sqrt(2 a d)`, and a stop ends exactly on the target (the last step is
+    `d / dt`). `dt` must be positive.
+    """
+    adt = accel * dt
+    # m: how many whole speed decrements fit, the largest integer with dt * adt * m (m + 1) / 2 <= distance
+    m = np.floor((np.sqrt(1.0 + 8.0 * distance / (dt * adt)) - 1.0) / 2.0)
+    return (distance / dt + adt * m * (m + 1.0) / 2.0) / (m + 1.0)
 
 
 def plan_joint_trajectory(

@@ -28,23 +28,11 @@ from app.core.errors import DeviceNotConnectedError, EmbodyError
 from app.robots.description import RobotDescription, get_robot
 from app.robots.driver import RobotDriver, RobotState, ToolPose
 from app.robots.kinematics import Kinematics
+from app.robots.planning import braking_speed
 
 #: Ticks the real-time loop may fall behind and still catch up (beyond that it skips them: after a long stall,
 #: e.g. a suspended process, the arm must not replay seconds of motion at once).
 MAX_CATCH_UP_STEPS = 10
-
-
-def _braking_speed(distance: np.ndarray, accel: np.ndarray, dt: float) -> np.ndarray:
-    """The largest speed from which braking by `accel * dt` per step stops within `distance` (per joint).
-
-    Exact for the stepping of `SimGen3._advance` (each step moves by the new velocity times dt): from `v`, the
-    arm covers `dt * sum_j max(v - j a dt, 0)`, piecewise linear in `v`; this inverts it. Never above the
-    continuous `sqrt(2 a d)`, and it ends a stop exactly on the target (the last step is `d / dt`).
-    """
-    adt = accel * dt
-    # m: how many whole speed decrements fit, the largest integer with dt * adt * m (m + 1) / 2 <= distance
-    m = np.floor((np.sqrt(1.0 + 8.0 * distance / (dt * adt)) - 1.0) / 2.0)
-    return (distance / dt + adt * m * (m + 1.0) / 2.0) / (m + 1.0)
 
 
 class SimGen3(RobotDriver):
@@ -158,7 +146,7 @@ class SimGen3(RobotDriver):
         """One control step (caller holds the lock)."""
         dt = self.dt
         error = self._target - self._q
-        reachable = np.minimum(self._vmax, _braking_speed(np.abs(error), self._amax, dt))
+        reachable = np.minimum(self._vmax, braking_speed(np.abs(error), self._amax, dt))
         desired = np.sign(error) * reachable
         dv = np.clip(desired - self._dq, -self._amax * dt, self._amax * dt)
         self._dq = np.clip(self._dq + dv, -self._vmax, self._vmax)
