@@ -1,0 +1,112 @@
+"""The project's own MCAP recordings (app/recording/topics.py): the operator frames of a session, replayed.
+
+Reads the `/operator/frame` channel (JSON messages: OperatorFrame + `recv_t`). Timestamps, in order of
+preference: the sender's `t` when every message has one and it never goes backwards (the operator's own sample
+clock, free of network jitter), else the server's `recv_t` (monotonic), else the MCAP log time. Messages are
+checked one by one; an error names the message index and the field.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from app.core.errors import FormatError
+from app.operator.angles import N_ANGLES
+from app.recording.topics import OPERATOR_FRAME
+from app.sources.track import MotionTrack, nominal_rate
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+def read_mcap(path: str | Path) -> MotionTrack:
+    """Read the operator frames of a recording; FormatError names the message and field at fault."""
+    from mcap.exceptions import McapError
+    from mcap.reader import make_reader
+
+    path = Path(path)
+    sender_t: list[float | None] = []
+    recv_t: list[float | None] = []
+    log_t: list[float] = []
+    angles: list[list[float]] = []
+    topics: set[str] = set()
+    with open(path, "rb") as f:
+        if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
+            raise FormatError(f"{path}: not an MCAP file (no MCAP magic bytes)")
+        f.seek(0)
+        try:
+            reader = make_reader(f)
+            summary_topics = _topics(reader)
+            f.seek(0)
+            reader = make_reader(f)
+            for k, (_schema, channel, message) in enumerate(reader.iter_messages(topics=[OPERATOR_FRAME])):
+                where = f"{path}: {OPERATOR_FRAME} message {k}"
+                if channel.message_encoding != "json":
+                    raise FormatError(f"{where}: encoding {channel.message_encoding!r}, expected 'json'")
+                try:
+                    msg = json.loads(message.data)
+                except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+                    raise FormatError(f"{where}: not JSON ({exc})") from None
+                if not isinstance(msg, dict):
+                    raise FormatError(f"{where}: a JSON {type(msg).__name__}, expected an object")
+                a = msg.get("angles")
+                if not (isinstance(a, list) and len(a) == N_ANGLES
+                        and all(isinstance(v, int | float) and not isinstance(v, bool) for v in a)):
+                    raise FormatError(f"{where}: field 'angles' must be {N_ANGLES} numbers, got {a!r:.80}")
+                angles.append([float(v) for v in a])
+                sender_t.append(_number(msg.get("t"), where, "t"))
+                recv_t.append(_number(msg.get("recv_t"), where, "recv_t"))
+                log_t.append(message.log_time / 1e9)
+                topics.add(channel.topic)
+        except McapError as exc:
+            raise FormatError(f"{path}: damaged MCAP file ({exc})") from None
+    if not angles:
+        raise FormatError(f"{path}: no {OPERATOR_FRAME} messages (topics in the file: "
+                          f"{', '.join(sorted(summary_topics)) or 'none'})")
+    try:
+        t, clock = _timestamps(sender_t, recv_t, log_t)
+    except FormatError as exc:
+        raise FormatError(f"{path}: {exc}") from None
+    a = np.asarray(angles)
+    if not np.all(np.isfinite(a)):
+        k = int(np.flatnonzero(~np.isfinite(a).all(axis=1))[0])
+        raise FormatError(f"{path}: {OPERATOR_FRAME} message {k}: an angle is not finite")
+    return MotionTrack(t, a, nominal_rate(t) or 60.0,
+                       f"MCAP {path} ({len(t)} operator frames; times from {clock})")
+
+
+def _topics(reader) -> set[str]:
+    try:
+        summary = reader.get_summary()
+    except Exception:  # noqa: BLE001 - a file without a summary section is still readable
+        return set()
+    return {c.topic for c in summary.channels.values()} if summary else set()
+
+
+def _number(v: object, where: str, field: str) -> float | None:
+    if v is None:
+        return None
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        raise FormatError(f"{where}: field {field!r} must be a number, got {v!r:.40}")
+    return float(v)
+
+
+def _monotonic(values: list[float | None]) -> bool:
+    if any(v is None for v in values):
+        return False
+    arr = np.asarray(values, dtype=float)
+    return bool(np.all(np.isfinite(arr)) and np.all(np.diff(arr) >= 0))
+
+
+def _timestamps(sender_t: list[float | None], recv_t: list[float | None],
+                log_t: list[float]) -> tuple[np.ndarray, str]:
+    if _monotonic(sender_t):
+        return np.asarray(sender_t, dtype=float), "the sender's t"
+    if _monotonic(recv_t):
+        return np.asarray(recv_t, dtype=float), "the server's recv_t"
+    order = np.asarray(log_t)
+    if np.all(np.diff(order) >= 0):
+        return order, "the MCAP log times"
+    raise FormatError("operator frames whose t, recv_t and log times all go backwards: cannot replay them")
