@@ -1,0 +1,98 @@
+"""Recordings: start and stop MCAP recordings of the session, list, download and delete them."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from fastapi import APIRouter, HTTPException, Request, status
+from fastapi.responses import FileResponse
+from pydantic import BaseModel, Field
+
+from app.api.deps import ServiceDep, TokenDep
+from app.recording.recorder import RecordingConflict, RecordingError, RecordingManager, recordings_for
+from app.recording.store import RecordingNotFound, RecordingStore
+
+router = APIRouter(prefix="/api/recordings", tags=["recordings"])
+
+
+class StartRecording(BaseModel):
+    name: str = Field(description="1-64 letters, digits, '_', '-', '.'; the file is <name>-<UTC timestamp>.mcap")
+    kind: Literal["teleop", "demonstration", "calibration"] = "teleop"
+
+
+def _manager(request: Request, service) -> RecordingManager:
+    manager = recordings_for(service)
+    hooks = getattr(request.app.state, "shutdown_hooks", None)
+    if hooks is not None and manager.stop_all not in hooks:
+        hooks.append(manager.stop_all)  # a server shutting down closes its recordings properly
+    return manager
+
+
+def _store(service) -> RecordingStore:
+    return recordings_for(service).store
+
+
+@router.post("", status_code=status.HTTP_201_CREATED, dependencies=[TokenDep])
+def start_recording(body: StartRecording, request: Request, service: ServiceDep) -> dict:
+    """Record every operator frame, raw and sent target, tool pose (in the targets), robot state (50 Hz) and
+    event until stopped. A name already used is refused: recordings are never overwritten."""
+    try:
+        return _manager(request, service).start(body.name, body.kind).info()
+    except RecordingConflict as exc:
+        raise HTTPException(status.HTTP_409_CONFLICT, str(exc)) from exc
+    except RecordingError as exc:
+        raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, str(exc)) from exc
+
+
+@router.post("/{rec_id}/stop", dependencies=[TokenDep])
+def stop_recording(rec_id: str, request: Request, service: ServiceDep) -> dict:
+    manager = _manager(request, service)
+    try:
+        info = manager.stop(rec_id)
+    except KeyError as exc:
+        try:
+            _store(service).path_of(rec_id)
+        except RecordingNotFound:
+            raise HTTPException(status.HTTP_404_NOT_FOUND, str(exc.args[0])) from exc
+        raise HTTPException(status.HTTP_409_CONFLICT, f"recording {rec_id!r} is not in progress") from exc
+    return {**_store(service).summary(rec_id), **info}
+
+
+@router.get("")
+def list_recordings(request: Request, service: ServiceDep) -> list[dict]:
+    """Stored recordings, newest first; `recording` marks those in progress."""
+    active = _manager(request, service).active
+    out = []
+    for summary in _store(service).list():
+        rec = active.get(summary["id"])
+        out.append({**summary, "recording": rec is not None, **({"dropped": rec.dropped} if rec else {})})
+    return out
+
+
+@router.get("/{rec_id}/info")
+def recording_info(rec_id: str, service: ServiceDep) -> dict:
+    try:
+        return _store(service).summary(rec_id)
+    except RecordingNotFound as exc:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, str(exc)) from exc
+
+
+@router.get("/{rec_id}")
+def download_recording(rec_id: str, service: ServiceDep) -> FileResponse:
+    """The MCAP file (opens in Foxglove; `embody replay FILE` plays its operator frames)."""
+    try:
+        path = _store(service).path_of(rec_id)
+    except RecordingNotFound as exc:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, str(exc)) from exc
+    return FileResponse(path, media_type="application/octet-stream", filename=path.name)
+
+
+@router.delete("/{rec_id}", dependencies=[TokenDep])
+def delete_recording(rec_id: str, request: Request, service: ServiceDep) -> dict:
+    if rec_id in _manager(request, service).active:
+        raise HTTPException(status.HTTP_409_CONFLICT, f"recording {rec_id!r} is in progress: stop it first")
+    try:
+        _store(service).delete(rec_id)
+    except RecordingNotFound as exc:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, str(exc)) from exc
+    return {"deleted": rec_id}

@@ -1,0 +1,274 @@
+"""MCAP recorders fed from the service's taps: the hot path enqueues, a writer thread writes.
+
+`Recorder.tap(topic, msg)` is what the service calls for every frame, target and event: it stamps the wall clock
+and puts the message on a bounded queue (never blocks; a full queue counts a drop instead of slowing the robot).
+The writer thread serialises to JSON, writes one MCAP channel per topic (JSON encoding, JSON schema from
+app.recording.schemas), samples `/robot/state` at 50 Hz, and closes the open chunk every `flush_s` seconds
+(`Writer.flush()`): the file on disk then holds every message up to the last flush, so a SIGKILL of the server
+loses at most `flush_s` (0.25 s) of data. Such a file lacks the MCAP summary and footer; app.recording.store reads
+it with a streaming reader.
+
+A recording file is created exclusively (`open(..., "xb")`): an existing file is never overwritten.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import queue
+import re
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from app.core.errors import EmbodyError
+from app.operator.angles import ANGLE_NAMES
+from app.recording import topics
+from app.recording.schemas import schema_bytes
+
+log = logging.getLogger("embody.recording")
+
+NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
+#: Seconds between chunk flushes: what a crash can lose at most.
+FLUSH_S = 0.25
+#: /robot/state sample period (s).
+STATE_PERIOD_S = 0.02
+
+
+class RecordingError(EmbodyError):
+    """A recording request that cannot be honoured (bad name, name taken, unknown id)."""
+
+
+class RecordingConflict(RecordingError):
+    pass
+
+
+def _default(o: Any) -> Any:
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, tuple | set):
+        return list(o)
+    return str(o)
+
+
+def dumps(msg: Any) -> bytes:
+    return json.dumps(msg, default=_default, allow_nan=False).encode()
+
+
+def validate_name(name: str) -> str:
+    if not isinstance(name, str) or not NAME_RE.match(name):
+        raise RecordingError(f"recording name {name!r} is invalid: use 1-64 letters, digits, '_', '-' or '.', "
+                             "starting with a letter or digit")
+    return name
+
+
+def recording_id(name: str, when: datetime | None = None) -> str:
+    """`<name>-<UTC timestamp>`: the file stem, unique per name and second."""
+    when = when or datetime.now(UTC)
+    return f"{name}-{when.strftime('%Y%m%dT%H%M%SZ')}"
+
+
+@dataclass
+class Recorder:
+    """One recording being written. Create with `open`, feed with `tap`, finish with `stop`."""
+
+    path: Path
+    name: str
+    kind: str
+    meta: dict[str, Any]
+    state_fn: Callable[[], dict[str, Any]] | None = None  # /robot/state sampler (None: not recorded)
+    flush_s: float = FLUSH_S
+    max_queue: int = 200_000
+    id: str = ""
+    started: float = field(default_factory=time.time)
+    counts: dict[str, int] = field(default_factory=dict)
+    dropped: int = 0
+    stopped: float | None = None
+    error: str | None = None
+
+    def __post_init__(self) -> None:
+        self.id = self.id or self.path.stem
+        self._queue: queue.Queue[tuple[str, int, Any] | None] = queue.Queue(self.max_queue)
+        self._fh = open(self.path, "xb")  # noqa: SIM115 - never overwrite; closed by stop()
+        from mcap.writer import CompressionType, Writer
+
+        # No compression: a chunk is written the moment it is flushed, and the recording stays readable by any
+        # MCAP tool. 256 KiB chunks also bound what one chunk can hold between flushes.
+        self._writer = Writer(self._fh, chunk_size=256 * 1024, compression=CompressionType.NONE)
+        self._writer.start(profile="", library="embody")
+        self._channels: dict[str, int] = {}
+        self._thread = threading.Thread(target=self._run, daemon=True, name=f"recorder-{self.id}")
+        self._stop = threading.Event()
+        self._write(topics.META, time.time_ns(), {**self.meta, "name": self.name, "kind": self.kind,
+                                                  "angle_names": list(ANGLE_NAMES)})
+        self._writer.flush()
+        self._thread.start()
+
+    # -- hot path ---------------------------------------------------------------------------------------------
+    def tap(self, topic: str, msg: dict[str, Any]) -> None:
+        """Called by the service for every message: enqueue, never block."""
+        try:
+            self._queue.put_nowait((topic, time.time_ns(), msg))
+        except queue.Full:
+            self.dropped += 1
+
+    def add(self, topic: str, msg: dict[str, Any]) -> None:
+        """Record a message that does not come from the service's taps (demonstration pairs)."""
+        self.tap(topic, msg)
+
+    # -- writer thread ----------------------------------------------------------------------------------------
+    def _channel(self, topic: str) -> int:
+        cid = self._channels.get(topic)
+        if cid is None:
+            name, data = schema_bytes(topic)
+            sid = self._writer.register_schema(name=name, encoding="jsonschema", data=data)
+            cid = self._writer.register_channel(topic=topic, message_encoding="json", schema_id=sid)
+            self._channels[topic] = cid
+        return cid
+
+    def _write(self, topic: str, log_ns: int, msg: Any) -> None:
+        data = dumps(msg)
+        seq = self.counts.get(topic, 0)
+        self._writer.add_message(self._channel(topic), log_time=log_ns, publish_time=log_ns, data=data,
+                                 sequence=seq)
+        self.counts[topic] = seq + 1
+
+    def _run(self) -> None:
+        next_flush = time.monotonic() + self.flush_s
+        next_state = time.monotonic()
+        try:
+            while True:
+                now = time.monotonic()
+                timeout = max(0.0, min(next_flush, next_state if self.state_fn else next_flush) - now)
+                try:
+                    item = self._queue.get(timeout=timeout)
+                except queue.Empty:
+                    item = ()  # type: ignore[assignment]
+                if item is None:
+                    break
+                if item:
+                    topic, log_ns, msg = item
+                    try:
+                        self._write(topic, log_ns, msg)
+                    except (TypeError, ValueError) as exc:  # one bad message must not end the recording
+                        log.warning("recording %s: %s message not written: %s", self.id, topic, exc)
+                now = time.monotonic()
+                if self.state_fn is not None and now >= next_state:
+                    next_state = now + STATE_PERIOD_S
+                    try:
+                        self._write(topics.ROBOT_STATE, time.time_ns(), self.state_fn())
+                    except Exception as exc:  # noqa: BLE001 - a failing sampler must not end the recording
+                        log.warning("recording %s: robot state not sampled: %s", self.id, exc)
+                if now >= next_flush:
+                    self._writer.flush()
+                    next_flush = now + self.flush_s
+        except Exception as exc:  # noqa: BLE001 - disk full, closed file: keep the service alive, say so
+            self.error = f"{type(exc).__name__}: {exc}"
+            log.exception("recording %s failed", self.id)
+
+    def stop(self) -> dict[str, Any]:
+        """Drain the queue, write the summary and footer, fsync and close. Idempotent."""
+        if self.stopped is None:
+            self._queue.put(None)  # blocks only if full: the writer is draining it
+            self._thread.join(timeout=30)
+            try:
+                self._writer.finish()
+                self._fh.flush()
+                os.fsync(self._fh.fileno())
+            except Exception as exc:  # noqa: BLE001
+                self.error = self.error or f"{type(exc).__name__}: {exc}"
+            finally:
+                self._fh.close()
+            self.stopped = time.time()
+        return self.info()
+
+    @property
+    def recording(self) -> bool:
+        return self.stopped is None
+
+    def info(self) -> dict[str, Any]:
+        return {"id": self.id, "name": self.name, "kind": self.kind, "file": self.path.name,
+                "recording": self.recording, "started": self.started, "stopped": self.stopped,
+                "duration_s": round((self.stopped or time.time()) - self.started, 3),
+                "messages": dict(self.counts), "dropped": self.dropped, "error": self.error}
+
+
+class RecordingManager:
+    """The recordings of one service: start, stop, the taps. One per service (`recordings_for`)."""
+
+    def __init__(self, service: Any, directory: Path) -> None:
+        self.service = service
+        self.directory = Path(directory)
+        self.active: dict[str, Recorder] = {}
+        self._lock = threading.Lock()
+        from app.recording.store import RecordingStore
+
+        self.store = RecordingStore(self.directory)
+
+    def _state(self) -> dict[str, Any]:
+        state = self.service.driver.read_state()
+        return {"t": state.t, "q": state.q.tolist(), "dq": state.dq.tolist(),
+                "tool": {"xyz": list(state.tool.xyz), "quat_wxyz": list(state.tool.quat_wxyz)}}
+
+    def start(self, name: str, kind: str = "teleop", *, taps: bool = True, robot_state: bool = True,
+              extra_meta: dict[str, Any] | None = None) -> Recorder:
+        """Start a recording `name` of `kind`. With `taps` it records every frame, target and event of the
+        service (teleoperation); without, only what is `add`ed (demonstration pairs) plus the state."""
+        validate_name(name)
+        if kind not in topics.RECORDING_KINDS:
+            raise RecordingError(f"recording kind {kind!r} is unknown; kinds: {', '.join(topics.RECORDING_KINDS)}")
+        self.directory.mkdir(parents=True, exist_ok=True)
+        with self._lock:
+            taken = [r for r in self.store.ids() if r.rsplit("-", 1)[0] == name]
+            taken += [r.id for r in self.active.values() if r.name == name]
+            if taken:
+                raise RecordingConflict(f"a recording named {name!r} exists ({taken[0]}): choose another name")
+            rid = recording_id(name)
+            path = self.directory / f"{rid}.mcap"
+            active = self.service.active
+            meta = {"robot": self.service.description.name, "model_id": active.id if active else None,
+                    "started": datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ"), **(extra_meta or {})}
+            try:
+                rec = Recorder(path, name=name, kind=kind, meta=meta,
+                               state_fn=self._state if robot_state else None)
+            except FileExistsError:
+                raise RecordingConflict(f"{path.name} exists: recordings are never overwritten") from None
+            self.active[rec.id] = rec
+        if taps:
+            self.service.taps = [*self.service.taps, rec.tap]  # one reference swap: the hot path never sees half
+        return rec
+
+    def stop(self, rec_id: str) -> dict[str, Any]:
+        with self._lock:
+            rec = self.active.pop(rec_id, None)
+        if rec is None:
+            raise KeyError(f"no recording {rec_id!r} in progress; in progress: {', '.join(self.active) or 'none'}")
+        self.service.taps = [t for t in self.service.taps if t != rec.tap]
+        return rec.stop()
+
+    def stop_all(self) -> None:
+        for rec_id in list(self.active):
+            try:
+                self.stop(rec_id)
+            except KeyError:
+                pass
+
+
+def recordings_for(service: Any) -> RecordingManager:
+    """The service's recording manager, created on first use (the routes and the console share it)."""
+    manager = getattr(service, "recordings", None)
+    if manager is None:
+        manager = RecordingManager(service, service.settings.recordings_dir)
+        # Recordings cut short by an earlier crash become valid MCAP files again (nothing is in progress yet).
+        manager.store.repair_all()
+        service.recordings = manager
+    return manager

@@ -1,0 +1,215 @@
+"""Recordings through the REST API against a real server: round trip, replay, never overwrite, crash safety."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import httpx
+import numpy as np
+import pytest
+import websockets
+
+from app.recording import topics
+from app.recording.store import is_complete, read_messages
+from tests.recording.bundles import ensure_bundle
+from tests.teleop.helpers import frame, wave
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def run(coro):
+    return asyncio.run(asyncio.wait_for(coro, 60))
+
+
+async def stream(url: str, n: int, rate_hz: float = 100.0, start_seq: int = 0,
+                 angles: list[list[float]] | None = None) -> list[float]:
+    """Send `n` frames at `rate_hz`; returns the wall-clock send time of each."""
+    sent = []
+    async with websockets.connect(url) as op:
+        await op.recv()  # welcome
+        t0 = time.perf_counter()
+        for i in range(n):
+            delay = t0 + i / rate_hz - time.perf_counter()
+            if delay > 0:
+                await asyncio.sleep(delay)
+            seq = start_seq + i
+            await op.send(frame(seq, angles[i] if angles is not None else wave(seq), t=i / rate_hz))
+            sent.append(time.time())
+        await asyncio.sleep(0.1)
+    return sent
+
+
+def test_recording_round_trip_is_valid_mcap_and_replay_reproduces_the_targets(rec_server):
+    live = rec_server
+    with httpx.Client(base_url=live.http_url) as http:
+        r = http.post("/api/recordings", json={"name": "session1", "kind": "teleop"})
+        assert r.status_code == 201, r.text
+        rec = r.json()
+        assert rec["recording"] and rec["file"].startswith("session1-") and rec["file"].endswith(".mcap")
+        run(stream(live.operator_url, 150))
+        r = http.post(f"/api/recordings/{rec['id']}/stop")
+        assert r.status_code == 200, r.text
+        info = r.json()
+        assert info["complete"] is True
+        assert info["messages"][topics.OPERATOR_FRAME] == 150
+        assert info["messages"][topics.ROBOT_TARGET] == 150
+        assert info["messages"][topics.ROBOT_STATE] >= 50  # 50 Hz over >= 1.5 s
+        listing = http.get("/api/recordings").json()
+        assert [x["id"] for x in listing] == [rec["id"]] and listing[0]["recording"] is False
+        data = http.get(f"/api/recordings/{rec['id']}").content
+
+    path = live.service.settings.recordings_dir / rec["file"]
+    assert data == path.read_bytes()
+    # A valid MCAP: the seeking reader with its summary, JSON channels with JSON schemas.
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as fh:
+        reader = make_reader(fh)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics.message_count == sum(info["messages"].values())
+        chans = {c.topic: c for c in summary.channels.values()}
+        assert {topics.META, topics.OPERATOR_FRAME, topics.ROBOT_TARGET, topics.ROBOT_STATE} <= set(chans)
+        for c in chans.values():
+            assert c.message_encoding == "json"
+            schema = summary.schemas[c.schema_id]
+            assert schema.encoding == "jsonschema" and json.loads(schema.data)["type"] == "object"
+    meta = next(m for t, _, m in read_messages(path, [topics.META]))
+    assert meta["name"] == "session1" and meta["kind"] == "teleop" and meta["model_id"] == live.service.active.id
+    targets = [m for _, _, m in read_messages(path, [topics.ROBOT_TARGET])]
+    assert all(len(t["q"]) == 7 and len(t["tool"]["xyz"]) == 3 for t in targets)
+
+    # Replay with SOURCES' reader (what `embody replay` plays) through the same model and a fresh safety filter
+    # with the same settings, armed where the recording's first robot state was and fed at the recorded receive
+    # times: the same raw targets, and the same sent targets, to rounding.
+    from app.robots.safety import SafetyConfig, SafetyFilter
+    from app.sources.mcap_source import read_mcap
+
+    track = read_mcap(path)
+    assert track.angles.shape == (150, 12)
+    service = live.service
+    replayed_raw = np.array([service.active.pipeline(a) for a in track.angles])
+    np.testing.assert_allclose(replayed_raw, [t["q_raw"] for t in targets], atol=1e-9)
+    s = service.settings
+    safety = SafetyFilter(service.description, SafetyConfig(position_margin=s.position_margin,
+                                                            velocity_scale=s.velocity_scale,
+                                                            watchdog_timeout=s.watchdog_timeout))
+    first_state = next(m for _, _, m in read_messages(path, [topics.ROBOT_STATE]))
+    recv = [t["recv_t"] for t in targets]
+    safety.arm(np.array(first_state["q"]), recv[0] - 1.0)
+    replayed = np.array([safety.filter(q, t).q for q, t in zip(replayed_raw, recv, strict=True)])
+    np.testing.assert_allclose(replayed, [t["q"] for t in targets], atol=1e-9)
+    assert np.ptp(replayed, axis=0).max() > 0.01  # the robot moved: the comparison is not of constants
+
+
+def test_a_name_in_use_is_refused_and_nothing_is_overwritten(rec_server):
+    with httpx.Client(base_url=rec_server.http_url) as http:
+        first = http.post("/api/recordings", json={"name": "same"}).json()
+        r = http.post("/api/recordings", json={"name": "same"})
+        assert r.status_code == 409 and "same" in r.json()["detail"]
+        http.post(f"/api/recordings/{first['id']}/stop")
+        before = (rec_server.service.settings.recordings_dir / first["file"]).read_bytes()
+        r = http.post("/api/recordings", json={"name": "same"})
+        assert r.status_code == 409
+        assert (rec_server.service.settings.recordings_dir / first["file"]).read_bytes() == before
+
+
+@pytest.mark.parametrize("body, fragment", [
+    ({"name": "../evil"}, "invalid"),
+    ({"name": ""}, "invalid"),
+    ({"name": "ok", "kind": "holiday"}, "kind"),
+    ({}, "name"),
+])
+def test_bad_recording_requests_get_a_clear_422(rec_server, body, fragment):
+    r = httpx.post(rec_server.http_url + "/api/recordings", json=body)
+    assert r.status_code == 422
+    assert fragment in json.dumps(r.json()["detail"])
+
+
+def test_unknown_ids_give_404_and_a_running_recording_cannot_be_deleted(rec_server):
+    with httpx.Client(base_url=rec_server.http_url) as http:
+        assert http.get("/api/recordings/nope").status_code == 404
+        assert http.post("/api/recordings/nope/stop").status_code == 404
+        assert http.delete("/api/recordings/nope").status_code == 404
+        assert http.get("/api/recordings/..%2F..%2Fetc%2Fpasswd").status_code == 404
+        rec = http.post("/api/recordings", json={"name": "busy"}).json()
+        r = http.delete(f"/api/recordings/{rec['id']}")
+        assert r.status_code == 409 and "in progress" in r.json()["detail"]
+        http.post(f"/api/recordings/{rec['id']}/stop")
+        assert http.post(f"/api/recordings/{rec['id']}/stop").status_code == 409
+        assert http.delete(f"/api/recordings/{rec['id']}").status_code == 200
+        assert http.get("/api/recordings").json() == []
+
+
+def test_mutating_recording_routes_need_the_token_when_one_is_set(tmp_path):
+    from tests.live import run_server, server_settings
+
+    ensure_bundle(tmp_path / "models")
+    with run_server(server_settings(tmp_path, api_token="s3cret")) as live:
+        r = httpx.post(live.http_url + "/api/recordings", json={"name": "x"})
+        assert r.status_code == 401
+        r = httpx.post(live.http_url + "/api/recordings", json={"name": "x"},
+                       headers={"Authorization": "Bearer s3cret"})
+        assert r.status_code == 201
+        assert httpx.get(live.http_url + "/api/recordings").status_code == 200
+
+
+SERVER_SCRIPT = """
+import sys, uvicorn
+from app.core.config import Settings
+from app.teleop.app import create_app
+settings = Settings(port=0, viser=False, models_dir=sys.argv[1], recordings_dir=sys.argv[2])
+config = uvicorn.Config(create_app(settings), host="127.0.0.1", port=0, log_level="warning", ws_ping_interval=None)
+server = uvicorn.Server(config)
+import threading, time
+def report():
+    while not server.started:
+        time.sleep(0.02)
+    print(server.servers[0].sockets[0].getsockname()[1], flush=True)
+threading.Thread(target=report, daemon=True).start()
+server.run()
+"""
+
+
+def test_sigkill_while_recording_loses_at_most_one_second(tmp_path):
+    models, recordings = tmp_path / "models", tmp_path / "recordings"
+    ensure_bundle(models)
+    recordings.mkdir()
+    proc = subprocess.Popen([sys.executable, "-c", SERVER_SCRIPT, str(models), str(recordings)], cwd=ROOT,
+                            stdout=subprocess.PIPE, text=True, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    try:
+        port = int(proc.stdout.readline())
+        base = f"http://127.0.0.1:{port}"
+        rec = httpx.post(base + "/api/recordings", json={"name": "crash"}, timeout=10).json()
+        sent = run(stream(f"ws://127.0.0.1:{port}/ws/operator", 300, rate_hz=100.0))
+        killed_at = time.time()
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    path = recordings / rec["file"]
+    assert not is_complete(path)  # no footer: the process died mid-recording
+    seqs = [m["seq"] for _, _, m in read_messages(path, [topics.OPERATOR_FRAME])]
+    assert seqs == list(range(len(seqs)))  # nothing out of order or missing before the cut
+    must_have = sum(1 for t in sent if t <= killed_at - 1.0)
+    assert len(seqs) >= must_have, f"kept {len(seqs)} frames, frames sent more than 1 s before the kill: {must_have}"
+    lost_s = (len(sent) - len(seqs)) / 100.0
+    assert lost_s <= 1.0
+
+    # The next server start closes the file (empty summary), and every MCAP reader then opens it.
+    from mcap.reader import make_reader
+
+    from app.recording.store import RecordingStore
+
+    assert RecordingStore(recordings).repair_all() == [rec["id"]]
+    assert is_complete(path)
+    with open(path, "rb") as fh:
+        frames = [m for _, c, m in make_reader(fh).iter_messages() if c.topic == topics.OPERATOR_FRAME]
+    assert len(frames) == len(seqs)
