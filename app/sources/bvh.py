@@ -36,11 +36,14 @@ per-segment sensor-to-segment alignments and per-person offsets that a BVH file 
 BVH and from an MVN suit for the same motion agree in shape, not to the degree. ZXY has its gimbal lock at
 x = +-90 deg: a shoulder at 90 deg abduction (a T-pose) reads flexion and rotation that trade off against each
 other, the same as MVN's own ZXY shoulder angles. Position channels are ignored (only rotations matter).
+Many CMU conversions start with one reference (T-pose) frame followed by a jump to the motion: a first frame
+whose step to the second is at least 30 deg and five times any later step is dropped, and the track says so.
 """
 
 from __future__ import annotations
 
 import re
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -349,7 +352,9 @@ def bvh_angles(bvh: BvhFile) -> tuple[np.ndarray, tuple[str, str, str, str]]:
     out = np.empty((bvh.motion.shape[0], 12))
     for k in range(4):
         rel = anatomical[k].inv() * anatomical[k + 1]  # child relative to parent, in the parent's zero axes
-        zxy = (Cr * rel * Cr.inv()).as_euler("ZXY", degrees=True)  # (F, 3): z, x, y
+        with warnings.catch_warnings():  # gimbal lock (x = +-90) is documented above, not news per frame
+            warnings.simplefilter("ignore", UserWarning)
+            zxy = (Cr * rel * Cr.inv()).as_euler("ZXY", degrees=True)  # (F, 3): z, x, y
         out[:, 3 * k] = -zxy[:, 1]  # MVN sign: right-arm abduction positive
         out[:, 3 * k + 1] = zxy[:, 2]
         out[:, 3 * k + 2] = zxy[:, 0]

@@ -1,0 +1,194 @@
+"""BVH reading and conversion to the 12 operator angles: channel orders, joint names, anatomy, real CMU data."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from app.core.errors import FormatError
+from app.operator.angles import PLAUSIBLE_HIGH_DEG, PLAUSIBLE_LOW_DEG
+from app.sources.bvh import parse_bvh, read_bvh
+from app.sources.formats import read_motion_file
+
+AXIS_CHANNEL = {"X": "Xrotation", "Y": "Yrotation", "Z": "Zrotation"}
+CMU_NAMES = ("RightShoulder", "RightArm", "RightForeArm", "RightHand")
+COLLAR_NAMES = ("RightCollar", "RightShoulder", "RightElbow", "RightWrist")
+
+# The skeleton below uses CMU's axes: +Y up, +X the body's left, +Z forward. C maps file -> ISB (fwd, up, right).
+C = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
+UP = np.array([0.0, 1.0, 0.0])
+
+
+def write_bvh(path, order: str, names=CMU_NAMES, tpose: bool = False, frames=None, frame_time=1 / 60):
+    """A small skeleton (N-pose rest, or T-pose) with every joint on `order` channels; frames: list of
+    {joint: Rotation} (root and unlisted joints get their own random-free zero)."""
+    girdle, upper, forearm, hand = names
+    rot = " ".join(AXIS_CHANNEL[a] for a in order)
+    bone = (lambda n: f"{-n} 0 0") if tpose else (lambda n: f"0 {-n} 0")
+    joints = ["Hips", "Spine", girdle, upper, forearm, hand, "Head"]
+    text = f"""HIERARCHY
+ROOT Hips
+{{
+  OFFSET 0 0 0
+  CHANNELS 6 Xposition Yposition Zposition {rot}
+  JOINT Spine
+  {{
+    OFFSET 0 10 0
+    CHANNELS 3 {rot}
+    JOINT {girdle}
+    {{
+      OFFSET -1 2 0
+      CHANNELS 3 {rot}
+      JOINT {upper}
+      {{
+        OFFSET -3 0 0
+        CHANNELS 3 {rot}
+        JOINT {forearm}
+        {{
+          OFFSET {bone(5)}
+          CHANNELS 3 {rot}
+          JOINT {hand}
+          {{
+            OFFSET {bone(4)}
+            CHANNELS 3 {rot}
+            End Site
+            {{
+              OFFSET {bone(1)}
+            }}
+          }}
+        }}
+      }}
+    }}
+    JOINT Head
+    {{
+      OFFSET 0 3 0
+      CHANNELS 3 {rot}
+      End Site
+      {{
+        OFFSET 0 1 0
+      }}
+    }}
+  }}
+}}
+MOTION
+Frames: {len(frames)}
+Frame Time: {frame_time}
+"""
+    for frame in frames:
+        values = [1.0, 90.0, -2.0]
+        for j in joints:
+            r = frame.get(j, Rotation.identity())
+            values += list(r.as_euler(order, degrees=True))
+        text += " ".join(f"{v:.8f}" for v in values) + "\n"
+    path.write_text(text)
+    return path
+
+
+def _world(xsens_xyz) -> Rotation:
+    """A joint rotation given as MVN angles (x, y, z) deg, in file axes: ISB ZXY with MVN's x sign."""
+    x, y, z = xsens_xyz
+    r_isb = Rotation.from_euler("ZXY", [z, -x, y], degrees=True)
+    return Rotation.from_matrix(C.T @ r_isb.as_matrix() @ C)
+
+
+@pytest.mark.parametrize("names", [CMU_NAMES, COLLAR_NAMES], ids=["cmu-names", "collar-names"])
+@pytest.mark.parametrize("order", ["ZYX", "ZXY", "YXZ", "XYZ"])
+def test_known_rotations_come_back_for_every_channel_order(tmp_path, rng, order, names):
+    external = Rotation.from_rotvec(-np.pi / 2 * UP)  # palms in -> palms forward (the documented zero pose)
+    expected = np.column_stack([rng.uniform(-40, 40, (6, 12))])
+    frames = []
+    for angles in expected:
+        g, s, e, w = (angles[3 * k:3 * k + 3] for k in range(4))
+        frames.append({
+            "Hips": Rotation.from_euler("XYZ", rng.uniform(-60, 60, 3), degrees=True),  # must not matter
+            "Spine": Rotation.from_euler("XYZ", rng.uniform(-30, 30, 3), degrees=True),
+            names[0]: _world(g),
+            names[1]: _world(s),
+            names[2]: _world(e) * external,
+            names[3]: external.inv() * _world(w) * external,
+        })
+    track = read_bvh(write_bvh(tmp_path / f"{order}.bvh", order, names, frames=frames))
+    assert f"arm chain {' -> '.join(names)}" in track.source
+    np.testing.assert_allclose(track.angles, expected, atol=1e-4)
+
+
+def _one_pose(tmp_path, joint_rotations, tpose=False, order="ZYX"):
+    frames = [joint_rotations] * 3
+    return read_bvh(write_bvh(tmp_path / "pose.bvh", order, tpose=tpose, frames=frames)).angles[0]
+
+
+def test_rest_npose_reads_zero_except_pronation(tmp_path):
+    a = _one_pose(tmp_path, {})
+    expected = np.zeros(12)
+    expected[7] = 90.0  # palms facing the body = forearm pronated 90 deg from the anatomical position
+    np.testing.assert_allclose(a, expected, atol=1e-6)
+
+
+def test_tpose_rest_is_ninety_degrees_of_shoulder_abduction(tmp_path):
+    a = _one_pose(tmp_path, {}, tpose=True)
+    assert a[3] == pytest.approx(90.0, abs=1e-4)  # jRightShoulder_x: abduction (y, z are in gimbal lock)
+    np.testing.assert_allclose(a[6:], [0, 90, 0, 0, 0, 0], atol=1e-4)  # straight elbow, palms down, wrist 0
+
+
+def test_arm_raised_forward_is_positive_shoulder_flexion(tmp_path):
+    # about the body's right axis (file -X): the hanging arm swings forward to +Z
+    a = _one_pose(tmp_path, {"RightArm": Rotation.from_rotvec(np.deg2rad(60) * np.array([-1.0, 0, 0]))})
+    np.testing.assert_allclose(a[3:6], [0, 0, 60], atol=1e-6)
+
+
+def test_arm_raised_sideways_is_positive_abduction(tmp_path):
+    a = _one_pose(tmp_path, {"RightArm": Rotation.from_euler("Z", -45, degrees=True)})  # hand moves to -X
+    np.testing.assert_allclose(a[3:6], [45, 0, 0], atol=1e-6)
+
+
+def test_elbow_bend_is_positive_flexion_and_wrist_toward_palm_is_positive_flexion(tmp_path):
+    a = _one_pose(tmp_path, {"RightForeArm": Rotation.from_rotvec(np.deg2rad(80) * np.array([-1.0, 0, 0])),
+                             "RightHand": Rotation.from_euler("Z", 30, degrees=True)})
+    np.testing.assert_allclose(a[6:9], [0, 90, 80], atol=1e-6)  # flexion 80, palms in (pronation 90)
+    assert a[11] == pytest.approx(30.0, abs=1e-6)  # wrist flexion toward the palm (the body's midline)
+
+
+def test_cmu_file_is_finite_human_and_continuous(shared_data):
+    track = read_motion_file(shared_data / "cmu_example.bvh")
+    assert "RightShoulder -> RightArm -> RightForeArm -> RightHand" in track.source
+    assert track.rate_hz == pytest.approx(120.0, rel=1e-3)
+    assert len(track) == 74 and track.notes[0].startswith("frame 0 is a reference pose")
+    assert np.all(np.isfinite(track.angles))
+    assert np.all(track.angles >= PLAUSIBLE_LOW_DEG) and np.all(track.angles <= PLAUSIBLE_HIGH_DEG)
+    step = np.abs(np.diff(track.angles, axis=0)).max()
+    assert step < 10.0, f"largest frame-to-frame change {step:.1f} deg at 120 Hz"
+    assert np.ptp(track.angles[:, 5]) > 20.0  # the shoulder does move (not a frozen conversion)
+
+
+def test_cmu_channels_are_read_per_joint(shared_data):
+    bvh = parse_bvh(shared_data / "cmu_example.bvh")
+    root = bvh.joints[0]
+    assert root.channels == ["Xposition", "Yposition", "Zposition", "Zrotation", "Yrotation", "Xrotation"]
+    assert bvh.motion.shape == (75, sum(len(j.channels) for j in bvh.joints))
+
+
+def test_wrong_value_count_names_the_line(tmp_path):
+    path = write_bvh(tmp_path / "a.bvh", "ZXY", frames=[{}, {}])
+    lines = path.read_text().splitlines()
+    lines[-1] = " ".join(lines[-1].split()[:-2])
+    path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(FormatError, match=f"line {len(lines)} \\(frame 1\\): 22 values.*24 channels"):
+        read_bvh(path)
+
+
+def test_unknown_channel_and_missing_arm_are_named(tmp_path):
+    path = write_bvh(tmp_path / "a.bvh", "ZXY", frames=[{}])
+    path.write_text(path.read_text().replace("CHANNELS 3 Zrotation Xrotation Yrotation", "CHANNELS 3 Zrotation Xrotation Wrotation", 1))
+    with pytest.raises(FormatError, match="line 9: joint 'Spine' has unknown channel 'Wrotation'"):
+        read_bvh(path)
+    path = write_bvh(tmp_path / "b.bvh", "ZXY", names=("A", "B", "C", "D"), frames=[{}])
+    with pytest.raises(FormatError, match="no right hand joint.*Hips, Spine, A, B"):
+        read_bvh(path)
+
+
+def test_frame_count_mismatch_is_reported(tmp_path):
+    path = write_bvh(tmp_path / "a.bvh", "ZXY", frames=[{}, {}])
+    path.write_text(path.read_text().replace("Frames: 2", "Frames: 5"))
+    with pytest.raises(FormatError, match="says 5 frames but the file has 2"):
+        read_bvh(path)
