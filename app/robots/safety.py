@@ -1,0 +1,239 @@
+"""The safety filter: the only way a joint target reaches a driver.
+
+Every source of targets (the learned mapping, a demonstration, a console slider) goes through
+`SafetyFilter.filter(q_raw, now)`, and only its `SafetyResult.q` is sent. It guarantees, whatever comes in:
+
+- every command lies inside `[lower + margin, upper - margin]` of the description's limits;
+- consecutive commands differ by at most `vmax * min(dt, max_dt)` per joint (`dt`: time between the calls),
+  and the implied joint velocity changes by at most `amax * min(dt, max_dt)` per call while a target is being
+  followed. Each joint moves with the target's own velocity (from the last two targets) plus a closing speed
+  that still allows stopping on the target (`|v| <= sqrt(2 a |error|)`, in discrete form): smooth input within
+  both bounds is sent unchanged (no lag), and a jump is approached without overshoot;
+- a target with NaN/inf or of the wrong shape is refused and the last command is held;
+- when no target arrives within `watchdog_timeout`, `watchdog(now)` returns a hold of the last command;
+- `estop()` latches: every target is refused (the last command held) until `reset(q_measured, now)`;
+- after `arm`, `reset` or any hold the arm is treated as at rest, so the first target is approached by the
+  velocity and acceleration clamps from the current pose (a soft start), never jumped to.
+
+A hold stops the command where it is (zero commanded velocity); the driver brakes within its own limits.
+Joints marked continuous in the description are unwrapped to the turn nearest the last command before
+clamping, so a target crossing +-180 deg moves the short way.
+
+Every decision is reported in `SafetyResult.actions` (empty: the target was sent unchanged). Vocabulary:
+
+    soft_start                    ramping toward the first target after arm/reset/hold (until it is reached)
+    unwrapped:<joint>             a continuous joint's target moved by whole turns to the nearest one
+    clamped_position:<joint>      the target was outside the joint's limits minus the margin
+    clamped_velocity:<joint>      reaching the target would need more than the joint's velocity limit
+    clamped_acceleration:<joint>  the change of velocity (speeding up, or braking toward the target) was limited
+    refused_unarmed               no `arm()` yet: nothing is sent but the held pose
+    refused_estop                 the e-stop latch is set
+    refused_shape                 the target is not a (dof,) vector of numbers
+    refused_nonfinite             the target has NaN or inf
+    watchdog_hold                 (from `watchdog`) no target within the timeout
+
+Not thread-safe: one owner calls it (the service calls it from its event loop only).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from app.learning.features import wrap_to_reference
+from app.robots.description import RobotDescription
+from app.robots.planning import braking_speed
+
+#: s; a shorter step between targets counts as no time at all (nothing moves), which also keeps the braking law
+#: away from the overflow of dividing by a vanishing dt.
+MIN_DT = 1e-9
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    position_margin: float = 0.035  # rad kept inside each position limit
+    velocity_scale: float = 1.0  # fraction of description.velocity_limits used as the per-step clamp
+    acceleration_scale: float = 1.0  # fraction of description.acceleration_limits
+    watchdog_timeout: float = 0.2  # s without a target -> hold the last safe pose
+    max_dt: float = 0.05  # s; the dt used for the clamps is min(real dt, max_dt)
+
+    def __post_init__(self) -> None:
+        for name in ("velocity_scale", "acceleration_scale", "watchdog_timeout", "max_dt"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"SafetyConfig.{name} must be a positive number, got {value}")
+        if not (math.isfinite(self.position_margin) and self.position_margin >= 0):
+            raise ValueError(f"SafetyConfig.position_margin must be >= 0, got {self.position_margin}")
+
+
+@dataclass(frozen=True)
+class SafetyResult:
+    q: np.ndarray  # (dof,) the command to send
+    actions: tuple[str, ...]  # what the filter did, e.g. ("clamped_velocity:joint_2",); () = unchanged
+    accepted: bool  # False: the target was refused and q is the held pose
+
+
+class SafetyFilter:
+    """Clamps, refusals, watchdog, e-stop latch and soft start between target sources and a driver."""
+
+    def __init__(self, description: RobotDescription, config: SafetyConfig = SafetyConfig()) -> None:
+        self.description = description
+        self.config = config
+        lower, upper = description.limits()
+        self.lower = lower + config.position_margin  # (dof,) rad, the band every command stays in
+        self.upper = upper - config.position_margin
+        if np.any(self.lower > self.upper):
+            bad = [n for n, lo, hi in zip(description.joint_names, self.lower, self.upper, strict=True) if lo > hi]
+            raise ValueError(f"position_margin {config.position_margin} rad leaves no range for {', '.join(bad)}")
+        self.vmax = np.array(description.velocity_limits, dtype=float) * config.velocity_scale  # rad/s
+        self.amax = np.array(description.acceleration_limits, dtype=float) * config.acceleration_scale  # rad/s^2
+        self._continuous = np.array(description.continuous or (False,) * description.dof, dtype=bool)
+        self._names = description.joint_names
+        self._last = np.clip(np.array(description.home, dtype=float), self.lower, self.upper)
+        self._velocity = np.zeros(description.dof)  # rad/s implied by the last two commands
+        self._prev_goal: np.ndarray | None = None  # the last (clamped) goal, for the goal's own velocity
+        self._t_last = 0.0  # s, time of the last command (or of arming)
+        self._t_target = 0.0  # s, time of the last target received (the watchdog's reference)
+        self._armed = False
+        self._estopped = False
+        self._holding = False
+        self._soft_start = False
+        self._streaming = False  # an accepted target since the last hold: a lapse is worth a watchdog hold
+
+    # -- state ---------------------------------------------------------------------------------------------------
+    @property
+    def estopped(self) -> bool:
+        return self._estopped
+
+    @property
+    def holding(self) -> bool:
+        """True after a refusal, watchdog hold or e-stop, until a target is accepted again."""
+        return self._holding
+
+    @property
+    def armed(self) -> bool:
+        return self._armed
+
+    @property
+    def soft_starting(self) -> bool:
+        return self._soft_start
+
+    @property
+    def last_command(self) -> np.ndarray:
+        """(dof,) the last command the filter issued (a copy)."""
+        return self._last.copy()
+
+    # -- life cycle ----------------------------------------------------------------------------------------------
+    def arm(self, q_measured: np.ndarray, now: float) -> None:
+        """Start from the measured pose (clipped into the band), at rest; the next target soft-starts."""
+        q = np.array(q_measured, dtype=float)
+        if q.shape != (self.description.dof,) or not np.all(np.isfinite(q)):
+            raise ValueError(f"arm() needs a finite ({self.description.dof},) measured pose, got {q!r}")
+        self._last = np.clip(q, self.lower, self.upper)
+        self._velocity[:] = 0.0
+        self._prev_goal = None
+        self._t_last = self._t_target = float(now)
+        self._armed = True
+        self._holding = False
+        self._soft_start = True
+        self._streaming = False
+
+    def estop(self) -> None:
+        """Latch the e-stop: every later target is refused (the last command held) until `reset`."""
+        self._estopped = True
+        self._hold()
+
+    def reset(self, q_measured: np.ndarray, now: float) -> None:
+        """Clear the e-stop latch and re-arm from the measured pose (a soft start again)."""
+        self.arm(q_measured, now)
+        self._estopped = False
+
+    # -- the filter ----------------------------------------------------------------------------------------------
+    def filter(self, q_raw: np.ndarray, now: float) -> SafetyResult:
+        """The safe command for target `q_raw` (rad) received at `now` (s, a monotonic clock)."""
+        now = float(now)
+        real_dt = now - self._t_last if math.isfinite(now) else 0.0
+        dt = min(max(real_dt, 0.0), self.config.max_dt)  # s, the step the clamps allow for
+        if dt < MIN_DT:
+            dt = 0.0
+        gap = real_dt > self.config.max_dt  # a pause in the stream: the goal's velocity is unknown
+        if math.isfinite(now):
+            self._t_last = max(self._t_last, now)
+            self._t_target = max(self._t_target, now)
+        if not self._armed:
+            return self._refuse("refused_unarmed")
+        if self._estopped:
+            return self._refuse("refused_estop")
+        try:
+            target = np.array(q_raw, dtype=float)
+        except (TypeError, ValueError):
+            return self._refuse("refused_shape")
+        if target.shape != (self.description.dof,):
+            return self._refuse("refused_shape")
+        if not np.all(np.isfinite(target)):
+            return self._refuse("refused_nonfinite")
+        return self._follow(target, dt, gap)
+
+    def watchdog(self, now: float) -> SafetyResult | None:
+        """A hold when targets were flowing and none came within `watchdog_timeout`; once per lapse."""
+        if not (self._armed and self._streaming) or self._estopped:
+            return None
+        if float(now) - self._t_target <= self.config.watchdog_timeout:
+            return None
+        self._hold()
+        return SafetyResult(q=self._last.copy(), actions=("watchdog_hold",), accepted=False)
+
+    # -- internals -----------------------------------------------------------------------------------------------
+    def _follow(self, target: np.ndarray, dt: float, gap: bool) -> SafetyResult:
+        actions: list[str] = ["soft_start"] if self._soft_start else []
+        last = self._last
+        if self._continuous.any():
+            unwrapped = np.where(self._continuous, wrap_to_reference(target, last), target)
+            moved = np.abs(unwrapped - target) > 1e-12
+            actions += [f"unwrapped:{self._names[j]}" for j in np.flatnonzero(moved)]
+            target = unwrapped
+        goal = np.clip(target, self.lower, self.upper)
+        clamped = goal != target
+        actions += [f"clamped_position:{self._names[j]}" for j in np.flatnonzero(clamped)]
+        error = goal - last
+        if dt > 0.0:
+            wanted = error / dt  # rad/s that would land on the goal this step
+            # the goal's own velocity (feed-forward), unknown for the first goal after a hold or a gap
+            v_goal = (goal - self._prev_goal) / dt if self._prev_goal is not None and not gap else 0.0
+            # move with the goal, plus close the remaining gap no faster than still allows stopping on it
+            rest = error - v_goal * dt
+            v = v_goal + np.sign(rest) * braking_speed(np.abs(rest), self.amax, dt)
+            v = np.clip(v, self._velocity - self.amax * dt, self._velocity + self.amax * dt)
+            v = np.clip(v, -self.vmax, self.vmax)
+            q = last + v * dt
+            on_goal = np.abs(q - goal) <= 1e-10
+            q = np.where(on_goal, goal, q)
+            outside = (q < self.lower) | (q > self.upper)  # braking overshoot at a limit: the limit wins
+            actions += [f"clamped_position:{self._names[j]}" for j in np.flatnonzero(outside & ~clamped)]
+            q = np.clip(q, self.lower, self.upper)
+            self._velocity = (q - last) / dt
+            limited = ~on_goal
+            too_fast = np.abs(wanted) > self.vmax
+            actions += [f"clamped_velocity:{self._names[j]}" for j in np.flatnonzero(limited & too_fast)]
+            actions += [f"clamped_acceleration:{self._names[j]}" for j in np.flatnonzero(limited & ~too_fast)]
+        if self._soft_start and not limited.any():
+            self._soft_start = False  # the goal is reached: the ramp is over
+        self._last = q
+        self._prev_goal = goal
+        self._holding = False
+        self._streaming = True
+        return SafetyResult(q=q.copy(), actions=tuple(actions), accepted=True)
+
+    def _refuse(self, reason: str) -> SafetyResult:
+        self._hold()
+        return SafetyResult(q=self._last.copy(), actions=(reason,), accepted=False)
+
+    def _hold(self) -> None:
+        """Stop at the last command; the next accepted target ramps up from rest."""
+        self._velocity[:] = 0.0
+        self._prev_goal = None
+        self._holding = True
+        self._streaming = False
+        self._soft_start = True
