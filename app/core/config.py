@@ -34,6 +34,8 @@ class Settings(BaseSettings):
     viser: bool = True
     model: Path | None = Field(None, description="bundle to activate at start (default: models/default.safetensors)")
     robot: str = "gen3"
+    pipeline: Literal["vae", "baseline"] = Field(
+        "vae", description="vae: mapper + VAE decoder (the paper's method); baseline: the direct network")
     demo: bool = Field(False, description="start the looping synthetic operator (profile 1) on /ws/operator")
     api_token: str | None = Field(None, description="required when bound beyond loopback")
 

@@ -112,13 +112,17 @@ class ModelStore:
             write_bytes_atomic(path, data, overwrite=False)
         return _summary(path)
 
-    def prepare(self, model_id: str | None = None, path: Path | None = None) -> ActiveModel:
+    def prepare(self, model_id: str | None = None, path: Path | None = None, *,
+                use_baseline: bool = False) -> ActiveModel:
         """Load a bundle and build its fast pipeline (slow: call off the event loop)."""
         from app.learning.bundle import load_bundle
         from app.learning.fast_inference import FastPipeline
 
         path = Path(path) if path is not None else self.path_of(model_id or "")
         bundle = load_bundle(path, expected_robot=self.robot)
+        if use_baseline and bundle.baseline is None:
+            raise BundleError(f"{path.name} has no direct baseline network")
         if bundle.mapper is None:
             raise BundleError(f"{path.name} has no mapper: it cannot turn operator angles into targets")
-        return ActiveModel(id=bundle.id, path=path, metadata=bundle.metadata, pipeline=FastPipeline(bundle))
+        return ActiveModel(id=bundle.id, path=path, metadata=bundle.metadata,
+                           pipeline=FastPipeline(bundle, use_baseline=use_baseline))

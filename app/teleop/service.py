@@ -81,7 +81,7 @@ class TeleopService:
         self.safety.arm(self.driver.read_state().q, time.perf_counter())
         path = self.settings.model_path()
         if path.exists():
-            self.active = await asyncio.to_thread(self.models.prepare, None, path)
+            self.active = await asyncio.to_thread(self._prepare, None, path)
             log.info("active model %s (%s)", self.active.id, path.name)
         else:
             log.warning("no model at %s: targets are refused until one is activated", path)
@@ -202,10 +202,13 @@ class TeleopService:
             self.smoother.reset()
         self.emit("reset", "e-stop cleared; soft start from the current pose")
 
+    def _prepare(self, model_id: str | None, path: Any) -> ActiveModel:
+        return self.models.prepare(model_id, path, use_baseline=self.settings.pipeline == "baseline")
+
     async def activate(self, model_id: str) -> ActiveModel:
         """Load, prepare and swap in a stored model. The swap is one reference assignment on the loop."""
         async with self._switch_lock:
-            prepared = await asyncio.to_thread(self.models.prepare, model_id)
+            prepared = await asyncio.to_thread(self._prepare, model_id, None)
             previous = self.active
             self.active = prepared
             if previous is not None and previous.id != prepared.id:
