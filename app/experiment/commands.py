@@ -1,0 +1,26 @@
+"""`embody experiment reach`: the paper's target-reaching experiment through the real service."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    experiment = subparsers.add_parser("experiment", help="the paper's experiments, in simulation")
+    sub = experiment.add_subparsers(dest="experiment_command", metavar="NAME", required=True)
+    reach = sub.add_parser("reach", help="simulated participants reach the three targets through the service")
+    reach.add_argument("--participants", default="1,2,3,4", help="operator profiles, comma-separated")
+    reach.add_argument("--trials", type=int, default=5)
+    reach.add_argument("--pipeline", choices=("vae", "baseline", "both"), default="both")
+    reach.add_argument("--timeout", type=float, default=30.0, help="s allowed per target")
+    reach.add_argument("--settle", type=float, default=5.0, help="s holding the start pose before each trial")
+    reach.add_argument("--seed", type=int, default=0)
+    reach.add_argument("--model", default=None, help="bundle (default models/default.safetensors)")
+    reach.add_argument("--out", default="reports/experiment")
+
+    def run(args: argparse.Namespace) -> int:
+        from app.experiment.reach import cli_main
+
+        return cli_main(args)
+
+    reach.set_defaults(func=run)

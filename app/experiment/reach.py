@@ -1,0 +1,232 @@
+"""`embody experiment reach`: the paper's target-reaching experiment, in simulation, through the real service.
+
+For each model pipeline (the VAE pipeline, then the direct baseline), a real server is started on a loopback
+port with the shipped bundle and the simulated Gen3. Each simulated participant (the four operator profiles)
+starts from the fixed start configuration (their arm stretched forward), then reaches the three targets in
+order, five trials each, streaming their 12 angles to `/ws/operator` at their sensor's rate and watching the
+tool on `/ws/robot` (app.experiment.participant). A contact is the tool tip crossing the target surface inside
+its area; at contact we score the Euclidean distance from the target centre (cm) and the cosine similarity of
+the tool's approach axis with the surface's inward normal. A target not touched within `timeout_s` counts as a
+miss, scored at the closest approach. The table is written beside the paper's figures.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+
+from app.console.targets import TARGETS, Target, in_area, orientation_similarity, signed_distance
+
+PAPER = {"all_distance_cm": (2.73, 0.95), "all_cosine": (0.98, 0.00),
+         "participants": {1: 57.39, 2: 55.96, 3: 186.66, 4: 138.58}}
+
+
+@dataclass
+class Contact:
+    participant: int
+    trial: int
+    target: str
+    touched: bool
+    time_s: float
+    distance_cm: float
+    cosine: float
+
+
+@dataclass
+class TrialLog:
+    contacts: list[Contact] = field(default_factory=list)
+    task_time_s: float = 0.0
+
+
+async def _trial(op: Any, latest: dict[str, Any], participant: Any, number: int, trial: int,
+                 seq0: int, timeout_s: float, settle_s: float) -> tuple[TrialLog, int]:
+    rate = participant.profile.rate_hz
+    dt = 1.0 / rate
+    seq = seq0
+    participant.reset()
+    log = TrialLog()
+    t_settle = time.perf_counter() + settle_s
+    while time.perf_counter() < t_settle:  # hold the start pose until the robot is there
+        await op.send(json.dumps({"type": "frame", "seq": seq, "angles": participant.start_angles.tolist()}))
+        seq += 1
+        await asyncio.sleep(dt)
+    task_start = time.perf_counter()
+    for target in TARGETS:
+        start = time.perf_counter()
+        best = (math.inf, 0.0)
+        touched = False
+        next_tick = start
+        while True:
+            now = time.perf_counter()
+            if now - start > timeout_s:
+                break
+            pose = latest.get("pose")
+            if pose is not None:
+                xyz, rot = pose
+                dist = float(np.linalg.norm(xyz - target.centre))
+                if dist < best[0]:
+                    best = (dist, orientation_similarity(target, rot))
+                if signed_distance(target, xyz) <= 0.0 and in_area(target, xyz):
+                    touched = True
+                    best = (dist, orientation_similarity(target, rot))
+                    break
+            angles = participant.step(now, dt, target)
+            await op.send(json.dumps({"type": "frame", "seq": seq, "t": now,
+                                      "angles": [round(float(a), 4) for a in angles]}))
+            seq += 1
+            next_tick += dt
+            await asyncio.sleep(max(0.0, next_tick - time.perf_counter()))
+        log.contacts.append(Contact(number, trial, target.name, touched, time.perf_counter() - start,
+                                    100.0 * best[0], best[1]))
+    log.task_time_s = time.perf_counter() - task_start
+    return log, seq
+
+
+async def _run_participants(server: Any, profiles: list[int], trials: int, timeout_s: float, settle_s: float,
+                            seed: int) -> list[TrialLog]:
+    import websockets
+
+    from app.experiment.participant import SimulatedParticipant
+    from app.operator.profiles import get_profile
+
+    logs: list[TrialLog] = []
+    kin = server.service.kin
+    latest: dict[str, Any] = {}
+    async with websockets.connect(server.robot_url, max_queue=None) as robot, \
+            websockets.connect(server.operator_url) as op:
+        await op.recv()  # welcome
+
+        async def watch() -> None:
+            async for text in robot:
+                msg = json.loads(text)
+                if msg.get("type") == "target":
+                    xyz = np.array(msg["tool"]["xyz"])
+                    w, x, y, z = msg["tool"]["quat_wxyz"]
+                    rot = pin.Quaternion(w, x, y, z).toRotationMatrix()
+                    latest["pose"] = (xyz, rot)
+                    if "participant" in latest:
+                        latest["participant"].observe(time.perf_counter(), xyz, msg["tool"]["quat_wxyz"])
+
+        async def drain() -> None:
+            async for _ in op:
+                pass
+
+        watcher, drainer = asyncio.create_task(watch()), asyncio.create_task(drain())
+        seq = 0
+        try:
+            for number in profiles:
+                for trial in range(trials):
+                    rng = np.random.default_rng([seed, number, trial])
+                    person = SimulatedParticipant(get_profile(number), kin, rng)
+                    latest["participant"] = person
+                    log, seq = await _trial(op, latest, person, number, trial, seq, timeout_s, settle_s)
+                    logs.append(log)
+                    print(f"  participant {number} trial {trial + 1}: {log.task_time_s:.1f} s, "
+                          + ", ".join(f"{c.distance_cm:.1f} cm{'' if c.touched else ' (miss)'}"
+                                      for c in log.contacts), flush=True)
+        finally:
+            watcher.cancel()
+            drainer.cancel()
+    return logs
+
+
+def run_experiment(pipeline: str = "vae", profiles: list[int] | None = None, trials: int = 5,
+                   timeout_s: float = 30.0, settle_s: float = 5.0, seed: int = 0,
+                   model: Path | None = None) -> list[TrialLog]:
+    """Start a server with the given pipeline and run every participant's trials through it."""
+    import tempfile
+
+    from app.core.config import Settings
+    from app.core.paths import models_dir
+    from app.teleop.embedded import run_server
+
+    profiles = profiles or [1, 2, 3, 4]
+    with tempfile.TemporaryDirectory(prefix="embody-reach-") as tmp:
+        settings = Settings(port=0, viser=False, pipeline=pipeline, model=model,
+                            models_dir=models_dir(), recordings_dir=Path(tmp), watchdog_timeout=1.0)
+        with run_server(settings) as server:
+            return asyncio.run(_run_participants(server, profiles, trials, timeout_s, settle_s, seed))
+
+
+def _mean_se(values: list[float]) -> tuple[float, float]:
+    a = np.asarray(values, dtype=float)
+    if len(a) == 0:
+        return (math.nan, math.nan)
+    se = float(a.std(ddof=1) / math.sqrt(len(a))) if len(a) > 1 else 0.0
+    return float(a.mean()), se
+
+
+def table(logs: list[TrialLog], title: str) -> str:
+    contacts = [c for log in logs for c in log.contacts]
+    participants = sorted({c.participant for c in contacts})
+    lines = [f"### {title}", "", "| participant | time (s) | " + " | ".join(t.name for t in TARGETS) + " |",
+             "|---|---|" + "---|" * len(TARGETS)]
+    for p in participants:
+        times = [log.task_time_s for log in logs if log.contacts and log.contacts[0].participant == p]
+        m, s = _mean_se(times)
+        cells = []
+        for target in TARGETS:
+            cs = [c for c in contacts if c.participant == p and c.target == target.name]
+            d, ds = _mean_se([c.distance_cm for c in cs])
+            o, os_ = _mean_se([c.cosine for c in cs])
+            misses = sum(not c.touched for c in cs)
+            cells.append(f"{d:.2f}±{ds:.2f} / {o:.2f}±{os_:.2f}" + (f" ({misses} missed)" if misses else ""))
+        lines.append(f"| {p} | {m:.2f}±{s:.2f} | " + " | ".join(cells) + " |")
+    d, ds = _mean_se([c.distance_cm for c in contacts])
+    o, os_ = _mean_se([c.cosine for c in contacts])
+    m, s = _mean_se([log.task_time_s for log in logs])
+    touched = sum(c.touched for c in contacts)
+    lines.append(f"| all | {m:.2f}±{s:.2f} | {d:.2f}±{ds:.2f} cm / {o:.2f}±{os_:.2f} "
+                 f"({touched}/{len(contacts)} touched) |" + " |" * (len(TARGETS) - 1))
+    return "\n".join(lines)
+
+
+def report(results: dict[str, list[TrialLog]], settings: dict[str, Any]) -> str:
+    pd, pds = PAPER["all_distance_cm"]
+    pc, pcs = PAPER["all_cosine"]
+    parts = [
+        "# The target-reaching experiment, in simulation",
+        "",
+        "Command: `embody experiment reach " + " ".join(f"--{k.replace('_', '-')} {v}" for k, v in settings.items())
+        + "`. Cells: Euclidean distance at contact (cm) / orientation cosine similarity, mean ± standard error "
+        "over trials; time: the whole three-target task.",
+        "",
+        f"Paper (real participants, real Kinova Gen3): all trials {pd} ± {pds} cm / {pc:.2f} ± {pcs:.2f}; task "
+        "times " + ", ".join(f"participant {k}: {v} s" for k, v in PAPER["participants"].items()) + ".",
+        "",
+    ]
+    labels = {"vae": "VAE pipeline (mapper + VAE decoder)", "baseline": "direct baseline network"}
+    for pipeline, logs in results.items():
+        parts += [table(logs, labels.get(pipeline, pipeline)), ""]
+    parts.append("Simulated participants are app.operator.profiles 1-4 closing the loop on the tool pose they see "
+                 "(app/experiment/participant.py); profile 1's recordings trained the model.")
+    return "\n".join(parts) + "\n"
+
+
+def cli_main(args: Any) -> int:
+    profiles = [int(p) for p in args.participants.split(",")]
+    pipelines = ["vae", "baseline"] if args.pipeline == "both" else [args.pipeline]
+    results = {}
+    for pipeline in pipelines:
+        print(f"== {pipeline} pipeline", flush=True)
+        results[pipeline] = run_experiment(pipeline, profiles, args.trials, args.timeout, args.settle, args.seed,
+                                           Path(args.model) if args.model else None)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    settings = {"participants": args.participants, "trials": args.trials, "pipeline": args.pipeline,
+                "timeout": args.timeout, "seed": args.seed}
+    text = report(results, settings)
+    (out / "reach.md").write_text(text)
+    (out / "reach.json").write_text(json.dumps({k: [asdict(c) for log in v for c in log.contacts]
+                                                for k, v in results.items()}, indent=1))
+    print(text)
+    print(f"wrote {out / 'reach.md'}")
+    return 0
