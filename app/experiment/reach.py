@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
-from app.console.targets import TARGETS, Target, in_area, orientation_similarity, signed_distance
+from app.console.targets import TARGETS, in_area, orientation_similarity, signed_distance
 
 PAPER = {"all_distance_cm": (2.73, 0.95), "all_cosine": (0.98, 0.00),
          "participants": {1: 57.39, 2: 55.96, 3: 186.66, 4: 138.58}}
