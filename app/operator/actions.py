@@ -4,8 +4,8 @@
 abduction, flexion, upper-arm rotation, elbow flexion, forearm pronation, wrist flexion, wrist deviation, or a
 diagonal wrist motion), at several amplitudes and in both directions, from four neutral arm poses. Under the
 operator model's correspondence (app.operator.model) each is the motion of one robot joint; the wrist-flexion
-and diagonal actions start from the pose with J5 turned by alpha and J7 by -alpha, which the operator sees as
-the same neutral wrist. The 12 multi-joint actions are random start/end poses (fixed seed) inside the training
+and diagonal actions start from the straight wrist (J6 = 0) with J5 turned by alpha and J7 by -alpha, which
+changes neither the robot's tool pose nor the operator's. The 12 multi-joint actions are random start/end poses (fixed seed) inside the training
 ranges, kept only when a person can mimic them: every angle of the path inside the arm's comfortable range.
 
 Each action is played there and back (start -> target -> start) with a hold at each via point. Everything is
@@ -28,7 +28,7 @@ from app.robots import gen3
 from app.robots.planning import plan_joint_trajectory, resample
 
 #: Seconds the robot rests at every via point (the operator settles into the pose).
-HOLD_S: Final = 0.6
+HOLD_S: Final = 0.65
 #: The seed of the multi-joint start/end poses (part of the action set's definition, not of a dataset build).
 MULTI_SEED: Final = 86
 MULTI_COUNT: Final = 12
@@ -36,7 +36,7 @@ MULTI_COUNT: Final = 12
 _LO = np.array([r[0] for r in gen3.TRAINING_RANGES_DEG])
 _HI = np.array([r[1] for r in gen3.TRAINING_RANGES_DEG])
 
-#: Four neutral arm poses (robot deg, alpha = 0: J6 = -30 is the straight wrist, J7 = 0).
+#: Four neutral arm poses (robot deg, alpha = 0, J7 = 0; J6 = -30: the hand's relaxed slight ulnar deviation).
 BASE_POSES: Final[dict[str, tuple[float, ...]]] = {
     "forward": gen3.START_DEG,  # the experiment's start: the arm stretched forward
     "bent": (30.0, 80.0, 30.0, -90.0, 45.0, -30.0, 0.0),  # slightly out and up, elbow half bent
@@ -52,7 +52,7 @@ _SINGLE: Final = (
     ("elbow", 3, 0.0, {"forward": (-75, -90, -105, -120), "bent": (-60, -120), "raised": (-60, -110),
                        "low": (-70, -120)}),
     ("forearm", 4, 0.0, {"forward": (-90, -45, 90, 180), "bent": (-60, 150), "raised": (0, 180), "low": (-90, 90)}),
-    ("wrist-flexion", 5, 90.0, {"forward": (-90, -60, 0, 30), "bent": (-90, 30), "raised": (-90, 30),
+    ("wrist-flexion", 5, 90.0, {"forward": (-90, -45, 15, 30), "bent": (-90, 30), "raised": (-90, 30),
                                 "low": (-90, 30)}),
     ("wrist-deviation", 5, 0.0, {"forward": (-90, -60, 0, 30), "bent": (-90, 30), "raised": (-90, 30),
                                  "low": (-90, 30)}),
@@ -99,10 +99,13 @@ class Action:
 
 
 def _with_alpha(pose: tuple[float, ...], alpha: float) -> np.ndarray:
-    """The pose with the wrist turned so J6 bends along alpha: J5 + alpha, J7 = -alpha (same human pose)."""
+    """The pose with the wrist turned so J6 bends along alpha: J5 + alpha, J7 = -alpha, from the straight wrist
+    (J6 = 0, where J5 and J7 are coaxial: the turn changes neither the robot's tool nor the person's pose)."""
     p = np.array(pose, dtype=float)
-    p[4] += alpha
-    p[6] = -alpha
+    if alpha:
+        p[4] += alpha
+        p[6] = -alpha
+        p[5] = 0.0
     return p
 
 

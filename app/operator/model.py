@@ -14,17 +14,18 @@ J2                    shoulder flexion (z)               F = 90 + g2 * (90 - J2)
 J3                    upper-arm rotation (y)             R = g3 * J3                (+: internal)
 J4                    elbow flexion (z)                  E = g4 * (-60 - J4)        (J4 = -60: straight)
 J5 + J7               forearm pronation (y)              P = g5 * (J5 + J7)         (+: pronation)
-J6, alpha = -J7       wrist ulnar deviation (x)          D = g7 * (J6 + 30) cos(alpha)
-J6, alpha = -J7       wrist flexion (z)                  W = g6 * (J6 + 30) sin(alpha)
+J6, alpha = -J7       wrist ulnar deviation (x)          D = g7 * (-J6) cos(alpha)
+J6, alpha = -J7       wrist flexion (z)                  W = g6 * (-J6) sin(alpha)
 ====================  =================================  ===========================================
 
 J5-J7 are the wrist: J7 is mapped to no human joint. With alpha = 0 the J6 axis is the deviation axis of a
 thumb-up hand and J5 alone is the forearm's rotation; to show wrist flexion the robot turns J5 by alpha (so J6's
 axis lies along the flexion axis) and J7 by -alpha to cancel the roll, so the human's pronation is J5 + J7 and
-(J6 + 30, alpha) are polar coordinates of the (deviation, flexion) wrist pose. At the experiment's start
-configuration (gen3.START_DEG) every human angle is at its neutral: the arm stretched forward, elbow and wrist
-straight. Near a neutral wrist alpha cannot be seen (the paper's design; the robot's J5/J7 split there is then
-ambiguous): the inverse takes it from a reference configuration.
+(-J6, alpha) are polar coordinates of the (deviation, flexion) wrist pose. The straight wrist is J6 = 0, where
+J5 and J7 are coaxial: there alpha can neither be seen on the person nor matters for the robot's tool pose (the
+paper's design), and the inverse takes it from a reference configuration. At the experiment's start
+configuration (gen3.START_DEG) the person holds the arm stretched forward, shoulder flexed 90 deg, elbow
+straight, forearm neutral, the hand in its relaxed slight ulnar deviation (the robot's J6 = -30 deg: 10.5 deg).
 
 Part of the total shoulder motion shows up at the shoulder girdle (the jRightT4Shoulder angles) rather than at
 the glenohumeral joint (jRightShoulder), in proportions that differ between people; part of J1 may be done
@@ -58,10 +59,10 @@ WR_X, WR_Y, WR_Z = index("jRightWrist_x"), index("jRightWrist_y"), index("jRight
 #: Nominal gains, per human motion: abduction, flexion, rotation, elbow, pronation, wrist flexion, deviation.
 #: Chosen so the paper's training ranges land in comfortable human ranges: abduction -15..90, flexion 60..120,
 #: internal rotation -12..72, elbow 0..60, pronation -90..90 (J5 + J7 spans 360 deg, no forearm does),
-#: wrist flexion -60..60 and deviation -24..24 (a wrist deviates less than it flexes).
-NOMINAL_GAINS: Final = (1.0, 1.0, 0.8, 1.0, 0.5, 1.0, 0.4)
+#: wrist flexion -24..72 and ulnar deviation -10.5..31.5 (a wrist deviates less than it flexes).
+NOMINAL_GAINS: Final = (1.0, 1.0, 0.8, 1.0, 0.5, 0.8, 0.35)
 
-#: Below this wrist excursion (deg of J6 + 30) alpha is blended towards the reference's alpha in the inverse.
+#: Below this wrist excursion (deg of |J6|) alpha is blended towards the reference's alpha in the inverse.
 ALPHA_BLEND_DEG: Final = 5.0
 
 
@@ -125,7 +126,7 @@ def robot_to_human(q_rad: np.ndarray, corr: Correspondence = NOMINAL) -> np.ndar
     elbow = g[3] * (-60.0 - j[..., 3])
     pronation = g[4] * (j[..., 4] + j[..., 6])
     alpha = np.deg2rad(-j[..., 6])
-    radius = j[..., 5] + 30.0  # wrist excursion from neutral (robot degrees)
+    radius = -j[..., 5]  # wrist excursion from straight (robot degrees, + where the robot bends most)
     flex_w = g[5] * radius * np.sin(alpha)
     dev_w = g[6] * radius * np.cos(alpha)
 
@@ -153,7 +154,8 @@ def human_to_robot(angles_deg: np.ndarray, corr: Correspondence = NOMINAL,
     Exact for `robot_to_human` outputs whose wrist is more than `ALPHA_BLEND_DEG` from neutral. Near a neutral
     wrist alpha is invisible, so it is blended towards the alpha of `reference_q` (default alpha = 0, J7 = 0):
     J5 + J7 still carries the forearm's rotation exactly. Wrist poses outside the correspondence's image (e.g.
-    flexion with radial deviation) give an alpha outside [0, 90] deg, i.e. J7 outside its training range.
+    flexion with radial deviation) give an alpha outside [0, 90] deg (within (-45, 135]), i.e. J7 outside its
+    training range.
     """
     a = np.asarray(angles_deg, dtype=float)
     if a.shape[-1] != 12:
@@ -167,9 +169,10 @@ def human_to_robot(angles_deg: np.ndarray, corr: Correspondence = NOMINAL,
     v = a[..., WR_Z] / g[5]  # radius * sin(alpha)
     radius = np.hypot(u, v)
     alpha = np.arctan2(v, u)
-    # Fold alpha into (-90, 90] deg with a signed radius: (r, alpha) and (-r, alpha + 180) are the same pose.
-    flip = (alpha > np.pi / 2) | (alpha <= -np.pi / 2)
-    alpha = np.where(flip, alpha - np.copysign(np.pi, alpha), alpha)
+    # (r, alpha) and (-r, alpha + 180) are the same pose: fold alpha into (-45, 135] deg, centred on the
+    # training range's [0, 90] so that noise around alpha = 0 or 90 never flips the sign of the bend.
+    flip = (alpha > 0.75 * np.pi) | (alpha <= -0.25 * np.pi)
+    alpha = np.where(alpha <= -0.25 * np.pi, alpha + np.pi, np.where(alpha > 0.75 * np.pi, alpha - np.pi, alpha))
     radius = np.where(flip, -radius, radius)
     if reference_q is None:
         alpha_ref = np.zeros_like(alpha)
@@ -186,5 +189,5 @@ def human_to_robot(angles_deg: np.ndarray, corr: Correspondence = NOMINAL,
     j[..., 3] = -60.0 - a[..., EL_Z] / g[3]
     j[..., 6] = -np.rad2deg(alpha)
     j[..., 4] = pronation / g[4] - j[..., 6]
-    j[..., 5] = radius - 30.0
+    j[..., 5] = -radius
     return np.deg2rad(j)

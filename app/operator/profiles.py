@@ -33,7 +33,7 @@ ARM_RANGE_DEG: Final[tuple[tuple[float, float], ...]] = (
     (-30.0, 40.0), (-30.0, 30.0), (-20.0, 40.0),  # T4-shoulder (girdle)
     (-40.0, 130.0), (-60.0, 90.0), (-30.0, 170.0),  # shoulder: abduction, rotation (+ internal), flexion
     (-10.0, 30.0), (-100.0, 100.0), (-5.0, 150.0),  # elbow: carrying angle, pronation, flexion
-    (-35.0, 35.0), (-30.0, 30.0), (-80.0, 80.0),  # wrist: ulnar deviation, pronation share, flexion
+    (-30.0, 45.0), (-30.0, 30.0), (-80.0, 85.0),  # wrist: ulnar deviation, pronation share, flexion
 )
 
 
@@ -100,6 +100,12 @@ class OperatorProfile:
         and runs on past its end by the lag and the settling of the response, at `rate_hz` with jitter and
         dropped frames; every angle lies within the profile's range (so within the plausible ranges).
         """
+        t_h, angles, _ = self.mimic_with_lag(t_robot, q_robot, rng)
+        return t_h, angles
+
+    def mimic_with_lag(self, t_robot: np.ndarray, q_robot: np.ndarray,
+                       rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, float]:
+        """`mimic`, plus the reaction lag drawn for this recording (s): the truth a lag estimate is scored on."""
         t_robot = np.asarray(t_robot, dtype=float)
         q_robot = np.asarray(q_robot, dtype=float)
         if t_robot.ndim != 1 or q_robot.shape != (len(t_robot), 7):
@@ -137,7 +143,7 @@ class OperatorProfile:
         tremor = self.tremor_deg * _TREMOR_WEIGHTS * envelope * np.sin(2.0 * np.pi * freq * t_h[:, None] + phase[0])
         noisy = seen + tremor + self.noise_deg * rng.standard_normal(seen.shape)
         angles = np.clip(self.saturate(noisy), self.range_low, self.range_high)
-        return t_h, angles
+        return t_h, angles, lag
 
 
 def _offsets(**named: float) -> tuple[float, ...]:

@@ -26,7 +26,8 @@ def random_q(rng: np.random.Generator, n: int) -> np.ndarray:
 def test_start_configuration_is_the_arm_stretched_forward():
     h = robot_to_human(np.deg2rad(gen3.START_DEG), NO_GIRDLE)
     expected = np.zeros(12)
-    expected[model.SH_Z] = 90.0  # shoulder flexed 90 deg: the arm forward; elbow and wrist straight
+    expected[model.SH_Z] = 90.0  # shoulder flexed 90 deg: the arm forward; elbow straight, forearm neutral
+    expected[model.WR_X] = 10.5  # the relaxed hand's slight ulnar deviation (the robot's J6 = -30 deg)
     np.testing.assert_allclose(h, expected, atol=1e-9)
     nominal = robot_to_human(np.deg2rad(gen3.START_DEG))
     assert nominal[model.T4_Z] + nominal[model.SH_Z] == pytest.approx(90.0)
@@ -44,28 +45,31 @@ def test_training_ranges_land_in_comfortable_human_ranges(rng):
     assert whole[:, model.EL_Z].min() == pytest.approx(0.0, abs=0.5)  # elbow 0..60
     assert whole[:, model.EL_Z].max() == pytest.approx(60.0, abs=0.5)
     assert np.abs(whole[:, model.EL_Y]).max() < 91.0  # pronation within +-90 though J5 + J7 spans 360 deg
+    assert whole[:, model.WR_Z].max() == pytest.approx(72.0, abs=1.0)  # wrist flexion up to 72 deg
 
 
 def test_round_trip_is_exact_away_from_the_neutral_wrist(rng):
     q = random_q(rng, 5000)
-    q = q[np.abs(np.rad2deg(q[:, 5]) + 30.0) > model.ALPHA_BLEND_DEG]
+    q = q[np.abs(np.rad2deg(q[:, 5])) > model.ALPHA_BLEND_DEG]
     back = human_to_robot(robot_to_human(q))
     np.testing.assert_allclose(back, q, atol=1e-9)
     h = robot_to_human(q)
     np.testing.assert_allclose(robot_to_human(human_to_robot(h)), h, atol=1e-9)
 
 
-def test_neutral_wrist_keeps_the_forearm_rotation_and_takes_alpha_from_the_reference():
-    q = np.deg2rad([10.0, 90.0, 20.0, -80.0, 120.0, -30.0, -90.0])  # alpha 90, wrist neutral
+def test_straight_wrist_keeps_the_forearm_rotation_and_takes_alpha_from_the_reference(kin):
+    q = np.deg2rad([10.0, 90.0, 20.0, -80.0, 120.0, 0.0, -90.0])  # alpha 90, wrist straight
     h = robot_to_human(q)
     guess = np.rad2deg(human_to_robot(h))
     assert guess[6] == pytest.approx(0.0)  # alpha is invisible: default 0
     assert guess[4] + guess[6] == pytest.approx(120.0 - 90.0)  # J5 + J7 (the pronation) is exact
     np.testing.assert_allclose(human_to_robot(h, reference_q=q), q, atol=1e-9)
+    # J5 and J7 are coaxial there: the guess puts the tool where q does.
+    assert np.linalg.norm(kin.tool_position(np.deg2rad(guess)) - kin.tool_position(q)) < 1e-3
 
 
 def test_inverse_is_continuous_through_the_neutral_wrist():
-    j6 = np.linspace(-45.0, -15.0, 601)  # a flexion through neutral at alpha = 90
+    j6 = np.linspace(-15.0, 15.0, 601)  # a flexion through the straight wrist at alpha = 90
     q = np.tile(np.deg2rad([0.0, 90.0, 0.0, -60.0, 90.0, 0.0, -90.0]), (len(j6), 1))
     q[:, 5] = np.deg2rad(j6)
     back = np.rad2deg(human_to_robot(robot_to_human(q), reference_q=np.deg2rad(gen3.START_DEG)))
@@ -79,6 +83,7 @@ def test_inverse_is_continuous_through_the_neutral_wrist():
     (3, 0.0, {model.EL_Z, model.EL_X}),
     (4, 0.0, {model.EL_Y, model.WR_Y}),
     (5, 90.0, {model.WR_Z}),
+    (5, 45.0, {model.WR_X, model.WR_Z}),
     (5, 0.0, {model.WR_X}),
 ])
 def test_each_robot_joint_drives_its_paper_motion_only(joint, alpha, moved):
@@ -101,7 +106,7 @@ def test_j5_wraps_about_its_training_range_not_at_180():
 
 def test_inverse_does_not_depend_on_how_the_shoulder_girdle_shares_the_motion(rng):
     q = random_q(rng, 1000)
-    q[:, 5] = np.deg2rad(20.0)  # away from the neutral wrist
+    q[:, 5] = np.deg2rad(-40.0)  # away from the straight wrist
     girdle_heavy = dataclasses.replace(NOMINAL, girdle_abduction=0.4, girdle_flexion=0.3)
     np.testing.assert_allclose(human_to_robot(robot_to_human(q, girdle_heavy)), q, atol=1e-9)
 
