@@ -191,9 +191,9 @@ class SafetyFilter:
         last = self._last
         if self._continuous.any():
             unwrapped = np.where(self._continuous, wrap_to_reference(target, last), target)
-            moved = np.abs(unwrapped - target) > 1e-12
+            moved = np.abs(unwrapped - target) > 1e-9  # whole turns; below that it is rounding, keep the input
             actions += [f"unwrapped:{self._names[j]}" for j in np.flatnonzero(moved)]
-            target = unwrapped
+            target = np.where(moved, unwrapped, target)
         goal = np.clip(target, self.lower, self.upper)
         clamped = goal != target
         actions += [f"clamped_position:{self._names[j]}" for j in np.flatnonzero(clamped)]
@@ -218,6 +218,10 @@ class SafetyFilter:
             too_fast = np.abs(wanted) > self.vmax
             actions += [f"clamped_velocity:{self._names[j]}" for j in np.flatnonzero(limited & too_fast)]
             actions += [f"clamped_acceleration:{self._names[j]}" for j in np.flatnonzero(limited & ~too_fast)]
+        else:  # no time has passed: nothing may move (the velocity estimate is kept)
+            q = last.copy()
+            limited = np.abs(error) > 1e-12
+            actions += [f"clamped_velocity:{self._names[j]}" for j in np.flatnonzero(limited)]
         if self._soft_start and not limited.any():
             self._soft_start = False  # the goal is reached: the ramp is over
         self._last = q
