@@ -1,0 +1,176 @@
+"""Replay and the Xsens bridge against a small operator-socket server: what arrives, when, and what is counted."""
+
+from __future__ import annotations
+
+import asyncio
+import socket
+import time
+
+import numpy as np
+import pytest
+
+from app.sources.replay import replay
+from app.sources.track import MotionTrack
+from app.sources.ws_client import OperatorClient, OperatorConnectError
+from app.sources.xsens_bridge import XsensBridge
+from app.sources.xsens_protocol import build_datagram, right_arm_items
+
+
+def _track(n: int = 30, rate: float = 100.0, jitter: bool = False) -> MotionTrack:
+    t = np.arange(n) / rate
+    if jitter:  # uneven steps, as a real file has: replay must follow the timestamps, not a nominal rate
+        t = t + np.where(np.arange(n) % 3 == 0, 0.004, 0.0)
+    k = np.arange(n)[:, None]
+    return MotionTrack(t, 10 * np.sin(0.2 * k + np.arange(12)), rate, "test track")
+
+
+def test_replay_sends_every_frame_on_the_file_timestamps(operator_server):
+    track = _track(jitter=True)
+
+    async def go():
+        async with OperatorClient(operator_server.url, name="test replay") as client:
+            return await replay(track, client)
+
+    summary = asyncio.run(go())
+    assert summary.sent == len(track) and summary.server_errors == 0
+    frames = operator_server.frames
+    assert [f["seq"] for _, f in frames] == list(range(len(track)))
+    np.testing.assert_allclose([f["angles"] for _, f in frames], track.angles)
+    arrival = np.array([t for t, _ in frames])
+    gaps = np.diff(arrival) - np.diff(track.t)
+    assert np.abs(gaps).max() < 0.008, f"arrival spacing off the file's by up to {np.abs(gaps).max() * 1e3:.1f} ms"
+    assert summary.timing()[0] < 0.002
+    assert operator_server.hellos[0]["name"] == "test replay"
+
+
+def test_replay_rate_and_loop(operator_server):
+    track = _track(n=10, rate=50.0)  # 0.18 s per pass at rate 1
+
+    async def go():
+        async with OperatorClient(operator_server.url) as client:
+            return await replay(track, client, rate=2.0, loop=True, max_loops=3)
+
+    summary = asyncio.run(go())
+    elapsed = summary.duration_s
+    assert summary.sent == 30 and summary.loops == 3
+    period = (0.18 + 0.02) / 2.0  # the last frame to the first of the next pass is one step
+    assert elapsed == pytest.approx(2 * period + 0.09, abs=0.03)
+    ts = [f["t"] for _, f in operator_server.frames]
+    assert np.all(np.diff(ts) > 0)  # the frame clock keeps rising across loops
+    assert [f["seq"] for _, f in operator_server.frames] == list(range(30))
+
+
+def test_frames_outside_the_contract_are_refused_before_sending(operator_server):
+    track = _track(n=6)
+    angles = track.angles.copy()
+    angles[2, 8] = 400.0  # elbow flexion beyond any human
+    angles[4, 0] = np.nan
+    bad = MotionTrack(track.t, angles, track.rate_hz, "bad")
+
+    async def go():
+        async with OperatorClient(operator_server.url) as client:
+            s = await replay(bad, client)
+            return s, client.stats
+
+    summary, stats = asyncio.run(go())
+    assert summary.sent == 4 and summary.refused_locally == 2
+    assert [seq for seq, _ in stats.refusals] == [2, 4]
+    assert "jRightElbow_z=400.0" in stats.refusals[0][1] and "not finite" in stats.refusals[1][1]
+    assert [f["seq"] for _, f in operator_server.frames] == [0, 1, 3, 5]
+
+
+def test_server_errors_are_collected_in_the_summary(operator_server):
+    track = _track(n=8)
+    angles = track.angles.copy()
+    angles[[1, 5], 0] = 55.0  # the test server answers an error for a girdle angle above 50
+
+    async def go():
+        async with OperatorClient(operator_server.url) as client:
+            s = await replay(MotionTrack(track.t, angles, 100.0, "x"), client)
+            return s, client.stats
+
+    summary, stats = asyncio.run(go())
+    assert summary.sent == 8 and summary.server_errors == 2
+    assert [e.seq for e in stats.errors] == [1, 5] and stats.errors[0].detail == "test: girdle too high"
+    assert any("errors the server returned: 2" in line for line in summary.lines(stats))
+
+
+def test_client_reconnects_after_the_server_drops_it(operator_server):
+    track = _track(n=60, rate=100.0)
+
+    async def go():
+        async with OperatorClient(operator_server.url) as client:
+            task = asyncio.create_task(replay(track, client))
+            await asyncio.sleep(0.2)
+            await asyncio.to_thread(operator_server.drop_connections)
+            s = await task
+            return s, client.stats
+
+    summary, stats = asyncio.run(go())
+    assert stats.reconnects == 1 and operator_server.connections == 2
+    assert summary.sent + stats.dropped_disconnected == 60
+    assert summary.sent >= 40  # a short gap, not the rest of the file
+    seqs = [f["seq"] for _, f in operator_server.frames]
+    assert seqs == sorted(seqs) and seqs[-1] == 59
+
+
+def test_token_goes_in_the_authorization_header(operator_server):
+    operator_server.token = "s3cret"
+
+    async def go(token):
+        async with OperatorClient(operator_server.url, token=token) as client:
+            return await client.send_frame(0, 0.0, [0.0] * 12)
+
+    with pytest.raises(OperatorConnectError, match="closed the connection \\(code 1008: missing or wrong API token"):
+        asyncio.run(go(None))
+    assert asyncio.run(go("s3cret")) is True
+
+
+def test_connection_refused_is_a_clear_error():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]  # closed again: nothing listens there
+    with pytest.raises(OperatorConnectError, match=f"127.0.0.1:{port}.*cannot connect"):
+        asyncio.run(OperatorClient(f"ws://127.0.0.1:{port}/ws/operator").connect())
+
+
+def _send_udp(port: int, datagrams: list[bytes], gap_s: float = 0.002) -> None:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        for d in datagrams:
+            s.sendto(d, ("127.0.0.1", port))
+            time.sleep(gap_s)
+
+
+def test_bridge_forwards_udp_joint_angles_as_frames(operator_server):
+    rng = np.random.default_rng(0)
+    samples = rng.uniform(-20, 20, (20, 12))
+    datagrams = []
+    for k, a in enumerate(samples):
+        items = [(256 * 1, 256 * 2, 1.0, 2.0, 3.0)] + right_arm_items(a)
+        if k % 2:  # every other sample split in two datagrams
+            datagrams += [build_datagram(k, items[:2], time_code_ms=10 * k, datagram_index=0, last=False),
+                          build_datagram(k, items[2:], time_code_ms=10 * k, datagram_index=1, last=True)]
+        else:
+            datagrams.append(build_datagram(k, items, time_code_ms=10 * k))
+        if k == 5:
+            datagrams += [build_datagram(k, items, message_type=2), build_datagram(k, items, character_id=3),
+                          datagrams[-1][:30]]
+
+    async def go():
+        async with OperatorClient(operator_server.url, name="xsens bridge") as client:
+            bridge = XsensBridge(client, udp_port=0)
+            await bridge.start()
+            await asyncio.to_thread(_send_udp, bridge.port, datagrams)
+            await asyncio.sleep(0.2)
+            await bridge.stop()
+            return bridge
+
+    bridge = asyncio.run(go())
+    got = np.array([f["angles"] for _, f in operator_server.frames])
+    np.testing.assert_allclose(got, samples, atol=1e-4)  # float32 on the wire
+    np.testing.assert_allclose([f["t"] for _, f in operator_server.frames], np.arange(20) / 100)
+    c = bridge.assembler.counters
+    assert (c.other_types, c.other_characters, c.truncated) == (1, 1, 1)
+    assert bridge.stats.frames_sent == 20
+    med, p99 = bridge.stats.latency()
+    assert 0 < med < 0.005 and p99 < 0.05
