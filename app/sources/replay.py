@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
+import signal
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -128,15 +130,22 @@ async def _run(args: argparse.Namespace, track: MotionTrack) -> int:
     await client.connect()
     bar = tqdm(total=len(track), unit="frame", desc=Path(args.file).name, file=sys.stderr,
                disable=args.no_progress or None, dynamic_ncols=True)
+    stop = asyncio.Event()  # Ctrl-C ends the replay (a --loop one included) with its summary
+    loop = asyncio.get_running_loop()
+    with contextlib.suppress(NotImplementedError, RuntimeError):
+        loop.add_signal_handler(signal.SIGINT, stop.set)
     try:
-        summary = await replay(track, client, rate=args.rate, loop=args.loop, progress=bar)
+        summary = await replay(track, client, rate=args.rate, loop=args.loop, progress=bar, stop=stop)
     finally:
         bar.close()
         await client.close()
+        with contextlib.suppress(NotImplementedError, RuntimeError):
+            loop.remove_signal_handler(signal.SIGINT)
     summary.server_errors = client.stats.server_errors
     for line in summary.lines(client.stats):
         print(line)
-    return 0 if summary.sent and not (summary.server_errors or summary.refused_locally or summary.stopped) else 1
+    failed = summary.server_errors or summary.refused_locally or summary.stopped not in (None, "interrupted")
+    return 0 if summary.sent and not failed else 1
 
 
 def cli_main(args: argparse.Namespace) -> int:
