@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import shutil
 from pathlib import Path
 from typing import Any
@@ -10,7 +11,7 @@ from app.core.paths import ROOT
 from app.teleop.embedded import EmbeddedServer as LiveServer  # noqa: F401  (the fixture's type)
 from app.teleop.embedded import run_server  # noqa: F401
 
-DEFAULT_BUNDLE = ROOT / "models" / "default.safetensors"
+DEFAULT_BUNDLE = Path(os.environ.get("EMBODY_TEST_BUNDLE", ROOT / "models" / "default.safetensors"))
 
 
 def server_settings(tmp_path: Path, **overrides: Any) -> Any:

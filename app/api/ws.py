@@ -106,6 +106,8 @@ async def operator_socket(websocket: WebSocket) -> None:
                 service.live.source.errors += 1
                 continue
             await _handle_text(service, conn, websocket, text, recv_ns, limiter, activate)
+            # Let the subscribers' pumps send this target now, even when frames arrive in a burst.
+            await asyncio.sleep(0)
     except WebSocketDisconnect:
         pass
     except Exception:

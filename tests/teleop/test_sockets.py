@@ -145,31 +145,56 @@ def test_several_subscribers_all_receive_every_target(live_server):
         assert seqs == list(range(30))
 
 
+def _stalled_subscriber(port: int):
+    """A /ws/robot client that completes the handshake and then never reads, with a tiny receive buffer."""
+    import base64
+    import os
+    import socket
+
+    sock = socket.socket()
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 2048)
+    sock.connect(("127.0.0.1", port))
+    key = base64.b64encode(os.urandom(16)).decode()
+    sock.sendall((f"GET /ws/robot HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket\r\n"
+                  f"Connection: Upgrade\r\nSec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n\r\n").encode())
+    assert b"101" in sock.recv(1024)
+    return sock
+
+
 def test_slow_subscriber_drops_its_own_oldest_and_does_not_slow_others(make_server):
-    with make_server(subscriber_queue=8) as live:
+    N = 12_000  # ~5 MB of targets: more than loopback socket buffers hold for a reader that never reads
+    with make_server(subscriber_queue=8, max_frame_rate_hz=100_000) as live:
+        stalled = _stalled_subscriber(live.port)
+
         async def scenario():
-            slow = await websockets.connect(live.robot_url, max_queue=1)
-            fast = await websockets.connect(live.robot_url)
-            async with websockets.connect(live.operator_url) as op:
+            async with websockets.connect(live.robot_url) as fast, websockets.connect(live.operator_url) as op:
                 await recv_json(op)
                 t0 = time.perf_counter()
-                for seq in range(400):
-                    await op.send(frame(seq, wave(seq)))
                 got = []
-                while len(got) < 400:
-                    msg = await recv_json(fast)
-                    if msg["type"] == "target":
-                        got.append(msg["seq"])
-                elapsed = time.perf_counter() - t0
-            subs = list(live.service.hub.subscribers)
-            await slow.close()
-            await fast.close()
-            return got, elapsed, subs
 
-        got, elapsed, subs = run(scenario())
-        assert got == list(range(400))
-        assert elapsed < 10
-        assert max(s.dropped for s in subs) > 0  # the slow one dropped its own oldest
+                async def read():
+                    while len(got) < N:
+                        msg = await recv_json(fast, 5)
+                        if msg["type"] == "target":
+                            got.append(msg["seq"])
+
+                reader = asyncio.create_task(read())
+                for seq in range(N):
+                    await op.send(frame(seq, wave(seq)))
+                    if seq % 20 == 0:
+                        await asyncio.sleep(0.001)
+                await reader
+                dropped = sorted(s.dropped for s in live.service.hub.subscribers)
+                return got, time.perf_counter() - t0, dropped
+
+        try:
+            got, elapsed, dropped = run(scenario())
+        finally:
+            stalled.close()
+        assert got == list(range(N)), "the reading subscriber lost targets"
+        assert elapsed < 30
+        assert len(dropped) == 2
+        assert dropped[0] == 0 and dropped[-1] > 0, dropped  # only the stalled one dropped (its own oldest)
 
 
 def test_disconnect_frees_the_slot_and_reconnect_drives_again(live_server):
