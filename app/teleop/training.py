@@ -108,7 +108,7 @@ class TrainingManager:
                 break
             job.progress = float(msg.get("progress", job.progress))
             job.step = int(msg.get("step", job.step))
-            if "loss" in msg:
+            if isinstance(msg.get("loss"), (int, float)):
                 job.losses.append({k: float(v) for k, v in msg.items()
                                    if k in ("step", "loss", "val_loss") and v is not None})
         proc.join(timeout=5)
