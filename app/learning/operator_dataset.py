@@ -226,7 +226,8 @@ def build_operator_dataset(profile: int = 1, vae: Any = None, seed: int = 0, pro
                            actions: tuple[Action, ...] | None = None) -> OperatorDataset:
     """Play the actions, mimic them with `profile`, estimate the lag, pair at 40 Hz, encode (if `vae`).
 
-    `actions` (default: all 86) lets tests build a small set; the split is always the one of the 86.
+    `actions` (default: all 86) lets tests build a small set; the split is always the one of the 86, and
+    actions outside them (evaluation's novel configurations) are all test.
     """
     from tqdm import tqdm
 
@@ -254,7 +255,8 @@ def build_operator_dataset(profile: int = 1, vae: Any = None, seed: int = 0, pro
             parts[name].append(value)
     cat = {name: np.concatenate(values) for name, values in parts.items()}
     action_id = cat["action_id"].astype(np.int16)
-    split = codes[action_id].astype(np.uint8)
+    known = action_id < len(ACTIONS)  # actions outside the 86 (app.operator.actions.random_actions): test
+    split = np.where(known, codes[np.where(known, action_id, 0)], 2).astype(np.uint8)
     windows = np.stack([robot_features(cat["q"]), robot_features(cat["q_next"])], axis=1).astype(np.float32)
     n = len(action_id)
 
@@ -277,8 +279,7 @@ def build_operator_dataset(profile: int = 1, vae: Any = None, seed: int = 0, pro
                 "method": "cross-correlation of robot joint speed and operator angular speed, all actions summed"},
         "counts": {"pairs": n, "actions": len(chosen),
                    "pairs_per_split": {s: int(np.sum(split == c)) for c, s in enumerate(SPLITS)},
-                   "actions_per_split": {s: int(np.sum(codes[[a.id for a in chosen]] == c))
-                                         for c, s in enumerate(SPLITS)}},
+                   "actions_per_split": {s: len(np.unique(action_id[split == c])) for c, s in enumerate(SPLITS)}},
         "vae": None,
         "latent_size": LATENT_SIZE,
         "generator_version": GENERATOR_VERSION,

@@ -138,15 +138,15 @@ def _comfortable(q_deg: np.ndarray) -> bool:
     return bool(np.all((h > lo + knee) & (h < hi - knee)))
 
 
-def _multi_actions() -> list[tuple[str, str, str, tuple]]:
-    """12 random start/end poses a person can mimic, from a large random pool (rejection sampling)."""
-    rng = np.random.default_rng(MULTI_SEED)
+def _random_pose_pairs(count: int, seed: int, prefix: str) -> list[tuple[str, str, str, tuple]]:
+    """`count` random start/end poses a person can mimic, from a large random pool (rejection sampling)."""
+    rng = np.random.default_rng(seed)
     out: list[tuple[str, str, str, tuple]] = []
     drawn = 0
-    while len(out) < MULTI_COUNT:
+    while len(out) < count:
         drawn += 1
-        if drawn > 100_000:
-            raise RuntimeError("could not find 12 mimicable multi-joint poses; check the ranges")
+        if drawn > 10_000 * count:
+            raise RuntimeError(f"could not find {count} mimicable multi-joint poses; check the ranges")
         start, end = np.round(rng.uniform(_LO, _HI, (2, 7)))
         moving = np.abs(end - start) >= 15.0
         if moving.sum() < 3:
@@ -160,10 +160,23 @@ def _multi_actions() -> list[tuple[str, str, str, tuple]]:
             continue
         k = len(out) + 1
         joints = ", ".join(f"J{j + 1}" for j in np.flatnonzero(moving))
-        out.append((f"multi-joint-{k:02d}", "multi-joint",
+        out.append((f"{prefix}-{k:02d}", "multi-joint",
                     f"multi-joint pose pair {k} (moving {joints}), one of {drawn} random pairs drawn so far",
                     (tuple(start), tuple(end), tuple(start))))
     return out
+
+
+def _multi_actions() -> list[tuple[str, str, str, tuple]]:
+    return _random_pose_pairs(MULTI_COUNT, MULTI_SEED, "multi-joint")
+
+
+def random_actions(count: int, seed: int, *, first_id: int = 1000, prefix: str = "novel") -> tuple[Action, ...]:
+    """Further mimicable multi-joint actions, not in `ACTIONS` (ids from `first_id`): configurations a model
+    trained on the 86 actions has never seen, for evaluation."""
+    if seed == MULTI_SEED:
+        raise ValueError(f"seed {MULTI_SEED} draws the 12 training multi-joint actions; pick another")
+    return tuple(Action(first_id + i, n, "multi", m, d, tuple(tuple(float(x) for x in p) for p in v))
+                 for i, (n, m, d, v) in enumerate(_random_pose_pairs(count, seed, prefix)))
 
 
 def _build() -> tuple[Action, ...]:

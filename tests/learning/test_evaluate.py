@@ -1,0 +1,92 @@
+"""`embody evaluate`: a small run writes report.md, metrics.json and the figures with the measured numbers."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from app.learning.bundle import new_bundle, save_bundle
+from app.learning.evaluate import Target, comparison_vae, evaluate, interpolation_study, wrapped_deg
+from app.learning.mapper import DirectBaseline, LatentMapper, MapperConfig
+from app.learning.operator_dataset import split_actions
+from app.learning.robot_dataset import generate_robot_dataset, load_robot_dataset, save_robot_dataset
+from app.learning.vae import GRUVAE, VAEConfig
+from app.operator.actions import ACTIONS
+
+
+@pytest.fixture(scope="module")
+def robot_ds(tmp_path_factory):
+    arrays, meta = generate_robot_dataset(n=12, seed=3, workers=1, progress=False)
+    path = tmp_path_factory.mktemp("robot") / "robot.safetensors"
+    save_robot_dataset(arrays, meta, path)
+    return load_robot_dataset(path)
+
+
+@pytest.fixture(scope="module")
+def bundle_path(robot_ds, tmp_path_factory):
+    torch.manual_seed(0)
+    vae = GRUVAE(VAEConfig())
+    vae.set_feature_stats(torch.from_numpy(robot_ds.windows))
+    bundle = new_bundle(vae, LatentMapper(MapperConfig(outputs=10)), DirectBaseline(),
+                        dataset_hashes={"robot": robot_ds.content_hash})
+    path = tmp_path_factory.mktemp("bundle") / "tiny.safetensors"
+    save_bundle(bundle, path)
+    return path
+
+
+def few_actions() -> list:
+    """Two training and two held-out actions (so both splits have frames)."""
+    codes = split_actions(0)
+    train = [a for a in ACTIONS if codes[a.id] == 0][:2]
+    test = [a for a in ACTIONS if codes[a.id] == 2][:2]
+    return train + test
+
+
+def test_a_small_run_writes_the_report_and_figures_with_its_numbers(robot_ds, bundle_path, tmp_path):
+    out = tmp_path / "eval"
+    m = evaluate(bundle_path, out, trials=40, seed=0, robot_dataset=robot_ds, compare_vae=GRUVAE(VAEConfig()),
+                 profiles=(1, 2), actions=few_actions(), novel=2, progress=False)
+    report = (out / "report.md").read_text()
+    for name in ("vae_reconstruction.png", "latent_correlation.png", "interpolation.png", "end_to_end.png",
+                 "novel_comparison.png"):
+        assert (out / name).stat().st_size > 5000, name
+        assert f"({name})" in report
+    vae_mean = float(np.mean(m["vae"]["joint_mae_deg"]))
+    assert f"{vae_mean:.2f} deg" in report
+    p1 = m["end_to_end"]["profile 1, test actions"]["pipeline"]
+    assert f"{p1['joint_mae_mean_deg']:.2f}" in report and f"{p1['tool_cm_median']:.2f}" in report
+    assert "profile 2, all actions" in report and "Direct baseline" in report
+    # An untrained model misses every target, and the report says so with the margin.
+    assert report.count("MISS (") == 4 and "PASS" not in report
+    saved = json.loads((out / "metrics.json").read_text())
+    assert saved["targets"][0]["measured"] == pytest.approx(vae_mean)
+    assert np.array(saved["studies"]["bundle VAE"]["correlation"]).shape == (10, 7)
+    assert m["novel"]["nn_deg_median"] > 0
+
+
+def test_interpolation_study_measures_smoothness_and_correlation():
+    torch.manual_seed(1)
+    st = interpolation_study(GRUVAE(VAEConfig()), trials=30, seed=0)
+    c = st["correlation"]
+    assert c.shape == (10, 7) and np.all(np.abs(c) <= 1.0 + 1e-9)
+    assert st["max_step_deg"]["median"] <= st["max_step_deg"]["max"]
+    assert 0.0 <= st["spread"] <= st["selectivity"] <= 1.0
+
+
+def test_targets_state_pass_or_miss_and_by_how_much():
+    assert Target("x", 0.8, 1.0, "deg").row().endswith("PASS (0.20 deg under) |")
+    assert Target("x", 2.5, 2.0, "cm").row().endswith("MISS (0.50 cm over) |")
+    assert wrapped_deg(np.deg2rad(179.0), np.deg2rad(-179.0)) == pytest.approx(2.0)
+
+
+def test_the_comparison_vae_is_trained_once_and_cached(robot_ds, tmp_path, monkeypatch):
+    monkeypatch.setenv("EMBODY_DATA_DIR", str(tmp_path))
+    vae, settings, where = comparison_vae(robot_ds, anneal=False, steps=5, seed=0, progress=False)
+    assert settings["anneal"] is False and settings["steps"] == 5 and "trained now" in where
+    again, _, where2 = comparison_vae(robot_ds, anneal=False, steps=5, seed=0, progress=False)
+    assert where2.startswith("cached")
+    for a, b in zip(vae.state_dict().values(), again.state_dict().values(), strict=True):
+        torch.testing.assert_close(a, b)
