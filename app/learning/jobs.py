@@ -1,0 +1,197 @@
+"""Background retraining jobs (`POST /api/training`): fine-tune a bundle's mapper, or retrain everything.
+
+`run_training_job` runs in a separate process (the service starts it with multiprocessing spawn), reports
+progress through `report`, polls `should_stop` and returns the path of the new bundle. Importing this module
+does nothing but define functions, so a spawned child starts quickly and without side effects.
+
+spec = {
+    "kind": "mapper" | "full",
+    "base_bundle": path,            # the bundle to start from (its VAE encodes the recordings' windows)
+    "recordings": [paths],          # MCAP demonstrations (app.learning.pairs)
+    "include_base_pairs": bool,     # add data/operator_profile1.safetensors when it exists (default True)
+    "seed": int, "steps": int | None (mapper steps), "vae_steps": int | None ("full" only),
+    "out_dir": path,
+}
+
+"mapper": the base VAE is kept; the base mapper is fine-tuned (Adam 3e-4) on the pairs, latents recomputed with
+the base encoder. "full": the VAE is retrained on the robot dataset, then a new mapper and baseline are trained
+(the old mapper would drive a latent space that no longer exists). Either way the new bundle is validated on
+held-out pairs (before/after latent MAE and joint MAE in its metrics), written atomically as
+`<id>.safetensors` in out_dir (never overwriting), with `parent` = the base bundle's id. It is not activated.
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+Report = Callable[[dict[str, Any]], None]
+
+HOLDOUT_FRACTION = 0.15
+FINE_TUNE_LR = 3e-4
+DEFAULT_FINE_TUNE_STEPS = 3000
+
+
+def _file_hash(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def load_operator_pairs(path: Path) -> Any:
+    """Operator pairs file -> PairArrays (angles, windows, split), via the operator dataset's own loader."""
+    from app.learning.operator_dataset import load_operator_dataset
+    from app.learning.train import as_pairs
+
+    ds = load_operator_dataset(path)
+    p = as_pairs(ds)
+    p.hashes = [str(getattr(ds, "content_hash", ""))]
+    return p
+
+
+def _holdout(n: int, seed: int) -> np.ndarray:
+    """Held-out mask in contiguous blocks of 40 frames (one second at 40 Hz), so neighbours of a validation
+    frame are not in training."""
+    rng = np.random.default_rng(seed)
+    blocks = np.arange(n) // 40
+    chosen = rng.random(blocks.max() + 1 if n else 0) < HOLDOUT_FRACTION
+    mask = chosen[blocks] if n else np.zeros(0, bool)
+    if n >= 2 and not mask.any():
+        mask[-max(1, n // 10):] = True
+    return mask
+
+
+def _gather_pairs(spec: dict[str, Any]) -> tuple[Any, dict[str, Any]]:
+    """All training pairs with a split (0 train, 1 held out) and the hashes of where they came from."""
+    from app.core.paths import data_dir
+    from app.learning.pairs import load_pairs_from_recordings
+    from app.learning.train import PairArrays
+
+    seed = int(spec.get("seed", 0))
+    angles, windows, split, hashes = [], [], [], {}
+    recordings = [Path(p) for p in spec.get("recordings") or []]
+    if recordings:
+        a, w = load_pairs_from_recordings(recordings)
+        angles.append(a)
+        windows.append(w)
+        split.append(np.where(_holdout(len(a), seed), 1, 0).astype(np.uint8))
+        hashes["recordings"] = {p.name: _file_hash(p)[:16] for p in recordings}
+    base_path = data_dir() / "operator_profile1.safetensors"
+    if spec.get("include_base_pairs", True) and base_path.exists():
+        base = load_operator_pairs(base_path)
+        s = base.split if base.split is not None else np.where(_holdout(len(base.angles), seed), 1, 0)
+        angles.append(base.angles)
+        windows.append(base.windows)
+        split.append(np.where(s == 0, 0, np.where(s == 1, 1, 2)).astype(np.uint8))
+        hashes["operator_profile1"] = base.hashes[0] if base.hashes else _file_hash(base_path)
+    if not angles:
+        raise ValueError("no training pairs: give recordings with demonstration pairs, or generate "
+                         "data/operator_profile1.safetensors (`embody dataset operator`)")
+    pairs = PairArrays(np.concatenate(angles), np.concatenate(windows), None, np.concatenate(split))
+    if not np.any(pairs.split == 1):
+        raise ValueError(f"only {len(pairs.angles)} pairs: too few to hold any out for validation")
+    return pairs, hashes
+
+
+def _evaluate(vae: Any, mapper: Any, pairs: Any) -> dict[str, float]:
+    import torch
+
+    from app.learning.features import human_features
+    from app.learning.train import encode_means, pipeline_joint_mae_deg
+
+    held = pairs.split == 1
+    a, w = pairs.angles[held], pairs.windows[held]
+    with torch.no_grad():
+        z_hat = mapper(torch.from_numpy(human_features(a).astype(np.float32))).numpy()
+    latent_mae = float(np.abs(z_hat - encode_means(vae, w)).mean())
+    joint = pipeline_joint_mae_deg(vae, mapper, a, w)
+    return {"latent_mae": latent_mae, "joint_mae_deg": float(joint.mean()),
+            "joint_mae_deg_per_joint": [round(float(v), 4) for v in joint], "pairs": int(held.sum())}
+
+
+def run_training_job(spec: dict[str, Any], report: Report, should_stop: Callable[[], bool]) -> str:
+    """Run one job (see the module docstring); returns the new bundle's path. Raises `Cancelled` when stopped."""
+    import torch
+
+    from app.learning.bundle import load_bundle, new_bundle, save_bundle
+    from app.learning.train import (
+        Cancelled,
+        MapperTraining,
+        train_baseline,
+        train_mapper,
+        train_vae,
+    )
+
+    kind = spec.get("kind", "mapper")
+    if kind not in ("mapper", "full"):
+        raise ValueError(f"unknown training kind {kind!r}; kinds: mapper, full")
+    if not spec.get("base_bundle"):
+        raise ValueError("spec lacks base_bundle")
+    out_dir = Path(spec.get("out_dir") or ".")
+    seed = int(spec.get("seed", 0))
+    steps = spec.get("steps")
+    torch.manual_seed(seed)
+    report({"progress": 0.0, "step": 0, "loss": None, "val_loss": None, "phase": "loading"})
+    base = load_bundle(spec["base_bundle"])
+    if base.mapper is None and kind == "mapper":
+        raise ValueError(f"base bundle {base.id} has no mapper to fine-tune; use kind 'full'")
+    pairs, hashes = _gather_pairs(spec)
+    if should_stop():
+        raise Cancelled("stopped before training")
+    before = _evaluate(base.vae, base.mapper, pairs) if base.mapper is not None else None
+    training: dict[str, Any] = {"job": {k: v for k, v in spec.items() if k != "out_dir"}, "kind": kind}
+    dataset_hashes = dict(base.metadata.get("dataset_hashes") or {})
+    dataset_hashes.update(hashes)
+
+    if kind == "mapper":
+        vae, baseline = base.vae, base.baseline
+        t = MapperTraining(lr=FINE_TUNE_LR, lr_min=FINE_TUNE_LR / 10, eval_every=100)
+        mapper, info = train_mapper(pairs, vae, seed=seed, steps=int(steps or DEFAULT_FINE_TUNE_STEPS),
+                                    training=t, init=copy.deepcopy(base.mapper), progress=False, report=report,
+                                    should_stop=should_stop, progress_span=(0.0, 0.95))
+        training["mapper"] = _brief(info)
+    else:
+        from app.learning.robot_dataset import load_robot_dataset
+
+        robot_ds = load_robot_dataset()
+        vae_steps = spec.get("vae_steps")
+        vae, vinfo = train_vae(robot_ds, base.vae.config, steps=int(vae_steps) if vae_steps else None, seed=seed,
+                               progress=False, report=report, should_stop=should_stop, progress_span=(0.0, 0.7))
+        dataset_hashes["robot"] = robot_ds.content_hash
+        mapper, info = train_mapper(pairs, vae, seed=seed, steps=int(steps) if steps else None, progress=False,
+                                    report=report, should_stop=should_stop, progress_span=(0.7, 0.9),
+                                    training=MapperTraining(eval_every=200))
+        baseline, binfo = train_baseline(pairs, seed=seed, steps=int(steps) if steps else None, progress=False,
+                                         report=report, should_stop=should_stop, progress_span=(0.9, 0.97),
+                                         training=MapperTraining(eval_every=200))
+        training.update(vae=_brief(vinfo), mapper=_brief(info), baseline=_brief(binfo))
+    if should_stop():
+        raise Cancelled("stopped after training; nothing written")
+    after = _evaluate(vae, mapper, pairs)
+    metrics = dict(base.metadata.get("metrics") or {})
+    metrics["retrain"] = {"before": before, "after": after}
+    if kind == "full" and "test_joint_mae_deg" in training["vae"]:
+        metrics["vae_test_joint_mae_deg"] = training["vae"]["test_joint_mae_deg"]
+    bundle = new_bundle(vae, mapper, baseline, robot=base.robot, dataset_hashes=dataset_hashes,
+                        training=training, metrics=metrics, parent=base.id)
+    path = out_dir / f"{bundle.id}.safetensors"
+    if not path.exists():
+        save_bundle(bundle, path)
+    report({"progress": 1.0, "step": info["history"][-1]["step"] if info["history"] else 0,
+            "loss": info["history"][-1]["loss"] if info["history"] else None,
+            "val_loss": after["latent_mae"], "bundle": str(path)})
+    return str(path)
+
+
+def _brief(info: dict[str, Any]) -> dict[str, Any]:
+    """Training info without the full history (kept small in the bundle's metadata)."""
+    out = {k: v for k, v in info.items() if k != "history"}
+    out["final"] = info["history"][-1] if info.get("history") else {}
+    return out

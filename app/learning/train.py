@@ -1,0 +1,598 @@
+"""Training: the GRU-VAE on robot windows, the latent mapper and the direct baseline on operator pairs.
+
+One optimisation loop (`_optimise`) serves all three. It runs unchanged in one process or under
+`torchrun --nproc_per_node N` (DDP, gloo on CPU, NCCL on CUDA): when torchrun's environment is present the
+process group is set up here, the model is wrapped in DistributedDataParallel (which broadcasts rank 0's initial
+weights and averages gradients), each rank draws its own share of every batch from its own seeded generator,
+and only rank 0 shows progress and writes files. Runs are reproducible from the seed (for a fixed world size).
+
+Fast default schedules (minutes on 2 CPU cores) are what `embody train ...` uses; `--paper-schedule` restores
+the paper's (VAE: 1,500 epochs at batch 1,024,000, Adam 1e-4; mapper: 500 epochs at batch 256, Adam 1e-3).
+
+VAE loss (why it differs from the paper's formula taken literally, see docs/learning.md):
+    recon = MAE of the standardised features  +  angular_weight * mean |joint angle error| (rad)
+    loss  = recon + beta(step) * KL averaged over latent dimensions and batch
+beta follows the cyclical sigmoid schedule (4 cycles, max 0.1). KL summed over dimensions with raw-feature MAE
+collapsed the posterior in the issue's trial; the angular term puts every joint's error in the unit the target
+is stated in, so a joint whose cos/sin move little over its range (J2, J4: 60 deg ranges) is not neglected.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from app.learning.annealing import Constant, CyclicalSigmoid
+from app.learning.features import human_features
+from app.learning.mapper import DirectBaseline, LatentMapper, MapperConfig, baseline_config
+from app.learning.vae import GRUVAE, VAEConfig, angular_error, features_to_angles, kl_per_dim
+
+Report = Callable[[dict[str, Any]], None]
+ShouldStop = Callable[[], bool]
+
+
+class Cancelled(Exception):
+    """Training stopped because `should_stop()` returned True."""
+
+
+# ----------------------------------------------------------------------------------------------- schedules
+
+@dataclass(frozen=True)
+class VAETraining:
+    """How the VAE is trained; the defaults are the fast schedule measured in bench/bench_training.py."""
+
+    steps: int = 8000
+    batch: int = 1024
+    lr: float = 3e-3
+    lr_min: float = 3e-5  # cosine decay target
+    warmup: int = 200
+    max_beta: float = 0.1
+    cycles: int = 4
+    anneal: bool = True
+    angular_weight: float = 1.0
+    recon_weight: float = 10.0  # reconstruction scale relative to beta * KL (see the module docstring)
+    eval_every: int = 500
+
+    @classmethod
+    def paper(cls, n_windows: int) -> VAETraining:
+        """1,500 epochs at batch 1,024,000 (capped at the dataset size), Adam 1e-4, no LR decay."""
+        batch = min(1_024_000, n_windows)
+        return cls(steps=1500 * max(1, math.ceil(n_windows / batch)), batch=batch, lr=1e-4, lr_min=1e-4, warmup=0)
+
+
+@dataclass(frozen=True)
+class MapperTraining:
+    """Mapper / baseline schedule. Paper: 500 epochs at batch 256, Adam 1e-3 (`paper()`)."""
+
+    epochs: int = 60
+    batch: int = 256
+    lr: float = 1e-3
+    lr_min: float = 1e-4
+    warmup: int = 0
+    eval_every: int = 500
+
+    @classmethod
+    def paper(cls) -> MapperTraining:
+        return cls(epochs=500, batch=256, lr=1e-3, lr_min=1e-3)
+
+
+# ----------------------------------------------------------------------------------------------- distributed
+
+@dataclass(frozen=True)
+class Dist:
+    rank: int = 0
+    world: int = 1
+
+    @property
+    def main(self) -> bool:
+        return self.rank == 0
+
+
+def distributed() -> Dist:
+    """Join torchrun's process group when its environment is set (WORLD_SIZE > 1); otherwise one process."""
+    import torch.distributed as dist
+
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world <= 1:
+        return Dist()
+    if not dist.is_initialized():
+        dist.init_process_group("nccl" if torch.cuda.is_available() and os.environ.get("EMBODY_NCCL") else "gloo")
+    return Dist(dist.get_rank(), dist.get_world_size())
+
+
+def _wrap(model: nn.Module, d: Dist) -> nn.Module:
+    if d.world <= 1:
+        return model
+    from torch.nn.parallel import DistributedDataParallel
+
+    return DistributedDataParallel(model)
+
+
+# ----------------------------------------------------------------------------------------------- the loop
+
+def _lr_lambda(steps: int, warmup: int, lr: float, lr_min: float) -> Callable[[int], float]:
+    def f(step: int) -> float:
+        if warmup and step < warmup:
+            return (step + 1) / warmup
+        p = min(1.0, (step - warmup) / max(1, steps - warmup))
+        return (lr_min + 0.5 * (lr - lr_min) * (1 + math.cos(math.pi * p))) / lr
+    return f
+
+
+def _optimise(model: nn.Module, *, n: int, steps: int, batch: int, lr: float, lr_min: float, warmup: int,
+              seed: int, loss_fn: Callable[[nn.Module, torch.Tensor, int], tuple[torch.Tensor, dict[str, float]]],
+              eval_fn: Callable[[], dict[str, float]] | None, eval_every: int, desc: str,
+              progress: bool, report: Report | None, should_stop: ShouldStop | None,
+              progress_span: tuple[float, float] = (0.0, 1.0)) -> list[dict[str, float]]:
+    """Adam with warm-up + cosine decay for `steps` steps of `batch` samples drawn from `n` (epoch shuffles).
+
+    Returns the history: one row per evaluation with step, loss (mean since the last row) and the eval metrics.
+    """
+    from tqdm import tqdm
+
+    d = distributed()
+    net = _wrap(model, d)
+    opt = torch.optim.Adam(model.parameters(), lr=lr)
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, _lr_lambda(steps, warmup, lr, lr_min))
+    gen = torch.Generator().manual_seed(seed * 1009 + d.rank)
+    per_rank = max(1, batch // d.world)
+    order = torch.randperm(n, generator=gen)
+    cursor = 0
+    history: list[dict[str, float]] = []
+    running, count = 0.0, 0
+    bar = tqdm(total=steps, desc=desc, disable=not (progress and d.main), dynamic_ncols=True, leave=False)
+    model.train()
+    for step in range(steps):
+        if should_stop is not None and should_stop():
+            bar.close()
+            raise Cancelled(f"{desc}: stopped at step {step} of {steps}")
+        if cursor + per_rank > n:
+            order, cursor = torch.randperm(n, generator=gen), 0
+        idx = order[cursor:cursor + per_rank] if per_rank <= n else torch.randint(n, (per_rank,), generator=gen)
+        cursor += per_rank
+        loss, logs = loss_fn(net, idx, step)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        sched.step()
+        running += loss.item()
+        count += 1
+        last = step == steps - 1
+        if (step + 1) % eval_every == 0 or last:
+            row = {"step": step + 1, "loss": running / count, **logs}
+            running, count = 0.0, 0
+            if eval_fn is not None:
+                model.eval()
+                with torch.no_grad():
+                    row.update(eval_fn())
+                model.train()
+            history.append(row)
+            bar.set_postfix({k: f"{v:.4g}" for k, v in row.items() if k in ("loss", "val_loss", "val_mae_deg")})
+            if report is not None and d.main:
+                a, b = progress_span
+                report({"progress": a + (b - a) * (step + 1) / steps, "step": step + 1, "loss": row["loss"],
+                        "val_loss": row.get("val_loss")})
+        bar.update(1)
+    bar.close()
+    model.eval()
+    return history
+
+
+# ----------------------------------------------------------------------------------------------- VAE
+
+def _as_windows_split(dataset: Any) -> tuple[np.ndarray, np.ndarray]:
+    """(windows (N, 2, 14) float32, split (N,) uint8) from a RobotDataset, a mapping or a (windows, split) pair."""
+    if isinstance(dataset, tuple):
+        windows, split = dataset
+    elif isinstance(dataset, dict):
+        windows, split = dataset["windows"], dataset.get("split")
+    else:
+        windows, split = dataset.windows, getattr(dataset, "split", None)
+    windows = np.asarray(windows, dtype=np.float32)
+    split = np.zeros(len(windows), np.uint8) if split is None else np.asarray(split, dtype=np.uint8)
+    if windows.ndim != 3 or windows.shape[2] != 14:
+        raise ValueError(f"robot windows must be (N, T, 14), got {windows.shape}")
+    return windows, split
+
+
+def vae_joint_mae_deg(vae: GRUVAE, windows: np.ndarray | torch.Tensor, *, step: int | None = None,
+                      batch: int = 65536) -> np.ndarray:
+    """Per-joint mean |error| in degrees of reconstructing windows through mu (no sampling), (7,).
+
+    `step=None` averages both time steps of the window; `step=0` is the command step only.
+    """
+    x_all = torch.as_tensor(np.asarray(windows, dtype=np.float32))
+    total = torch.zeros(x_all.shape[-1] // 2, dtype=torch.float64)
+    count = 0
+    vae.eval()
+    with torch.no_grad():
+        for i in range(0, len(x_all), batch):
+            x = x_all[i:i + batch]
+            x_hat, _, _ = vae(x, sample=False)
+            err = angular_error(x_hat, x)  # (B, T, 7) rad
+            if step is not None:
+                err = err[:, step:step + 1]
+            total += err.double().sum((0, 1))
+            count += err.shape[0] * err.shape[1]
+    return np.rad2deg((total / max(1, count)).numpy())
+
+
+def train_vae(dataset: Any, config: VAEConfig | None = None, steps: int | None = None, batch: int | None = None,
+              seed: int = 0, *, training: VAETraining | None = None, init: GRUVAE | None = None,
+              progress: bool = True, report: Report | None = None, should_stop: ShouldStop | None = None,
+              progress_span: tuple[float, float] = (0.0, 1.0)) -> tuple[GRUVAE, dict[str, Any]]:
+    """Train (or fine-tune `init`) the GRU-VAE on the train split; returns (model, info with history/metrics)."""
+    torch.manual_seed(seed)
+    windows, split = _as_windows_split(dataset)
+    t = training or VAETraining()
+    t = replace(t, **({"steps": steps} if steps else {}), **({"batch": batch} if batch else {}))
+    train_x = torch.from_numpy(windows[split == 0])
+    val_x = torch.from_numpy(windows[split == 1][:20000])
+    if len(train_x) == 0:
+        raise ValueError("the robot dataset has no training windows (split == 0)")
+    vae = init if init is not None else GRUVAE(config or VAEConfig())
+    if init is None:
+        vae.set_feature_stats(train_x)
+    beta_of = CyclicalSigmoid(t.steps, t.cycles, t.max_beta) if t.anneal else Constant(t.max_beta)
+    noise = torch.Generator().manual_seed(seed + 7)
+
+    def loss_fn(net: nn.Module, idx: torch.Tensor, step: int) -> tuple[torch.Tensor, dict[str, float]]:
+        x = train_x[idx]  # (B, 2, 14)
+        x_hat, mu, logvar = net(x, sample=True, generator=noise)
+        xs_hat = (x_hat - vae.feature_mean) / vae.feature_std
+        xs = (x - vae.feature_mean) / vae.feature_std
+        recon = t.recon_weight * (F.l1_loss(xs_hat, xs) + t.angular_weight * angular_error(x_hat, x).mean())
+        kl = kl_per_dim(mu, logvar).mean()
+        beta = beta_of(step)
+        return recon + beta * kl, {"recon": recon.item(), "kl": kl.item(), "beta": beta}
+
+    def eval_fn() -> dict[str, float]:
+        if len(val_x) == 0:
+            return {}
+        x_hat, mu, logvar = vae(val_x, sample=False)
+        err = angular_error(x_hat, val_x)
+        per_joint = np.rad2deg(err.mean((0, 1)).numpy())
+        return {"val_loss": float(err.mean()), "val_mae_deg": float(per_joint.mean()),
+                "val_worst_deg": float(per_joint.max())}
+
+    start = time.perf_counter()
+    history = _optimise(vae, n=len(train_x), steps=t.steps, batch=t.batch, lr=t.lr, lr_min=t.lr_min,
+                        warmup=t.warmup, seed=seed, loss_fn=loss_fn, eval_fn=eval_fn, eval_every=t.eval_every,
+                        desc="vae", progress=progress, report=report, should_stop=should_stop,
+                        progress_span=progress_span)
+    seconds = time.perf_counter() - start
+    info = {"seconds": seconds, "history": history, "schedule": asdict(t), "seed": seed,
+            "threads": torch.get_num_threads(), "world": distributed().world}
+    test = windows[split == 2]
+    if len(test):
+        per_joint = vae_joint_mae_deg(vae, test)
+        info["test_joint_mae_deg"] = [round(float(v), 4) for v in per_joint]
+        info["test_mae_deg"] = float(per_joint.mean())
+        info["test_worst_deg"] = float(per_joint.max())
+        info["test_step0_joint_mae_deg"] = [round(float(v), 4) for v in vae_joint_mae_deg(vae, test, step=0)]
+    return vae, info
+
+
+# ----------------------------------------------------------------------------------------------- pairs
+
+@dataclass
+class PairArrays:
+    """Operator pairs as the trainers use them: angles (N, 12) deg, windows (N, 2, 14), latent, split."""
+
+    angles: np.ndarray
+    windows: np.ndarray
+    latent: np.ndarray | None = None
+    split: np.ndarray | None = None
+    hashes: list[str] = field(default_factory=list)
+
+
+def as_pairs(pairs: Any) -> PairArrays:
+    """Accept an OperatorDataset, a PairArrays, a mapping or an (angles, windows) tuple."""
+    if isinstance(pairs, PairArrays):
+        return pairs
+    if isinstance(pairs, tuple):
+        angles, windows = pairs[:2]
+        latent = split = None
+    else:
+        get = (lambda k: pairs.get(k)) if isinstance(pairs, dict) else (lambda k: getattr(pairs, k, None))
+        if get("angles") is None and get("arrays") is not None:
+            arrays = get("arrays")
+            get = arrays.get  # noqa: F811
+        angles, windows, latent, split = get("angles"), get("windows"), get("latent"), get("split")
+    angles = np.asarray(angles, dtype=np.float32)
+    windows = np.asarray(windows, dtype=np.float32)
+    if angles.ndim != 2 or angles.shape[1] != 12:
+        raise ValueError(f"operator angles must be (N, 12) degrees, got {angles.shape}")
+    if windows.shape[1:] != (2, 14) or len(windows) != len(angles):
+        raise ValueError(f"robot windows must be (N, 2, 14) matching {len(angles)} angle rows, got {windows.shape}")
+    return PairArrays(angles, windows, None if latent is None else np.asarray(latent, np.float32),
+                      None if split is None else np.asarray(split, np.uint8))
+
+
+@torch.no_grad()
+def encode_means(vae: GRUVAE, windows: np.ndarray, batch: int = 65536) -> np.ndarray:
+    """Latent means of robot windows under `vae`'s encoder, (N, latent) float32."""
+    vae.eval()
+    x = torch.as_tensor(np.asarray(windows, dtype=np.float32))
+    return torch.cat([vae.encode(x[i:i + batch])[0] for i in range(0, len(x), batch)]).numpy()
+
+
+def _split_masks(p: PairArrays, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """(train, validation) masks: the pairs' own split when present (test frames go to neither)."""
+    if p.split is not None and np.any(p.split == 1):
+        return p.split == 0, p.split == 1
+    rng = np.random.default_rng(seed)
+    val = rng.random(len(p.angles)) < 0.1
+    return ~val, val
+
+
+@torch.no_grad()
+def pipeline_joint_mae_deg(vae: GRUVAE, mapper: LatentMapper, angles: np.ndarray, windows: np.ndarray) -> np.ndarray:
+    """Per-joint |error| (deg) of operator angles -> mapper -> decoder step 0 against the window's step 0, (7,)."""
+    mapper.eval()
+    vae.eval()
+    z = mapper(torch.from_numpy(human_features(angles).astype(np.float32)))
+    q_hat = features_to_angles(vae.decode(z)[:, 0])
+    q = features_to_angles(torch.from_numpy(np.asarray(windows[:, 0], np.float32)))
+    d = torch.atan2(torch.sin(q_hat - q), torch.cos(q_hat - q)).abs()
+    return np.rad2deg(d.double().mean(0).numpy())
+
+
+@torch.no_grad()
+def baseline_joint_mae_deg(baseline: DirectBaseline, angles: np.ndarray, windows: np.ndarray) -> np.ndarray:
+    baseline.eval()
+    y = baseline(torch.from_numpy(human_features(angles).astype(np.float32)))
+    target = torch.from_numpy(np.asarray(windows[:, :1], np.float32))
+    return np.rad2deg(angular_error(y[:, None], target)[:, 0].double().mean(0).numpy())
+
+
+def _fit_feedforward(model: LatentMapper, x: torch.Tensor, y: torch.Tensor, val: tuple[torch.Tensor, torch.Tensor],
+                     loss_target: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], *,
+                     t: MapperTraining, steps: int | None, seed: int, desc: str, progress: bool,
+                     report: Report | None, should_stop: ShouldStop | None, extra_eval: Callable[[], dict] | None,
+                     progress_span: tuple[float, float]) -> list[dict[str, float]]:
+    n_steps = steps or max(1, t.epochs * math.ceil(len(x) / t.batch))
+
+    def loss_fn(net: nn.Module, idx: torch.Tensor, step: int) -> tuple[torch.Tensor, dict[str, float]]:
+        return loss_target(net(x[idx]), y[idx]), {}
+
+    def eval_fn() -> dict[str, float]:
+        out = {}
+        if len(val[0]):
+            out["val_loss"] = float(loss_target(model(val[0]), val[1]))
+        if extra_eval is not None:
+            out.update(extra_eval())
+        return out
+
+    return _optimise(model, n=len(x), steps=n_steps, batch=t.batch, lr=t.lr, lr_min=t.lr_min, warmup=t.warmup,
+                     seed=seed, loss_fn=loss_fn, eval_fn=eval_fn, eval_every=t.eval_every, desc=desc,
+                     progress=progress, report=report, should_stop=should_stop, progress_span=progress_span)
+
+
+def train_mapper(pairs: Any, vae: GRUVAE, config: MapperConfig | None = None, *, seed: int = 0,
+                 steps: int | None = None, training: MapperTraining | None = None, init: LatentMapper | None = None,
+                 progress: bool = True, report: Report | None = None, should_stop: ShouldStop | None = None,
+                 progress_span: tuple[float, float] = (0.0, 1.0)) -> tuple[LatentMapper, dict[str, Any]]:
+    """Operator features -> latent means, MAE (the paper's loss), Adam 1e-3. Targets are always recomputed
+    with `vae`'s encoder so the mapper matches the decoder it will drive."""
+    torch.manual_seed(seed)
+    p = as_pairs(pairs)
+    t = training or MapperTraining()
+    latent = encode_means(vae, p.windows)
+    feats = human_features(p.angles).astype(np.float32)
+    tr, va = _split_masks(p, seed)
+    x, y = torch.from_numpy(feats[tr]), torch.from_numpy(latent[tr])
+    vx, vy = torch.from_numpy(feats[va]), torch.from_numpy(latent[va])
+    mapper = init if init is not None else LatentMapper(config or MapperConfig(outputs=vae.config.latent))
+    if init is None:
+        mapper.set_stats(x, y)
+    start = time.perf_counter()
+    history = _fit_feedforward(
+        mapper, x, y, (vx, vy), F.l1_loss, t=t, steps=steps, seed=seed, desc="mapper", progress=progress,
+        report=report, should_stop=should_stop, progress_span=progress_span,
+        extra_eval=lambda: {"val_mae_deg": float(pipeline_joint_mae_deg(vae, mapper, p.angles[va],
+                                                                        p.windows[va]).mean())} if va.any() else {})
+    info = {"seconds": time.perf_counter() - start, "history": history, "schedule": asdict(t), "seed": seed,
+            "train_pairs": int(tr.sum()), "val_pairs": int(va.sum())}
+    if va.any():
+        with torch.no_grad():
+            info["val_latent_mae"] = float(F.l1_loss(mapper(vx), vy))
+        info["val_joint_mae_deg"] = [round(float(v), 4) for v in pipeline_joint_mae_deg(vae, mapper, p.angles[va],
+                                                                                        p.windows[va])]
+    return mapper, info
+
+
+def train_baseline(pairs: Any, config: MapperConfig | None = None, *, seed: int = 0, steps: int | None = None,
+                   training: MapperTraining | None = None, progress: bool = True, report: Report | None = None,
+                   should_stop: ShouldStop | None = None,
+                   progress_span: tuple[float, float] = (0.0, 1.0)) -> tuple[DirectBaseline, dict[str, Any]]:
+    """The paper's comparison: operator features -> the 14 robot values of the command step, MAE, Adam 1e-3."""
+    torch.manual_seed(seed)
+    p = as_pairs(pairs)
+    t = training or MapperTraining()
+    feats = human_features(p.angles).astype(np.float32)
+    target = p.windows[:, 0].astype(np.float32)  # (N, 14): the command step
+    tr, va = _split_masks(p, seed)
+    x, y = torch.from_numpy(feats[tr]), torch.from_numpy(target[tr])
+    vx, vy = torch.from_numpy(feats[va]), torch.from_numpy(target[va])
+    base = DirectBaseline(config or baseline_config())
+    base.set_stats(x, y)
+    start = time.perf_counter()
+    history = _fit_feedforward(base, x, y, (vx, vy), F.l1_loss, t=t, steps=steps, seed=seed, desc="baseline",
+                               progress=progress, report=report, should_stop=should_stop, extra_eval=None,
+                               progress_span=progress_span)
+    info = {"seconds": time.perf_counter() - start, "history": history, "schedule": asdict(t), "seed": seed}
+    if va.any():
+        info["val_joint_mae_deg"] = [round(float(v), 4) for v in baseline_joint_mae_deg(base, p.angles[va],
+                                                                                        p.windows[va])]
+    return base, info
+
+
+# ----------------------------------------------------------------------------------------------- CLI
+
+def _threads(args: argparse.Namespace) -> None:
+    n = getattr(args, "threads", 0) or os.cpu_count() or 1
+    torch.set_num_threads(max(1, n // max(1, int(os.environ.get("WORLD_SIZE", "1")))))
+
+
+def _robot_dataset(path: str | None) -> Any:
+    """The robot dataset at `path` (default file), generated and saved first when the default is missing."""
+    from app.learning.robot_dataset import (
+        default_path,
+        generate_robot_dataset,
+        load_robot_dataset,
+        save_robot_dataset,
+    )
+
+    if path is None and not default_path().exists():
+        print(f"{default_path()} is missing: generating it (embody dataset robot)")
+        arrays, meta = generate_robot_dataset(progress=True)
+        save_robot_dataset(arrays, meta)
+    return load_robot_dataset(path)
+
+
+def _vae_schedule(args: argparse.Namespace, n_windows: int) -> VAETraining:
+    t = VAETraining.paper(n_windows) if args.paper_schedule else VAETraining()
+    if args.no_anneal:
+        t = replace(t, anneal=False)
+    if args.steps:
+        t = replace(t, steps=args.steps)
+    if args.batch_size:
+        t = replace(t, batch=args.batch_size)
+    return t
+
+
+def _mapper_schedule(args: argparse.Namespace) -> MapperTraining:
+    t = MapperTraining.paper() if args.paper_schedule else MapperTraining()
+    return replace(t, batch=args.batch_size) if args.batch_size else t
+
+
+def _operator_pairs(path: str | None, vae: GRUVAE, seed: int) -> tuple[Any, str]:
+    """(pairs, content hash): the given operator pairs file, else data/operator_profile1.safetensors, else
+    built now from profile 1 with `vae` (app.learning.operator_dataset)."""
+    from app.core.paths import data_dir
+    from app.learning import operator_dataset
+
+    file = Path(path) if path else data_dir() / "operator_profile1.safetensors"
+    if file.exists():
+        ds = operator_dataset.load_operator_dataset(file)
+    else:
+        if path:
+            raise FileNotFoundError(f"{file}: no such operator pairs file")
+        print("building the profile-1 operator pairs (embody dataset operator --profile 1)")
+        ds = operator_dataset.build_operator_dataset(profile=1, vae=vae, seed=seed)
+    return ds, str(getattr(ds, "content_hash", ""))
+
+
+def _pair_metrics(vae: GRUVAE, mapper: LatentMapper | None, baseline: DirectBaseline | None,
+                  pairs: PairArrays) -> dict[str, Any]:
+    """Joint MAE (deg) of the pipeline and the baseline on the pairs' test split (val when there is none)."""
+    code = 2 if pairs.split is not None and np.any(pairs.split == 2) else 1
+    if pairs.split is None or not np.any(pairs.split == code):
+        return {}
+    m = pairs.split == code
+    out: dict[str, Any] = {"split": "test" if code == 2 else "val", "pairs": int(m.sum())}
+    if mapper is not None:
+        j = pipeline_joint_mae_deg(vae, mapper, pairs.angles[m], pairs.windows[m])
+        z = encode_means(vae, pairs.windows[m])
+        with torch.no_grad():
+            z_hat = mapper(torch.from_numpy(human_features(pairs.angles[m]).astype(np.float32))).numpy()
+        out.update(mapper_latent_mae=float(np.abs(z_hat - z).mean()), pipeline_joint_mae_deg=float(j.mean()),
+                   pipeline_joint_mae_deg_per_joint=[round(float(v), 4) for v in j])
+    if baseline is not None:
+        b = baseline_joint_mae_deg(baseline, pairs.angles[m], pairs.windows[m])
+        out.update(baseline_joint_mae_deg=float(b.mean()),
+                   baseline_joint_mae_deg_per_joint=[round(float(v), 4) for v in b])
+    return out
+
+
+def _brief(info: dict[str, Any]) -> dict[str, Any]:
+    out = {k: v for k, v in info.items() if k != "history"}
+    out["final"] = info["history"][-1] if info.get("history") else {}
+    return out
+
+
+def _vae_metrics(info: dict[str, Any]) -> dict[str, Any]:
+    keys = ("test_joint_mae_deg", "test_mae_deg", "test_worst_deg", "test_step0_joint_mae_deg", "seconds")
+    return {f"vae_{k}": info[k] for k in keys if k in info}
+
+
+def _save(bundle: Any, out: Path, d: Dist) -> None:
+    from app.learning.bundle import save_bundle
+
+    if d.main:
+        save_bundle(bundle, out, overwrite=True)
+        print(f"wrote {out} (bundle {bundle.id})")
+
+
+def _print_vae(info: dict[str, Any]) -> None:
+    if "test_joint_mae_deg" in info:
+        joints = ", ".join(f"J{i + 1} {v:.2f}" for i, v in enumerate(info["test_joint_mae_deg"]))
+        print(f"VAE test reconstruction MAE (deg): {joints}; mean {info['test_mae_deg']:.3f}, "
+              f"worst {info['test_worst_deg']:.3f}; trained in {info['seconds']:.0f} s")
+
+
+def cli_main(args: argparse.Namespace) -> int:
+    """`embody train vae|mapper|baseline|default` (arguments in app.learning.commands)."""
+    from app.core.paths import data_dir, models_dir
+    from app.learning.bundle import load_bundle, new_bundle
+
+    _threads(args)
+    d = distributed()
+    if args.device != "cpu":
+        raise SystemExit(f"--device {args.device}: this build trains on the CPU only (the models are tiny)")
+    cmd = args.train_command
+    if cmd in ("vae", "default"):
+        robot_ds = _robot_dataset(args.dataset if cmd == "vae" else None)
+        t = _vae_schedule(args, len(robot_ds.windows))
+        vae, vinfo = train_vae(robot_ds, seed=args.seed, training=t)
+        _print_vae(vinfo)
+        hashes = {"robot": robot_ds.content_hash}
+        if cmd == "vae":
+            bundle = new_bundle(vae, dataset_hashes=hashes, training={"vae": _brief(vinfo)},
+                                metrics=_vae_metrics(vinfo))
+            _save(bundle, Path(args.out) if args.out else data_dir() / "vae.safetensors", d)
+            return 0
+        ds, digest = _operator_pairs(None, vae, args.seed)
+        pairs = as_pairs(ds)
+        mt = _mapper_schedule(args)
+        mapper, minfo = train_mapper(pairs, vae, seed=args.seed, training=mt)
+        baseline, binfo = train_baseline(pairs, seed=args.seed, training=mt)
+        metrics = {**_vae_metrics(vinfo), **_pair_metrics(vae, mapper, baseline, pairs)}
+        bundle = new_bundle(vae, mapper, baseline, dataset_hashes={**hashes, "operator_profile1": digest},
+                            training={"vae": _brief(vinfo), "mapper": _brief(minfo), "baseline": _brief(binfo),
+                                      "command": "embody train default", "seed": args.seed}, metrics=metrics)
+        print("pairs:", {k: v for k, v in metrics.items() if not k.startswith("vae_")})
+        _save(bundle, Path(args.out) if args.out else models_dir() / "default.safetensors", d)
+        return 0
+    base_path = Path(args.bundle) if args.bundle else models_dir() / "default.safetensors"
+    base = load_bundle(base_path)
+    ds, digest = _operator_pairs(args.dataset, base.vae, args.seed)
+    pairs = as_pairs(ds)
+    mt = _mapper_schedule(args)
+    mapper, baseline = base.mapper, base.baseline
+    if cmd == "mapper":
+        mapper, info = train_mapper(pairs, base.vae, seed=args.seed, steps=args.steps, training=mt)
+    elif cmd == "baseline":
+        baseline, info = train_baseline(pairs, seed=args.seed, steps=args.steps, training=mt)
+    else:
+        raise SystemExit(f"unknown model {cmd!r}; models: vae, mapper, baseline, default")
+    print(f"{cmd}: trained in {info['seconds']:.1f} s; held-out joint MAE (deg): {info.get('val_joint_mae_deg')}")
+    metrics = {**(base.metadata.get("metrics") or {}), **_pair_metrics(base.vae, mapper, baseline, pairs)}
+    training = {**(base.metadata.get("training") or {}), cmd: _brief(info)}
+    hashes = {**(base.metadata.get("dataset_hashes") or {}), "operator_pairs": digest}
+    bundle = new_bundle(base.vae, mapper, baseline, robot=base.robot, dataset_hashes=hashes, training=training,
+                        metrics=metrics, parent=base.id)
+    _save(bundle, Path(args.out) if args.out else models_dir() / f"{bundle.id}.safetensors", d)
+    return 0
