@@ -71,6 +71,12 @@ def validate_name(name: str) -> str:
     return name
 
 
+def safe_name(text: str) -> str:
+    """`text` made into a valid recording name (invalid characters become '_', at most 64)."""
+    name = re.sub(r"[^A-Za-z0-9_.-]", "_", text).lstrip("_.-") or "recording"
+    return name[:64]
+
+
 def recording_id(name: str, when: datetime | None = None) -> str:
     """`<name>-<UTC timestamp>`: the file stem, unique per name and second."""
     when = when or datetime.now(UTC)
@@ -121,9 +127,10 @@ class Recorder:
         except queue.Full:
             self.dropped += 1
 
-    def add(self, topic: str, msg: dict[str, Any]) -> None:
-        """Record a message that does not come from the service's taps (demonstration pairs)."""
-        self.tap(topic, msg)
+    def add(self, topic: str, msg: dict[str, Any], log_ns: int | None = None) -> None:
+        """Record a message that does not come from the service's taps (a kept demonstration take), with the
+        log time it happened at (default: now). Waits for room in the queue rather than dropping it."""
+        self._queue.put((topic, time.time_ns() if log_ns is None else int(log_ns), msg))
 
     # -- writer thread ----------------------------------------------------------------------------------------
     def _channel(self, topic: str) -> int:
@@ -246,6 +253,17 @@ class RecordingManager:
         if taps:
             self.service.taps = [*self.service.taps, rec.tap]  # one reference swap: the hot path never sees half
         return rec
+
+    def unused_name(self, base: str) -> str:
+        """`base`, or `base-2`, `base-3`, ... : the first name no stored or running recording has."""
+        taken = {r.rsplit("-", 1)[0] for r in self.store.ids()} | {r.name for r in self.active.values()}
+        base = safe_name(base)[:58]
+        if base not in taken:
+            return base
+        k = 2
+        while f"{base}-{k}" in taken:
+            k += 1
+        return f"{base}-{k}"
 
     def stop(self, rec_id: str) -> dict[str, Any]:
         with self._lock:

@@ -24,4 +24,5 @@ def health(service: ServiceDep) -> dict:
         "holding": service.safety.holding,
         "counters": dict(service.counters),
         "uptime_s": round(time.time() - service.started, 1),
+        "viser_port": getattr(service, "console_port", None),  # the console's scene (None: not running)
     }

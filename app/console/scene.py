@@ -1,0 +1,139 @@
+"""The operator console: a Viser scene and its GUI panel, rendered at a steady rate from the latest state.
+
+Shows the Gen3 following the sent joint targets, a translucent orange ghost of the model's raw output whenever
+the safety filter changed it, the operator (example-robot-data's human, right arm driven by the incoming
+angles) beside the robot, the tool's recent trail and the experiment's three targets with their areas.
+
+`start_console(service, port)` starts the Viser server (on the service's host) and one render thread. The
+thread reads `service.live.snapshot` - one immutable reference the hot path replaces per frame - at
+`RENDER_HZ`, never per incoming frame, and writes a scene node only when its value changed; the trail, the
+panel and the plots refresh at lower rates. Nothing here ever blocks the control path.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from typing import Any
+
+import numpy as np
+
+log = logging.getLogger("embody.console")
+
+RENDER_HZ = 30.0
+TRAIL_HZ = 10.0
+PANEL_HZ = 4.0
+#: The ghost shows when the raw output and the sent target differ by more than this (rad) on some joint.
+GHOST_THRESHOLD = 0.01
+GHOST_COLOR = (1.0, 0.55, 0.1, 0.35)
+CAMERA_POSITION = (1.5, -2.4, 1.55)
+CAMERA_LOOK_AT = (0.15, 0.35, 0.7)
+
+
+class Console:
+    """The running console; `stop()` ends the render thread and the Viser server."""
+
+    def __init__(self, service: Any, port: int, host: str | None = None) -> None:
+        import viser
+
+        from app.console.markers import Trail, add_targets
+        from app.console.panel import Panel
+        from app.console.urdf_view import UrdfView, load_urdf
+
+        self.service = service
+        host = host or service.settings.host
+        self.server = viser.ViserServer(host=host, port=port, label="embody console", verbose=False)
+        self.port = self.server.get_port()
+        service.console_port = self.port  # /api/health reports it; the page at / embeds the scene from it
+        scene = self.server.scene
+        scene.set_up_direction("+z")
+        scene.add_grid("/floor", width=3.0, height=3.0, cell_size=0.1, section_size=0.5, position=(0.2, 0.3, 0.0))
+        desc = service.description
+        joints = list(desc.joint_names)
+        self.robot_frame = scene.add_frame("/robot", show_axes=False)
+        self.robot = UrdfView(self.server, load_urdf(desc.urdf_path), "/robot", joints)
+        self.ghost_frame = scene.add_frame("/ghost", show_axes=False, visible=False)
+        self.ghost = UrdfView(self.server, load_urdf(desc.urdf_path), "/ghost", joints, color=GHOST_COLOR)
+        scene.add_label("/robot/label", f"{desc.name} (sent targets)", position=(0.0, 0.0, 1.35))
+        self.human: Any = None
+        try:
+            from app.console.human import HumanView
+
+            self.human = HumanView(self.server)
+        except (FileNotFoundError, OSError, ValueError) as exc:
+            log.warning("no operator figure: %s", exc)
+        self.trail = Trail(self.server)
+        add_targets(self.server)
+        self.panel = Panel(self.server, service)
+        # From the front right: the robot in front, the operator beside it, both at a glance.
+        self.server.initial_camera.position = CAMERA_POSITION
+        self.server.initial_camera.look_at = CAMERA_LOOK_AT
+        self.robot.set(desc.start if service.live.snapshot.q is None else service.live.snapshot.q)
+        self.frames_rendered = 0
+        self.render_seconds = 0.0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True, name="console-render")
+        self._thread.start()
+
+    # -- the render loop --------------------------------------------------------------------------------------
+    def render_once(self) -> None:
+        """Write the latest snapshot into the scene (what the render thread does every tick)."""
+        snap = self.service.live.snapshot
+        if snap.q is not None:
+            self.robot.set(snap.q)
+            show_ghost = (snap.q_raw is not None and snap.q_raw.shape == snap.q.shape
+                          and float(np.max(np.abs(snap.q_raw - snap.q))) > GHOST_THRESHOLD)
+            if show_ghost:
+                self.ghost.set(snap.q_raw)
+            if self.ghost_frame.visible != show_ghost:
+                self.ghost_frame.visible = show_ghost
+        if self.human is not None and snap.angles is not None:
+            self.human.set(snap.angles)
+
+    def _run(self) -> None:
+        period = 1.0 / RENDER_HZ
+        next_tick = time.perf_counter()
+        next_trail = next_panel = next_tick
+        while not self._stop.is_set():
+            now = time.perf_counter()
+            try:
+                self.render_once()
+                if now >= next_trail:
+                    next_trail = now + 1.0 / TRAIL_HZ
+                    self.trail.set(self.service.live.trail)
+                if now >= next_panel:
+                    next_panel = now + 1.0 / PANEL_HZ
+                    self.panel.refresh()
+            except Exception:  # noqa: BLE001 - a render error must not end the console
+                log.exception("console render failed")
+            self.frames_rendered += 1
+            self.render_seconds += time.perf_counter() - now
+            next_tick += period
+            delay = next_tick - time.perf_counter()
+            if delay < -period:  # fell behind (a loaded CPU): skip ahead instead of bursting
+                next_tick = time.perf_counter()
+            elif delay > 0:
+                self._stop.wait(delay)
+
+    def stats(self) -> dict[str, float]:
+        """Render rate and cost so far (for tests and the benchmark)."""
+        n = max(1, self.frames_rendered)
+        return {"frames": self.frames_rendered, "mean_ms": 1000.0 * self.render_seconds / n,
+                "robot_updates": self.robot.updates}
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2)
+        try:
+            self.panel.recordings.stop_all()
+        except Exception:  # noqa: BLE001
+            log.exception("closing recordings failed")
+        self.server.stop()
+
+
+def start_console(service: Any, port: int, host: str | None = None) -> Console:
+    """Start the Viser console for a running service (the app's lifespan calls this)."""
+    console = Console(service, port, host)
+    log.info("console at http://%s:%d", host or service.settings.host, console.port)
+    return console

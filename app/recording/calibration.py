@@ -1,0 +1,106 @@
+"""Per-operator calibration: a short guided session of a handful of demonstration actions, then a mapper
+fine-tune on them for this person.
+
+The paper trains on one participant and names that as its main limitation; a new operator's arm differs in
+gains, offsets and how the shoulder girdle and trunk share a motion (app.operator.profiles). Calibration plays
+`CALIBRATION_ACTIONS` - one action for each human motion the mapping uses plus two multi-joint poses, about a
+minute in all - as demonstration takes, keeps each one as a recording named after the operator, and starts a
+mapper fine-tune (`service.training.start`) from the active bundle on those recordings plus the base pairs.
+The new bundle is stored, not activated: the console offers it (or activates it when it is better and the
+operator asked for that).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+from dataclasses import dataclass, field
+from typing import Any, Final
+
+from app.recording.demonstration import DemonstrationSession, session_for
+from app.recording.recorder import safe_name
+
+log = logging.getLogger("embody.calibration")
+
+#: The human motions calibration covers (app.operator.actions motion names) and the multi-joint pairs it adds.
+CALIBRATION_MOTIONS: Final[tuple[str, ...]] = ("shoulder", "flexion", "rotation", "elbow", "forearm",
+                                               "wrist-flexion")
+CALIBRATION_MULTI: Final[tuple[str, ...]] = ("multi-joint-01", "multi-joint-02")
+
+
+def calibration_actions() -> tuple[str, ...]:
+    """One action per motion in `CALIBRATION_MOTIONS` from the 'forward' pose (the second of its amplitudes: a
+    clear but comfortable motion), then the multi-joint pairs: eight takes, about a minute."""
+    from app.operator.actions import ACTION_NAMES, ACTIONS
+
+    chosen = []
+    for motion in CALIBRATION_MOTIONS:
+        names = [a.name for a in ACTIONS if a.motion == motion and a.name.endswith("@forward")]
+        if names:
+            chosen.append(names[min(1, len(names) - 1)])
+    chosen += [n for n in CALIBRATION_MULTI if n in ACTION_NAMES]
+    return tuple(chosen)
+
+
+@dataclass
+class Calibration:
+    """One operator's calibration run. `state`: idle, playing, training, done, failed."""
+
+    service: Any
+    operator: str
+    actions: tuple[str, ...] = field(default_factory=calibration_actions)
+    steps: int | None = None  # fine-tune steps (None: the job's default)
+    state: str = "idle"
+    step: int = 0
+    message: str = ""
+    recordings: list[str] = field(default_factory=list)
+    job_id: str | None = None
+
+    @property
+    def session(self) -> DemonstrationSession:
+        return session_for(self.service)
+
+    async def run(self) -> str:
+        """Play and keep every action, then start the fine-tune; returns the training job id."""
+        name = safe_name(self.operator)
+        try:
+            for i, action in enumerate(self.actions):
+                self.step, self.state = i + 1, "playing"
+                self.message = f"calibration {i + 1}/{len(self.actions)}: {action} - mimic the robot"
+                await self.session.play(action)
+                manager_name = f"calib-{name}-{i + 1:02d}"
+                kept = await asyncio.to_thread(self.session.keep, self._unused(manager_name), "calibration")
+                self.recordings.append(kept["file"])
+            self.state = "training"
+            self.message = f"calibration takes recorded ({len(self.recordings)}); fine-tuning the mapper"
+            self.job_id = start_retrain(self.service, self.recordings, kind="mapper", steps=self.steps)
+            self.service.emit("calibration", f"calibration of {self.operator}: fine-tune job {self.job_id} started",
+                              job=self.job_id, recordings=self.recordings)
+            return self.job_id
+        except Exception as exc:
+            self.state = "failed"
+            self.message = f"calibration failed at step {self.step}: {exc}"
+            raise
+
+    def _unused(self, base: str) -> str:
+        from app.recording.recorder import recordings_for
+
+        return recordings_for(self.service).unused_name(base)
+
+
+def start_retrain(service: Any, recordings: list[str], *, kind: str = "mapper", steps: int | None = None,
+                  include_base_pairs: bool = True, seed: int = 0) -> str:
+    """Start a retrain from the active bundle on `recordings` (ids or file names in the recordings folder);
+    returns the job id. The job validates on held-out pairs and leaves a new bundle, not an active one."""
+    if service.active is None:
+        raise ValueError("no active model to start from")
+    if kind not in ("mapper", "full"):
+        raise ValueError(f"unknown training kind {kind!r}; kinds: mapper, full")
+    from app.recording.recorder import recordings_for
+
+    store = recordings_for(service).store
+    paths = [str(store.path_of(r)) for r in recordings]  # RecordingNotFound names the stored ones
+    spec = {"kind": kind, "base_bundle": str(service.active.path), "recordings": paths,
+            "include_base_pairs": include_base_pairs, "steps": steps, "seed": seed}
+    job = service.training.start(spec)
+    return job.id
