@@ -97,6 +97,8 @@ async def replay(track: MotionTrack, client: OperatorClient, *, rate: float = 1.
             due = base + rel[i]
             await _wait_until(due, spin_s)
             summary.scheduled += 1
+            if progress is not None:
+                progress.update(1)  # type: ignore[attr-defined]
             if monotonic() - due > max_lag_s:
                 summary.skipped_late += 1
                 continue
@@ -105,8 +107,6 @@ async def replay(track: MotionTrack, client: OperatorClient, *, rate: float = 1.
                 errors.append(monotonic() - due)
                 summary.sent += 1
             seq += 1
-            if progress is not None:
-                progress.update(1)  # type: ignore[attr-defined]
         k += 1
         if summary.stopped or not loop or (max_loops is not None and k >= max_loops):
             break

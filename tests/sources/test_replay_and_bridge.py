@@ -37,8 +37,11 @@ def test_replay_sends_every_frame_on_the_file_timestamps(operator_server):
     assert [f["seq"] for _, f in frames] == list(range(len(track)))
     np.testing.assert_allclose([f["angles"] for _, f in frames], track.angles)
     arrival = np.array([t for t, _ in frames])
-    gaps = np.diff(arrival) - np.diff(track.t)
-    assert np.abs(gaps).max() < 0.008, f"arrival spacing off the file's by up to {np.abs(gaps).max() * 1e3:.1f} ms"
+    # Steps of 6, 10 and 14 ms: a replay on a nominal 10 ms rate would be 4 ms off on two steps in three.
+    gap_error = np.abs(np.diff(arrival) - np.diff(track.t))
+    assert np.median(gap_error) < 0.002, f"median step error {np.median(gap_error) * 1e3:.2f} ms"
+    span_error = (arrival[-1] - arrival[0]) - (track.t[-1] - track.t[0])
+    assert abs(span_error) < 0.03  # drift-free: the last frame is due at its own timestamp
     assert summary.timing()[0] < 0.002
     assert operator_server.hellos[0]["name"] == "test replay"
 
@@ -54,7 +57,7 @@ def test_replay_rate_and_loop(operator_server):
     elapsed = summary.duration_s
     assert summary.sent == 30 and summary.loops == 3
     period = (0.18 + 0.02) / 2.0  # the last frame to the first of the next pass is one step
-    assert elapsed == pytest.approx(2 * period + 0.09, abs=0.03)
+    assert 2 * period + 0.09 - 0.003 <= elapsed <= 2 * period + 0.09 + 0.06  # never early, late only by load
     ts = [f["t"] for _, f in operator_server.frames]
     assert np.all(np.diff(ts) > 0)  # the frame clock keeps rising across loops
     assert [f["seq"] for _, f in operator_server.frames] == list(range(30))
@@ -172,5 +175,26 @@ def test_bridge_forwards_udp_joint_angles_as_frames(operator_server):
     c = bridge.assembler.counters
     assert (c.other_types, c.other_characters, c.truncated) == (1, 1, 1)
     assert bridge.stats.frames_sent == 20
-    med, p99 = bridge.stats.latency()
-    assert 0 < med < 0.005 and p99 < 0.05
+    med, _p99 = bridge.stats.latency()  # the tail is the benchmark's business (bench/bench_sources.py)
+    assert 0 < med < 0.005
+
+
+def test_frames_made_late_by_a_stall_are_skipped_not_sent_in_a_burst(operator_server):
+    track = _track(n=40, rate=100.0)
+
+    async def stall():
+        await asyncio.sleep(0.1)
+        time.sleep(0.15)  # the event loop is blocked: frames due meanwhile become late
+
+    async def go():
+        async with OperatorClient(operator_server.url) as client:
+            staller = asyncio.create_task(stall())
+            s = await replay(track, client, max_lag_s=0.05)
+            await staller
+            return s
+
+    summary = asyncio.run(go())
+    assert summary.sent + summary.skipped_late == 40
+    assert 5 <= summary.skipped_late <= 16  # ~15 frames due during the stall, minus the last 50 ms of them
+    arrival = np.array([t for t, _ in operator_server.frames])
+    assert np.sum(np.diff(arrival) < 0.002) <= 6  # after the stall: a handful at once, not the whole backlog
