@@ -164,7 +164,7 @@ PROFILES: Final[dict[int, OperatorProfile]] = {
     ),
     2: OperatorProfile(
         2, "bigger shoulder movements, a stiffer forearm (limited pronation), recorded at 100 Hz",
-        Correspondence(gains=(1.15, 1.15, 0.9, 1.1, 0.45, 0.9, 0.5), girdle_abduction=0.2, girdle_flexion=0.18,
+        Correspondence(gains=(1.15, 1.15, 0.9, 1.1, 0.45, 0.75, 0.42), girdle_abduction=0.2, girdle_flexion=0.18,
                        offsets_deg=_offsets(jRightShoulder_y=6.0, jRightElbow_y=-5.0, jRightElbow_x=3.0)),
         lag_s=0.25, lag_jitter_s=0.03, response_s=0.12, amplitude_jitter=0.03,
         noise_deg=0.5, tremor_deg=0.4, tremor_hz=8.0, rate_hz=100.0, jitter_s=0.001,
@@ -172,7 +172,7 @@ PROFILES: Final[dict[int, OperatorProfile]] = {
     ),
     3: OperatorProfile(
         3, "the paper's participant 3: swings J1 with the trunk and shoulder girdle, slow to react",
-        Correspondence(gains=(0.95, 0.9, 0.9, 0.9, 0.55, 0.9, 0.35), girdle_abduction=0.35, girdle_flexion=0.25,
+        Correspondence(gains=(0.95, 0.9, 0.9, 0.9, 0.55, 0.75, 0.3), girdle_abduction=0.35, girdle_flexion=0.25,
                        trunk_abduction=0.35, offsets_deg=_offsets(jRightT4Shoulder_x=4.0, jRightT4Shoulder_y=-3.0,
                                                                   jRightT4Shoulder_z=2.0)),
         lag_s=0.45, lag_jitter_s=0.05, response_s=0.22, amplitude_jitter=0.05,
@@ -180,7 +180,7 @@ PROFILES: Final[dict[int, OperatorProfile]] = {
     ),
     4: OperatorProfile(
         4, "other gains (less rotation, more elbow), a shakier hand, the slowest reactions",
-        Correspondence(gains=(0.85, 1.1, 0.7, 1.2, 0.5, 1.1, 0.45), girdle_abduction=0.1, girdle_flexion=0.1,
+        Correspondence(gains=(0.85, 1.1, 0.7, 1.2, 0.5, 0.9, 0.4), girdle_abduction=0.1, girdle_flexion=0.1,
                        offsets_deg=_offsets(jRightShoulder_x=-4.0, jRightWrist_z=5.0, jRightElbow_y=4.0)),
         lag_s=0.55, lag_jitter_s=0.05, response_s=0.20, amplitude_jitter=0.04,
         noise_deg=0.8, tremor_deg=0.8, tremor_hz=5.0,
