@@ -1,6 +1,7 @@
 """The project's own MCAP recordings (app/recording/topics.py): the operator frames of a session, replayed.
 
-Reads the `/operator/frame` channel (JSON messages: OperatorFrame + `recv_t`). Timestamps, in order of
+Reads the `/operator/frame` channel (JSON messages: OperatorFrame + `recv_t`), as a stream, so a recording that
+a crash cut short still replays up to its last complete message. Timestamps, in order of
 preference: the sender's `t` when every message has one and it never goes backwards (the operator's own sample
 clock, free of network jitter), else the server's `recv_t` (monotonic), else the MCAP log time. Messages are
 checked one by one; an error names the message index and the field.
@@ -22,49 +23,69 @@ MCAP_MAGIC = b"\x89MCAP0\r\n"
 
 
 def read_mcap(path: str | Path) -> MotionTrack:
-    """Read the operator frames of a recording; FormatError names the message and field at fault."""
+    """Read the operator frames of a recording; FormatError names the message and field at fault.
+
+    Read as a stream, record by record, so a recording cut short by a crash (no summary, no footer, a
+    half-written last record; see app/recording/recorder.py) replays up to its last complete message.
+    """
+    import struct
+
     from mcap.exceptions import McapError
-    from mcap.reader import make_reader
+    from mcap.records import Channel, Message
+    from mcap.stream_reader import StreamReader
 
     path = Path(path)
     sender_t: list[float | None] = []
     recv_t: list[float | None] = []
     log_t: list[float] = []
     angles: list[list[float]] = []
-    topics: set[str] = set()
+    channels: dict[int, Channel] = {}
+    notes: list[str] = []
     with open(path, "rb") as f:
         if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
             raise FormatError(f"{path}: not an MCAP file (no MCAP magic bytes)")
         f.seek(0)
-        try:
-            reader = make_reader(f)
-            summary_topics = _topics(reader)
-            f.seek(0)
-            reader = make_reader(f)
-            for k, (_schema, channel, message) in enumerate(reader.iter_messages(topics=[OPERATOR_FRAME])):
-                where = f"{path}: {OPERATOR_FRAME} message {k}"
-                if channel.message_encoding != "json":
-                    raise FormatError(f"{where}: encoding {channel.message_encoding!r}, expected 'json'")
-                try:
-                    msg = json.loads(message.data)
-                except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-                    raise FormatError(f"{where}: not JSON ({exc})") from None
-                if not isinstance(msg, dict):
-                    raise FormatError(f"{where}: a JSON {type(msg).__name__}, expected an object")
-                a = msg.get("angles")
-                if not (isinstance(a, list) and len(a) == N_ANGLES
-                        and all(isinstance(v, int | float) and not isinstance(v, bool) for v in a)):
-                    raise FormatError(f"{where}: field 'angles' must be {N_ANGLES} numbers, got {a!r:.80}")
-                angles.append([float(v) for v in a])
-                sender_t.append(_number(msg.get("t"), where, "t"))
-                recv_t.append(_number(msg.get("recv_t"), where, "recv_t"))
-                log_t.append(message.log_time / 1e9)
-                topics.add(channel.topic)
-        except McapError as exc:
-            raise FormatError(f"{path}: damaged MCAP file ({exc})") from None
+        records = StreamReader(f, skip_magic=False).records
+        k = 0
+        while True:
+            try:
+                record = next(records)
+            except StopIteration:
+                break
+            except (McapError, struct.error, EOFError, ValueError) as exc:
+                notes.append(f"the file ends in a damaged or half-written record ({type(exc).__name__}; a crashed "
+                             f"recording?): read the {len(angles)} operator frames before it")
+                break
+            if isinstance(record, Channel):
+                channels[record.id] = record
+                continue
+            if not isinstance(record, Message):
+                continue
+            channel = channels.get(record.channel_id)
+            if channel is None or channel.topic != OPERATOR_FRAME:
+                continue
+            where = f"{path}: {OPERATOR_FRAME} message {k}"
+            k += 1
+            if channel.message_encoding != "json":
+                raise FormatError(f"{where}: encoding {channel.message_encoding!r}, expected 'json'")
+            try:
+                msg = json.loads(record.data)
+            except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+                raise FormatError(f"{where}: not JSON ({exc})") from None
+            if not isinstance(msg, dict):
+                raise FormatError(f"{where}: a JSON {type(msg).__name__}, expected an object")
+            a = msg.get("angles")
+            if not (isinstance(a, list) and len(a) == N_ANGLES
+                    and all(isinstance(v, int | float) and not isinstance(v, bool) for v in a)):
+                raise FormatError(f"{where}: field 'angles' must be {N_ANGLES} numbers, got {a!r:.80}")
+            angles.append([float(v) for v in a])
+            sender_t.append(_number(msg.get("t"), where, "t"))
+            recv_t.append(_number(msg.get("recv_t"), where, "recv_t"))
+            log_t.append(record.log_time / 1e9)
     if not angles:
+        topics = sorted({c.topic for c in channels.values()})
         raise FormatError(f"{path}: no {OPERATOR_FRAME} messages (topics in the file: "
-                          f"{', '.join(sorted(summary_topics)) or 'none'})")
+                          f"{', '.join(topics) or 'none'})" + (f"; {notes[0]}" if notes else ""))
     try:
         t, clock = _timestamps(sender_t, recv_t, log_t)
     except FormatError as exc:
@@ -74,15 +95,7 @@ def read_mcap(path: str | Path) -> MotionTrack:
         k = int(np.flatnonzero(~np.isfinite(a).all(axis=1))[0])
         raise FormatError(f"{path}: {OPERATOR_FRAME} message {k}: an angle is not finite")
     return MotionTrack(t, a, nominal_rate(t) or 60.0,
-                       f"MCAP {path} ({len(t)} operator frames; times from {clock})")
-
-
-def _topics(reader) -> set[str]:
-    try:
-        summary = reader.get_summary()
-    except Exception:  # noqa: BLE001 - a file without a summary section is still readable
-        return set()
-    return {c.topic for c in summary.channels.values()} if summary else set()
+                       f"MCAP {path} ({len(t)} operator frames; times from {clock})", tuple(notes))
 
 
 def _number(v: object, where: str, field: str) -> float | None:

@@ -98,14 +98,15 @@ def operator_server():
     thread.join(5)
 
 
-def write_operator_mcap(path: Path, frames: list[dict[str, Any]], *, extra_topics: bool = True) -> Path:
+def write_operator_mcap(path: Path, frames: list[dict[str, Any]], *, extra_topics: bool = True,
+                        chunk_size: int = 1024 * 1024) -> Path:
     """An MCAP recording as app/recording/topics.py documents: JSON messages, a JSON schema per channel."""
     from mcap.writer import Writer
 
     from app.recording.topics import META, OPERATOR_FRAME
 
     with open(path, "wb") as f:
-        w = Writer(f)
+        w = Writer(f, chunk_size=chunk_size)
         w.start(profile="", library="embody tests")
         frame_schema = w.register_schema(
             name="OperatorFrame", encoding="jsonschema",

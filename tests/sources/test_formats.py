@@ -202,12 +202,24 @@ def test_mcap_without_operator_frames_lists_topics(tmp_path):
         read_motion_file(write_operator_mcap(tmp_path / "s.mcap", []))
 
 
-def test_truncated_mcap_is_a_format_error(tmp_path):
-    frames = [{"type": "frame", "seq": i, "t": i / 10, "angles": [0.0] * 12, "recv_t": i / 10} for i in range(50)]
-    path = write_operator_mcap(tmp_path / "s.mcap", frames)
+def test_crash_truncated_mcap_replays_up_to_its_last_complete_message(tmp_path):
+    """A recording cut by a crash has no summary or footer and a half-written last record."""
+    frames = [{"type": "frame", "seq": i, "t": i / 10, "angles": [float(i % 7)] * 12, "recv_t": i / 10}
+              for i in range(50)]
+    path = write_operator_mcap(tmp_path / "s.mcap", frames, chunk_size=512)
     data = path.read_bytes()
     path.write_bytes(data[: len(data) // 2])
-    with pytest.raises(FormatError):
+    track = read_motion_file(path)
+    assert 5 < len(track) < 50
+    np.testing.assert_allclose(track.angles[:, 0], [i % 7 for i in range(len(track))])
+    assert "half-written record" in track.notes[0]
+
+
+def test_mcap_cut_before_any_frame_is_a_format_error(tmp_path):
+    frames = [{"type": "frame", "seq": 0, "t": 0.0, "angles": [0.0] * 12, "recv_t": 0.0}]
+    path = write_operator_mcap(tmp_path / "s.mcap", frames)
+    path.write_bytes(path.read_bytes()[:40])
+    with pytest.raises(FormatError, match="no /operator/frame messages"):
         read_motion_file(path)
 
 
@@ -234,3 +246,21 @@ def test_unknown_format_and_missing_file_are_clear(tmp_path):
         read_motion_file(junk)
     with pytest.raises(FormatError, match="no such file"):
         read_motion_file(tmp_path / "nope.bvh")
+
+
+def test_recording_written_by_the_service_recorder_replays(tmp_path):
+    """The console's own recorder (app/recording/recorder.py) writes what replay reads."""
+    from app.recording.recorder import Recorder
+    from app.recording.topics import OPERATOR_FRAME, ROBOT_TARGET
+
+    a = _angles(30)
+    rec = Recorder(tmp_path / "take.mcap", "take", "teleop", {"robot": "gen3"})
+    for i in range(30):
+        rec.tap(OPERATOR_FRAME, {"type": "frame", "seq": i, "t": None, "angles": a[i].tolist(),
+                                 "recv_t": 50.0 + i / 40})
+        rec.tap(ROBOT_TARGET, {"type": "target", "seq": i, "q": [0.0] * 7, "recv_t": 50.0 + i / 40})
+    rec.stop()
+    track = read_motion_file(tmp_path / "take.mcap")
+    np.testing.assert_allclose(track.angles, a)
+    np.testing.assert_allclose(track.t, 50.0 + np.arange(30) / 40)
+    assert track.rate_hz == pytest.approx(40.0)
