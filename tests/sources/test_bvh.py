@@ -20,12 +20,19 @@ C = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
 UP = np.array([0.0, 1.0, 0.0])
 
 
-def write_bvh(path, order: str, names=CMU_NAMES, tpose: bool = False, frames=None, frame_time=1 / 60):
+def write_bvh(path, order: str, names=CMU_NAMES, tpose: bool = False, frames=None, frame_time=1 / 60,
+              world: Rotation | None = None):
     """A small skeleton (N-pose rest, or T-pose) with every joint on `order` channels; frames: list of
-    {joint: Rotation} (root and unlisted joints get their own random-free zero)."""
+    {joint: Rotation} (unlisted joints: no rotation). `world` re-expresses the whole file in other axes
+    (a Z-up exporter, a character facing another way): offsets rotated, local rotations conjugated."""
     girdle, upper, forearm, hand = names
     rot = " ".join(AXIS_CHANNEL[a] for a in order)
-    bone = (lambda n: f"{-n} 0 0") if tpose else (lambda n: f"0 {-n} 0")
+    q = world or Rotation.identity()
+
+    def vec(x: float, y: float, z: float) -> str:
+        return " ".join(f"{v:.8f}" for v in q.apply([x, y, z]))
+
+    bone = (lambda n: vec(-n, 0, 0)) if tpose else (lambda n: vec(0, -n, 0))
     joints = ["Hips", "Spine", girdle, upper, forearm, hand, "Head"]
     text = f"""HIERARCHY
 ROOT Hips
@@ -34,15 +41,15 @@ ROOT Hips
   CHANNELS 6 Xposition Yposition Zposition {rot}
   JOINT Spine
   {{
-    OFFSET 0 10 0
+    OFFSET {vec(0, 10, 0)}
     CHANNELS 3 {rot}
     JOINT {girdle}
     {{
-      OFFSET -1 2 0
+      OFFSET {vec(-1, 2, 0)}
       CHANNELS 3 {rot}
       JOINT {upper}
       {{
-        OFFSET -3 0 0
+        OFFSET {vec(-3, 0, 0)}
         CHANNELS 3 {rot}
         JOINT {forearm}
         {{
@@ -62,11 +69,11 @@ ROOT Hips
     }}
     JOINT Head
     {{
-      OFFSET 0 3 0
+      OFFSET {vec(0, 3, 0)}
       CHANNELS 3 {rot}
       End Site
       {{
-        OFFSET 0 1 0
+        OFFSET {vec(0, 1, 0)}
       }}
     }}
   }}
@@ -78,7 +85,7 @@ Frame Time: {frame_time}
     for frame in frames:
         values = [1.0, 90.0, -2.0]
         for j in joints:
-            r = frame.get(j, Rotation.identity())
+            r = q * frame.get(j, Rotation.identity()) * q.inv()
             values += list(r.as_euler(order, degrees=True))
         text += " ".join(f"{v:.8f}" for v in values) + "\n"
     path.write_text(text)
@@ -111,6 +118,19 @@ def test_known_rotations_come_back_for_every_channel_order(tmp_path, rng, order,
     track = read_bvh(write_bvh(tmp_path / f"{order}.bvh", order, names, frames=frames))
     assert f"arm chain {' -> '.join(names)}" in track.source
     np.testing.assert_allclose(track.angles, expected, atol=1e-4)
+
+
+@pytest.mark.parametrize("world", [Rotation.from_euler("X", 90, degrees=True),  # Z-up exporter
+                                   Rotation.from_euler("Y", 180, degrees=True),  # facing -Z
+                                   Rotation.from_euler("XYZ", [20, -70, 35], degrees=True)],
+                         ids=["z-up", "facing-back", "oblique"])
+def test_angles_do_not_depend_on_the_file_axes(tmp_path, rng, world):
+    frames = [{"Spine": Rotation.from_euler("ZXY", rng.uniform(-30, 30, 3), degrees=True),
+               **{n: Rotation.from_euler("ZXY", rng.uniform(-35, 35, 3), degrees=True) for n in CMU_NAMES}}
+              for _ in range(4)]
+    reference = read_bvh(write_bvh(tmp_path / "ref.bvh", "ZXY", frames=frames)).angles
+    turned = read_bvh(write_bvh(tmp_path / "turned.bvh", "YXZ", frames=frames, world=world)).angles
+    np.testing.assert_allclose(turned, reference, atol=1e-4)
 
 
 def _one_pose(tmp_path, joint_rotations, tpose=False, order="ZYX"):
