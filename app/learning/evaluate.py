@@ -47,6 +47,8 @@ INTERPOLATION_STEPS = 100  # the paper's
 COMPARE_STEPS = 2000  # optimiser steps of the comparison VAE (the other beta schedule)
 NOVEL_ACTIONS = 20
 DECODE_BATCH = 100_000
+#: |J6| below this (deg) is a straight wrist, where J5/J7 cannot be told apart (see pipeline_errors).
+STRAIGHT_WRIST_DEG = 5.0
 
 
 @dataclass(frozen=True)
@@ -135,9 +137,18 @@ def tool_errors(kin: Any, q_true: np.ndarray, q_pred: np.ndarray) -> tuple[np.nd
 
 
 def pipeline_errors(kin: Any, q_true: np.ndarray, q_pred: np.ndarray) -> dict[str, Any]:
+    """Joint, tool-position and orientation errors of predicted against true configurations.
+
+    Also the joint MAE on frames with a bent wrist (|J6| >= 5 deg): with a straight wrist J5 and J7 are coaxial
+    and the operator's angles cannot tell how the robot splits their sum (docs/operator_model.md), so there a
+    large J5/J7 error that keeps the sum costs no tool error.
+    """
     joint = wrapped_deg(q_pred, q_true)
     pos, cos = tool_errors(kin, q_true, q_pred)
+    bent = np.abs(np.rad2deg(q_true[:, 5])) >= STRAIGHT_WRIST_DEG
     return {"frames": len(q_true), "joint_mae_deg": joint.mean(0).tolist(), "joint_mae_mean_deg": float(joint.mean()),
+            "joint_mae_mean_bent_wrist_deg": float(joint[bent].mean()) if bent.any() else float("nan"),
+            "straight_wrist_fraction": float(1.0 - bent.mean()),
             "tool_cm_median": float(np.median(pos)), "tool_cm_mean": float(pos.mean()),
             "tool_cm_p95": float(np.percentile(pos, 95)), "cos_mean": float(cos.mean()), "cos_min": float(cos.min())}
 
@@ -278,13 +289,15 @@ def _fmt(v: Sequence[float]) -> str:
 
 def _e2e_row(label: str, r: dict[str, Any]) -> str:
     return (f"| {label} | {r['frames']} | {_fmt(r['joint_mae_deg'])} | {r['joint_mae_mean_deg']:.2f} | "
-            f"{r['tool_cm_median']:.2f} | {r['tool_cm_p95']:.2f} | {r['cos_mean']:.3f} |")
+            f"{r['joint_mae_mean_bent_wrist_deg']:.2f} | {r['tool_cm_median']:.2f} | {r['tool_cm_p95']:.2f} | "
+            f"{r['cos_mean']:.3f} |")
 
 
 def _report(m: dict[str, Any], targets: list[Target], figures: list[str]) -> str:
     v = m["vae"]
-    head = "| frames | J1 | J2 | J3 | J4 | J5 | J6 | J7 | mean (deg) | tool median (cm) | tool p95 (cm) | cos sim |"
-    e2e_head = f"| data {head}\n|---|---|---|---|---|---|---|---|---|---|---|---|---|"
+    head = ("| frames | J1 | J2 | J3 | J4 | J5 | J6 | J7 | mean (deg) | mean, bent wrist | tool median (cm) | "
+            "tool p95 (cm) | cos sim |")
+    e2e_head = f"| data {head}\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
     lines = [
         "# Evaluation report",
         "",
@@ -366,7 +379,11 @@ def _report(m: dict[str, Any], targets: list[Target], figures: list[str]) -> str
         "",
         "Against the robot configuration each pair was recorded with. Tool position through the Gen3 "
         "kinematics; orientation as the cosine similarity of the tool's approach (z) axes. Profile 1 trained "
-        "the mapper (its held-out actions are the test rows); profiles 2-4 never took part.",
+        "the mapper (its held-out actions are the test rows); profiles 2-4 never took part. 'Mean, bent wrist': "
+        f"the joint MAE without the frames whose wrist is straight (|J6| < {STRAIGHT_WRIST_DEG:g} deg), where J5 "
+        "and J7 are coaxial and the operator's angles cannot say how the robot splits their sum "
+        "(docs/operator_model.md): there a J5/J7 error that keeps their sum moves neither the tool nor its "
+        "orientation.",
         "",
         "**VAE pipeline**",
         "",
