@@ -478,20 +478,24 @@ def _mapper_schedule(args: argparse.Namespace) -> MapperTraining:
     return replace(t, batch=args.batch_size) if args.batch_size else t
 
 
-def _operator_pairs(path: str | None, vae: GRUVAE, seed: int) -> tuple[Any, str]:
-    """(pairs, content hash): the given operator pairs file, else data/operator_profile1.safetensors, else
-    built now from profile 1 with `vae` (app.learning.operator_dataset)."""
-    from app.core.paths import data_dir
-    from app.learning import operator_dataset
+def _operator_pairs(path: str | None, vae: GRUVAE, seed: int, *, rebuild: bool = False,
+                    save: bool = True) -> tuple[Any, str]:
+    """(pairs, content hash): the given operator pairs file, else data/operator_profile1.safetensors; built
+    from profile 1 and saved there when missing or when `rebuild` (the default chain: its latents must come
+    from the VAE just trained). Trainers recompute latents with their own VAE either way."""
+    from app.learning import operator_dataset as od
 
-    file = Path(path) if path else data_dir() / "operator_profile1.safetensors"
-    if file.exists():
-        ds = operator_dataset.load_operator_dataset(file)
+    file = Path(path) if path else od.default_path(1)
+    if file.exists() and not rebuild:
+        ds = od.load_operator_dataset(file)
     else:
-        if path:
+        if path and not file.exists():
             raise FileNotFoundError(f"{file}: no such operator pairs file")
         print("building the profile-1 operator pairs (embody dataset operator --profile 1)")
-        ds = operator_dataset.build_operator_dataset(profile=1, vae=vae, seed=seed)
+        ds = od.build_operator_dataset(profile=1, vae=vae, seed=seed)
+        if save:
+            od.save_operator_dataset(ds, file)
+            print(f"wrote {file}")
     return ds, str(getattr(ds, "content_hash", ""))
 
 
@@ -564,7 +568,7 @@ def cli_main(args: argparse.Namespace) -> int:
                                 metrics=_vae_metrics(vinfo))
             _save(bundle, Path(args.out) if args.out else data_dir() / "vae.safetensors", d)
             return 0
-        ds, digest = _operator_pairs(None, vae, args.seed)
+        ds, digest = _operator_pairs(None, vae, args.seed, rebuild=True, save=d.main)
         pairs = as_pairs(ds)
         mt = _mapper_schedule(args)
         mapper, minfo = train_mapper(pairs, vae, seed=args.seed, training=mt)
