@@ -162,9 +162,9 @@ class DemonstrationSession:
         previous_mode = service.mode
         service.emit("demonstration", f"take {take.number}: {name} started", take=take.number, action=name)
         try:
+            service.mode = "demonstration"  # from here on operator frames are only recorded
             await self._approach(q_plan[0])
             service.taps = [*service.taps, tap]
-            service.mode = "demonstration"
             period = 1.0 / self.command_rate_hz
             start = time.perf_counter()
             n_tail = int(round(self.tail_s * self.command_rate_hz))

@@ -1,0 +1,138 @@
+"""A real browser (headless Chromium) opens the console and the plain page, and sees the robot move.
+
+Skips when Chromium is not installed, unless EMBODY_REQUIRE_BROWSER=1 (CI), then it fails. Playwright never
+downloads a browser here: it is pointed at the system's /usr/bin/chromium.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import shutil
+import socket
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import websockets
+
+from app.core.paths import ROOT
+from tests.recording.bundles import ensure_bundle
+from tests.teleop.helpers import NEUTRAL, frame
+
+CHROMIUM = os.environ.get("EMBODY_CHROMIUM", "/usr/bin/chromium")
+ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+        "--disable-component-update", "--use-angle=swiftshader"]
+
+
+def _require_browser() -> None:
+    if not Path(CHROMIUM).exists() or shutil.which(CHROMIUM) is None:
+        if os.environ.get("EMBODY_REQUIRE_BROWSER") == "1":
+            pytest.fail(f"EMBODY_REQUIRE_BROWSER=1 but {CHROMIUM} is missing (apt-get install -y chromium)")
+        pytest.skip(f"{CHROMIUM} is not installed (apt-get install -y chromium)")
+    pytest.importorskip("playwright.sync_api")
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _reach(seq: int, n: int) -> list[float]:
+    """A big, slow arm motion: shoulder abduction and elbow flexion swing by tens of degrees."""
+    a = list(NEUTRAL)
+    phase = np.sin(np.pi * seq / n)
+    a[3] += 60.0 * phase  # shoulder abduction
+    a[5] -= 40.0 * phase  # shoulder flexion
+    a[8] += 50.0 * phase  # elbow flexion
+    return a
+
+
+async def _stream(url: str, n: int, rate_hz: float = 60.0) -> None:
+    async with websockets.connect(url) as op:
+        await op.recv()
+        t0 = time.perf_counter()
+        for seq in range(n):
+            delay = t0 + seq / rate_hz - time.perf_counter()
+            if delay > 0:
+                await asyncio.sleep(delay)
+            await op.send(frame(seq, _reach(seq, 2 * n)))  # ends at the motion's peak
+
+
+def _scene_pixels(page) -> np.ndarray:
+    """The 3D view as an (H, W, 3) array, without the panel on the right and the notification corner."""
+    from io import BytesIO
+
+    from PIL import Image
+
+    img = np.asarray(Image.open(BytesIO(page.screenshot())).convert("RGB")).astype(np.int16)
+    h, w, _ = img.shape
+    return img[int(0.35 * h):, : int(0.7 * w)]
+
+
+def _changed(a: np.ndarray, b: np.ndarray) -> float:
+    return float((np.abs(a - b).max(axis=2) > 24).mean())
+
+
+def test_console_scene_shows_the_robot_moving_when_frames_arrive(tmp_path):
+    _require_browser()
+    pytest.importorskip("PIL")
+    from playwright.sync_api import sync_playwright
+
+    from tests.live import run_server, server_settings
+
+    ensure_bundle(tmp_path / "models")
+    viser_port = _free_port()
+    with run_server(server_settings(tmp_path, viser=True, viser_port=viser_port)) as live:
+        console = live.app.state.console
+        assert console is not None and console.port == viser_port
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+            try:
+                page = browser.new_page(viewport={"width": 1400, "height": 900})
+                page.goto(f"http://127.0.0.1:{viser_port}/")
+                page.wait_for_selector("canvas", timeout=30_000)
+                page.get_by_text("E-STOP").first.wait_for(timeout=30_000)  # the panel arrived: the scene is in
+                time.sleep(3.0)  # meshes uploaded and drawn
+                still_a = _scene_pixels(page)
+                time.sleep(1.0)
+                still_b = _scene_pixels(page)
+                updates_before = console.robot.updates
+                # playwright's sync API owns this thread's event loop: stream from another thread
+                sender = threading.Thread(target=lambda: asyncio.run(_stream(live.operator_url, 120)))
+                sender.start()
+                sender.join(timeout=30)
+                time.sleep(1.0)
+                moved = _scene_pixels(page)
+                page.screenshot(path=str(tmp_path / "console.png"))
+                reports = ROOT / "reports"
+                reports.mkdir(exist_ok=True)
+                page.screenshot(path=str(reports / "console.png"))
+
+                # The plain page: the scene embedded, the model and the recording lists filled.
+                page2 = browser.new_page(viewport={"width": 1400, "height": 1000})
+                page2.goto(live.http_url + "/")
+                page2.wait_for_selector("#models tbody tr", timeout=15_000)
+                iframe_src = page2.get_attribute("#scene", "src")
+                page2.screenshot(path=str(tmp_path / "page.png"))
+                page2.screenshot(path=str(reports / "page.png"))
+                requests_outside: list[str] = []
+                page2.on("request", lambda r: requests_outside.append(r.url)
+                         if not r.url.startswith(("http://127.0.0.1", "ws://127.0.0.1", "data:", "blob:")) else None)
+                page2.reload()
+                page2.wait_for_selector("#models tbody tr", timeout=15_000)
+            finally:
+                browser.close()
+        stats = console.stats()
+
+    still = _changed(still_a, still_b)
+    motion = _changed(still_b, moved)
+    assert still < 0.002, f"{still:.2%} of the view changed with no frames: the scene is not steady"
+    assert motion > 0.01, f"only {motion:.2%} of the view changed while the arm moved"
+    assert console.robot.updates > updates_before + 20  # the joint nodes were written as targets came in
+    assert iframe_src == f"http://127.0.0.1:{viser_port}/"
+    assert requests_outside == []  # nothing from a CDN or the internet
+    assert stats["mean_ms"] < 15.0, stats
