@@ -95,6 +95,7 @@ async def replay(track: MotionTrack, client: OperatorClient, *, rate: float = 1.
                 summary.stopped = "another operator took over"
                 break
             due = base + rel[i]
+            text = client.encode_frame(seq, float(k * period + rel[i]), track.angles[i])  # before the deadline
             await _wait_until(due, spin_s)
             summary.scheduled += 1
             if progress is not None:
@@ -102,8 +103,7 @@ async def replay(track: MotionTrack, client: OperatorClient, *, rate: float = 1.
             if monotonic() - due > max_lag_s:
                 summary.skipped_late += 1
                 continue
-            ok = await client.send_frame(seq, float(k * period + rel[i]), track.angles[i])
-            if ok:
+            if text is not None and await client.send_text(text):
                 errors.append(monotonic() - due)
                 summary.sent += 1
             seq += 1

@@ -130,20 +130,31 @@ class OperatorClient:
 
     async def send_frame(self, seq: int, t: float | None, angles: Any) -> bool:
         """Validate and send one frame; False when it was refused locally or the socket is down."""
+        text = self.encode_frame(seq, t, angles)
+        return text is not None and await self.send_text(text)
+
+    def encode_frame(self, seq: int, t: float | None, angles: Any) -> str | None:
+        """The frame as JSON text, validated by OperatorFrame; None (counted, reason kept) when it is refused.
+
+        Separate from sending so a scheduler can encode ahead of the frame's deadline."""
         try:
             frame = OperatorFrame(seq=seq, t=t, angles=[float(a) for a in angles])
         except (ValidationError, TypeError, ValueError) as exc:
             self.stats.refused_locally += 1
             detail = _frame_refusal(exc) if isinstance(exc, ValidationError) else str(exc)
             self.stats.refusals.append((seq, detail))
-            return False
+            return None
+        return frame.model_dump_json()
+
+    async def send_text(self, text: str) -> bool:
+        """Send an already encoded frame; False (counted) when the socket is down."""
         ws = self._ws
         if ws is None:
             self.stats.dropped_disconnected += 1
             self._ensure_reconnect()
             return False
         try:
-            await ws.send(frame.model_dump_json())
+            await ws.send(text)
         except Exception:  # ConnectionClosed and friends: the reader notices and reconnects
             self.stats.dropped_disconnected += 1
             await self._drop_socket()
