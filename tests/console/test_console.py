@@ -1,0 +1,182 @@
+"""The console's scene without a browser: the operator figure's mapping, the fast joint updates, the ghost, the
+steady render rate, and the GUI actions that reach the service."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import socket
+import time
+
+import numpy as np
+import pytest
+import websockets
+
+from app.console.human import ARM_JOINTS, POSITION, WXYZ, arm_joint_values, human_urdf_path
+from app.operator.angles import ANGLE_NAMES
+from app.teleop.live_state import Snapshot
+from tests.recording.bundles import ensure_bundle
+from tests.teleop.helpers import frame, wave
+
+pytestmark = pytest.mark.skipif(human_urdf_path() is None, reason="example-robot-data is not installed")
+
+
+def _angles(**named: float) -> np.ndarray:
+    a = np.zeros(12)
+    for k, v in named.items():
+        a[ANGLE_NAMES.index(k)] = v
+    return a
+
+
+def _hand_in_world(angles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(right hand, right shoulder) positions in the scene frame for these operator angles."""
+    import viser.transforms as tf
+
+    from app.console.urdf_view import load_urdf
+
+    path = human_urdf_path()
+    urdf = load_urdf(path, {"example-robot-data": path.parents[3]})
+    cfg = np.zeros(len(urdf.actuated_joint_names))
+    for name, value in zip(ARM_JOINTS, arm_joint_values(angles), strict=True):
+        cfg[list(urdf.actuated_joint_names).index(name)] = value
+    urdf.update_cfg(cfg)
+    world = tf.SE3.from_rotation_and_translation(tf.SO3(np.array(WXYZ)), np.array(POSITION)).as_matrix()
+    hand_link = urdf.joint_map["right_wrist_X"].child
+    shoulder_link = urdf.joint_map["right_shoulder_Y"].child
+    hand = (world @ urdf.get_transform(hand_link, urdf.base_link))[:3, 3]
+    shoulder = (world @ urdf.get_transform(shoulder_link, urdf.base_link))[:3, 3]
+    return hand, shoulder
+
+
+def test_the_figure_stands_upright_and_its_arm_hangs_at_zero_angles():
+    hand, shoulder = _hand_in_world(np.zeros(12))
+    assert 1.2 < shoulder[2] < 1.6  # a standing person's shoulder height (m)
+    assert hand[2] < shoulder[2] - 0.4  # the arm hangs down
+    assert shoulder[1] < POSITION[1]  # the right shoulder is on the person's right (-y when facing +x)
+
+
+@pytest.mark.parametrize("angles, axis, sign", [
+    (_angles(jRightShoulder_z=90.0), 0, +1),  # flexion: the hand goes forward (+x)
+    (_angles(jRightShoulder_x=90.0), 1, -1),  # abduction: out to the person's right (-y)
+    (_angles(jRightShoulder_z=90.0, jRightElbow_z=90.0), 2, +1),  # then elbow flexion: the hand comes up
+])
+def test_operator_angles_move_the_figures_right_arm_the_way_the_person_moves(angles, axis, sign):
+    rest, shoulder = _hand_in_world(np.zeros(12))
+    if axis == 2:
+        rest, _ = _hand_in_world(_angles(jRightShoulder_z=90.0))
+    moved, _ = _hand_in_world(angles)
+    assert sign * (moved[axis] - rest[axis]) > 0.2, (rest, moved)
+
+
+def test_the_mapping_table_drives_each_model_joint_from_the_documented_angles():
+    v = arm_joint_values(_angles(jRightWrist_x=10.0, jRightElbow_y=20.0, jRightWrist_y=5.0, jRightT4Shoulder_z=4.0,
+                                 jRightShoulder_z=30.0))
+    got = dict(zip(ARM_JOINTS, np.rad2deg(v), strict=True))
+    assert got["right_wrist_X"] == pytest.approx(-10.0)  # ulnar deviation against the model's -x axis
+    assert got["right_elbow_Y"] == pytest.approx(25.0)  # pronation of forearm and wrist together
+    assert got["right_shoulder_Z"] == pytest.approx(34.0)  # girdle flexion added to the shoulder's
+    assert got["right_clavicle_joint_X"] == pytest.approx(0.0)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def console_server(tmp_path_factory):
+    from tests.live import run_server, server_settings
+
+    tmp = tmp_path_factory.mktemp("console")
+    ensure_bundle(tmp / "models")
+    with run_server(server_settings(tmp, viser=True, viser_port=_free_port())) as live:
+        yield live
+
+
+def test_fast_joint_updates_match_the_urdf_kinematics(console_server):
+    import viser.transforms as tf
+
+    console = console_server.app.state.console
+    view = console.robot
+    q = np.array([0.3, 1.2, -0.4, -1.5, 0.8, -0.6, 0.2])
+    view.set(q)
+    urdf = view._urdf
+    urdf.update_cfg(q)
+    for i, name in enumerate(view.joints):
+        joint = urdf.joint_map[name]
+        expected = tf.SO3.from_matrix(urdf.get_transform(joint.child, joint.parent)[:3, :3]).wxyz
+        frame_handle = view._fast[i][0]
+        got = np.asarray(frame_handle.wxyz)
+        assert min(np.abs(got - expected).max(), np.abs(got + expected).max()) < 1e-9, name
+
+
+def test_the_ghost_shows_only_where_the_safety_filter_changed_the_output(console_server):
+    console = console_server.app.state.console
+    live = console_server.service.live
+    q = np.deg2rad([0, 90, 0, -60, 0, -30, 0])
+    keep = live.snapshot
+    try:
+        live.snapshot = Snapshot(t=1.0, seq=1, angles=np.zeros(12), q=q, q_raw=q.copy())
+        console.render_once()
+        assert console.ghost_frame.visible is False
+        live.snapshot = Snapshot(t=1.1, seq=2, angles=np.zeros(12), q=q, q_raw=q + np.array([0.3, 0, 0, 0, 0, 0, 0]))
+        console.render_once()
+        assert console.ghost_frame.visible is True
+        np.testing.assert_allclose(console.ghost.last, q + np.array([0.3, 0, 0, 0, 0, 0, 0]))
+        before = console.robot.updates
+        console.render_once()  # nothing changed: no scene write
+        assert console.robot.updates == before
+    finally:
+        live.snapshot = keep
+
+
+def test_render_runs_at_a_steady_30_hz_whatever_the_frame_rate(console_server):
+    console = console_server.app.state.console
+
+    async def stream(n: int, rate: float) -> None:
+        async with websockets.connect(console_server.operator_url) as op:
+            await op.recv()
+            t0 = time.perf_counter()
+            for seq in range(n):
+                await asyncio.sleep(max(0.0, t0 + seq / rate - time.perf_counter()))
+                await op.send(frame(seq, wave(seq, rate)))
+
+    f0, u0, t0 = console.frames_rendered, console.robot.updates, time.perf_counter()
+    asyncio.run(stream(400, 200.0))  # 2 s at 200 Hz
+    dt = time.perf_counter() - t0
+    rate = (console.frames_rendered - f0) / dt
+    updates = console.robot.updates - u0
+    assert 24.0 <= rate <= 36.0, rate  # the render thread's own clock, not the 200 Hz input
+    assert updates <= (console.frames_rendered - f0) + 1  # at most one robot write per rendered frame
+    assert console.stats()["mean_ms"] < 15.0
+
+
+def test_console_estop_and_reset_reach_the_service_through_its_loop(console_server):
+    console = console_server.app.state.console
+    service = console_server.service
+    console.panel._on_loop(service.estop, "test")
+    deadline = time.monotonic() + 3
+    while not service.safety.estopped and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert service.safety.estopped
+    assert any(e["kind"] == "estop" for e in service.live.events)
+    console.panel._on_loop(service.reset)
+    while service.safety.estopped and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert not service.safety.estopped
+    console.panel.refresh()  # the panel renders every state without raising
+    assert "running" in console.panel.status.content or "holding" in console.panel.status.content
+
+
+def test_health_reports_the_console_port_for_the_page(console_server):
+    import httpx
+
+    health = httpx.get(console_server.http_url + "/api/health").json()
+    assert health["viser_port"] == console_server.app.state.console.port
+    page = httpx.get(console_server.http_url + "/")
+    assert page.status_code == 200 and "/static/app.js" in page.text
+    for asset in ("/static/app.js", "/static/style.css"):
+        text = httpx.get(console_server.http_url + asset).text
+        assert "http://" not in text.replace("location.protocol", "") and "https://" not in text
+    assert json.dumps(health)  # serialisable
