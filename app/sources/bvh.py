@@ -25,15 +25,20 @@ Conversion, for each of the four joints (parent segment P -> child segment S):
    R = N_P^-1 @ N_S, the child's rotation relative to its parent measured from the zero pose, expressed in the
    parent's anatomical (ISB) axes, decomposed in the Xsens Euler order ZXY (R = Rz(z) Rx(x) Ry(y)).
 4. Signs as MVN reports them: x (abduction, ulnar deviation) is negated, so abduction of the right arm is
-   positive; y positive is internal rotation / pronation, z positive is flexion. (Checked against the girdle
-   angles of a real MVNX export, whose segment orientations match ISB for that joint.) Angles are unwrapped
-   over time so a value crossing +-180 deg stays continuous.
+   positive; y positive is internal rotation / pronation, z positive is flexion. Angles are unwrapped over
+   time so a value crossing +-180 deg stays continuous.
+
+This is MVN's own definition, not an approximation of it: MVN's segment orientations are the identity in its
+T-pose (palms down), and a BVH built from the segment orientations of a real MVNX export on a T-pose rest
+skeleton converts to the very `jointAngle` values MVN wrote in that file, all four joints, every frame, to
+within the file's rounding (tests/sources/test_bvh.py).
 
 Limits (what this is not): the anatomical frames come from bone directions only, so a skeleton's palms are
 assumed to face down in a T-pose rest (in toward the body in an N-pose rest); a file whose rest pose twists
-the forearm differently reads with a constant offset in pronation and in the wrist's axes. Xsens calibrates
-per-segment sensor-to-segment alignments and per-person offsets that a BVH file does not carry, so angles from
-BVH and from an MVN suit for the same motion agree in shape, not to the degree. ZXY has its gimbal lock at
+the forearm differently reads with a constant offset in pronation and in the wrist's axes, and one whose rest
+pose is not straight-armed reads the bend as flexion. A BVH skeleton's joint centres and segment axes are the
+animator's or the solver's, not a calibrated subject's, so the same motion captured by an MVN suit and by
+another system agrees in shape, not to the degree. ZXY has its gimbal lock at
 x = +-90 deg: a shoulder at 90 deg abduction (a T-pose) reads flexion and rotation that trade off against each
 other, the same as MVN's own ZXY shoulder angles. Position channels are ignored (only rotations matter).
 Many CMU conversions start with one reference (T-pose) frame followed by a jump to the motion: a first frame

@@ -212,3 +212,52 @@ def test_frame_count_mismatch_is_reported(tmp_path):
     path.write_text(path.read_text().replace("Frames: 2", "Frames: 5"))
     with pytest.raises(FormatError, match="says 5 frames but the file has 2"):
         read_bvh(path)
+
+
+def _mvnx_segment_orientations(path) -> tuple[list[str], np.ndarray]:
+    """Segment labels and (F, S, 4) wxyz orientations of the normal frames of an MVNX file."""
+    import xml.etree.ElementTree as ET
+
+    root = ET.parse(path).getroot()
+    ns = {"m": root.tag[1:].split("}")[0]}
+    labels = [s.get("label") for s in root.iterfind(".//m:segments/m:segment", ns)]
+    quats = [np.array(f.find("m:orientation", ns).text.split(), dtype=float).reshape(-1, 4)
+             for f in root.iterfind(".//m:frames/m:frame", ns) if f.get("type") == "normal"]
+    return labels, np.array(quats)
+
+
+def test_conversion_reproduces_mvn_joint_angles_from_its_segment_orientations(shared_data, tmp_path):
+    """The strongest check of the conversion: MVN's segments are the identity in its T-pose (palms down), so a
+    BVH built from the export's segment orientations on a T-pose rest skeleton must convert to the very
+    jointAngle values MVN wrote in the same file."""
+    labels, quats = _mvnx_segment_orientations(shared_data / "test_mocap.mvnx")
+    seg = {name: Rotation.from_quat(quats[:, labels.index(name)][:, [1, 2, 3, 0]])
+           for name in ("Pelvis", "T8", "RightShoulder", "RightUpperArm", "RightForeArm", "RightHand")}
+    chain = [("Pelvis", None), ("T8", "Pelvis"), ("RightShoulder", "T8"), ("RightArm", "RightShoulder"),
+             ("RightForeArm", "RightArm"), ("RightHand", "RightForeArm")]
+    mvn = {"RightArm": "RightUpperArm"}
+    local = {}
+    for name, parent in chain:
+        g = seg[mvn.get(name, name)]
+        local[name] = g if parent is None else seg[mvn.get(parent, parent)].inv() * g
+    # MVN axes: X forward, Y left, Z up; T-pose rest: the arm along -Y.
+    offsets = {"Pelvis": (0, 0, 0), "T8": (0, 0, 0.4), "RightShoulder": (0, -0.03, 0.1),
+               "RightArm": (0, -0.15, 0), "RightForeArm": (0, -0.3, 0), "RightHand": (0, -0.25, 0)}
+    text = "HIERARCHY\n"
+    for depth, (name, _parent) in enumerate(chain):
+        kind = "ROOT" if depth == 0 else "JOINT"
+        channels = "CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation" if depth == 0 \
+            else "CHANNELS 3 Zrotation Xrotation Yrotation"
+        text += f"{kind} {name}\n{{\nOFFSET {' '.join(map(str, offsets[name]))}\n{channels}\n"
+    text += "End Site\n{\nOFFSET 0 -0.05 0\n}\n" + "}\n" * len(chain)
+    n = quats.shape[0]
+    euler = np.hstack([local[name].as_euler("ZXY", degrees=True) for name, _ in chain])  # (F, 18)
+    motion = np.hstack([np.zeros((n, 3)), euler])
+    text += f"MOTION\nFrames: {n}\nFrame Time: {1 / 60}\n"
+    text += "\n".join(" ".join(f"{v:.10f}" for v in row) for row in motion) + "\n"
+    (tmp_path / "from_mvnx.bvh").write_text(text)
+
+    converted = read_bvh(tmp_path / "from_mvnx.bvh").angles
+    mvn_angles = read_motion_file(shared_data / "test_mocap.mvnx").angles
+    assert converted.shape == mvn_angles.shape == (112, 12)
+    np.testing.assert_allclose(converted, mvn_angles, atol=0.005)  # MVNX writes 6 decimals
