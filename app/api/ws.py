@@ -95,15 +95,11 @@ async def operator_socket(websocket: WebSocket) -> None:
             recv_ns = time.perf_counter_ns()
             text = message.get("text")
             if text is None:
-                await _send(websocket, {"type": "error", "seq": None,
-                                        "detail": "binary messages are not accepted: send JSON text frames"})
-                service.live.source.errors += 1
+                await _error(service, websocket, None, "binary messages are not accepted: send JSON text frames")
                 continue
             if len(text) > settings.max_message_bytes:
-                await _send(websocket, {"type": "error", "seq": None, "detail":
-                                        f"message of {len(text)} bytes exceeds the limit of "
-                                        f"{settings.max_message_bytes} bytes"})
-                service.live.source.errors += 1
+                await _error(service, websocket, None, f"message of {len(text)} bytes exceeds the limit of "
+                             f"{settings.max_message_bytes} bytes")
                 continue
             await _handle_text(service, conn, websocket, text, recv_ns, limiter, activate)
             # Let the subscribers' pumps send this target now, even when frames arrive in a burst.

@@ -24,7 +24,7 @@ from app.operator.angles import N_ANGLES, out_of_range
 class OperatorFrame(BaseModel):
     """One sample of the operator's right arm."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True)  # "1" or true is not a number
 
     type: Literal["frame"] = "frame"
     seq: int = Field(ge=0, description="sender's sample counter, echoed in targets and errors")
@@ -52,7 +52,7 @@ class OperatorFrame(BaseModel):
 
 
 class Hello(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True)  # "1" or true is not a number
 
     type: Literal["hello"] = "hello"
     takeover: bool = False
