@@ -162,8 +162,7 @@ def cli_main(args: argparse.Namespace) -> int:
     except FormatError as exc:
         print(f"embody replay: {exc}", file=sys.stderr)
         return 2
-    print(f"{track.source}: {len(track)} frames, {track.duration:.2f} s at {track.rate_hz:.4g} Hz"
-          + (f", from {args.start:g} s" if args.start else ""))
+    print(f"{track.source}: {track.duration:.2f} s" + (f" from {args.start:g} s on" if args.start else ""))
     for note in track.notes:
         print(f"note: {note}")
     try:
