@@ -8,7 +8,7 @@ import logging
 from collections.abc import AsyncIterator
 
 from fastapi import FastAPI
-from fastapi.responses import FileResponse, JSONResponse
+from fastapi.responses import FileResponse
 from fastapi.staticfiles import StaticFiles
 
 from app import __version__
@@ -69,10 +69,6 @@ def create_app(settings: Settings | None = None, driver: RobotDriver | None = No
     except ModuleNotFoundError:
         pass
     app.include_router(ws.router)
-
-    @app.exception_handler(ValueError)
-    async def _value_error(_, exc: ValueError) -> JSONResponse:
-        return JSONResponse({"detail": str(exc)}, status_code=422)
 
     static = static_dir()
     if (static / "index.html").exists():

@@ -67,7 +67,7 @@ def test_upload_of_garbage_is_refused_and_active_model_untouched(client):
     before = client.get("/api/models/active").json()["id"]
     files_before = sorted(p.name for p in client.app.state.service.settings.models_dir.iterdir())
     r = _upload(client, b"this is not a model at all" * 10)
-    assert r.status_code == 422
+    assert r.status_code == 400
     assert "invalid bundle" in r.json()["detail"]
     assert client.get("/api/models/active").json()["id"] == before
     assert sorted(p.name for p in client.app.state.service.settings.models_dir.iterdir()) == files_before
@@ -81,7 +81,7 @@ def test_upload_of_a_pickle_is_refused_without_unpickling(client, tmp_path):
             return (open, (str(marker), "w"))
 
     r = _upload(client, pickle.dumps(Exploit()), name="model.pt")
-    assert r.status_code == 422
+    assert r.status_code == 400
     assert not marker.exists()
 
 
@@ -100,7 +100,7 @@ def test_upload_of_a_bundle_with_wrong_shapes_names_the_tensor(client, tmp_path)
     bad = tmp_path / "bad.safetensors"
     save_file(tensors, str(bad), metadata=meta)
     r = _upload(client, bad.read_bytes())
-    assert r.status_code == 422
+    assert r.status_code == 400
     assert name in r.json()["detail"], r.json()
     assert json.loads(meta["angle_names"])  # the metadata itself was intact
 
@@ -116,7 +116,7 @@ def test_upload_of_a_foreign_robot_bundle_is_refused(client, tmp_path):
     bad = tmp_path / "foreign.safetensors"
     save_file(load_file(str(DEFAULT_BUNDLE)), str(bad), metadata=meta)
     r = _upload(client, bad.read_bytes())
-    assert r.status_code == 422
+    assert r.status_code == 400
     assert "panda" in r.json()["detail"]
 
 

@@ -4,6 +4,7 @@ from fastapi import APIRouter, HTTPException, Request, UploadFile, status
 from fastapi.responses import FileResponse
 
 from app.api.deps import ServiceDep, TokenDep
+from app.api.errors import responses
 from app.core.errors import BundleError
 from app.teleop.models_store import DuplicateModelError, ModelNotFoundError
 
@@ -25,12 +26,12 @@ def list_models(service: ServiceDep) -> list[dict]:
     return [{**m, "active": m["id"] == active} for m in service.models.list()]
 
 
-@router.get("/active")
+@router.get("/active", responses=responses(404))
 def active_model(service: ServiceDep) -> dict:
     return _active_info(service)
 
 
-@router.post("", status_code=status.HTTP_201_CREATED, dependencies=[TokenDep])
+@router.post("", status_code=status.HTTP_201_CREATED, dependencies=[TokenDep], responses=responses(400, 401, 409, 413))
 async def upload_model(service: ServiceDep, request: Request, file: UploadFile) -> dict:
     """Upload a bundle (multipart field `file`). Validated in full before it is stored; the active model is
     untouched either way."""
@@ -46,10 +47,10 @@ async def upload_model(service: ServiceDep, request: Request, file: UploadFile) 
     except DuplicateModelError as exc:
         raise HTTPException(status.HTTP_409_CONFLICT, str(exc)) from exc
     except BundleError as exc:
-        raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, f"invalid bundle: {exc}") from exc
+        raise HTTPException(status.HTTP_400_BAD_REQUEST, f"invalid bundle: {exc}") from exc
 
 
-@router.post("/rollback", dependencies=[TokenDep])
+@router.post("/rollback", dependencies=[TokenDep], responses=responses(401, 404, 409))
 async def rollback(service: ServiceDep) -> dict:
     """Re-activate the model that was active before the last switch."""
     if not service.previous_model_id:
@@ -61,7 +62,7 @@ async def rollback(service: ServiceDep) -> dict:
     return _active_info(service)
 
 
-@router.post("/{model_id}/activate", dependencies=[TokenDep])
+@router.post("/{model_id}/activate", dependencies=[TokenDep], responses=responses(400, 401, 404))
 async def activate(model_id: str, service: ServiceDep) -> dict:
     """Switch the active model atomically: frames are served by the old model until the new one is ready."""
     try:
@@ -69,11 +70,11 @@ async def activate(model_id: str, service: ServiceDep) -> dict:
     except ModelNotFoundError as exc:
         raise HTTPException(status.HTTP_404_NOT_FOUND, str(exc)) from exc
     except BundleError as exc:
-        raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, str(exc)) from exc
+        raise HTTPException(status.HTTP_400_BAD_REQUEST, str(exc)) from exc
     return _active_info(service)
 
 
-@router.get("/{model_id}")
+@router.get("/{model_id}", responses=responses(404))
 def model_info(model_id: str, service: ServiceDep) -> dict:
     try:
         return service.models.summary(model_id)
@@ -81,7 +82,7 @@ def model_info(model_id: str, service: ServiceDep) -> dict:
         raise HTTPException(status.HTTP_404_NOT_FOUND, str(exc)) from exc
 
 
-@router.get("/{model_id}/download")
+@router.get("/{model_id}/download", responses=responses(404))
 def download(model_id: str, service: ServiceDep) -> FileResponse:
     try:
         path = service.models.path_of(model_id)

@@ -6,6 +6,7 @@ from fastapi import APIRouter, HTTPException, status
 from pydantic import BaseModel, Field
 
 from app.api.deps import ServiceDep, TokenDep
+from app.api.errors import responses
 
 router = APIRouter(prefix="/api/training", tags=["training"])
 
@@ -27,7 +28,7 @@ def _recording_path(service, rec_id: str) -> str:
     return str(path)
 
 
-@router.post("", status_code=status.HTTP_202_ACCEPTED, dependencies=[TokenDep])
+@router.post("", status_code=status.HTTP_202_ACCEPTED, dependencies=[TokenDep], responses=responses(401, 404, 409))
 def start_training(request: TrainingRequest, service: ServiceDep) -> dict:
     """Start a retrain in a separate process. A finished job leaves a new bundle, not an active one."""
     base_id = request.base_model or (service.active.id if service.active else None)
@@ -50,7 +51,7 @@ def list_jobs(service: ServiceDep) -> list[dict]:
     return [job.public() for job in sorted(service.training.jobs.values(), key=lambda j: j.created, reverse=True)]
 
 
-@router.get("/{job_id}")
+@router.get("/{job_id}", responses=responses(404))
 def job_status(job_id: str, service: ServiceDep) -> dict:
     """State (queued, running, succeeded, failed, cancelled), progress 0..1, losses, the new bundle."""
     try:
@@ -59,7 +60,7 @@ def job_status(job_id: str, service: ServiceDep) -> dict:
         raise HTTPException(status.HTTP_404_NOT_FOUND, str(exc.args[0])) from exc
 
 
-@router.delete("/{job_id}", dependencies=[TokenDep])
+@router.delete("/{job_id}", dependencies=[TokenDep], responses=responses(401, 404))
 def cancel_job(job_id: str, service: ServiceDep) -> dict:
     try:
         return service.training.cancel(job_id).public()
