@@ -69,6 +69,11 @@ class Console:
         # From the front right: the robot in front, the operator beside it, both at a glance.
         self.server.initial_camera.position = CAMERA_POSITION
         self.server.initial_camera.look_at = CAMERA_LOOK_AT
+
+        @self.server.on_client_connect
+        def _(client: Any) -> None:  # every new browser starts from the same overview
+            client.camera.position = CAMERA_POSITION
+            client.camera.look_at = CAMERA_LOOK_AT
         self.robot.set(desc.start if service.live.snapshot.q is None else service.live.snapshot.q)
         self.frames_rendered = 0
         self.render_seconds = 0.0

@@ -65,6 +65,9 @@ class UrdfView:
             raise KeyError(f"joints {missing} are not actuated joints of {root}; it has: {', '.join(names)}")
         self._full_index = [names.index(j) for j in self.joints]
         self._full = np.zeros(len(names))
+        # ViserUrdf creates its joint frames at the origin and places them only in update_cfg: place every frame
+        # (fixed joints included) once; afterwards only the driven joints' rotations change.
+        self._viz.update_cfg(self._full)
         self._fast: list[tuple[Any, np.ndarray, np.ndarray]] | None = self._fast_handles()
         self._last: np.ndarray | None = None
         self.updates = 0  # how many times the scene was written (tests: no write when nothing changed)

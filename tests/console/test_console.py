@@ -105,10 +105,12 @@ def test_fast_joint_updates_match_the_urdf_kinematics(console_server):
     urdf.update_cfg(q)
     for i, name in enumerate(view.joints):
         joint = urdf.joint_map[name]
-        expected = tf.SO3.from_matrix(urdf.get_transform(joint.child, joint.parent)[:3, :3]).wxyz
+        transform = urdf.get_transform(joint.child, joint.parent)
+        expected = tf.SO3.from_matrix(transform[:3, :3]).wxyz
         frame_handle = view._fast[i][0]
         got = np.asarray(frame_handle.wxyz)
         assert min(np.abs(got - expected).max(), np.abs(got + expected).max()) < 1e-9, name
+        np.testing.assert_allclose(frame_handle.position, transform[:3, 3], atol=1e-9)  # placed, not at 0
 
 
 def test_the_ghost_shows_only_where_the_safety_filter_changed_the_output(console_server):
