@@ -61,6 +61,8 @@ class VAETraining:
     cycles: int = 4
     anneal: bool = True
     angular_weight: float = 1.0
+    feature_weight: float = 1.0  # weight of the standardised-feature MAE inside the reconstruction term
+    step_weights: tuple[float, float] = (1.0, 1.0)  # per time step of the window (step 0 is the command)
     recon_weight: float = 10.0  # reconstruction scale relative to beta * KL (see the module docstring)
     eval_every: int = 500
 
@@ -153,6 +155,7 @@ def _optimise(model: nn.Module, *, n: int, steps: int, batch: int, lr: float, lr
     running, count = 0.0, 0
     bar = tqdm(total=steps, desc=desc, disable=not (progress and d.main), dynamic_ncols=True, leave=False)
     model.train()
+    started = time.perf_counter()
     for step in range(steps):
         if should_stop is not None and should_stop():
             bar.close()
@@ -170,7 +173,7 @@ def _optimise(model: nn.Module, *, n: int, steps: int, batch: int, lr: float, lr
         count += 1
         last = step == steps - 1
         if (step + 1) % eval_every == 0 or last:
-            row = {"step": step + 1, "loss": running / count, **logs}
+            row = {"step": step + 1, "seconds": time.perf_counter() - started, "loss": running / count, **logs}
             running, count = 0.0, 0
             if eval_fn is not None:
                 model.eval()
@@ -246,13 +249,17 @@ def train_vae(dataset: Any, config: VAEConfig | None = None, steps: int | None =
         vae.set_feature_stats(train_x)
     beta_of = CyclicalSigmoid(t.steps, t.cycles, t.max_beta) if t.anneal else Constant(t.max_beta)
     noise = torch.Generator().manual_seed(seed + 7)
+    step_w = torch.tensor(t.step_weights, dtype=torch.float32)
+    step_w = step_w * len(step_w) / step_w.sum()  # mean 1, so the weights only shift emphasis
 
     def loss_fn(net: nn.Module, idx: torch.Tensor, step: int) -> tuple[torch.Tensor, dict[str, float]]:
         x = train_x[idx]  # (B, 2, 14)
         x_hat, mu, logvar = net(x, sample=True, generator=noise)
         xs_hat = (x_hat - vae.feature_mean) / vae.feature_std
         xs = (x - vae.feature_mean) / vae.feature_std
-        recon = t.recon_weight * (F.l1_loss(xs_hat, xs) + t.angular_weight * angular_error(x_hat, x).mean())
+        w = step_w[:, None]  # (T, 1): weight of each time step
+        recon = t.recon_weight * (t.feature_weight * ((xs_hat - xs).abs() * w).mean()
+                                  + t.angular_weight * (angular_error(x_hat, x) * w).mean())
         kl = kl_per_dim(mu, logvar).mean()
         beta = beta_of(step)
         return recon + beta * kl, {"recon": recon.item(), "kl": kl.item(), "beta": beta}
