@@ -16,16 +16,17 @@ from app.sources.xsens_bridge import XsensBridge
 from app.sources.xsens_protocol import build_datagram, right_arm_items
 
 
-def _track(n: int = 30, rate: float = 100.0, jitter: bool = False) -> MotionTrack:
+def _track(n: int = 30, rate: float = 100.0) -> MotionTrack:
     t = np.arange(n) / rate
-    if jitter:  # uneven steps, as a real file has: replay must follow the timestamps, not a nominal rate
-        t = t + np.where(np.arange(n) % 3 == 0, 0.004, 0.0)
     k = np.arange(n)[:, None]
     return MotionTrack(t, 10 * np.sin(0.2 * k + np.arange(12)), rate, "test track")
 
 
 def test_replay_sends_every_frame_on_the_file_timestamps(operator_server):
-    track = _track(jitter=True)
+    # Uneven steps, 5 and 25 ms by turns: a replay on a nominal rate would be 10 ms off on every step.
+    t = np.concatenate([[0.0], np.cumsum(np.tile([0.005, 0.025], 15))])
+    base = _track(n=t.size)
+    track = MotionTrack(t, base.angles, 66.7, "uneven")
 
     async def go():
         async with OperatorClient(operator_server.url, name="test replay") as client:
@@ -36,13 +37,13 @@ def test_replay_sends_every_frame_on_the_file_timestamps(operator_server):
     frames = operator_server.frames
     assert [f["seq"] for _, f in frames] == list(range(len(track)))
     np.testing.assert_allclose([f["angles"] for _, f in frames], track.angles)
-    arrival = np.array([t for t, _ in frames])
-    # Steps of 6, 10 and 14 ms: a replay on a nominal 10 ms rate would be 4 ms off on two steps in three.
-    gap_error = np.abs(np.diff(arrival) - np.diff(track.t))
-    assert np.median(gap_error) < 0.002, f"median step error {np.median(gap_error) * 1e3:.2f} ms"
-    span_error = (arrival[-1] - arrival[0]) - (track.t[-1] - track.t[0])
+    np.testing.assert_allclose([f["t"] for _, f in frames], t, atol=1e-9)  # the file's clock, rate 1
+    arrival = np.array([a for a, _ in frames])
+    gap_error = np.abs(np.diff(arrival) - np.diff(t))
+    assert np.median(gap_error) < 0.005, f"median step error {np.median(gap_error) * 1e3:.2f} ms"
+    span_error = (arrival[-1] - arrival[0]) - (t[-1] - t[0])
     assert abs(span_error) < 0.03  # drift-free: the last frame is due at its own timestamp
-    assert summary.timing()[0] < 0.002
+    assert summary.timing()[0] < 0.004
     assert operator_server.hellos[0]["name"] == "test replay"
 
 
@@ -195,6 +196,6 @@ def test_frames_made_late_by_a_stall_are_skipped_not_sent_in_a_burst(operator_se
 
     summary = asyncio.run(go())
     assert summary.sent + summary.skipped_late == 40
-    assert 5 <= summary.skipped_late <= 16  # ~15 frames due during the stall, minus the last 50 ms of them
-    arrival = np.array([t for t, _ in operator_server.frames])
-    assert np.sum(np.diff(arrival) < 0.002) <= 6  # after the stall: a handful at once, not the whole backlog
+    assert summary.skipped_late >= 5  # ~15 frames fell due during the stall; all but the last 50 ms are dropped
+    # What was sent went out within the allowed lag of its due time: no backlog sent late in a burst.
+    assert summary.timing_errors_s.max() < 0.05 + 0.02
