@@ -106,15 +106,23 @@ def test_over_the_whole_plausible_range_any_gap_to_torch_is_torch_float32_roundi
 
 
 def test_shipped_default_bundle_fast_path_matches_torch():
+    """Uniform random plausible frames (many far from any operator's data): the float64 value everywhere, so
+    never further from float32 torch than float32 torch is from float64. Measured: 8 of 140,000 joint values
+    differ from float32 torch by more than 1e-5 (at most 4.9e-5), all at extreme inputs where float32 torch
+    itself is that far off (one decoded pair of length 0.04); on profile-1-like frames (pairs + 5 deg noise)
+    the largest difference is 4.8e-6."""
     path = models_dir() / "default.safetensors"
     if not path.exists():
         pytest.skip("models/default.safetensors not trained yet (embody train default)")
     b = load_bundle(path)
     a = _inputs(20000, seed=7)
-    fast, ref = FastPipeline(b), TorchPipeline(b)
-    assert _wrapped_diff(fast.batch(a), ref.batch(a)).max() < 1e-5
+    fast, t32, t64 = FastPipeline(b), TorchPipeline(b), TorchPipeline(b, double=True)
+    q, q32, q64 = fast.batch(a), t32.batch(a), t64.batch(a)
     single = np.stack([fast(row) for row in a[:2000]])
-    assert _wrapped_diff(single, ref.batch(a[:2000])).max() < 1e-5
+    assert _wrapped_diff(single, q[:2000]).max() < 1e-12
+    assert _wrapped_diff(q, q64).max() < 1e-9
+    assert np.all(_wrapped_diff(q, q32) <= _wrapped_diff(q64, q32) + 1e-9)
+    assert (_wrapped_diff(q, q32) > 1e-5).mean() < 1e-4
     exact = TorchPipeline(b, use_baseline=True, double=True)
     assert _wrapped_diff(FastPipeline(b, use_baseline=True).batch(a), exact.batch(a)).max() < 1e-9
 
