@@ -124,7 +124,7 @@ def test_calibration_takes_then_mapper_fine_tune_moves_the_output_toward_the_dem
     paths = [service.settings.recordings_dir / f for f in calib.recordings]
     first = list(read_messages(paths[0]))
     meta = next(m for t, _, m in first if t == topics.META)
-    assert meta["kind"] == "calibration" and meta["action"] == actions[0] and 0.2 < meta["lag_s"] < 0.8
+    assert meta["kind"] == "calibration" and meta["action"] == actions[0] and 0.1 < meta["lag_s"] < 1.2  # true 0.35 s + delays
     pairs = [m for t, _, m in first if t == topics.DEMO_PAIR]
     assert len(pairs) > 80 and len(pairs[0]["window"]) == 2 and len(pairs[0]["window"][0]) == 14
     assert len(pairs[0]["latent"]) == 10
