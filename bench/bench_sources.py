@@ -197,11 +197,12 @@ def _replay_section(quick: bool) -> list[str]:
         seqs = np.array(sorted(arrivals))
         arr = np.array([arrivals[s] for s in seqs])
         file_t = track.t[seqs] - track.t[seqs[0]]
-        drift = (arr - arr[0]) - file_t  # arrival vs file time, first frame aligned
-        dmed, dp99, dworst = _stats(drift - np.median(drift))
+        offset = (arr - arr[0]) - file_t  # arrival vs file time, first frame aligned
+        dmed, dp99, _ = _stats(offset - np.median(offset))
+        tenth = max(1, len(offset) // 10)  # drift: the last tenth's median offset minus the first tenth's
+        drift = float(np.median(offset[-tenth:]) - np.median(offset[:tenth]))
         rows.append(f"| {'1 ms spin (default)' if spin else 'asyncio.sleep only'} | {summary.sent} | "
-                    f"{_ms(med)} | {_ms(p99)} | {_ms(worst)} | {_ms(dmed)} | {_ms(dp99)} | "
-                    f"{_ms(drift[-1] - drift[0])} |")
+                    f"{_ms(med)} | {_ms(p99)} | {_ms(worst)} | {_ms(dmed)} | {_ms(dp99)} | {_ms(drift)} |")
     return [
         "### Replay: timing accuracy against the file's timestamps",
         "",
@@ -209,7 +210,9 @@ def _replay_section(quick: bool) -> list[str]:
         "variant interleaved, replayed at rate 1 to a "
         "WebSocket sink in another process. Send error: actual send time - scheduled time (replay's own clock). Arrival: the "
         "sink's receive times against the file's timestamps, first frame aligned, median offset removed; "
-        "end drift: the last frame's offset minus the first's.",
+        "drift: the median offset of the last tenth of the frames minus that of the first tenth (a clock that "
+        "accumulated error would show it here). Frames short of the total were skipped for being more than "
+        "0.25 s late (stalls of the shared machine).",
         "",
         "| waiting | frames | send median ms | send p99 ms | send max ms | arrival median ms | arrival p99 ms "
         "| end drift ms |",
@@ -220,15 +223,16 @@ def _replay_section(quick: bool) -> list[str]:
 
 def run(quick: bool) -> str:
     load = os.getloadavg()
+    body = [*_bridge_section(quick), "", *_replay_section(quick)]
+    end = os.getloadavg()
     lines = [
         "## Motion sources",
         "",
-        "`python -m bench --only sources` (bench/bench_sources.py). Loopback only; the machine is shared, load "
-        f"average at the start {load[0]:.2f} / {load[1]:.2f} (1 / 5 min).",
+        "`python -m bench --only sources` (bench/bench_sources.py). Loopback only. The machine (2 cores) is "
+        f"shared with other work: load average {load[0]:.2f} at the start, {end[0]:.2f} at the end, so the "
+        "tails (p99, max) show that load's stalls; the medians are the sources' own cost.",
         "",
-        *_bridge_section(quick),
-        "",
-        *_replay_section(quick),
+        *body,
     ]
     return "\n".join(lines)
 
