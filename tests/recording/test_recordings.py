@@ -120,15 +120,15 @@ def test_a_name_in_use_is_refused_and_nothing_is_overwritten(rec_server):
         assert (rec_server.service.settings.recordings_dir / first["file"]).read_bytes() == before
 
 
-@pytest.mark.parametrize("body, fragment", [
-    ({"name": "../evil"}, "invalid"),
-    ({"name": ""}, "invalid"),
-    ({"name": "ok", "kind": "holiday"}, "kind"),
-    ({}, "name"),
+@pytest.mark.parametrize("body, status, fragment", [
+    ({"name": "../evil"}, 400, "invalid"),
+    ({"name": ""}, 400, "invalid"),
+    ({"name": "ok", "kind": "holiday"}, 422, "kind"),  # FastAPI's validation of the body's shape
+    ({}, 422, "name"),
 ])
-def test_bad_recording_requests_get_a_clear_422(rec_server, body, fragment):
+def test_bad_recording_requests_get_a_clear_error(rec_server, body, status, fragment):
     r = httpx.post(rec_server.http_url + "/api/recordings", json=body)
-    assert r.status_code == 422
+    assert r.status_code == status
     assert fragment in json.dumps(r.json()["detail"])
 
 

@@ -9,6 +9,7 @@ from fastapi.responses import FileResponse
 from pydantic import BaseModel, Field
 
 from app.api.deps import ServiceDep, TokenDep
+from app.api.errors import responses
 from app.recording.recorder import RecordingConflict, RecordingError, RecordingManager, recordings_for
 from app.recording.store import RecordingNotFound, RecordingStore
 
@@ -32,7 +33,7 @@ def _store(service) -> RecordingStore:
     return recordings_for(service).store
 
 
-@router.post("", status_code=status.HTTP_201_CREATED, dependencies=[TokenDep])
+@router.post("", status_code=status.HTTP_201_CREATED, dependencies=[TokenDep], responses=responses(400, 401, 409))
 def start_recording(body: StartRecording, request: Request, service: ServiceDep) -> dict:
     """Record every operator frame, raw and sent target, tool pose (in the targets), robot state (50 Hz) and
     event until stopped. A name already used is refused: recordings are never overwritten."""
@@ -41,10 +42,10 @@ def start_recording(body: StartRecording, request: Request, service: ServiceDep)
     except RecordingConflict as exc:
         raise HTTPException(status.HTTP_409_CONFLICT, str(exc)) from exc
     except RecordingError as exc:
-        raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, str(exc)) from exc
+        raise HTTPException(status.HTTP_400_BAD_REQUEST, str(exc)) from exc
 
 
-@router.post("/{rec_id}/stop", dependencies=[TokenDep])
+@router.post("/{rec_id}/stop", dependencies=[TokenDep], responses=responses(401, 404, 409))
 def stop_recording(rec_id: str, request: Request, service: ServiceDep) -> dict:
     manager = _manager(request, service)
     try:
@@ -69,7 +70,7 @@ def list_recordings(request: Request, service: ServiceDep) -> list[dict]:
     return out
 
 
-@router.get("/{rec_id}/info")
+@router.get("/{rec_id}/info", responses=responses(404))
 def recording_info(rec_id: str, service: ServiceDep) -> dict:
     try:
         return _store(service).summary(rec_id)
@@ -77,7 +78,9 @@ def recording_info(rec_id: str, service: ServiceDep) -> dict:
         raise HTTPException(status.HTTP_404_NOT_FOUND, str(exc)) from exc
 
 
-@router.get("/{rec_id}")
+@router.get("/{rec_id}", responses={**responses(404), 200: {"content": {"application/octet-stream": {}},
+                                                                 "description": "the MCAP file"}},
+            response_class=FileResponse)
 def download_recording(rec_id: str, service: ServiceDep) -> FileResponse:
     """The MCAP file (opens in Foxglove; `embody replay FILE` plays its operator frames)."""
     try:
@@ -87,7 +90,7 @@ def download_recording(rec_id: str, service: ServiceDep) -> FileResponse:
     return FileResponse(path, media_type="application/octet-stream", filename=path.name)
 
 
-@router.delete("/{rec_id}", dependencies=[TokenDep])
+@router.delete("/{rec_id}", dependencies=[TokenDep], responses=responses(401, 404, 409))
 def delete_recording(rec_id: str, request: Request, service: ServiceDep) -> dict:
     if rec_id in _manager(request, service).active:
         raise HTTPException(status.HTTP_409_CONFLICT, f"recording {rec_id!r} is in progress: stop it first")
