@@ -8,8 +8,9 @@ Xrotation` is Rz @ Ry @ Rx, scipy's `from_euler("ZYX", ...)`), mapping the joint
 The right-arm chain is found by name and checked against the hierarchy: the hand (RightHand, RightWrist), then
 the nearest ancestors that are the forearm (RightForeArm, RightElbow, RightLowerArm), the upper arm (RightArm,
 RightUpperArm, or RightShoulder when a collar joint exists) and the shoulder girdle (RightShoulder, RightCollar,
-RightClavicle). Prefixes such as `mixamorig:` are ignored. Joints in between (twist/roll joints) are absorbed:
-every angle is computed from global orientations, not from one joint's channels.
+RightClavicle; a skeleton without one reads girdle angles of zero). Prefixes such as `mixamorig:` are ignored.
+Joints in between (twist/roll joints) are absorbed: every angle is computed from global orientations, not from
+one joint's channels.
 
 Conversion, for each of the four joints (parent segment P -> child segment S):
 
@@ -270,12 +271,23 @@ def find_right_arm(bvh: BvhFile) -> tuple[int, int, int, int]:
                           f"joints: {found}")
     up = _ancestors(bvh, upper)[1:]
     girdle = next((j for j in up if names[j] in GIRDLE_NAMES), None)
-    if girdle is None:
-        raise FormatError(f"no shoulder-girdle joint (RightShoulder, RightCollar) above "
-                          f"{bvh.joints[upper].name}; joints: {found}")
+    if girdle is None:  # no clavicle joint: the upper arm hangs off the thorax, the girdle reads zero
+        if bvh.joints[upper].parent < 0:
+            raise FormatError(f"the upper arm {bvh.joints[upper].name} hangs off the root: no thorax to measure "
+                              f"from; joints: {found}")
+        return upper, upper, forearm, hand  # girdle == upper marks "none"
     if bvh.joints[girdle].parent < 0:
         raise FormatError(f"the girdle joint {bvh.joints[girdle].name} is the root: no thorax to measure from")
     return girdle, upper, forearm, hand
+
+
+def _thorax_and_girdle(bvh: BvhFile, chain: tuple[int, int, int, int]) -> tuple[int, int]:
+    """(thorax, girdle segment): without a girdle joint both are the upper arm's parent."""
+    girdle, upper = chain[0], chain[1]
+    if girdle == upper:
+        parent = bvh.joints[upper].parent
+        return parent, parent
+    return bvh.joints[girdle].parent, girdle
 
 
 def rest_positions(bvh: BvhFile) -> np.ndarray:
@@ -306,8 +318,8 @@ def _shortest_arc(a: np.ndarray, b: np.ndarray, fallback_axis: np.ndarray) -> Ro
 def body_axes(bvh: BvhFile, chain: tuple[int, int, int, int]) -> np.ndarray:
     """C (3x3): rows forward, up, right in file coordinates; `C @ v` expresses a file vector in ISB axes."""
     pos = rest_positions(bvh)
-    girdle, upper, _, _ = chain
-    thorax = bvh.joints[girdle].parent
+    upper = chain[1]
+    thorax, _ = _thorax_and_girdle(bvh, chain)
     up = pos[thorax] - pos[0]
     if np.linalg.norm(up) < 1e-9:  # thorax at the root: fall back to the highest descendant (the head)
         up = pos[int(np.argmax(pos @ np.array([0.0, 1.0, 0.0])))] - pos[0]
@@ -321,7 +333,7 @@ def body_axes(bvh: BvhFile, chain: tuple[int, int, int, int]) -> np.ndarray:
 def zero_pose_offsets(bvh: BvhFile, chain: tuple[int, int, int, int], C: np.ndarray) -> list[Rotation]:
     """D for (thorax, girdle, upper arm, forearm, hand): N_S = G_S @ D_S is the identity in the zero pose."""
     pos = rest_positions(bvh)
-    girdle, upper, forearm, hand = chain
+    _, upper, forearm, hand = chain
     forward, up, _right = C
     down = -up
     upper_bone = _unit(pos[forearm] - pos[upper], "the upper arm")
@@ -340,9 +352,8 @@ def bvh_angles(bvh: BvhFile) -> tuple[np.ndarray, tuple[str, str, str, str]]:
     chain = find_right_arm(bvh)
     C = body_axes(bvh, chain)
     offsets = zero_pose_offsets(bvh, chain, C)
-    girdle = chain[0]
-    thorax = bvh.joints[girdle].parent
-    wanted = {thorax, *chain}
+    thorax, girdle = _thorax_and_girdle(bvh, chain)
+    wanted = {thorax, girdle, *chain[1:]}
     globals_: dict[int, Rotation] = {}
     # Global orientation of every joint on the way from the root to the hand.
     for j in reversed(_ancestors(bvh, chain[3])):
@@ -351,7 +362,7 @@ def bvh_angles(bvh: BvhFile) -> tuple[np.ndarray, tuple[str, str, str, str]]:
         globals_[j] = local if parent < 0 else globals_[parent] * local
     missing = wanted - set(globals_)
     assert not missing, missing  # the chain is one path from the root by construction
-    segments = [thorax, *chain]
+    segments = [thorax, girdle, *chain[1:]]
     anatomical = [globals_[s] * d for s, d in zip(segments, offsets, strict=True)]  # N_S
     Cr = Rotation.from_matrix(C)
     out = np.empty((bvh.motion.shape[0], 12))
@@ -364,7 +375,8 @@ def bvh_angles(bvh: BvhFile) -> tuple[np.ndarray, tuple[str, str, str, str]]:
         out[:, 3 * k + 1] = zxy[:, 2]
         out[:, 3 * k + 2] = zxy[:, 0]
     out = np.rad2deg(np.unwrap(np.deg2rad(out), axis=0))
-    names = tuple(bvh.joints[j].name for j in chain)
+    names = tuple(bvh.joints[j].name if k or chain[0] != chain[1] else "(no girdle joint)"
+                  for k, j in enumerate(chain))
     return out, names  # type: ignore[return-value]
 
 

@@ -261,3 +261,48 @@ def test_conversion_reproduces_mvn_joint_angles_from_its_segment_orientations(sh
     mvn_angles = read_motion_file(shared_data / "test_mocap.mvnx").angles
     assert converted.shape == mvn_angles.shape == (112, 12)
     np.testing.assert_allclose(converted, mvn_angles, atol=0.005)  # MVNX writes 6 decimals
+
+
+def test_skeleton_without_a_collar_joint_reads_zero_girdle(tmp_path, rng):
+    shoulder = rng.uniform(-40, 40, 3)
+    r = _world(shoulder)
+    values = [0, 0, 0, 0, 0, 0, 0, 0, 0, *r.as_euler("YXZ", degrees=True), 0, 0, 0, 0, 0, 0]
+    text = """HIERARCHY
+ROOT Hips
+{
+  OFFSET 0 0 0
+  CHANNELS 6 Xposition Yposition Zposition Yrotation Xrotation Zrotation
+  JOINT Chest
+  {
+    OFFSET 0 12 0
+    CHANNELS 3 Yrotation Xrotation Zrotation
+    JOINT RightShoulder
+    {
+      OFFSET -4 1 0
+      CHANNELS 3 Yrotation Xrotation Zrotation
+      JOINT RightElbow
+      {
+        OFFSET 0 -5 0
+        CHANNELS 3 Yrotation Xrotation Zrotation
+        JOINT RightWrist
+        {
+          OFFSET 0 -4 0
+          CHANNELS 3 Yrotation Xrotation Zrotation
+          End Site
+          {
+            OFFSET 0 -1 0
+          }
+        }
+      }
+    }
+  }
+}
+MOTION
+Frames: 1
+Frame Time: 0.01
+""" + " ".join(f"{v:.8f}" for v in values) + "\n"
+    (tmp_path / "no_collar.bvh").write_text(text)
+    track = read_bvh(tmp_path / "no_collar.bvh")
+    assert "(no girdle joint) -> RightShoulder -> RightElbow -> RightWrist" in track.source
+    np.testing.assert_allclose(track.angles[0, :3], 0.0, atol=1e-9)
+    np.testing.assert_allclose(track.angles[0, 3:6], shoulder, atol=1e-5)
