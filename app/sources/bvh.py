@@ -321,8 +321,9 @@ def body_axes(bvh: BvhFile, chain: tuple[int, int, int, int]) -> np.ndarray:
     upper = chain[1]
     thorax, _ = _thorax_and_girdle(bvh, chain)
     up = pos[thorax] - pos[0]
-    if np.linalg.norm(up) < 1e-9:  # thorax at the root: fall back to the highest descendant (the head)
-        up = pos[int(np.argmax(pos @ np.array([0.0, 1.0, 0.0])))] - pos[0]
+    if np.linalg.norm(up) < 1e-9:  # thorax at the root: the head (or neck) tells where up is
+        heads = [i for i, j in enumerate(bvh.joints) if "head" in _norm(j.name) or "neck" in _norm(j.name)]
+        up = pos[heads[0]] - pos[0] if heads else up
     up = _unit(up, "root -> thorax")
     right = pos[upper] - pos[thorax]
     right = _unit(right - np.dot(right, up) * up, "thorax -> right upper arm")
