@@ -86,6 +86,8 @@ class Panel:
             self.train_kind = gui.add_dropdown("Kind", ("mapper", "full"))
             self.train_recs = gui.add_text("Recordings", "", hint="comma-separated ids; empty: every demonstration "
                                            "and calibration recording")
+            self.train_steps = gui.add_number("Steps", 0, min=0, max=200_000, step=100,
+                                              hint="optimiser steps; 0: the job's default")
             self.auto = gui.add_checkbox("Activate automatically if better", False)
             self.train_btn = gui.add_button("Start retrain", color="blue")
             self.progress = gui.add_progress_bar(0.0, animated=False)
@@ -211,7 +213,8 @@ class Panel:
                         if s.get("kind") in ("demonstration", "calibration") and s["messages"].get("/demo/pair")]
             if not recs:
                 raise ValueError("no demonstration recordings yet: keep a few takes first")
-            self.job_id = start_retrain(self.service, recs, kind=self.train_kind.value)
+            steps = int(self.train_steps.value) or None
+            self.job_id = start_retrain(self.service, recs, kind=self.train_kind.value, steps=steps)
             self.notify("retraining", f"job {self.job_id} on {len(recs)} recording(s)")
         except Exception as exc:  # noqa: BLE001
             self._error("retrain not started", exc)

@@ -27,8 +27,8 @@ PANEL_HZ = 4.0
 #: The ghost shows when the raw output and the sent target differ by more than this (rad) on some joint.
 GHOST_THRESHOLD = 0.01
 GHOST_COLOR = (1.0, 0.55, 0.1, 0.35)
-CAMERA_POSITION = (1.45, -1.35, 1.25)
-CAMERA_LOOK_AT = (0.15, 0.3, 0.75)
+CAMERA_POSITION = (1.3, -1.1, 1.15)
+CAMERA_LOOK_AT = (0.2, 0.3, 0.7)
 
 
 class Console:

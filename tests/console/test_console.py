@@ -15,6 +15,7 @@ import websockets
 from app.console.human import ARM_JOINTS, POSITION, WXYZ, arm_joint_values, human_urdf_path
 from app.operator.angles import ANGLE_NAMES
 from app.teleop.live_state import Snapshot
+from tests.live import DEFAULT_BUNDLE
 from tests.recording.bundles import ensure_bundle
 from tests.teleop.helpers import frame, wave
 
@@ -182,3 +183,64 @@ def test_health_reports_the_console_port_for_the_page(console_server):
         text = httpx.get(console_server.http_url + asset).text
         assert "http://" not in text.replace("location.protocol", "") and "https://" not in text
     assert json.dumps(health)  # serialisable
+
+
+def test_console_records_a_session_with_a_name_and_stops_it(console_server):
+    console = console_server.app.state.console
+    panel = console.panel
+    panel.rec_name.value = "from-console"
+    panel._toggle_recording()
+    assert panel.recording_id and panel.recording_id.startswith("from-console-")
+    panel.refresh()
+    assert panel.rec_btn.label == "Stop recording" and "recording" in panel.rec_md.content
+    rec_id = panel.recording_id
+    panel._toggle_recording()
+    assert panel.recording_id is None and rec_id not in panel.recordings.active
+    summary = panel.recordings.store.summary(rec_id)
+    assert summary["complete"] and summary["kind"] == "teleop"
+    panel._toggle_recording()  # the same name again: a new, suffixed recording, the first one untouched
+    assert panel.recording_id.startswith("from-console-2-")
+    panel._toggle_recording()
+
+
+@pytest.mark.timeout(240)
+@pytest.mark.skipif(not DEFAULT_BUNDLE.exists(), reason="needs the trained default bundle")
+def test_console_retrain_auto_activates_a_better_model_and_rolls_back(console_server):
+    """Demonstration pairs of a different operator (profile 3), a retrain from the panel with auto-activation:
+    the new bundle becomes active only because its held-out error is lower; one click rolls back."""
+    from app.learning.features import robot_features
+    from app.learning.pairs import write_demo_pairs
+    from app.operator.profiles import get_profile
+
+    console = console_server.app.state.console
+    panel, service = console.panel, console_server.service
+    base_id = service.active.id
+    rng = np.random.default_rng(7)
+    lo, hi = service.description.training_bounds()
+    q = rng.uniform(lo, hi, (600, 7))
+    angles = get_profile(3).pose(q)
+    windows = np.stack([robot_features(q), robot_features(q)], axis=1)
+    write_demo_pairs(service.settings.recordings_dir / "p3pairs-20260101T000000Z.mcap", angles, windows)
+
+    panel.train_recs.value = "p3pairs-20260101T000000Z"
+    panel.train_steps.value = 300
+    panel.auto.value = True
+    panel._retrain()
+    assert panel.job_id is not None
+    job = service.training.get(panel.job_id)
+    deadline = time.monotonic() + 200
+    while time.monotonic() < deadline and not (job.state != "running" and service.active.id != base_id):
+        panel.refresh()
+        time.sleep(0.5)
+        if job.state in ("failed", "cancelled"):
+            break
+    assert job.state == "succeeded", job.error
+    better, why = panel.better(job.metrics)
+    assert better, why
+    assert service.active.id == job.bundle_id, "auto-activation did not happen"
+    assert "->" in panel.train_md.content and job.bundle_id in panel.train_md.content
+    panel._rollback()
+    deadline = time.monotonic() + 30
+    while service.active.id != base_id and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert service.active.id == base_id
