@@ -201,6 +201,7 @@ def test_sigkill_while_recording_loses_at_most_one_second(tmp_path):
     must_have = sum(1 for t in sent if t <= killed_at - 1.0)
     assert len(seqs) >= must_have, f"kept {len(seqs)} frames, frames sent more than 1 s before the kill: {must_have}"
     lost_s = (len(sent) - len(seqs)) / 100.0
+    print(f"SIGKILL while recording: {len(seqs)} of {len(sent)} frames kept, {lost_s:.2f} s lost")
     assert lost_s <= 1.0
 
     # The next server start closes the file (empty summary), and every MCAP reader then opens it.
