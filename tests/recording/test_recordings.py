@@ -214,3 +214,29 @@ def test_sigkill_while_recording_loses_at_most_one_second(tmp_path):
     with open(path, "rb") as fh:
         frames = [m for _, c, m in make_reader(fh).iter_messages() if c.topic == topics.OPERATOR_FRAME]
     assert len(frames) == len(seqs)
+
+
+def test_embody_replay_plays_a_recording_back_into_the_service(rec_server):
+    """The CLI a user runs: `embody replay FILE` streams the recorded frames at their timestamps; the service
+    answers them with the same raw targets the original session got."""
+    live = rec_server
+    with httpx.Client(base_url=live.http_url) as http:
+        rec = http.post("/api/recordings", json={"name": "original"}).json()
+        run(stream(live.operator_url, 120))
+        http.post(f"/api/recordings/{rec['id']}/stop")
+        replayed = http.post("/api/recordings", json={"name": "replayed"}).json()
+        path = live.service.settings.recordings_dir / rec["file"]
+        proc = subprocess.run([sys.executable, "-m", "app.cli", "replay", str(path), "--url", live.operator_url,
+                               "--no-progress"], cwd=ROOT, capture_output=True, text=True, timeout=60,
+                              env={**os.environ, "OMP_NUM_THREADS": "1"})
+        assert proc.returncode == 0, proc.stdout + proc.stderr
+        time.sleep(0.2)
+        http.post(f"/api/recordings/{replayed['id']}/stop")
+    original = [m for _, _, m in read_messages(path, [topics.ROBOT_TARGET])]
+    again = [m for _, _, m in read_messages(live.service.settings.recordings_dir / replayed["file"],
+                                            [topics.ROBOT_TARGET])]
+    assert len(again) == len(original) == 120
+    np.testing.assert_allclose([t["q_raw"] for t in again], [t["q_raw"] for t in original], atol=1e-6)
+    # at the recorded pace: the replayed frames span the original's duration
+    span = lambda ms: (ms[-1]["recv_t"] - ms[0]["recv_t"])  # noqa: E731
+    assert abs(span(again) - span(original)) < 0.15
