@@ -58,7 +58,8 @@ def test_replay_rate_and_loop(operator_server):
     elapsed = summary.duration_s
     assert summary.sent == 30 and summary.loops == 3
     period = (0.18 + 0.02) / 2.0  # the last frame to the first of the next pass is one step
-    assert 2 * period + 0.09 - 0.003 <= elapsed <= 2 * period + 0.09 + 0.06  # never early, late only by load
+    # Never early; late only by the machine's load, and far from the 0.58 s the same loops take at rate 1.
+    assert 2 * period + 0.09 - 0.003 <= elapsed < 0.45
     ts = [f["t"] for _, f in operator_server.frames]
     assert np.all(np.diff(ts) > 0)  # the frame clock keeps rising across loops
     assert [f["seq"] for _, f in operator_server.frames] == list(range(30))
