@@ -5,6 +5,8 @@ from __future__ import annotations
 import struct
 
 import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from app.sources.xsens_protocol import (
     HEADER_SIZE,
@@ -129,3 +131,25 @@ def test_sample_counter_wraps_around():
     assert asm.feed(build_datagram(2**32 - 1, items)) is not None
     assert asm.feed(build_datagram(0, items)) is not None  # one after the last u32
     assert asm.counters.restarts == 0 and asm.counters.samples == 2
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.one_of(st.binary(max_size=200),
+                          st.builds(lambda k, cut, flip: _damaged(k, cut, flip),
+                                    st.integers(0, 2**32 - 1), st.integers(0, 120), st.integers(0, 119))),
+                max_size=20))
+def test_whatever_arrives_the_parser_never_raises(datagrams):
+    asm = SampleAssembler()
+    for d in datagrams:
+        sample = asm.feed(d)
+        if sample is not None and sample.right_arm() is not None:
+            assert sample.right_arm().shape == (12,)
+    c = asm.counters
+    assert c.datagrams == len(datagrams)
+
+
+def _damaged(sample: int, cut: int, flip: int) -> bytes:
+    """A valid datagram, truncated at `cut` bytes from the end and with one byte flipped."""
+    d = bytearray(build_datagram(sample, right_arm_items(ANGLES)))
+    d[flip % len(d)] ^= 0xFF
+    return bytes(d[: max(0, len(d) - cut)])
