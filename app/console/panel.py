@@ -75,10 +75,15 @@ class Panel:
             self.play_btn = gui.add_button("Play take", color="blue")
             self.keep_btn = gui.add_button("Keep take", color="green", disabled=True)
             self.discard_btn = gui.add_button("Discard take", disabled=True)
+            self.custom = gui.add_text("Custom poses", "0, 90, 0, -60, 0, -30, 0; 30, 100, 0, -80, 0, -30, 0",
+                                       hint="start; end robot poses in degrees (7 each, inside the training "
+                                       "ranges): played there and back")
+            self.custom_btn = gui.add_button("Play custom take")
             self.demo_md = gui.add_markdown("")
             self.operator_name = gui.add_text("Operator", "operator")
             self.calib_btn = gui.add_button("Calibrate this operator (8 takes)")
             self.play_btn.on_click(lambda _: self._play())
+            self.custom_btn.on_click(lambda _: self._play_custom())
             self.keep_btn.on_click(lambda _: self._in_thread(self._keep))
             self.discard_btn.on_click(lambda _: self._discard())
             self.calib_btn.on_click(lambda _: self._calibrate())
@@ -170,6 +175,32 @@ class Panel:
     # -- demonstration ----------------------------------------------------------------------------------------
     def _play(self) -> None:
         future = self._coro(self.demos.play(self.action.value))
+        if future is not None:
+            future.add_done_callback(lambda f: f.exception() and self._error("take failed", f.exception()))
+
+    @staticmethod
+    def parse_poses(text: str) -> list[list[float]]:
+        """"a1, ..., a7; b1, ..., b7" -> [[7 floats], [7 floats]]; ValueError names the pose and value."""
+        poses = []
+        for k, part in enumerate(p for p in text.split(";") if p.strip()):
+            try:
+                values = [float(v) for v in part.replace(",", " ").split()]
+            except ValueError as exc:
+                raise ValueError(f"pose {k + 1}: {exc}") from None
+            if len(values) != 7:
+                raise ValueError(f"pose {k + 1} has {len(values)} values; each pose is 7 robot joint degrees")
+            poses.append(values)
+        if len(poses) < 2:
+            raise ValueError("give a start and an end pose, separated by ';'")
+        return poses
+
+    def _play_custom(self) -> None:
+        try:
+            poses = self.parse_poses(self.custom.value)
+        except ValueError as exc:
+            self._error("custom poses", exc)
+            return
+        future = self._coro(self.demos.play(via_deg=poses))
         if future is not None:
             future.add_done_callback(lambda f: f.exception() and self._error("take failed", f.exception()))
 
@@ -284,7 +315,7 @@ class Panel:
 
     def _refresh_demo(self) -> None:
         d = self.demos
-        self.play_btn.disabled = d.state == "playing"
+        self.play_btn.disabled = self.custom_btn.disabled = d.state == "playing"
         self.keep_btn.disabled = self.discard_btn.disabled = d.state != "review"
         calib = ""
         if self.calibration is not None:

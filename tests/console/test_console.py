@@ -244,3 +244,16 @@ def test_console_retrain_auto_activates_a_better_model_and_rolls_back(console_se
     while service.active.id != base_id and time.monotonic() < deadline:
         time.sleep(0.1)
     assert service.active.id == base_id
+
+
+def test_custom_poses_are_parsed_or_refused_with_the_reason():
+    from app.console.panel import Panel
+
+    assert Panel.parse_poses("0,90,0,-60,0,-30,0; 30 100 0 -80 0 -30 0") == [
+        [0, 90, 0, -60, 0, -30, 0], [30, 100, 0, -80, 0, -30, 0]]
+    with pytest.raises(ValueError, match="pose 2 has 6 values"):
+        Panel.parse_poses("0,90,0,-60,0,-30,0; 1,2,3,4,5,6")
+    with pytest.raises(ValueError, match="start and an end"):
+        Panel.parse_poses("0,90,0,-60,0,-30,0")
+    with pytest.raises(ValueError, match="pose 1"):
+        Panel.parse_poses("a,b; 1,2,3,4,5,6,7")
