@@ -12,6 +12,11 @@ nanoseconds of the server's wall clock.
 | /events            | EventMessage                              | every event                |
 | /demo/pair         | {t, angles, window (2x14), latent (10)}   | demonstration pairs        |
 | /meta              | {name, kind, robot, model_id, angle_names} | once at the start         |
+
+The tool pose of a teleoperation session is the `tool` field of each /robot/target message (xyz and quat_wxyz
+of the sent configuration); /robot/state carries the measured one. Demonstration recordings add `action`,
+`via_deg`, `lag_s` and `take` to /meta and `take`, `action` to each /demo/pair. The JSON schema of every channel
+is in app.recording.schemas; app.recording.recorder writes, app.recording.store reads (crashed files too).
 """
 
 from typing import Final

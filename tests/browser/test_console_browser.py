@@ -77,6 +77,7 @@ def _changed(a: np.ndarray, b: np.ndarray) -> float:
     return float((np.abs(a - b).max(axis=2) > 24).mean())
 
 
+@pytest.mark.slow
 def test_console_scene_shows_the_robot_moving_when_frames_arrive(tmp_path):
     _require_browser()
     pytest.importorskip("PIL")

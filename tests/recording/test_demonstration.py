@@ -103,6 +103,7 @@ def test_a_take_can_be_discarded_and_bad_requests_are_refused(rec_server):
     assert service.settings.recordings_dir.exists() and not list(service.settings.recordings_dir.glob("*.mcap"))
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(300)
 @pytest.mark.skipif(not DEFAULT_BUNDLE.exists(), reason="needs the trained default bundle (models/default.safetensors):"
                     " an untrained VAE cannot decode the demonstrated poses, whatever the mapper learns")
