@@ -146,13 +146,18 @@ def load_bundle(path: str | Path, *, expected_robot: str | None = None,
 
 
 def _header(data: bytes) -> dict[str, Any]:
-    if data[:1] == b"\x80" or data[:2] == b"PK":
-        kind = "a zip archive (torch.save)" if data[:2] == b"PK" else "a Python pickle"
-        raise BundleError(f"not a safetensors bundle: it looks like {kind}; bundles are never unpickled")
+    """The safetensors JSON header. A file that is not one is named by what it looks like (the first byte of a
+    valid file can be 0x80 too, so the pickle/zip guess is made only once the length field is invalid)."""
     if len(data) < 10:
         raise BundleError(f"not a safetensors bundle: only {len(data)} bytes")
     (n,) = struct.unpack("<Q", data[:8])
-    if n > min(MAX_HEADER, len(data) - 8):
+    if n > min(MAX_HEADER, len(data) - 8) or data[8:9] != b"{":
+        if data[:2] == b"PK":
+            raise BundleError("not a safetensors bundle: it looks like a zip archive (torch.save); bundles are "
+                              "never unpickled")
+        if data[:1] == b"\x80":
+            raise BundleError("not a safetensors bundle: it looks like a Python pickle; bundles are never "
+                              "unpickled")
         raise BundleError("not a safetensors bundle: the header length field is invalid")
     try:
         header = json.loads(data[8:8 + n])

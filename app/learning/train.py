@@ -61,8 +61,9 @@ class VAETraining:
     cycles: int = 4
     anneal: bool = True
     angular_weight: float = 1.0
-    feature_weight: float = 1.0  # weight of the standardised-feature MAE inside the reconstruction term
-    step_weights: tuple[float, float] = (1.0, 1.0)  # per time step of the window (step 0 is the command)
+    feature_weight: float = 1.0  # weight of the feature MAE inside the reconstruction term
+    raw_features: bool = False  # feature MAE on raw cos/sin instead of standardised features
+    step_weights: tuple[float, float] = (1.5, 0.5)  # per time step of the window (step 0 is the command)
     recon_weight: float = 10.0  # reconstruction scale relative to beta * KL (see the module docstring)
     eval_every: int = 500
 
@@ -71,6 +72,11 @@ class VAETraining:
         """1,500 epochs at batch 1,024,000 (capped at the dataset size), Adam 1e-4, no LR decay."""
         batch = min(1_024_000, n_windows)
         return cls(steps=1500 * max(1, math.ceil(n_windows / batch)), batch=batch, lr=1e-4, lr_min=1e-4, warmup=0)
+
+
+#: Dropout of the trained mapper and baseline. The paper's 0.5 (the MapperConfig default) measured worse on the
+#: profile-1 validation split: joint MAE through the decoder 5.39 deg at 0.5, 3.79 at 0.1, 3.85 at 0.0.
+MAPPER_DROPOUT = 0.1
 
 
 @dataclass(frozen=True)
@@ -109,8 +115,18 @@ def distributed() -> Dist:
     if world <= 1:
         return Dist()
     if not dist.is_initialized():
-        dist.init_process_group("nccl" if torch.cuda.is_available() and os.environ.get("EMBODY_NCCL") else "gloo")
+        dist.init_process_group("gloo")  # gloo reduces CPU and CUDA tensors alike
     return Dist(dist.get_rank(), dist.get_world_size())
+
+
+def _device(name: str) -> torch.device:
+    """A torch device from `--device`; CUDA that is not there is a clear error, not a crash mid-run."""
+    dev = torch.device(name)
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"--device {name}: CUDA is not available here (torch {torch.__version__}); use cpu")
+    if dev.type == "cuda" and int(os.environ.get("WORLD_SIZE", "1")) > 1 and dev.index is None:
+        dev = torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))  # one GPU per torchrun rank
+    return dev
 
 
 def _wrap(model: nn.Module, d: Dist) -> nn.Module:
@@ -118,7 +134,8 @@ def _wrap(model: nn.Module, d: Dist) -> nn.Module:
         return model
     from torch.nn.parallel import DistributedDataParallel
 
-    return DistributedDataParallel(model)
+    param = next(model.parameters())
+    return DistributedDataParallel(model, device_ids=[param.device.index] if param.is_cuda else None)
 
 
 # ----------------------------------------------------------------------------------------------- the loop
@@ -234,22 +251,26 @@ def vae_joint_mae_deg(vae: GRUVAE, windows: np.ndarray | torch.Tensor, *, step: 
 def train_vae(dataset: Any, config: VAEConfig | None = None, steps: int | None = None, batch: int | None = None,
               seed: int = 0, *, training: VAETraining | None = None, init: GRUVAE | None = None,
               progress: bool = True, report: Report | None = None, should_stop: ShouldStop | None = None,
-              progress_span: tuple[float, float] = (0.0, 1.0)) -> tuple[GRUVAE, dict[str, Any]]:
-    """Train (or fine-tune `init`) the GRU-VAE on the train split; returns (model, info with history/metrics)."""
+              progress_span: tuple[float, float] = (0.0, 1.0),
+              device: str = "cpu") -> tuple[GRUVAE, dict[str, Any]]:
+    """Train (or fine-tune `init`) the GRU-VAE on the train split; returns (model on the CPU, info with
+    history and test metrics). `device` ("cpu", "cuda", "cuda:1") is where the optimisation runs."""
+    dev = _device(device)
     torch.manual_seed(seed)
     windows, split = _as_windows_split(dataset)
     t = training or VAETraining()
     t = replace(t, **({"steps": steps} if steps else {}), **({"batch": batch} if batch else {}))
-    train_x = torch.from_numpy(windows[split == 0])
-    val_x = torch.from_numpy(windows[split == 1][:20000])
+    train_x = torch.from_numpy(windows[split == 0]).to(dev)
+    val_x = torch.from_numpy(windows[split == 1][:20000]).to(dev)
     if len(train_x) == 0:
         raise ValueError("the robot dataset has no training windows (split == 0)")
     vae = init if init is not None else GRUVAE(config or VAEConfig())
     if init is None:
-        vae.set_feature_stats(train_x)
+        vae.set_feature_stats(train_x.cpu())
+    vae.to(dev)
     beta_of = CyclicalSigmoid(t.steps, t.cycles, t.max_beta) if t.anneal else Constant(t.max_beta)
-    noise = torch.Generator().manual_seed(seed + 7)
-    step_w = torch.tensor(t.step_weights, dtype=torch.float32)
+    noise = torch.Generator(device=dev).manual_seed(seed + 7)
+    step_w = torch.tensor(t.step_weights, dtype=torch.float32, device=dev)
     step_w = step_w * len(step_w) / step_w.sum()  # mean 1, so the weights only shift emphasis
 
     def loss_fn(net: nn.Module, idx: torch.Tensor, step: int) -> tuple[torch.Tensor, dict[str, float]]:
@@ -258,7 +279,8 @@ def train_vae(dataset: Any, config: VAEConfig | None = None, steps: int | None =
         xs_hat = (x_hat - vae.feature_mean) / vae.feature_std
         xs = (x - vae.feature_mean) / vae.feature_std
         w = step_w[:, None]  # (T, 1): weight of each time step
-        recon = t.recon_weight * (t.feature_weight * ((xs_hat - xs).abs() * w).mean()
+        feat_err = (x_hat - x).abs() if t.raw_features else (xs_hat - xs).abs()
+        recon = t.recon_weight * (t.feature_weight * (feat_err * w).mean()
                                   + t.angular_weight * (angular_error(x_hat, x) * w).mean())
         kl = kl_per_dim(mu, logvar).mean()
         beta = beta_of(step)
@@ -269,7 +291,7 @@ def train_vae(dataset: Any, config: VAEConfig | None = None, steps: int | None =
             return {}
         x_hat, mu, logvar = vae(val_x, sample=False)
         err = angular_error(x_hat, val_x)
-        per_joint = np.rad2deg(err.mean((0, 1)).numpy())
+        per_joint = np.rad2deg(err.mean((0, 1)).cpu().numpy())
         return {"val_loss": float(err.mean()), "val_mae_deg": float(per_joint.mean()),
                 "val_worst_deg": float(per_joint.max())}
 
@@ -279,7 +301,8 @@ def train_vae(dataset: Any, config: VAEConfig | None = None, steps: int | None =
                         desc="vae", progress=progress, report=report, should_stop=should_stop,
                         progress_span=progress_span)
     seconds = time.perf_counter() - start
-    info = {"seconds": seconds, "history": history, "schedule": asdict(t), "seed": seed,
+    vae.to("cpu")
+    info = {"seconds": seconds, "history": history, "schedule": asdict(t), "seed": seed, "device": str(dev),
             "threads": torch.get_num_threads(), "world": distributed().world}
     test = windows[split == 2]
     if len(test):
@@ -368,8 +391,13 @@ def _fit_feedforward(model: LatentMapper, x: torch.Tensor, y: torch.Tensor, val:
                      loss_target: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], *,
                      t: MapperTraining, steps: int | None, seed: int, desc: str, progress: bool,
                      report: Report | None, should_stop: ShouldStop | None, extra_eval: Callable[[], dict] | None,
-                     progress_span: tuple[float, float]) -> list[dict[str, float]]:
+                     progress_span: tuple[float, float], device: str = "cpu") -> list[dict[str, float]]:
     n_steps = steps or max(1, t.epochs * math.ceil(len(x) / t.batch))
+    dev = _device(device)
+    if dev.type != "cpu":
+        model.to(dev)
+        x, y, val = x.to(dev), y.to(dev), (val[0].to(dev), val[1].to(dev))
+        extra_eval = None  # its decoder runs on the CPU
 
     def loss_fn(net: nn.Module, idx: torch.Tensor, step: int) -> tuple[torch.Tensor, dict[str, float]]:
         return loss_target(net(x[idx]), y[idx]), {}
@@ -382,15 +410,19 @@ def _fit_feedforward(model: LatentMapper, x: torch.Tensor, y: torch.Tensor, val:
             out.update(extra_eval())
         return out
 
-    return _optimise(model, n=len(x), steps=n_steps, batch=t.batch, lr=t.lr, lr_min=t.lr_min, warmup=t.warmup,
-                     seed=seed, loss_fn=loss_fn, eval_fn=eval_fn, eval_every=t.eval_every, desc=desc,
-                     progress=progress, report=report, should_stop=should_stop, progress_span=progress_span)
+    history = _optimise(model, n=len(x), steps=n_steps, batch=t.batch, lr=t.lr, lr_min=t.lr_min,
+                        warmup=t.warmup, seed=seed, loss_fn=loss_fn, eval_fn=eval_fn, eval_every=t.eval_every,
+                        desc=desc, progress=progress, report=report, should_stop=should_stop,
+                        progress_span=progress_span)
+    model.to("cpu")
+    return history
 
 
 def train_mapper(pairs: Any, vae: GRUVAE, config: MapperConfig | None = None, *, seed: int = 0,
                  steps: int | None = None, training: MapperTraining | None = None, init: LatentMapper | None = None,
                  progress: bool = True, report: Report | None = None, should_stop: ShouldStop | None = None,
-                 progress_span: tuple[float, float] = (0.0, 1.0)) -> tuple[LatentMapper, dict[str, Any]]:
+                 progress_span: tuple[float, float] = (0.0, 1.0),
+                 device: str = "cpu") -> tuple[LatentMapper, dict[str, Any]]:
     """Operator features -> latent means, MAE (the paper's loss), Adam 1e-3. Targets are always recomputed
     with `vae`'s encoder so the mapper matches the decoder it will drive."""
     torch.manual_seed(seed)
@@ -401,13 +433,14 @@ def train_mapper(pairs: Any, vae: GRUVAE, config: MapperConfig | None = None, *,
     tr, va = _split_masks(p, seed)
     x, y = torch.from_numpy(feats[tr]), torch.from_numpy(latent[tr])
     vx, vy = torch.from_numpy(feats[va]), torch.from_numpy(latent[va])
-    mapper = init if init is not None else LatentMapper(config or MapperConfig(outputs=vae.config.latent))
+    mapper = init if init is not None else LatentMapper(
+        config or MapperConfig(outputs=vae.config.latent, dropout=MAPPER_DROPOUT))
     if init is None:
         mapper.set_stats(x, y)
     start = time.perf_counter()
     history = _fit_feedforward(
         mapper, x, y, (vx, vy), F.l1_loss, t=t, steps=steps, seed=seed, desc="mapper", progress=progress,
-        report=report, should_stop=should_stop, progress_span=progress_span,
+        report=report, should_stop=should_stop, progress_span=progress_span, device=device,
         extra_eval=lambda: {"val_mae_deg": float(pipeline_joint_mae_deg(vae, mapper, p.angles[va],
                                                                         p.windows[va]).mean())} if va.any() else {})
     info = {"seconds": time.perf_counter() - start, "history": history, "schedule": asdict(t), "seed": seed,
@@ -422,8 +455,8 @@ def train_mapper(pairs: Any, vae: GRUVAE, config: MapperConfig | None = None, *,
 
 def train_baseline(pairs: Any, config: MapperConfig | None = None, *, seed: int = 0, steps: int | None = None,
                    training: MapperTraining | None = None, progress: bool = True, report: Report | None = None,
-                   should_stop: ShouldStop | None = None,
-                   progress_span: tuple[float, float] = (0.0, 1.0)) -> tuple[DirectBaseline, dict[str, Any]]:
+                   should_stop: ShouldStop | None = None, progress_span: tuple[float, float] = (0.0, 1.0),
+                   device: str = "cpu") -> tuple[DirectBaseline, dict[str, Any]]:
     """The paper's comparison: operator features -> the 14 robot values of the command step, MAE, Adam 1e-3."""
     torch.manual_seed(seed)
     p = as_pairs(pairs)
@@ -433,12 +466,12 @@ def train_baseline(pairs: Any, config: MapperConfig | None = None, *, seed: int 
     tr, va = _split_masks(p, seed)
     x, y = torch.from_numpy(feats[tr]), torch.from_numpy(target[tr])
     vx, vy = torch.from_numpy(feats[va]), torch.from_numpy(target[va])
-    base = DirectBaseline(config or baseline_config())
+    base = DirectBaseline(config or replace(baseline_config(), dropout=MAPPER_DROPOUT))
     base.set_stats(x, y)
     start = time.perf_counter()
     history = _fit_feedforward(base, x, y, (vx, vy), F.l1_loss, t=t, steps=steps, seed=seed, desc="baseline",
                                progress=progress, report=report, should_stop=should_stop, extra_eval=None,
-                               progress_span=progress_span)
+                               progress_span=progress_span, device=device)
     info = {"seconds": time.perf_counter() - start, "history": history, "schedule": asdict(t), "seed": seed}
     if va.any():
         info["val_joint_mae_deg"] = [round(float(v), 4) for v in baseline_joint_mae_deg(base, p.angles[va],
@@ -561,13 +594,11 @@ def cli_main(args: argparse.Namespace) -> int:
 
     _threads(args)
     d = distributed()
-    if args.device != "cpu":
-        raise SystemExit(f"--device {args.device}: this build trains on the CPU only (the models are tiny)")
     cmd = args.train_command
     if cmd in ("vae", "default"):
         robot_ds = _robot_dataset(args.dataset if cmd == "vae" else None)
         t = _vae_schedule(args, len(robot_ds.windows))
-        vae, vinfo = train_vae(robot_ds, seed=args.seed, training=t)
+        vae, vinfo = train_vae(robot_ds, seed=args.seed, training=t, device=args.device)
         _print_vae(vinfo)
         hashes = {"robot": robot_ds.content_hash}
         if cmd == "vae":
@@ -578,8 +609,8 @@ def cli_main(args: argparse.Namespace) -> int:
         ds, digest = _operator_pairs(None, vae, args.seed, rebuild=True, save=d.main)
         pairs = as_pairs(ds)
         mt = _mapper_schedule(args)
-        mapper, minfo = train_mapper(pairs, vae, seed=args.seed, training=mt)
-        baseline, binfo = train_baseline(pairs, seed=args.seed, training=mt)
+        mapper, minfo = train_mapper(pairs, vae, seed=args.seed, training=mt, device=args.device)
+        baseline, binfo = train_baseline(pairs, seed=args.seed, training=mt, device=args.device)
         metrics = {**_vae_metrics(vinfo), **_pair_metrics(vae, mapper, baseline, pairs)}
         bundle = new_bundle(vae, mapper, baseline, dataset_hashes={**hashes, "operator_profile1": digest},
                             training={"vae": _brief(vinfo), "mapper": _brief(minfo), "baseline": _brief(binfo),
@@ -594,9 +625,11 @@ def cli_main(args: argparse.Namespace) -> int:
     mt = _mapper_schedule(args)
     mapper, baseline = base.mapper, base.baseline
     if cmd == "mapper":
-        mapper, info = train_mapper(pairs, base.vae, seed=args.seed, steps=args.steps, training=mt)
+        mapper, info = train_mapper(pairs, base.vae, seed=args.seed, steps=args.steps, training=mt,
+                                    device=args.device)
     elif cmd == "baseline":
-        baseline, info = train_baseline(pairs, seed=args.seed, steps=args.steps, training=mt)
+        baseline, info = train_baseline(pairs, seed=args.seed, steps=args.steps, training=mt,
+                                        device=args.device)
     else:
         raise SystemExit(f"unknown model {cmd!r}; models: vae, mapper, baseline, default")
     print(f"{cmd}: trained in {info['seconds']:.1f} s; held-out joint MAE (deg): {info.get('val_joint_mae_deg')}")

@@ -188,3 +188,34 @@ def test_missing_file_names_the_path(tmp_path):
     bad.write_bytes(b"\x00" * 100)
     with pytest.raises(BundleError, match="bad.safetensors: not a safetensors bundle"):
         load_bundle(bad)
+
+
+def test_a_valid_bundle_whose_first_byte_is_0x80_is_not_mistaken_for_a_pickle():
+    """The first 8 bytes are the header length: a length of 128 mod 256 starts the file with 0x80."""
+    b = _bundle()
+    data = to_bytes(b)
+    (n,) = struct.unpack("<Q", data[:8])
+    pad = (128 - n % 256) % 256
+    padded = _rebuild(data, meta={"padding": "x" * pad})
+    if padded[0] != 0x80:  # safetensors may align the header itself; search a padding that gives 0x80
+        for extra in range(1, 512):
+            padded = _rebuild(data, meta={"padding": "x" * extra})
+            if padded[0] == 0x80:
+                break
+    assert padded[0] == 0x80
+    assert load_bundle_bytes(padded).id == b.id
+
+
+def test_the_shipped_default_bundle_loads_for_gen3_with_every_model_and_its_metrics():
+    from app.core.paths import models_dir
+
+    path = models_dir() / "default.safetensors"
+    if not path.exists():
+        pytest.skip("models/default.safetensors not trained yet (embody train default)")
+    assert path.stat().st_size < 1_000_000
+    b = load_bundle(path, expected_robot="gen3")
+    assert b.mapper is not None and b.baseline is not None
+    m = b.metadata["metrics"]
+    assert len(m["vae_test_joint_mae_deg"]) == len(m["vae_test_step0_joint_mae_deg"]) == 7
+    assert "pipeline_joint_mae_deg" in m and "baseline_joint_mae_deg" in m
+    assert b.metadata["dataset_hashes"]["robot"] and b.metadata["dataset_hashes"]["operator_profile1"]
