@@ -7,8 +7,8 @@ What it measures (each section of report.md says how, on what data, with which s
    step of the straight joint-space line between the same decoded end points.
 3. The paper's latent-feature / joint correlation heatmap: one latent vector fixed, `trials` others sampled
    from the prior, 100 interpolation steps each, every decoded joint correlated with every latent feature
-   (Pearson over all trials and steps), for the bundle's VAE and for one trained with the other beta schedule
-   (trained here on a short schedule and cached under data/, unless given).
+   (Pearson over all trials and steps), for the bundle's VAE and for two VAEs trained here on the same short
+   schedule, with and without the annealing (cached under data/, so only the first run trains them).
 4. Mapper latent MAE on profile 1's held-out actions.
 5. End-to-end error of the pipeline (and of the direct baseline): joint degrees, tool position (cm, through
    app.robots.kinematics) and orientation (cosine similarity of the tool's approach axes) on the held-out
@@ -16,8 +16,8 @@ What it measures (each section of report.md says how, on what data, with which s
 6. The VAE pipeline against the direct baseline on configurations absent from training: new random
    mimicable multi-joint actions (app.operator.actions.random_actions), mimicked by profile 1.
 
-The targets of issue 3 are stated with PASS/MISS and the margin. Runtime: about a minute or two on 2 cores
-with the default 10,000 trials (plus the comparison VAE's training the first time).
+The targets of issue 3 are stated with PASS/MISS and the margin. Runtime on the shared 2-core machine: about
+two minutes with the default 10,000 trials, plus about 80 s the first time (the two comparison VAEs).
 
     embody evaluate                                   # models/default.safetensors -> reports/evaluation/
     embody evaluate --bundle models/x.safetensors --out /tmp/eval --trials 2000
@@ -32,7 +32,7 @@ import platform
 import sys
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -44,7 +44,7 @@ from app.learning.features import human_features
 from app.operator.model import wrap_robot_deg
 
 INTERPOLATION_STEPS = 100  # the paper's
-COMPARE_STEPS = 2000  # optimiser steps of the comparison VAE (the other beta schedule)
+COMPARE_STEPS = 2000  # optimiser steps of each comparison VAE (about 40 s on one thread)
 NOVEL_ACTIONS = 20
 DECODE_BATCH = 100_000
 #: |J6| below this (deg) is a straight wrist, where J5/J7 cannot be told apart (see pipeline_errors).
@@ -146,7 +146,8 @@ def pipeline_errors(kin: Any, q_true: np.ndarray, q_pred: np.ndarray) -> dict[st
     joint = wrapped_deg(q_pred, q_true)
     pos, cos = tool_errors(kin, q_true, q_pred)
     bent = np.abs(np.rad2deg(q_true[:, 5])) >= STRAIGHT_WRIST_DEG
-    return {"frames": len(q_true), "joint_mae_deg": joint.mean(0).tolist(), "joint_mae_mean_deg": float(joint.mean()),
+    roll = wrapped_deg(q_pred[:, 4] + q_pred[:, 6], q_true[:, 4] + q_true[:, 6])  # J5 + J7: the forearm roll
+    return {"roll_mae_deg": float(roll.mean()),"frames": len(q_true), "joint_mae_deg": joint.mean(0).tolist(), "joint_mae_mean_deg": float(joint.mean()),
             "joint_mae_mean_bent_wrist_deg": float(joint[bent].mean()) if bent.any() else float("nan"),
             "straight_wrist_fraction": float(1.0 - bent.mean()),
             "tool_cm_median": float(np.median(pos)), "tool_cm_mean": float(pos.mean()),
@@ -160,16 +161,22 @@ def _vae_annealed(bundle: Any) -> bool:
 
 
 def comparison_vae(robot_ds: Any, anneal: bool, steps: int, seed: int, progress: bool) -> tuple[Any, dict, str]:
-    """A VAE trained with the other beta schedule (cached under data/): (vae, settings, where it came from)."""
+    """A VAE trained with or without the beta annealing on a short schedule: (vae, settings, where from).
+
+    Cached under data/, keyed by the robot dataset, the settings and the seed, so only the first run trains.
+    """
+    import hashlib
+
     from app.learning.bundle import load_bundle, new_bundle, save_bundle
     from app.learning.train import VAETraining, train_vae
 
-    settings = {**VAETraining().__dict__, "anneal": anneal, "steps": steps, "seed": seed}
-    cache = data_dir() / (f"vae_{'anneal' if anneal else 'no_anneal'}_{robot_ds.content_hash[:12]}_{steps}_{seed}"
+    training = replace(VAETraining(), anneal=anneal, steps=steps)
+    settings = {**asdict(training), "seed": seed}
+    key = hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:8]
+    cache = data_dir() / (f"vae_{'anneal' if anneal else 'no_anneal'}_{robot_ds.content_hash[:12]}_{steps}_{key}"
                           ".safetensors")
     if cache.is_file():
         return load_bundle(cache).vae, settings, f"cached {cache}"
-    training = replace(VAETraining(), anneal=anneal, steps=steps)
     vae, info = train_vae(robot_ds, seed=seed, training=training, progress=progress)
     bundle = new_bundle(vae, dataset_hashes={"robot": robot_ds.content_hash},
                         training={"vae": {k: v for k, v in info.items() if k != "history"}})
@@ -288,16 +295,16 @@ def _fmt(v: Sequence[float]) -> str:
 
 
 def _e2e_row(label: str, r: dict[str, Any]) -> str:
-    return (f"| {label} | {r['frames']} | {_fmt(r['joint_mae_deg'])} | {r['joint_mae_mean_deg']:.2f} | "
-            f"{r['joint_mae_mean_bent_wrist_deg']:.2f} | {r['tool_cm_median']:.2f} | {r['tool_cm_p95']:.2f} | "
+    return (f"| {label} | {r['frames']} | {_fmt(r['joint_mae_deg'])} | {r['roll_mae_deg']:.2f} | "
+            f"{r['joint_mae_mean_deg']:.2f} | {r['joint_mae_mean_bent_wrist_deg']:.2f} | {r['tool_cm_median']:.2f} | {r['tool_cm_p95']:.2f} | "
             f"{r['cos_mean']:.3f} |")
 
 
 def _report(m: dict[str, Any], targets: list[Target], figures: list[str]) -> str:
     v = m["vae"]
-    head = ("| frames | J1 | J2 | J3 | J4 | J5 | J6 | J7 | mean (deg) | mean, bent wrist | tool median (cm) | "
+    head = ("| frames | J1 | J2 | J3 | J4 | J5 | J6 | J7 | J5+J7 | mean (deg) | mean, bent wrist | tool median (cm) | "
             "tool p95 (cm) | cos sim |")
-    e2e_head = f"| data {head}\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
+    e2e_head = f"| data {head}\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
     lines = [
         "# Evaluation report",
         "",
@@ -353,14 +360,16 @@ def _report(m: dict[str, Any], targets: list[Target], figures: list[str]) -> str
         "|correlation| over the latent features, averaged over joints (higher: each joint has its own feature); "
         "spread: the mean |correlation| of the whole matrix.",
         "",
-        "| model | schedule | selectivity | spread |",
-        "|---|---|---|---|",
+        "| model | schedule | selectivity | spread | its reconstruction MAE (deg) |",
+        "|---|---|---|---|---|",
     ]
     for label, st in m["studies"].items():
-        lines.append(f"| {label} | {st['schedule']} | {st['selectivity']:.3f} | {st['spread']:.3f} |")
+        lines.append(f"| {label} | {st['schedule']} | {st['selectivity']:.3f} | {st['spread']:.3f} | "
+                     f"{st['reconstruction_mae_deg']:.2f} |")
     lines += [
         "",
-        f"Comparison VAE: {m['comparison']['where']}; settings {json.dumps(m['comparison']['settings'])}.",
+        *[f"Comparison VAE ({ {True: 'annealed', False: 'no annealing'}.get(c['anneal'], 'given') }): "
+          f"{c['where']}; settings {json.dumps(c['settings'])}." for c in m["comparison"]],
         "",
         "![latent correlation](latent_correlation.png)",
         "",
@@ -383,7 +392,7 @@ def _report(m: dict[str, Any], targets: list[Target], figures: list[str]) -> str
         f"the joint MAE without the frames whose wrist is straight (|J6| < {STRAIGHT_WRIST_DEG:g} deg), where J5 "
         "and J7 are coaxial and the operator's angles cannot say how the robot splits their sum "
         "(docs/operator_model.md): there a J5/J7 error that keeps their sum moves neither the tool nor its "
-        "orientation.",
+        "orientation. J5+J7: the error of that sum (the forearm's roll, which the operator's pronation shows).",
         "",
         "**VAE pipeline**",
         "",
@@ -439,8 +448,9 @@ def evaluate(bundle_path: Path | str, out_dir: Path | str, *, trials: int = 1000
              novel: int = NOVEL_ACTIONS, progress: bool = True, command: str = "embody evaluate") -> dict[str, Any]:
     """Measure everything in the module docstring, write report.md, metrics.json and the PNGs to `out_dir`.
 
-    `robot_dataset`: a RobotDataset or a path (default data/robot_trajectories.safetensors). `compare_vae`: the
-    VAE with the other beta schedule (default: train one for `compare_steps` steps, cached). `actions`: the
+    `robot_dataset`: a RobotDataset or a path (default data/robot_trajectories.safetensors). `compare_vae`:
+    `{label: (vae, annealed)}` of further VAEs for sections 2-3 (default: one with and one without annealing,
+    trained for `compare_steps` steps each and cached). `actions`: the
     operator actions to play (default all 86; tests pass a few). Returns the metrics (also in metrics.json).
     """
     from app.learning.bundle import load_bundle
@@ -476,16 +486,24 @@ def evaluate(bundle_path: Path | str, out_dir: Path | str, *, trials: int = 1000
                 "joint_mae_deg": vae_joint_mae_deg(bundle.vae, test).tolist(),
                 "step0_mae_deg": vae_joint_mae_deg(bundle.vae, test, step=0).tolist()}
 
-    # 2./3. interpolation and correlation, this VAE and one with the other schedule
+    # 2./3. interpolation and correlation: the bundle's VAE and the comparison VAEs
     annealed = _vae_annealed(bundle)
+    m["comparison"] = []
     if compare_vae is None:
-        compare_vae, settings, where = comparison_vae(robot_dataset, not annealed, compare_steps, seed, progress)
+        compare_vae = {}
+        for anneal in (True, False):
+            vae, settings, where = comparison_vae(robot_dataset, anneal, compare_steps, seed, progress)
+            compare_vae[f"{'annealed' if anneal else 'no annealing'}, {compare_steps} steps"] = (vae, anneal)
+            m["comparison"].append({"anneal": anneal, "where": where, "settings": settings})
     else:
-        compare_vae, settings, where = getattr(compare_vae, "vae", compare_vae), {}, "given by the caller"
-    m["comparison"] = {"where": where, "settings": settings, "anneal": not annealed}
+        m["comparison"].append({"anneal": None, "where": "given by the caller", "settings": {}})
     studies: dict[str, dict[str, Any]] = {}
-    for label, model, anneal in (("bundle VAE", bundle.vae, annealed), ("comparison VAE", compare_vae, not annealed)):
+    bundle_steps = (((bundle.metadata.get("training") or {}).get("vae") or {}).get("schedule") or {}).get("steps")
+    models = {f"bundle VAE{f', {bundle_steps} steps' if bundle_steps else ''}": (bundle.vae, annealed),
+              **{label: (getattr(v, "vae", v), a) for label, (v, a) in compare_vae.items()}}
+    for label, (model, anneal) in models.items():
         st = interpolation_study(model, trials, seed)
+        st["reconstruction_mae_deg"] = float(vae_joint_mae_deg(model, test).mean())
         st["schedule"] = "cyclical sigmoid beta (annealing)" if anneal else "constant beta (no annealing)"
         studies[label] = st
     m["studies"] = studies
@@ -565,7 +583,9 @@ def evaluate(bundle_path: Path | str, out_dir: Path | str, *, trials: int = 1000
 
 def cli_main(args: argparse.Namespace) -> int:
     """`embody evaluate`: write the report, print where and the target verdicts."""
-    torch.set_num_threads(max(1, os.cpu_count() or 1))
+    # One thread: these networks are tiny, and on a shared 2-core machine two threads ran the comparison VAEs'
+    # training 2.5x slower (2000 steps: 39 s on one thread, 98 s on two, measured side by side under load).
+    torch.set_num_threads(1)
     bundle = Path(args.bundle) if args.bundle else models_dir() / "default.safetensors"
     command = " ".join(["embody evaluate", *sys.argv[2:]]) if len(sys.argv) > 1 else "embody evaluate"
     m = evaluate(bundle, args.out, trials=args.trials, seed=args.seed, command=command)

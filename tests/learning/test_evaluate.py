@@ -47,7 +47,7 @@ def few_actions() -> list:
 
 def test_a_small_run_writes_the_report_and_figures_with_its_numbers(robot_ds, bundle_path, tmp_path):
     out = tmp_path / "eval"
-    m = evaluate(bundle_path, out, trials=40, seed=0, robot_dataset=robot_ds, compare_vae=GRUVAE(VAEConfig()),
+    m = evaluate(bundle_path, out, trials=40, seed=0, robot_dataset=robot_ds, compare_vae={"no annealing, untrained": (GRUVAE(VAEConfig()), False)},
                  profiles=(1, 2), actions=few_actions(), novel=2, progress=False)
     report = (out / "report.md").read_text()
     for name in ("vae_reconstruction.png", "latent_correlation.png", "interpolation.png", "end_to_end.png",
@@ -63,7 +63,8 @@ def test_a_small_run_writes_the_report_and_figures_with_its_numbers(robot_ds, bu
     assert report.count("MISS (") == 4 and "PASS" not in report
     saved = json.loads((out / "metrics.json").read_text())
     assert saved["targets"][0]["measured"] == pytest.approx(vae_mean)
-    assert np.array(saved["studies"]["bundle VAE"]["correlation"]).shape == (10, 7)
+    assert np.array(saved["studies"]["no annealing, untrained"]["correlation"]).shape == (10, 7)
+    assert "J5+J7" in report and "constant beta (no annealing)" in report
     assert m["novel"]["nn_deg_median"] > 0
 
 
