@@ -4,8 +4,9 @@ For each model pipeline (the VAE pipeline, then the direct baseline), a real ser
 port with the shipped bundle and the simulated Gen3. Each simulated participant (the four operator profiles)
 starts from the fixed start configuration (their arm stretched forward), then reaches the three targets in
 order, five trials each, streaming their 12 angles to `/ws/operator` at their sensor's rate and watching the
-tool on `/ws/robot` (app.experiment.participant). A contact is the tool tip crossing the target surface inside
-its area; at contact we score the Euclidean distance from the target centre (cm) and the cosine similarity of
+tool on `/ws/robot` (app.experiment.participant). A contact is the tool tip passing through the target surface from
+the front, inside its area (the simulated person first brings the tip to a point in front of the centre, then
+moves in along the normal); at contact we score the Euclidean distance from the target centre (cm) and the cosine similarity of
 the tool's approach axis with the surface's inward normal. A target not touched within `timeout_s` counts as a
 miss, scored at the closest approach. The table is written beside the paper's figures.
 """
@@ -60,10 +61,12 @@ async def _trial(op: Any, latest: dict[str, Any], participant: Any, number: int,
         await asyncio.sleep(dt)
     task_start = time.perf_counter()
     for target in TARGETS:
+        participant.new_target()
         start = time.perf_counter()
         best = (math.inf, 0.0)
         touched = False
         next_tick = start
+        previous_side = None
         while True:
             now = time.perf_counter()
             if now - start > timeout_s:
@@ -74,10 +77,13 @@ async def _trial(op: Any, latest: dict[str, Any], participant: Any, number: int,
                 dist = float(np.linalg.norm(xyz - target.centre))
                 if dist < best[0]:
                     best = (dist, orientation_similarity(target, rot))
-                if signed_distance(target, xyz) <= 0.0 and in_area(target, xyz):
+                side = signed_distance(target, xyz)
+                # contact: the tip passes through the surface from the front, inside the target area
+                if previous_side is not None and previous_side > 0.0 >= side and in_area(target, xyz):
                     touched = True
                     best = (dist, orientation_similarity(target, rot))
                     break
+                previous_side = side
             angles = participant.step(now, dt, target)
             await op.send(json.dumps({"type": "frame", "seq": seq, "t": now,
                                       "angles": [round(float(a), 4) for a in angles]}))

@@ -1,0 +1,33 @@
+"""The reach experiment through the real service: participant 1 reaches the three targets."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from app.console.targets import TARGETS, in_area, orientation_similarity, signed_distance
+from tests.live import DEFAULT_BUNDLE
+
+
+def test_target_geometry_is_consistent():
+    for target in TARGETS:
+        assert in_area(target, target.centre)
+        assert signed_distance(target, target.centre + 0.01 * target.normal) == pytest.approx(0.01)
+        assert orientation_similarity(target, target.pose.rotation) == pytest.approx(1.0)
+        assert not in_area(target, target.centre + target.rotation[:, 0] * 0.06)
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not DEFAULT_BUNDLE.exists(), reason="no shipped bundle yet")
+def test_participant_one_reaches_the_targets_through_the_service():
+    from app.experiment.reach import report, run_experiment
+
+    logs = run_experiment("vae", [1], trials=1, timeout_s=20.0, settle_s=4.0, model=DEFAULT_BUNDLE)
+    contacts = logs[0].contacts
+    assert [c.target for c in contacts] == [t.name for t in TARGETS]
+    touched = [c for c in contacts if c.touched]
+    assert len(touched) >= 2, contacts
+    assert np.median([c.distance_cm for c in touched]) < 6.0
+    assert min(c.cosine for c in touched) > 0.8
+    text = report({"vae": logs}, {"participants": "1", "trials": 1})
+    assert "2.73" in text and "| 1 |" in text
