@@ -84,6 +84,12 @@ def _gather_pairs(spec: dict[str, Any]) -> tuple[Any, dict[str, Any]]:
         split.append(np.where(_holdout(len(a), seed), 1, 0).astype(np.uint8))
         hashes["recordings"] = {p.name: _file_hash(p)[:16] for p in recordings}
     base_path = data_dir() / "operator_profile1.safetensors"
+    if spec.get("include_base_pairs", True) and not base_path.exists():
+        # A fresh install has no generated data: build the base pairs (about 10 s; only the robot windows are
+        # used here, the latents are recomputed with the base encoder).
+        from app.learning.operator_dataset import build_operator_dataset, save_operator_dataset
+
+        save_operator_dataset(build_operator_dataset(profile=1, vae=None, seed=0, progress=False), base_path)
     if spec.get("include_base_pairs", True) and base_path.exists():
         base = load_operator_pairs(base_path)
         s = base.split if base.split is not None else np.where(_holdout(len(base.angles), seed), 1, 0)
