@@ -215,7 +215,7 @@ def _replay_section(quick: bool) -> list[str]:
         "0.25 s late (stalls of the shared machine).",
         "",
         "| waiting | frames | send median ms | send p99 ms | send max ms | arrival median ms | arrival p99 ms "
-        "| end drift ms |",
+        "| drift ms |",
         "|---|---|---|---|---|---|---|---|",
         *rows,
     ]
