@@ -26,11 +26,15 @@ from typing import Any
 import numpy as np
 
 from app.recording import topics
+from app.recording.recorder import add_tap, remove_tap
 
 log = logging.getLogger("embody.demonstration")
 
 #: Robot command rate of a take (Hz): smooth for the safety filter, cheap for the loop.
 COMMAND_RATE_HZ = 100.0
+#: Longest lag (s) searched for one take. A person follows a demonstration well within a second; with a single
+#: there-and-back action a longer search can match the operator's return move to the robot's outward one.
+MAX_LAG_S = 1.0
 #: Seconds the robot holds the final pose after the motion, so a lagging operator finishes inside the take.
 TAIL_S = 1.2
 
@@ -74,7 +78,7 @@ class Take:
         if t_h[-1] - t_h[0] < 0.5 * (t_r[-1] - t_r[0]):
             raise ValueError(f"take {self.number}: operator frames cover {t_h[-1] - t_h[0]:.1f} s of a "
                              f"{t_r[-1] - t_r[0]:.1f} s take: the source stopped during it")
-        lag = estimate_lag([(t_r, q_r)], [(t_h, a_h)])
+        lag = estimate_lag([(t_r, q_r)], [(t_h, a_h)], max_lag_s=MAX_LAG_S)
         self.lag_s = float(lag)
         t, angles, q, q_next = pair_action(t_r, q_r, t_h, a_h, lag)
         windows = np.stack([robot_features(q), robot_features(q_next)], axis=1)  # (K, 2, 14)
@@ -164,7 +168,7 @@ class DemonstrationSession:
         try:
             service.mode = "demonstration"  # from here on operator frames are only recorded
             await self._approach(q_plan[0])
-            service.taps = [*service.taps, tap]
+            add_tap(service, tap)
             period = 1.0 / self.command_rate_hz
             start = time.perf_counter()
             n_tail = int(round(self.tail_s * self.command_rate_hz))
@@ -185,7 +189,7 @@ class DemonstrationSession:
             raise
         finally:
             service.mode = previous_mode
-            service.taps = [t for t in service.taps if t is not tap]
+            remove_tap(service, tap)
         self.state = "review"
         self.message = (f"take {take.number}: {name} done ({len(take.frames)} operator frames): keep it, "
                         "or discard and redo")

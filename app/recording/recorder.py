@@ -42,6 +42,21 @@ FLUSH_S = 0.25
 STATE_PERIOD_S = 0.02
 
 
+_TAPS_LOCK = threading.Lock()
+
+
+def add_tap(service: Any, tap: Callable[[str, dict[str, Any]], None]) -> None:
+    """Attach a tap: one reference swap of `service.taps`, so the hot path never sees a half-changed list (the
+    lock only orders writers: recordings from Viser threads, demonstration takes on the event loop)."""
+    with _TAPS_LOCK:
+        service.taps = [*service.taps, tap]
+
+
+def remove_tap(service: Any, tap: Callable[[str, dict[str, Any]], None]) -> None:
+    with _TAPS_LOCK:
+        service.taps = [t for t in service.taps if t != tap]
+
+
 class RecordingError(EmbodyError):
     """A recording request that cannot be honoured (bad name, name taken, unknown id)."""
 
@@ -251,7 +266,7 @@ class RecordingManager:
                 raise RecordingConflict(f"{path.name} exists: recordings are never overwritten") from None
             self.active[rec.id] = rec
         if taps:
-            self.service.taps = [*self.service.taps, rec.tap]  # one reference swap: the hot path never sees half
+            add_tap(self.service, rec.tap)
         return rec
 
     def unused_name(self, base: str) -> str:
@@ -270,7 +285,7 @@ class RecordingManager:
             rec = self.active.pop(rec_id, None)
         if rec is None:
             raise KeyError(f"no recording {rec_id!r} in progress; in progress: {', '.join(self.active) or 'none'}")
-        self.service.taps = [t for t in self.service.taps if t != rec.tap]
+        remove_tap(self.service, rec.tap)
         return rec.stop()
 
     def stop_all(self) -> None:

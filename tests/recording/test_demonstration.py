@@ -125,7 +125,7 @@ def test_calibration_takes_then_mapper_fine_tune_moves_the_output_toward_the_dem
     paths = [service.settings.recordings_dir / f for f in calib.recordings]
     first = list(read_messages(paths[0]))
     meta = next(m for t, _, m in first if t == topics.META)
-    assert meta["kind"] == "calibration" and meta["action"] == actions[0] and 0.1 < meta["lag_s"] < 1.2  # true 0.35 s + delays
+    assert meta["kind"] == "calibration" and meta["action"] == actions[0] and 0.1 < meta["lag_s"] < 1.0  # true 0.35 s + delays
     pairs = [m for t, _, m in first if t == topics.DEMO_PAIR]
     assert len(pairs) > 80 and len(pairs[0]["window"]) == 2 and len(pairs[0]["window"][0]) == 14
     assert len(pairs[0]["latent"]) == 10
@@ -148,5 +148,7 @@ def test_calibration_takes_then_mapper_fine_tune_moves_the_output_toward_the_dem
     assert r.status_code == 200, r.text
     assert service.active.id == job.bundle_id and service.previous_model_id == base_id
     after = _joint_error_deg(service.active.pipeline, angles, windows)
-    print(f"profile-3 demonstration frames: joint error {before:.2f} deg before, {after:.2f} deg after")
+    lags = [next(m for t, _, m in read_messages(p, [topics.META]))["lag_s"] for p in paths]
+    print(f"profile-3 demonstration frames: joint error {before:.2f} deg before, {after:.2f} deg after; "
+          f"estimated lags {', '.join(f'{x:.2f}' for x in lags)} s")
     assert after < 0.7 * before, (before, after)
