@@ -211,8 +211,9 @@ def _replay_section(quick: bool) -> list[str]:
         "WebSocket sink in another process. Send error: actual send time - scheduled time (replay's own clock). Arrival: the "
         "sink's receive times against the file's timestamps, first frame aligned, median offset removed; "
         "drift: the median offset of the last tenth of the frames minus that of the first tenth (a clock that "
-        "accumulated error would show it here). Frames short of the total were skipped for being more than "
-        "0.25 s late (stalls of the shared machine).",
+        "accumulated error would show it here). The arrival columns also carry the sink process's own delays: "
+        "when the loaded machine starves it, its backlog shows as arrival error and drift while the send "
+        "columns stay on time. Frames short of the total were skipped for being more than 0.25 s late.",
         "",
         "| waiting | frames | send median ms | send p99 ms | send max ms | arrival median ms | arrival p99 ms "
         "| drift ms |",
