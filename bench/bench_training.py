@@ -2,8 +2,9 @@
 
     python -m bench --only training
 
-VAE: the default fast schedule (app.learning.train.VAETraining) on data/robot_trajectories.safetensors with 2
-torch threads; reported: per-joint test MAE (deg, both window steps and the command step 0) and the time at
+VAE: the default fast schedule (app.learning.train.VAETraining) on data/robot_trajectories.safetensors with one
+torch thread (BENCH_THREADS=2 for two: on this shared 2-core machine a second thread waits for a busy core and
+ran 5x slower than one); reported: per-joint test MAE (deg, both window steps and the command step 0) and the time at
 which the validation error first met the target (mean <= 1.0 deg, worst joint <= 2.0 deg). Mapper: the default
 schedule on data/operator_profile1.safetensors with 1 thread (what a retraining job gets), and the job's
 fine-tune (3,000 steps from the base mapper).
@@ -24,7 +25,8 @@ def _vae_section(quick: bool) -> tuple[str, object]:
     from app.learning.robot_dataset import load_robot_dataset
     from app.learning.train import VAETraining, train_vae
 
-    torch.set_num_threads(2)
+    threads = int(os.environ.get("BENCH_THREADS", "1"))
+    torch.set_num_threads(threads)
     ds = load_robot_dataset()
     t = VAETraining()
     if quick:
@@ -40,7 +42,7 @@ def _vae_section(quick: bool) -> tuple[str, object]:
     ok = info["test_mae_deg"] <= 1.0 and info["test_worst_deg"] <= 2.0
     when = (f"validation first met the target at step {reached['step']}, {reached['seconds']:.0f} s"
             if reached else "validation never met the target in this run")
-    text = f"""### GRU-VAE training (2 threads)
+    text = f"""### GRU-VAE training ({threads} thread{'s' if threads > 1 else ''})
 
 {t.steps} steps at batch {t.batch} on {int((ds.split == 0).sum())} training windows ({ds.content_hash[:12]}):
 {wall:.0f} s wall (budget 600 s); {when}.
