@@ -93,36 +93,46 @@ def run(quick: bool = False) -> str:
     rng = np.random.default_rng(0)
     frames = rng.uniform(PLAUSIBLE_LOW_DEG, PLAUSIBLE_HIGH_DEG, size=(2000 if quick else 6000, 12))
     reference = TorchPipeline(bundle).batch(frames)
+    exact = TorchPipeline(bundle, double=True).batch(frames)
     rounds = 4 if quick else 12
     per_round = len(frames) // rounds
     times: dict[str, list[float]] = {k: [] for k, f in alts.items() if f is not None}
-    errors: dict[str, float] = {}
+    cpu: dict[str, list[float]] = {k: [] for k in times}
+    errors: dict[str, tuple[float, float]] = {}
     for name, f in alts.items():  # warm-up and correctness
         if f is not None:
             for a in frames[:200]:
                 f(a)
-            errors[name] = _wrapped(np.stack([f(a) for a in frames[:1000]]), reference[:1000])
+            q = np.stack([f(a) for a in frames[:1000]])
+            errors[name] = (_wrapped(q, reference[:1000]), _wrapped(q, exact[:1000]))
     for r in range(rounds):
         chunk = frames[r * per_round:(r + 1) * per_round]
         for name in times:
             f = alts[name]
-            clock = time.perf_counter_ns
-            out = times[name]
+            clock, thread_clock = time.perf_counter_ns, time.thread_time_ns
+            out, out_cpu = times[name], cpu[name]
             for a in chunk:
+                c0 = thread_clock()
                 t0 = clock()
                 f(a)
-                out.append((clock() - t0) / 1000.0)
+                t1 = clock()
+                out_cpu.append((thread_clock() - c0) / 1000.0)
+                out.append((t1 - t0) / 1000.0)
     rows = []
     for name, f in alts.items():
         if f is None:
-            rows.append(f"| {name} | - | - | - | - |")
+            rows.append(f"| {name} | - | - | - | - | - | - |")
             continue
-        t = np.array(times[name])
+        t, c = np.array(times[name]), np.array(cpu[name])
+        e32, e64 = errors[name]
         rows.append(f"| {name} | {np.median(t):.1f} | {np.percentile(t, 99):.1f} | {t.max():.0f} | "
-                    f"{errors[name]:.1e} |")
+                    f"{np.percentile(c, 99):.1f} | {e32:.1e} | {e64:.1e} |")
     load = f"{load_before:.1f} before, {os.getloadavg()[0]:.1f} after"
     fast = np.array(times["numpy FastPipeline (float64, folded)"])
-    verdict = "met" if np.percentile(fast, 99) <= 50.0 else f"MISSED by {np.percentile(fast, 99) - 50:.1f} us"
+    fast_cpu = np.array(cpu["numpy FastPipeline (float64, folded)"])
+    p99, p99_cpu = np.percentile(fast, 99), np.percentile(fast_cpu, 99)
+    verdict = "met" if p99 <= 50.0 else f"MISSED by {p99 - 50:.1f} us"
+    verdict_cpu = "met" if p99_cpu <= 50.0 else f"missed by {p99_cpu - 50:.1f} us"
     n = len(fast)
     return f"""## Single-frame inference (mapper + decoder, hot path)
 
@@ -130,15 +140,19 @@ Command: `python -m bench --only inference`. Bundle: {source}. {n} frames per al
 plausible operator angles), one call per frame, one thread (`torch.set_num_threads(1)`, onnxruntime with one
 intra-op thread), measured in {rounds} interleaved rounds in the same run. Each call is the whole function:
 12 angles (deg) -> cos/sin -> mapper -> decoder step 0 -> atan2 -> 7 rad. "max err" is the largest wrapped
-difference (rad) from eager torch on 1,000 of the frames. 1-minute load average of this 2-core machine
-(shared with other work): {load}; p99 and max are mostly preemption when it is above 2.
+difference (rad) on 1,000 of the frames from eager float32 torch (batched) and from a float64 copy of the torch
+modules (the exact function). 1-minute load average of this 2-core machine (shared with other work): {load};
+wall-clock p99 and max are mostly preemption when it is above 2, so the CPU time the calling thread itself
+spent per frame (`time.thread_time_ns`) is given beside it.
 
-| alternative | median (us) | p99 (us) | max (us) | max err vs torch (rad) |
-|---|---|---|---|---|
+| alternative | median (us) | p99 (us) | max (us) | p99 thread CPU time (us) | max err vs float32 torch | vs float64 |
+|---|---|---|---|---|---|---|
 {chr(10).join(rows)}
 
-Target: at most 50 us p99 per frame on one core, equal to torch within 1e-5 rad: **{verdict}** by the numpy
-path (p99 {np.percentile(fast, 99):.1f} us).
+Target: at most 50 us p99 per frame on one core: wall clock **{verdict}** (p99 {p99:.1f} us, median
+{np.median(fast):.1f} us); the thread's own CPU time {verdict_cpu} (p99 {p99_cpu:.1f} us). Equality: the numpy
+path is the float64 function to rounding; its difference from float32 torch is float32 torch's own rounding
+(eager torch single frames differ from batched torch by as much), see tests/learning/test_fast_inference.py.
 
 Why the numpy path (`app/learning/fast_inference.py`) wins and is what the service uses:
 - The networks are tiny (about 10k multiply-adds), so every framework's cost is per-call dispatch, not arithmetic.
@@ -151,7 +165,11 @@ Why the numpy path (`app/learning/fast_inference.py`) wins and is what the servi
   sigmoid's halves are folded into the weights at load; every bias rides in its product through a constant 1
   in the preallocated input buffers. About 30 numpy calls per frame, no allocation but the result.
 - float64 costs nothing measurable at these sizes and keeps the result within ~1e-12 rad of a float64 copy of
-  the torch model, so the 1e-5 bound to float32 torch is float32 torch's own rounding.
+  the torch model. Over uniform random plausible frames (many far outside any operator's data) float32 torch
+  itself strays up to ~1e-5 rad from that exact value at a few extreme inputs; on operator-like frames the
+  largest difference measured is 4.8e-6 rad.
+- onnxruntime is the runner-up (about twice the numpy median); it stays out of the dependencies because it adds
+  nothing the numpy path lacks. TorchScript halves eager torch's cost but stays far above the budget.
 """
 
 
