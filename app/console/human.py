@@ -56,7 +56,7 @@ for _row, (_joint, _terms) in enumerate(MAPPING):
         _MATRIX[_row, index(_name)] = _sign
 
 #: Where the person stands: beside the robot (+Y, the robot's left), a little behind its base, facing +X.
-POSITION: Final = (-0.15, 0.85, 0.93)  # m; the pelvis height puts the feet on the floor
+POSITION: Final = (-0.2, 1.05, 0.93)  # m; the pelvis height puts the feet on the floor
 #: Y-up to Z-up: +90 deg about X (w, x, y, z).
 WXYZ: Final = (float(np.cos(np.pi / 4)), float(np.sin(np.pi / 4)), 0.0, 0.0)
 

@@ -27,8 +27,10 @@ PANEL_HZ = 4.0
 #: The ghost shows when the raw output and the sent target differ by more than this (rad) on some joint.
 GHOST_THRESHOLD = 0.01
 GHOST_COLOR = (1.0, 0.55, 0.1, 0.35)
-CAMERA_POSITION = (1.3, -1.1, 1.15)
-CAMERA_LOOK_AT = (0.2, 0.3, 0.7)
+#: Height of the table the arm stands on (m): its base at a standing person's hip.
+TABLE_HEIGHT = 0.75
+CAMERA_POSITION = (2.4, -0.9, 1.8)
+CAMERA_LOOK_AT = (0.15, 0.5, 1.0)
 
 
 class Console:
@@ -51,11 +53,16 @@ class Console:
         scene.add_grid("/floor", width=3.0, height=3.0, cell_size=0.1, section_size=0.5, position=(0.2, 0.3, 0.0))
         desc = service.description
         joints = list(desc.joint_names)
-        self.robot_frame = scene.add_frame("/robot", show_axes=False)
-        self.robot = UrdfView(self.server, load_urdf(desc.urdf_path), "/robot", joints)
-        self.ghost_frame = scene.add_frame("/ghost", show_axes=False, visible=False)
-        self.ghost = UrdfView(self.server, load_urdf(desc.urdf_path), "/ghost", joints, color=GHOST_COLOR)
-        scene.add_label("/robot/label", f"{desc.name} (sent targets)", position=(0.0, 0.0, 1.35))
+        # The arm stands on a table, as in the lab, so the person beside it and the arm are seen at one scale.
+        # Everything in the robot's base frame (the arm, its ghost, the trail, the targets) hangs under /base.
+        scene.add_box("/table", dimensions=(0.5, 0.5, TABLE_HEIGHT), color=(185, 175, 160),
+                      position=(0.05, 0.0, TABLE_HEIGHT / 2))
+        self.base_frame = scene.add_frame("/base", position=(0.0, 0.0, TABLE_HEIGHT), show_axes=False)
+        self.robot_frame = scene.add_frame("/base/robot", show_axes=False)
+        self.robot = UrdfView(self.server, load_urdf(desc.urdf_path), "/base/robot", joints)
+        self.ghost_frame = scene.add_frame("/base/ghost", show_axes=False, visible=False)
+        self.ghost = UrdfView(self.server, load_urdf(desc.urdf_path), "/base/ghost", joints, color=GHOST_COLOR)
+        scene.add_label("/base/robot/label", f"{desc.name} (sent targets)", position=(0.0, 0.0, 1.05))
         self.human: Any = None
         try:
             from app.console.human import HumanView
@@ -63,8 +70,8 @@ class Console:
             self.human = HumanView(self.server)
         except (FileNotFoundError, OSError, ValueError) as exc:
             log.warning("no operator figure: %s", exc)
-        self.trail = Trail(self.server)
-        add_targets(self.server)
+        self.trail = Trail(self.server, "/base/trail")
+        add_targets(self.server, "/base/targets")
         self.panel = Panel(self.server, service)
         # From the front right: the robot in front, the operator beside it, both at a glance.
         self.server.initial_camera.position = CAMERA_POSITION
