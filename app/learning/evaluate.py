@@ -394,6 +394,11 @@ def _report(m: dict[str, Any], targets: list[Target], figures: list[str]) -> str
         "(docs/operator_model.md): there a J5/J7 error that keeps their sum moves neither the tool nor its "
         "orientation. J5+J7: the error of that sum (the forearm's roll, which the operator's pronation shows).",
         "",
+        *([] if m.get("operator_dataset", {}).get("matches", True) else [
+            f"Note: the bundle's mapper was trained on operator pairs {m['operator_dataset']['bundle_hash'][:12]}, "
+            f"not on the pairs this code builds ({m['operator_dataset']['hash'][:12]}): the action set or its "
+            "generation changed since. The test actions are still never trained on (held out by action), but "
+            "retrain the bundle (`embody train default`) to evaluate the current data.", ""]),
         "**VAE pipeline**",
         "",
         e2e_head,
@@ -454,6 +459,7 @@ def evaluate(bundle_path: Path | str, out_dir: Path | str, *, trials: int = 1000
     operator actions to play (default all 86; tests pass a few). Returns the metrics (also in metrics.json).
     """
     from app.learning.bundle import load_bundle
+    from app.learning.dataset_io import content_hash
     from app.learning.fast_inference import FastPipeline
     from app.learning.operator_dataset import build_operator_dataset
     from app.learning.robot_dataset import load_robot_dataset
@@ -517,9 +523,13 @@ def evaluate(bundle_path: Path | str, out_dir: Path | str, *, trials: int = 1000
     p1_test_q = None
     for profile in profiles:
         ds = build_operator_dataset(profile=profile, seed=seed, progress=progress,
-                                    actions=None if actions is None else tuple(actions))
+                                    actions=None if actions is None else tuple(actions),
+                                    vae=bundle if profile == 1 else None)
         test_mask = ds.split == 2
         if profile == 1:
+            trained_on = str((bundle.metadata.get("dataset_hashes") or {}).get("operator_profile1", ""))
+            m["operator_dataset"] = {"hash": content_hash(ds.arrays()), "bundle_hash": trained_on}
+            m["operator_dataset"]["matches"] = trained_on in ("", m["operator_dataset"]["hash"])
             p1_train_q, p1_test_q = ds.q[ds.split == 0], ds.q[test_mask]
             if bundle.mapper is not None and test_mask.any():
                 per = mapper_latent_mae(bundle, ds.angles[test_mask], ds.windows[test_mask])

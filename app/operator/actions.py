@@ -4,9 +4,11 @@
 abduction, flexion, upper-arm rotation, elbow flexion, forearm pronation, wrist flexion, wrist deviation, or a
 diagonal wrist motion), at several amplitudes and in both directions, from four neutral arm poses. Under the
 operator model's correspondence (app.operator.model) each is the motion of one robot joint; the wrist-flexion
-and diagonal actions start from the straight wrist (J6 = 0) with J5 turned by alpha and J7 by -alpha, which
-changes neither the robot's tool pose nor the operator's. The 12 multi-joint actions are random start/end poses (fixed seed) inside the training
-ranges, kept only when a person can mimic them: every angle of the path inside the arm's comfortable range.
+and diagonal actions start from the relaxed wrist bend (J6 = -30) turned into the flexion (or diagonal) plane:
+J5 turned by alpha, J7 by -alpha. They rest where the person's wrist shows alpha, never at the straight wrist,
+where alpha is invisible (docs/operator_model.md). The 12 multi-joint actions are random start/end poses (fixed seed) inside the training
+ranges, kept only when a person can mimic them: every angle of the path inside the arm's comfortable range,
+and at both ends a wrist bent enough (|J6| >= 15 deg) for the person's wrist to show J7.
 
 Each action is played there and back (start -> target -> start) with a hold at each via point. Everything is
 a module constant, so the console can list the actions by name and the dataset is reproducible.
@@ -32,6 +34,8 @@ HOLD_S: Final = 0.65
 #: The seed of the multi-joint start/end poses (part of the action set's definition, not of a dataset build).
 MULTI_SEED: Final = 86
 MULTI_COUNT: Final = 12
+#: No action rests with the wrist straighter than this (|J6|, deg): there alpha = -J7 cannot be seen.
+MIN_REST_BEND_DEG: Final = 15.0
 
 _LO = np.array([r[0] for r in gen3.TRAINING_RANGES_DEG])
 _HI = np.array([r[1] for r in gen3.TRAINING_RANGES_DEG])
@@ -52,9 +56,9 @@ _SINGLE: Final = (
     ("elbow", 3, 0.0, {"forward": (-75, -90, -105, -120), "bent": (-60, -120), "raised": (-60, -110),
                        "low": (-70, -120)}),
     ("forearm", 4, 0.0, {"forward": (-90, -45, 90, 180), "bent": (-60, 150), "raised": (0, 180), "low": (-90, 90)}),
-    ("wrist-flexion", 5, 90.0, {"forward": (-90, -45, 15, 30), "bent": (-90, 30), "raised": (-90, 30),
+    ("wrist-flexion", 5, 90.0, {"forward": (-90, -60, 15, 30), "bent": (-90, 30), "raised": (-90, 30),
                                 "low": (-90, 30)}),
-    ("wrist-deviation", 5, 0.0, {"forward": (-90, -60, 0, 30), "bent": (-90, 30), "raised": (-90, 30),
+    ("wrist-deviation", 5, 0.0, {"forward": (-90, -60, 15, 30), "bent": (-90, 30), "raised": (-90, 30),
                                  "low": (-90, 30)}),
     ("wrist-diagonal", 5, 45.0, {"forward": (-90, 30), "bent": (-90, 30)}),
 )
@@ -99,13 +103,12 @@ class Action:
 
 
 def _with_alpha(pose: tuple[float, ...], alpha: float) -> np.ndarray:
-    """The pose with the wrist turned so J6 bends along alpha: J5 + alpha, J7 = -alpha, from the straight wrist
-    (J6 = 0, where J5 and J7 are coaxial: the turn changes neither the robot's tool nor the person's pose)."""
+    """The pose with the wrist turned so J6 bends along alpha: J5 + alpha, J7 = -alpha (the forearm's roll
+    J5 + J7 unchanged). The relaxed J6 = -30 deg bend then lies in the alpha plane, so the person holds the
+    wrist slightly flexed (alpha = 90) instead of slightly ulnar-deviated: every rest pose shows its alpha."""
     p = np.array(pose, dtype=float)
-    if alpha:
-        p[4] += alpha
-        p[6] = -alpha
-        p[5] = 0.0
+    p[4] += alpha
+    p[6] = -alpha
     return p
 
 
@@ -150,6 +153,9 @@ def _random_pose_pairs(count: int, seed: int, prefix: str) -> list[tuple[str, st
         start, end = np.round(rng.uniform(_LO, _HI, (2, 7)))
         moving = np.abs(end - start) >= 15.0
         if moving.sum() < 3:
+            continue
+        # At rest the person's wrist must show alpha (J7): a straight wrist hides it (docs/operator_model.md).
+        if min(abs(start[5]), abs(end[5])) < MIN_REST_BEND_DEG:
             continue
         path = start + np.linspace(0.0, 1.0, 11)[:, None] * (end - start)
         if not _comfortable(path):

@@ -31,7 +31,7 @@ from app.operator.model import human_to_robot
 from app.operator.profiles import get_profile
 
 SMALL = tuple(get_action(n) for n in ("shoulder-abduction-60@forward", "elbow-flexion-45@forward",
-                                      "pronation-47@bent", "wrist-flexion-72@forward", "multi-joint-03",
+                                      "pronation-47@bent", "wrist-flexion-48@forward", "multi-joint-03",
                                       "internal-rotation-48@forward"))
 
 

@@ -42,6 +42,12 @@ def test_every_via_point_lies_inside_the_training_ranges():
         np.testing.assert_array_equal(via[0], via[-1])  # there and back
 
 
+def test_no_action_rests_with_a_straight_wrist_where_j7_is_invisible():
+    for action in ACTIONS:
+        bends = np.abs(np.array(action.via_deg)[:, 5])
+        assert bends.min() >= 15.0, action.name
+
+
 def test_single_joint_actions_change_one_human_motion_only():
     for action in (a for a in ACTIONS if a.kind == "single"):
         start, target = robot_to_human(action.via_rad[:2])
