@@ -45,6 +45,7 @@ class Contact:
 class TrialLog:
     contacts: list[Contact] = field(default_factory=list)
     task_time_s: float = 0.0
+    model_id: str | None = None
 
 
 async def _trial(op: Any, latest: dict[str, Any], participant: Any, number: int, trial: int,
@@ -159,7 +160,10 @@ def run_experiment(pipeline: str = "vae", profiles: list[int] | None = None, tri
         settings = Settings(port=0, viser=False, pipeline=pipeline, model=model,
                             models_dir=models_dir(), recordings_dir=Path(tmp), watchdog_timeout=1.0)
         with run_server(settings) as server:
-            return asyncio.run(_run_participants(server, profiles, trials, timeout_s, settle_s, seed))
+            logs = asyncio.run(_run_participants(server, profiles, trials, timeout_s, settle_s, seed))
+            for log in logs:
+                log.model_id = server.service.active.id if server.service.active else None
+            return logs
 
 
 def _mean_se(values: list[float]) -> tuple[float, float]:
@@ -211,7 +215,8 @@ def report(results: dict[str, list[TrialLog]], settings: dict[str, Any]) -> str:
     ]
     labels = {"vae": "VAE pipeline (mapper + VAE decoder)", "baseline": "direct baseline network"}
     for pipeline, logs in results.items():
-        parts += [table(logs, labels.get(pipeline, pipeline)), ""]
+        model = logs[0].model_id if logs else None
+        parts += [table(logs, f"{labels.get(pipeline, pipeline)}, model {model}"), ""]
     parts.append("Simulated participants are app.operator.profiles 1-4 closing the loop on the tool pose they see "
                  "(app/experiment/participant.py); profile 1's recordings trained the model.")
     return "\n".join(parts) + "\n"
