@@ -43,6 +43,10 @@ class Panel:
         self._offered: set[str] = set()
         self._texts: dict[int, str] = {}
         self._seen_event_t = time.time()
+        #: Beyond loopback the service has an API token: every control but the e-stop then needs it.
+        self.token: str | None = service.settings.api_token
+        self._authorised: set[int] = set()
+        server.on_client_connect(self._on_connect)
         gui = server.gui
         gui.configure_theme(control_layout="fixed", control_width="large", dark_mode=False, show_logo=False)
 
@@ -51,7 +55,7 @@ class Panel:
         self.reset = gui.add_button("Reset (clear e-stop)", color="green")
         self.status = gui.add_markdown("starting...")
         self.estop.on_click(lambda _: self._on_loop(self.service.estop, "console"))
-        self.reset.on_click(lambda _: self._on_loop(self.service.reset))
+        self.reset.on_click(self._guard(lambda: self._on_loop(self.service.reset)))
 
         with gui.add_folder("Source"):
             self.source = gui.add_markdown("")
@@ -60,14 +64,14 @@ class Panel:
             self.model_choice = gui.add_dropdown("Stored bundles", self._model_ids() or ["(none)"])
             self.activate_btn = gui.add_button("Activate selected")
             self.rollback_btn = gui.add_button("Roll back to previous", color="orange")
-            self.activate_btn.on_click(lambda _: self._activate(self.model_choice.value))
-            self.rollback_btn.on_click(lambda _: self._rollback())
+            self.activate_btn.on_click(self._guard(lambda: self._activate(self.model_choice.value)))
+            self.rollback_btn.on_click(self._guard(lambda: self._rollback()))
         with gui.add_folder("Recording"):
             self.rec_name = gui.add_text("Name", "session")
             self.rec_kind = gui.add_dropdown("Kind", ("teleop", "demonstration", "calibration"))
             self.rec_btn = gui.add_button("Start recording", color="red")
             self.rec_md = gui.add_markdown("not recording")
-            self.rec_btn.on_click(lambda _: self._toggle_recording())
+            self.rec_btn.on_click(self._guard(lambda: self._toggle_recording()))
         with gui.add_folder("Demonstration", expand_by_default=False):
             from app.operator.actions import ACTION_NAMES
 
@@ -82,11 +86,11 @@ class Panel:
             self.demo_md = gui.add_markdown("")
             self.operator_name = gui.add_text("Operator", "operator")
             self.calib_btn = gui.add_button("Calibrate this operator (8 takes)")
-            self.play_btn.on_click(lambda _: self._play())
-            self.custom_btn.on_click(lambda _: self._play_custom())
-            self.keep_btn.on_click(lambda _: self._in_thread(self._keep))
-            self.discard_btn.on_click(lambda _: self._discard())
-            self.calib_btn.on_click(lambda _: self._calibrate())
+            self.play_btn.on_click(self._guard(lambda: self._play()))
+            self.custom_btn.on_click(self._guard(lambda: self._play_custom()))
+            self.keep_btn.on_click(self._guard(lambda: self._in_thread(self._keep)))
+            self.discard_btn.on_click(self._guard(lambda: self._discard()))
+            self.calib_btn.on_click(self._guard(lambda: self._calibrate()))
         with gui.add_folder("Retraining", expand_by_default=False):
             self.train_kind = gui.add_dropdown("Kind", ("mapper", "full"))
             self.train_recs = gui.add_text("Recordings", "", hint="comma-separated ids; empty: every demonstration "
@@ -99,11 +103,51 @@ class Panel:
             self.train_md = gui.add_markdown("no job")
             self.loss_plot = LossPlot(gui)
             self.accept_btn = gui.add_button("Accept new model", color="green", disabled=True)
-            self.train_btn.on_click(lambda _: self._retrain())
-            self.accept_btn.on_click(lambda _: self._accept())
+            self.train_btn.on_click(self._guard(lambda: self._retrain()))
+            self.accept_btn.on_click(self._guard(lambda: self._accept()))
         with gui.add_folder("Latency"):
             self.latency_md = gui.add_markdown("")
             self.latency_plot = LatencyPlot(gui)
+
+    # -- access ---------------------------------------------------------------------------------------------
+    def _on_connect(self, client: Any) -> None:
+        """With an API token set, each browser proves it once in its own modal (never shared with the others:
+        a shared GUI field would broadcast the token to every client). The e-stop needs no token."""
+        if not self.token:
+            return
+        with client.gui.add_modal("API token required") as modal:
+            client.gui.add_markdown("This console is reachable beyond loopback: enter the API token to use its "
+                                    "controls. The E-STOP works without it.")
+            field = client.gui.add_text("Token", "")
+            ok = client.gui.add_button("Unlock")
+            view_only = client.gui.add_button("View only (the E-STOP stays usable)", color="gray")
+            view_only.on_click(lambda _: modal.close())
+
+            @ok.on_click
+            def _(_: Any) -> None:
+                import secrets
+
+                if secrets.compare_digest(str(field.value), self.token or ""):
+                    self._authorised.add(client.client_id)
+                    modal.close()
+                else:
+                    client.add_notification("wrong token", "the controls stay locked", color="red",
+                                            auto_close_seconds=4.0)
+
+    def authorised(self, client: Any) -> bool:
+        return not self.token or (client is not None and client.client_id in self._authorised)
+
+    def _guard(self, action: Any) -> Any:
+        """A GUI callback that runs `action()` only for an authorised client."""
+        def callback(event: Any) -> None:
+            client = getattr(event, "client", None)
+            if not self.authorised(client):
+                if client is not None:
+                    client.add_notification("locked", "enter the API token first (reload the page)", color="red",
+                                            auto_close_seconds=4.0)
+                return
+            action()
+        return callback
 
     # -- helpers ----------------------------------------------------------------------------------------------
     def _loop(self) -> asyncio.AbstractEventLoop | None:

@@ -257,3 +257,37 @@ def test_custom_poses_are_parsed_or_refused_with_the_reason():
         Panel.parse_poses("0,90,0,-60,0,-30,0")
     with pytest.raises(ValueError, match="pose 1"):
         Panel.parse_poses("a,b; 1,2,3,4,5,6,7")
+
+
+def test_with_an_api_token_only_an_unlocked_browser_may_use_the_controls(console_server):
+    """Beyond loopback the scene's controls need the token (the e-stop does not): a locked client's click does
+    nothing, an unlocked one's runs."""
+    from types import SimpleNamespace
+
+    panel = console_server.app.state.console.panel
+    ran: list[int] = []
+
+    class Client:
+        def __init__(self, cid: int) -> None:
+            self.client_id = cid
+            self.notes: list[str] = []
+
+        def add_notification(self, title: str, *args, **kwargs) -> None:
+            self.notes.append(title)
+
+    callback = panel._guard(lambda: ran.append(1))
+    locked, unlocked = Client(101), Client(102)
+    keep = panel.token
+    try:
+        panel.token = "s3cret"
+        panel._authorised.add(102)
+        callback(SimpleNamespace(client=locked))
+        assert ran == [] and locked.notes == ["locked"]
+        callback(SimpleNamespace(client=unlocked))
+        assert ran == [1]
+        panel.token = None  # loopback: no token, every client may
+        callback(SimpleNamespace(client=locked))
+        assert ran == [1, 1]
+    finally:
+        panel.token = keep
+        panel._authorised.discard(102)
