@@ -44,14 +44,15 @@ def _wait_port(port: int, proc: subprocess.Popen, timeout: float = 60.0) -> None
 
 
 @contextlib.contextmanager
-def service(extra: list[str] | None = None, env: dict | None = None):
+def service(extra: list[str] | None = None, env: dict | None = None, viser: bool = False):
     port = _free_port()
     tmp = Path(tempfile.mkdtemp(prefix="embody-bench-"))
     (tmp / "models").mkdir()
     (tmp / "models" / "default.safetensors").write_bytes((ROOT / "models" / "default.safetensors").read_bytes())
     environ = {**os.environ, "EMBODY_MODELS_DIR": str(tmp / "models"), "EMBODY_RECORDINGS_DIR": str(tmp),
                "OMP_NUM_THREADS": "1", **(env or {})}
-    proc = subprocess.Popen([sys.executable, "-m", "app.cli", "serve", "--no-viser", "--port", str(port),
+    scene = ["--viser-port", str(_free_port())] if viser else ["--no-viser"]
+    proc = subprocess.Popen([sys.executable, "-m", "app.cli", "serve", *scene, "--port", str(port),
                              "--log-level", "warning", *(extra or [])], cwd=ROOT, env=environ,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
@@ -207,12 +208,15 @@ def run(quick: bool = False) -> str:
         httpx.delete(f"http://127.0.0.1:{sport}/api/training/{job}")
     with service(["--smoothing", "one_euro"]) as sport:
         results["svc200_euro"] = asyncio.run(measure(sport, 200, s200))
+    with service(viser=True) as sport:
+        results["svc200_viser"] = asyncio.run(measure(sport, 200, s200))
     rows.append(_row("relay (floor), 200 Hz", results["relay200"]))
     rows.append(_row("service, 200 Hz", results["svc200"]))
     rows.append(_row("relay (floor), 1 kHz", results["relay1k"]))
     rows.append(_row("service, 1 kHz", results["svc1k"]))
     rows.append(_row("service, 200 Hz, retrain running", results["svc200_train"]))
     rows.append(_row("service, 200 Hz, One Euro smoothing", results["svc200_euro"]))
+    rows.append(_row("service + Viser scene (30 Hz render, no browser), 200 Hz", results["svc200_viser"]))
     d200 = results["svc200"]["p50"] - results["relay200"]["p50"]
     d1k = results["svc1k"]["p50"] - results["relay1k"]["p50"]
     ratio = results["svc200_train"]["p99"] / results["svc200"]["p99"]
@@ -225,7 +229,8 @@ def run(quick: bool = False) -> str:
         "## End-to-end latency (frame sent -> target received, loopback)",
         "",
         "Command: `python -m bench --only latency`. Each client sends at a fixed rate and timestamps the target "
-        "with the same seq on `/ws/robot`; the relay rows are a bare websockets relay run in the same session.",
+        "with the same seq on `/ws/robot`; the relay rows are a bare websockets relay run in the same session. The service runs as "
+        "`embody serve --no-viser` in its own process unless the row says the scene is on.",
         "",
         "| run | frames | lost | p50 ms | p99 ms | max ms | server p50 us | server p99 us |",
         "|---|---|---|---|---|---|---|---|",
