@@ -154,6 +154,13 @@ def pipeline_errors(kin: Any, q_true: np.ndarray, q_pred: np.ndarray) -> dict[st
             "tool_cm_p95": float(np.percentile(pos, 95)), "cos_mean": float(cos.mean()), "cos_min": float(cos.min())}
 
 
+def _moved(ds: Any, tolerance_deg: float = 2.0) -> np.ndarray:
+    """(N,) bool: frames whose configuration is more than `tolerance_deg` (any joint) from their action's first."""
+    first = {int(a): ds.q[np.argmax(ds.action_id == a)] for a in np.unique(ds.action_id)}
+    start = np.stack([first[int(a)] for a in ds.action_id])
+    return np.rad2deg(np.abs(ds.q - start)).max(axis=1) > tolerance_deg
+
+
 # -- models -----------------------------------------------------------------------------------------------------
 def _vae_annealed(bundle: Any) -> bool:
     schedule = ((bundle.metadata.get("training") or {}).get("vae") or {}).get("schedule") or {}
@@ -418,9 +425,9 @@ def _report(m: dict[str, Any], targets: list[Target], figures: list[str]) -> str
     if nv:
         lines += [
             f"{nv['actions']} new random mimicable multi-joint actions (seed {nv['seed']}), mimicked by profile 1: "
-            f"{nv['pipeline']['frames']} frames. Their nearest profile-1 training configuration is a median "
-            f"{nv['nn_deg_median']:.1f} deg away in joint space (Euclidean over the 7 joints; the held-out "
-            f"test actions: {nv['test_nn_deg_median']:.1f} deg).",
+            f"{nv['pipeline']['frames']} frames. Away from their start poses, their nearest profile-1 training "
+            f"configuration is a median {nv['nn_deg_median']:.1f} deg away in joint space (Euclidean over the 7 "
+            f"joints; the held-out test actions: {nv['test_nn_deg_median']:.1f} deg).",
             "",
             e2e_head,
             _e2e_row("pipeline", nv["pipeline"]),
@@ -530,7 +537,7 @@ def evaluate(bundle_path: Path | str, out_dir: Path | str, *, trials: int = 1000
             trained_on = str((bundle.metadata.get("dataset_hashes") or {}).get("operator_profile1", ""))
             m["operator_dataset"] = {"hash": content_hash(ds.arrays()), "bundle_hash": trained_on}
             m["operator_dataset"]["matches"] = trained_on in ("", m["operator_dataset"]["hash"])
-            p1_train_q, p1_test_q = ds.q[ds.split == 0], ds.q[test_mask]
+            p1_train_q, p1_test_q = ds.q[ds.split == 0], ds.q[test_mask & _moved(ds)]
             if bundle.mapper is not None and test_mask.any():
                 per = mapper_latent_mae(bundle, ds.angles[test_mask], ds.windows[test_mask])
                 train_mask = ds.split == 0
@@ -561,9 +568,16 @@ def evaluate(bundle_path: Path | str, out_dir: Path | str, *, trials: int = 1000
         from scipy.spatial import cKDTree
 
         tree = cKDTree(np.rad2deg(p1_train_q)) if p1_train_q is not None and len(p1_train_q) else None
-        nv["nn_deg_median"] = float(np.median(tree.query(np.rad2deg(q_true))[0])) if tree else float("nan")
-        nv["test_nn_deg_median"] = (float(np.median(tree.query(np.rad2deg(p1_test_q))[0]))
-                                    if tree is not None and p1_test_q is not None and len(p1_test_q) else float("nan"))
+
+        def nn_median(q: np.ndarray | None) -> float:
+            """Median distance (deg) to the nearest training configuration, over the frames that have left the
+            action's start pose (the neutral poses at rest are shared by many actions)."""
+            if tree is None or q is None or len(q) == 0:
+                return float("nan")
+            return float(np.median(tree.query(np.rad2deg(q))[0]))
+
+        nv["nn_deg_median"] = nn_median(q_true[_moved(ds)])
+        nv["test_nn_deg_median"] = nn_median(p1_test_q)
         first = ds.action_id == ds.action_id[0]
         novel_paths["robot"] = np.array([kin.tool_position(q) for q in q_true[first]])
         for key, net in (("pipeline", pipe), ("baseline", base)):
@@ -573,9 +587,15 @@ def evaluate(bundle_path: Path | str, out_dir: Path | str, *, trials: int = 1000
                 novel_paths[key] = np.array([kin.tool_position(q) for q in q_hat[first]])
         m["novel"] = nv
 
+    # The VAE targets on the whole window (what the VAE reconstructs) and on its command step (what drives the
+    # robot); both are stated so neither hides the other.
     targets = [
-        Target("VAE reconstruction, mean joint MAE", float(np.mean(m["vae"]["joint_mae_deg"])), 1.0, "deg"),
-        Target("VAE reconstruction, worst joint", float(np.max(m["vae"]["joint_mae_deg"])), 2.0, "deg"),
+        Target("VAE reconstruction (window), mean joint MAE", float(np.mean(m["vae"]["joint_mae_deg"])), 1.0, "deg"),
+        Target("VAE reconstruction (window), worst joint", float(np.max(m["vae"]["joint_mae_deg"])), 2.0, "deg"),
+        Target("VAE reconstruction (command step), mean joint MAE", float(np.mean(m["vae"]["step0_mae_deg"])), 1.0,
+               "deg"),
+        Target("VAE reconstruction (command step), worst joint", float(np.max(m["vae"]["step0_mae_deg"])), 2.0,
+               "deg"),
     ]
     p1 = m["end_to_end"].get("profile 1, test actions", {}).get("pipeline")
     if p1:

@@ -60,7 +60,7 @@ def test_a_small_run_writes_the_report_and_figures_with_its_numbers(robot_ds, bu
     assert f"{p1['joint_mae_mean_deg']:.2f}" in report and f"{p1['tool_cm_median']:.2f}" in report
     assert "profile 2, all actions" in report and "Direct baseline" in report
     # An untrained model misses every target, and the report says so with the margin.
-    assert report.count("MISS (") == 4 and "PASS" not in report
+    assert report.count("MISS (") == 6 and "PASS" not in report
     saved = json.loads((out / "metrics.json").read_text())
     assert saved["targets"][0]["measured"] == pytest.approx(vae_mean)
     assert np.array(saved["studies"]["no annealing, untrained"]["correlation"]).shape == (10, 7)
