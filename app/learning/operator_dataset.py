@@ -46,8 +46,10 @@ from app.operator.profiles import get_profile
 
 FORMAT = "embody-operator-dataset"
 VERSION = 1
-#: Bumped whenever the generation changes in a way that changes the arrays for the same seed.
-GENERATOR_VERSION = 1
+#: Bumped whenever the generation changes in a way that changes the arrays for the same seed; a file built by
+#: another generator is refused on load (its actions differ from app.operator.actions.ACTIONS).
+#: 2: the actions never rest at the straight wrist.
+GENERATOR_VERSION = 2
 SPLITS = ("train", "val", "test")  # split codes 0, 1, 2
 SPLIT_FRACTIONS = (0.8, 0.1, 0.1)
 PAIR_RATE_HZ = 40.0  # the paper's pairing rate (0.025 s)
@@ -299,6 +301,7 @@ def build_operator_dataset(profile: int = 1, vae: Any = None, seed: int = 0, pro
 def save_operator_dataset(ds: OperatorDataset, path: Path | str | None = None) -> str:
     """Write atomically (replacing an older file); returns the content hash."""
     out = Path(path) if path else default_path(ds.metadata.get("profile", 1))
+    ds.metadata.setdefault("generator_version", GENERATOR_VERSION)
     digest = save_dataset(out, ds.arrays(), ds.metadata, fmt=FORMAT, version=VERSION)
     ds.content_hash, ds.path = digest, out
     return digest
@@ -312,6 +315,11 @@ def load_operator_dataset(path: Path | str | None = None) -> OperatorDataset:
     missing = [name for name in ARRAY_NAMES if name not in arrays]
     if missing:
         raise DatasetError(f"{path} lacks the arrays {', '.join(missing)}")
+    built_by = metadata.get("generator_version", GENERATOR_VERSION)  # pairs made by hand carry none
+    if built_by != GENERATOR_VERSION:
+        raise DatasetError(f"{path} was built by operator-dataset generator {built_by}, this code is generator "
+                           f"{GENERATOR_VERSION} (the actions changed); regenerate it with `embody dataset operator "
+                           f"--profile {metadata.get('profile', 1)}`")
     ds = OperatorDataset(**{name: arrays[name] for name in ARRAY_NAMES}, metadata=metadata, content_hash=digest,
                          path=path)
     n = len(ds.angles)

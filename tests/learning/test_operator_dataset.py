@@ -123,6 +123,10 @@ def test_file_round_trip_and_clear_errors(small, tmp_path):
     save_dataset(tmp_path / "short.safetensors", arrays, meta, fmt=FORMAT, version=VERSION)
     with pytest.raises(DatasetError, match="latent has shape"):
         load_operator_dataset(tmp_path / "short.safetensors")
+    arrays["latent"] = np.zeros((len(small), 10), np.float32)
+    save_dataset(tmp_path / "old.safetensors", arrays, {**meta, "generator_version": 1}, fmt=FORMAT, version=VERSION)
+    with pytest.raises(DatasetError, match="generator 1.*regenerate it"):
+        load_operator_dataset(tmp_path / "old.safetensors")
     with pytest.raises(DatasetError, match="does not exist"):
         load_operator_dataset(tmp_path / "missing.safetensors")
 
