@@ -36,25 +36,40 @@ def _vae_section(quick: bool) -> tuple[str, object]:
     wall = time.perf_counter() - start
     reached = next((row for row in info["history"]
                     if row.get("val_mae_deg", 99) <= 1.0 and row.get("val_worst_deg", 99) <= 2.0), None)
+    reached0 = next((row for row in info["history"]
+                     if row.get("val_step0_mae_deg", 99) <= 1.0 and row.get("val_step0_worst_deg", 99) <= 2.0), None)
     joints = " | ".join(f"{v:.2f}" for v in info["test_joint_mae_deg"])
     joints0 = " | ".join(f"{v:.2f}" for v in info["test_step0_joint_mae_deg"])
     mean0, worst0 = np.mean(info["test_step0_joint_mae_deg"]), np.max(info["test_step0_joint_mae_deg"])
     ok = info["test_mae_deg"] <= 1.0 and info["test_worst_deg"] <= 2.0
-    when = (f"validation first met the target at step {reached['step']}, {reached['seconds']:.0f} s"
-            if reached else "validation never met the target in this run")
+    ok0 = mean0 <= 1.0 and worst0 <= 2.0
+
+    def when(row: dict | None, what: str) -> str:
+        return (f"validation {what} first met the target at step {row['step']}, {row['seconds']:.0f} s"
+                if row else f"validation {what} did not meet the target in this run")
     text = f"""### GRU-VAE training ({threads} thread{'s' if threads > 1 else ''})
 
 {t.steps} steps at batch {t.batch} on {int((ds.split == 0).sum())} training windows ({ds.content_hash[:12]}):
-{wall:.0f} s wall (budget 600 s); {when}.
+{wall:.0f} s wall (budget 600 s); {when(reached0, 'command step 0')} (checked every {t.eval_every} steps);
+{when(reached, 'both steps')}.
 
 | test windows ({int((ds.split == 2).sum())}) | J1 | J2 | J3 | J4 | J5 | J6 | J7 | mean | worst |
 |---|---|---|---|---|---|---|---|---|---|
 | both steps (deg) | {joints} | {info['test_mae_deg']:.2f} | {info['test_worst_deg']:.2f} |
 | command step 0 (deg) | {joints0} | {mean0:.2f} | {worst0:.2f} |
 
-Reconstruction target (mean <= 1.0 deg, worst <= 2.0 deg, both steps): **{'met' if ok else 'MISSED'}**.
+Reconstruction target (mean <= 1.0 deg, worst <= 2.0 deg): command step 0 **{'met' if ok0 else 'MISSED'}**;
+both steps of the window **{'met' if ok else 'MISSED'}**{_by(info) if not ok else ''}. Why both steps stay near
+1 deg: a window holds 14 degrees of freedom (7 positions, 7 velocities) and the latent has 10, so step 1 (the
+robot 100 ms later, never sent as a command) carries the error; the loss weights step 0 by 1.5 and step 1 by
+0.5 (equal weights: both steps 1.06 / 2.16 deg, step 0 0.99 / 1.91 deg; docs/learning.md).
 """
     return text, vae
+
+
+def _by(info: dict) -> str:
+    return (f" (mean by {max(0.0, info['test_mae_deg'] - 1.0):.2f} deg, worst joint by "
+            f"{max(0.0, info['test_worst_deg'] - 2.0):.2f} deg)")
 
 
 def _mapper_section(vae: object, quick: bool) -> str:

@@ -9,12 +9,14 @@ and only rank 0 shows progress and writes files. Runs are reproducible from the 
 Fast default schedules (minutes on 2 CPU cores) are what `embody train ...` uses; `--paper-schedule` restores
 the paper's (VAE: 1,500 epochs at batch 1,024,000, Adam 1e-4; mapper: 500 epochs at batch 256, Adam 1e-3).
 
-VAE loss (why it differs from the paper's formula taken literally, see docs/learning.md):
-    recon = MAE of the standardised features  +  angular_weight * mean |joint angle error| (rad)
+VAE loss (why it differs from the paper's formula taken literally: docs/learning.md, with the measurements):
+    recon = recon_weight * sum_t w_t * ( MAE of the standardised features
+                                         + angular_weight * mean |joint angle error| (rad) )   at step t
     loss  = recon + beta(step) * KL averaged over latent dimensions and batch
 beta follows the cyclical sigmoid schedule (4 cycles, max 0.1). KL summed over dimensions with raw-feature MAE
-collapsed the posterior in the issue's trial; the angular term puts every joint's error in the unit the target
-is stated in, so a joint whose cos/sin move little over its range (J2, J4: 60 deg ranges) is not neglected.
+collapsed the posterior in the issue's trial; recon_weight 10 keeps the small-range joints (J2, J4) encoded;
+the angular term states the error in the unit of the targets; w = (1.5, 0.5) spends the 10 latent dimensions
+on the command step 0 first (a window has 14 degrees of freedom).
 """
 
 from __future__ import annotations
@@ -292,8 +294,10 @@ def train_vae(dataset: Any, config: VAEConfig | None = None, steps: int | None =
         x_hat, mu, logvar = vae(val_x, sample=False)
         err = angular_error(x_hat, val_x)
         per_joint = np.rad2deg(err.mean((0, 1)).cpu().numpy())
+        step0 = np.rad2deg(err[:, 0].mean(0).cpu().numpy())
         return {"val_loss": float(err.mean()), "val_mae_deg": float(per_joint.mean()),
-                "val_worst_deg": float(per_joint.max())}
+                "val_worst_deg": float(per_joint.max()), "val_step0_mae_deg": float(step0.mean()),
+                "val_step0_worst_deg": float(step0.max())}
 
     start = time.perf_counter()
     history = _optimise(vae, n=len(train_x), steps=t.steps, batch=t.batch, lr=t.lr, lr_min=t.lr_min,
@@ -597,7 +601,7 @@ def cli_main(args: argparse.Namespace) -> int:
     cmd = args.train_command
     if cmd in ("vae", "default"):
         robot_ds = _robot_dataset(args.dataset if cmd == "vae" else None)
-        t = _vae_schedule(args, len(robot_ds.windows))
+        t = _vae_schedule(args, int((robot_ds.split == 0).sum()))
         vae, vinfo = train_vae(robot_ds, seed=args.seed, training=t, device=args.device)
         _print_vae(vinfo)
         hashes = {"robot": robot_ds.content_hash}
