@@ -603,7 +603,8 @@ def cli_main(args: argparse.Namespace) -> int:
         robot_ds = _robot_dataset(args.dataset if cmd == "vae" else None)
         t = _vae_schedule(args, int((robot_ds.split == 0).sum()))
         vae, vinfo = train_vae(robot_ds, seed=args.seed, training=t, device=args.device)
-        _print_vae(vinfo)
+        if d.main:
+            _print_vae(vinfo)
         hashes = {"robot": robot_ds.content_hash}
         if cmd == "vae":
             bundle = new_bundle(vae, dataset_hashes=hashes, training={"vae": _brief(vinfo)},
@@ -619,7 +620,8 @@ def cli_main(args: argparse.Namespace) -> int:
         bundle = new_bundle(vae, mapper, baseline, dataset_hashes={**hashes, "operator_profile1": digest},
                             training={"vae": _brief(vinfo), "mapper": _brief(minfo), "baseline": _brief(binfo),
                                       "command": "embody train default", "seed": args.seed}, metrics=metrics)
-        print("pairs:", {k: v for k, v in metrics.items() if not k.startswith("vae_")})
+        if d.main:
+            print("pairs:", {k: v for k, v in metrics.items() if not k.startswith("vae_")})
         _save(bundle, Path(args.out) if args.out else models_dir() / "default.safetensors", d)
         return 0
     base_path = Path(args.bundle) if args.bundle else models_dir() / "default.safetensors"
@@ -636,7 +638,8 @@ def cli_main(args: argparse.Namespace) -> int:
                                         device=args.device)
     else:
         raise SystemExit(f"unknown model {cmd!r}; models: vae, mapper, baseline, default")
-    print(f"{cmd}: trained in {info['seconds']:.1f} s; held-out joint MAE (deg): {info.get('val_joint_mae_deg')}")
+    if d.main:
+        print(f"{cmd}: trained in {info['seconds']:.1f} s; held-out joint MAE (deg): {info.get('val_joint_mae_deg')}")
     metrics = {**(base.metadata.get("metrics") or {}), **_pair_metrics(base.vae, mapper, baseline, pairs)}
     training = {**(base.metadata.get("training") or {}), cmd: _brief(info)}
     hashes = {**(base.metadata.get("dataset_hashes") or {}), "operator_pairs": digest}
