@@ -21,7 +21,8 @@ clamping, so a target crossing +-180 deg moves the short way.
 
 Every decision is reported in `SafetyResult.actions` (empty: the target was sent unchanged). Vocabulary:
 
-    soft_start                    ramping toward the first target after arm/reset/hold (until it is reached)
+    soft_start                    ramping toward the first target after arm/reset/hold (until within
+                                  SOFT_START_DONE of it)
     unwrapped:<joint>             a continuous joint's target moved by whole turns to the nearest one
     clamped_position:<joint>      the target was outside the joint's limits minus the margin
     clamped_velocity:<joint>      reaching the target would need more than the joint's velocity limit
@@ -49,6 +50,9 @@ from app.robots.planning import braking_speed
 #: s; a shorter step between targets counts as no time at all (nothing moves), which also keeps the braking law
 #: away from the overflow of dividing by a vanishing dt.
 MIN_DT = 1e-9
+#: rad; the soft start is over once the command is this close to the target on every joint (a jittery source
+#: may never be followed exactly, and "soft_start" on every frame would hide the clamps that matter).
+SOFT_START_DONE = 0.02
 
 
 @dataclass(frozen=True)
@@ -222,7 +226,7 @@ class SafetyFilter:
             q = last.copy()
             limited = np.abs(error) > 1e-12
             actions += [f"clamped_velocity:{self._names[j]}" for j in np.flatnonzero(limited)]
-        if self._soft_start and not limited.any():
+        if self._soft_start and (not limited.any() or np.all(np.abs(goal - q) <= SOFT_START_DONE)):
             self._soft_start = False  # the goal is reached: the ramp is over
         self._last = q
         self._prev_goal = goal

@@ -188,6 +188,12 @@ def test_soft_start_ramps_from_rest_instead_of_jumping():
     while "soft_start" in f.filter(home + 1.0, (k + 1) * dt).actions:
         k += 1
         assert k < 200
+    # the ramp label ends within SOFT_START_DONE of the target; the clamps then finish the approach
+    from app.robots.safety import SOFT_START_DONE
+
+    assert np.all(np.abs(f.last_command - (home + 1.0)) <= SOFT_START_DONE)
+    for j in range(k + 1, k + 50):
+        f.filter(home + 1.0, (j + 1) * dt)
     assert np.allclose(f.last_command, home + 1.0, atol=1e-12)
 
 
