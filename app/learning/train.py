@@ -85,7 +85,7 @@ MAPPER_DROPOUT = 0.1
 class MapperTraining:
     """Mapper / baseline schedule. Paper: 500 epochs at batch 256, Adam 1e-3 (`paper()`)."""
 
-    epochs: int = 60
+    epochs: int = 500  # the paper's 500 epochs: 60 measured 5.7 deg pipeline joint MAE on profile-1 test actions, 500 3.8
     batch: int = 256
     lr: float = 1e-3
     lr_min: float = 1e-4
