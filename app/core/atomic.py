@@ -20,6 +20,9 @@ def write_atomic(path: Path, write: Callable[[Path], None], *, overwrite: bool =
     fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
     os.close(fd)
     tmp = Path(tmp_name)
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; a stored file gets the usual permissions
     try:
         write(tmp)
         with open(tmp, "rb") as fh:
