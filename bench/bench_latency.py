@@ -49,8 +49,9 @@ def service(extra: list[str] | None = None, env: dict | None = None, viser: bool
     tmp = Path(tempfile.mkdtemp(prefix="embody-bench-"))
     (tmp / "models").mkdir()
     (tmp / "models" / "default.safetensors").write_bytes((ROOT / "models" / "default.safetensors").read_bytes())
+    # The flood limit (2,000 frames/s) would refuse the throughput run's frames: lift it for the benchmark.
     environ = {**os.environ, "EMBODY_MODELS_DIR": str(tmp / "models"), "EMBODY_RECORDINGS_DIR": str(tmp),
-               "OMP_NUM_THREADS": "1", **(env or {})}
+               "OMP_NUM_THREADS": "1", "EMBODY_MAX_FRAME_RATE_HZ": "1000000", **(env or {})}
     scene = ["--viser-port", str(_free_port())] if viser else ["--no-viser"]
     proc = subprocess.Popen([sys.executable, "-m", "app.cli", "serve", *scene, "--port", str(port),
                              "--log-level", "warning", *(extra or [])], cwd=ROOT, env=environ,
@@ -137,7 +138,7 @@ async def measure(port: int, rate_hz: float, seconds: float) -> dict:
     lat = (got_at - sent_at) * 1000.0
     ok = ~np.isnan(lat)
     return {"n": n, "lost": int((~ok).sum()), "p50": float(np.median(lat[ok])), "p99": float(np.percentile(lat[ok], 99)),
-            "max": float(lat[ok].max()), "server_p50_us": float(np.nanmedian(server_us)),
+            "max": float(lat[ok].max()), "server_p50_us": float(np.nanmedian(server_us)) if np.isfinite(server_us).any() else float("nan"),
             "server_p99_us": float(np.nanpercentile(server_us, 99)) if np.isfinite(server_us).any() else float("nan")}
 
 
@@ -163,7 +164,18 @@ async def throughput(port: int, n: int = 5000) -> float:
                         done.set()
                         return
 
+        async def refused() -> None:  # a refused frame frees its place in the window too
+            nonlocal received
+            async for text in op:
+                if '"error"' in text:
+                    received += 1
+                    window.release()
+                    if received == n:
+                        done.set()
+                        return
+
         rx = asyncio.create_task(receive())
+        rf = asyncio.create_task(refused())
         t0 = time.perf_counter()
         for text in frames:
             await window.acquire()
@@ -171,6 +183,7 @@ async def throughput(port: int, n: int = 5000) -> float:
         await asyncio.wait_for(done.wait(), 60)
         elapsed = time.perf_counter() - t0
         rx.cancel()
+        rf.cancel()
     return n / elapsed
 
 
