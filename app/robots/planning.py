@@ -83,6 +83,14 @@ def braking_speed(distance: np.ndarray, accel: np.ndarray, dt: float) -> np.ndar
     return (distance / dt + adt * m * (m + 1.0) / 2.0) / (m + 1.0)
 
 
+def braking_speed_scalar(distance: float, accel: float, dt: float) -> float:
+    """`braking_speed` for one joint in plain floats (the safety filter's per-joint hot path): the same law,
+    the same IEEE operations, without numpy's per-call cost."""
+    adt = accel * dt
+    m = float(math.floor((math.sqrt(1.0 + 8.0 * distance / (dt * adt)) - 1.0) / 2.0))
+    return (distance / dt + adt * m * (m + 1.0) / 2.0) / (m + 1.0)
+
+
 def plan_joint_trajectory(
     q0: np.ndarray,
     q1: np.ndarray,

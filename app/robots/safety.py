@@ -43,9 +43,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from app.learning.features import wrap_to_reference
 from app.robots.description import RobotDescription
-from app.robots.planning import braking_speed
+from app.robots.planning import braking_speed_scalar
 
 #: s; a shorter step between targets counts as no time at all (nothing moves), which also keeps the braking law
 #: away from the overflow of dividing by a vanishing dt.
@@ -94,6 +93,11 @@ class SafetyFilter:
         self.vmax = np.array(description.velocity_limits, dtype=float) * config.velocity_scale  # rad/s
         self.amax = np.array(description.acceleration_limits, dtype=float) * config.acceleration_scale  # rad/s^2
         self._continuous = np.array(description.continuous or (False,) * description.dof, dtype=bool)
+        self._any_continuous = bool(self._continuous.any())
+        # plain-float copies for the per-joint hot path
+        self._continuous_list = self._continuous.tolist()
+        self._lower_list, self._upper_list = self.lower.tolist(), self.upper.tolist()
+        self._vmax_list, self._amax_list = self.vmax.tolist(), self.amax.tolist()
         self._names = description.joint_names
         self._last = np.clip(np.array(description.home, dtype=float), self.lower, self.upper)
         self._velocity = np.zeros(description.dof)  # rad/s implied by the last two commands
@@ -176,7 +180,7 @@ class SafetyFilter:
             return self._refuse("refused_shape")
         if target.shape != (self.description.dof,):
             return self._refuse("refused_shape")
-        if not np.all(np.isfinite(target)):
+        if not np.isfinite(target).all():
             return self._refuse("refused_nonfinite")
         return self._follow(target, dt, gap)
 
@@ -191,48 +195,75 @@ class SafetyFilter:
 
     # -- internals -----------------------------------------------------------------------------------------------
     def _follow(self, target: np.ndarray, dt: float, gap: bool) -> SafetyResult:
+        # The hot path, per joint in plain Python floats: for seven joints that is several times faster than
+        # small-array numpy (whose per-call overhead dominates) and gives the same IEEE results op for op.
         actions: list[str] = ["soft_start"] if self._soft_start else []
-        last = self._last
-        if self._continuous.any():
-            unwrapped = np.where(self._continuous, wrap_to_reference(target, last), target)
-            moved = np.abs(unwrapped - target) > 1e-9  # whole turns; below that it is rounding, keep the input
-            actions += [f"unwrapped:{self._names[j]}" for j in np.flatnonzero(moved)]
-            target = np.where(moved, unwrapped, target)
-        goal = np.clip(target, self.lower, self.upper)
-        clamped = goal != target
-        actions += [f"clamped_position:{self._names[j]}" for j in np.flatnonzero(clamped)]
-        error = goal - last
-        if dt > 0.0:
-            wanted = error / dt  # rad/s that would land on the goal this step
-            # the goal's own velocity (feed-forward), unknown for the first goal after a hold or a gap
-            v_goal = (goal - self._prev_goal) / dt if self._prev_goal is not None and not gap else 0.0
-            # move with the goal, plus close the remaining gap no faster than still allows stopping on it
-            rest = error - v_goal * dt
-            v = v_goal + np.sign(rest) * braking_speed(np.abs(rest), self.amax, dt)
-            v = np.clip(v, self._velocity - self.amax * dt, self._velocity + self.amax * dt)
-            v = np.clip(v, -self.vmax, self.vmax)
-            q = last + v * dt
-            on_goal = np.abs(q - goal) <= 1e-10
-            q = np.where(on_goal, goal, q)
-            outside = (q < self.lower) | (q > self.upper)  # braking overshoot at a limit: the limit wins
-            actions += [f"clamped_position:{self._names[j]}" for j in np.flatnonzero(outside & ~clamped)]
-            q = np.clip(q, self.lower, self.upper)
-            self._velocity = (q - last) / dt
-            limited = ~on_goal
-            too_fast = np.abs(wanted) > self.vmax
-            actions += [f"clamped_velocity:{self._names[j]}" for j in np.flatnonzero(limited & too_fast)]
-            actions += [f"clamped_acceleration:{self._names[j]}" for j in np.flatnonzero(limited & ~too_fast)]
-        else:  # no time has passed: nothing may move (the velocity estimate is kept)
-            q = last.copy()
-            limited = np.abs(error) > 1e-12
-            actions += [f"clamped_velocity:{self._names[j]}" for j in np.flatnonzero(limited)]
-        if self._soft_start and (not limited.any() or np.all(np.abs(goal - q) <= SOFT_START_DONE)):
+        names = self._names
+        last = self._last.tolist()
+        tgt = target.tolist()
+        lower, upper = self._lower_list, self._upper_list
+        vmax, amax = self._vmax_list, self._amax_list
+        vel = self._velocity.tolist()
+        prev = None if self._prev_goal is None or gap else self._prev_goal.tolist()
+        continuous = self._continuous_list
+        two_pi = 2.0 * math.pi
+        goals, out, new_vel = [0.0] * len(tgt), [0.0] * len(tgt), [0.0] * len(tgt)
+        clamped_pos, outside_pos, too_fast_v, limited_a = [], [], [], []
+        any_limited, all_close = False, True
+        for j, t in enumerate(tgt):
+            lj = last[j]
+            if continuous[j]:
+                u = lj + (t - lj + math.pi) % two_pi - math.pi  # the turn nearest the last command
+                if abs(u - t) > 1e-9:  # whole turns; below that it is rounding, keep the input
+                    actions.append(f"unwrapped:{names[j]}")
+                    t = u
+            g = min(max(t, lower[j]), upper[j])
+            clamped = g != t
+            if clamped:
+                clamped_pos.append(names[j])
+            goals[j] = g
+            error = g - lj
+            if dt > 0.0:
+                # move with the goal's own velocity, plus close the rest no faster than still allows stopping on it
+                v_goal = (g - prev[j]) / dt if prev is not None else 0.0
+                rest = error - v_goal * dt
+                adt = amax[j] * dt
+                v = v_goal + ((rest > 0.0) - (rest < 0.0)) * braking_speed_scalar(abs(rest), amax[j], dt)
+                v = min(max(v, vel[j] - adt), vel[j] + adt)
+                v = min(max(v, -vmax[j]), vmax[j])
+                q = lj + v * dt
+                on_goal = abs(q - g) <= 1e-10
+                if on_goal:
+                    q = g
+                if q < lower[j] or q > upper[j]:  # braking overshoot at a limit: the limit wins
+                    if not clamped:
+                        outside_pos.append(names[j])
+                    q = min(max(q, lower[j]), upper[j])
+                new_vel[j] = (q - lj) / dt
+                if not on_goal:
+                    any_limited = True
+                    (too_fast_v if abs(error / dt) > vmax[j] else limited_a).append(names[j])
+            else:  # no time has passed: nothing may move (the velocity estimate is kept)
+                q = lj
+                new_vel[j] = vel[j]
+                if abs(error) > 1e-12:
+                    any_limited = True
+                    too_fast_v.append(names[j])
+            out[j] = q
+            if abs(g - q) > SOFT_START_DONE:
+                all_close = False
+        actions += [f"clamped_position:{n}" for n in clamped_pos + outside_pos]
+        actions += [f"clamped_velocity:{n}" for n in too_fast_v]
+        actions += [f"clamped_acceleration:{n}" for n in limited_a]
+        if self._soft_start and (not any_limited or all_close):
             self._soft_start = False  # the goal is reached: the ramp is over
-        self._last = q
-        self._prev_goal = goal
+        q_arr = np.array(out)
+        self._velocity = np.array(new_vel)
+        self._last = q_arr
+        self._prev_goal = np.array(goals)
         self._holding = False
         self._streaming = True
-        return SafetyResult(q=q.copy(), actions=tuple(actions), accepted=True)
+        return SafetyResult(q=q_arr.copy(), actions=tuple(actions), accepted=True)
 
     def _refuse(self, reason: str) -> SafetyResult:
         self._hold()

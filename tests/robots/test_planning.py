@@ -71,3 +71,15 @@ def test_bad_inputs_raise_clear_errors():
         plan_joint_trajectory(np.zeros(7), np.ones(7), 0.0, 1.0)
     with pytest.raises(ValueError, match="rate_hz"):
         resample(np.array([0.0, 1.0]), np.zeros((2, 7)), 0.0)
+
+
+def test_scalar_braking_law_is_the_array_law():
+    from app.robots.planning import braking_speed, braking_speed_scalar
+
+    rng = np.random.default_rng(5)
+    d = rng.uniform(0, 3, 2000) * rng.choice([0.0, 1e-9, 1.0, 10.0], 2000)
+    a = rng.uniform(0.5, 10, 2000)
+    dt = rng.uniform(1e-6, 0.05, 2000)
+    expected = braking_speed(d, a, dt)
+    got = np.array([braking_speed_scalar(float(x), float(y), float(z)) for x, y, z in zip(d, a, dt, strict=True)])
+    assert np.array_equal(got, expected)
