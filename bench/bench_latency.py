@@ -124,11 +124,11 @@ async def measure(port: int, rate_hz: float, seconds: float) -> dict:
         start = time.perf_counter() + 0.05
         period = 1.0 / rate_hz
         for i in range(n):
-            deadline = start + i * period
-            while (delay := deadline - time.perf_counter()) > 0.0015:
-                await asyncio.sleep(delay - 0.001)
-            while time.perf_counter() < deadline:
-                pass
+            # Sleep (never spin: the receiving task shares this loop) until the frame is due; a late frame goes
+            # at once, and its latency is measured from when it was actually sent.
+            delay = start + i * period - time.perf_counter()
+            if delay > 0:
+                await asyncio.sleep(delay)
             sent_at[i] = time.perf_counter()
             await op.send(frames[i])
         with contextlib.suppress(TimeoutError):

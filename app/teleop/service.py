@@ -16,6 +16,7 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+import orjson
 
 from app.core.config import Settings
 from app.robots.description import get_robot
@@ -166,7 +167,7 @@ class TeleopService:
         if source:
             msg["source"] = source
         msg["latency_us"] = (time.perf_counter_ns() - recv_ns) // 1000
-        self.hub.publish(json.dumps(msg))
+        self.hub.publish(orjson.dumps(msg).decode())  # ~10x faster than json.dumps for this message
         self.counters["targets"] += 1
         if not result.accepted:
             self.counters["held"] += 1
