@@ -1,0 +1,39 @@
+"""The learning targets of `embody evaluate` (issue: learned mapping), measured on the shipped bundle.
+
+`python -m bench --only evaluation` runs the full evaluation (10,000 latent interpolation trials, all profiles)
+into reports/evaluation/ and copies its target table here, so the figures live beside the other benchmarks.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def run(quick: bool = False) -> str:
+    import torch
+
+    from app.learning.evaluate import evaluate
+
+    torch.set_num_threads(1)
+    out = ROOT / "reports" / "evaluation"
+    trials = 1000 if quick else 10000
+    start = time.perf_counter()
+    m = evaluate(ROOT / "models" / "default.safetensors", out, trials=trials, seed=0,
+                 command=f"embody evaluate --trials {trials}")
+    rows = [f"| {t['name']} | {t['limit']:g} {t['unit']} | {t['measured']:.2f} {t['unit']} | "
+            f"{'PASS' if t['passed'] else 'MISS by ' + format(t['measured'] - t['limit'], '.2f')} |"
+            for t in m["targets"]]
+    return "\n".join([
+        "## Learned mapping: evaluation targets",
+        "",
+        f"Command: `python -m bench --only evaluation` (= `embody evaluate --trials {trials}` on "
+        f"models/default.safetensors; the full report with figures: reports/evaluation/report.md). "
+        f"{time.perf_counter() - start:.0f} s.",
+        "",
+        "| target | limit | measured | verdict |",
+        "|---|---|---|---|",
+        *rows,
+    ])
