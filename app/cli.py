@@ -27,6 +27,16 @@ COMMAND_MODULES = (
 )
 
 
+def lazy(target: str):
+    """A handler `"package.module:function"` imported only when its subcommand runs."""
+    module_name, func_name = target.split(":")
+
+    def run(args: argparse.Namespace) -> int:
+        return getattr(importlib.import_module(module_name), func_name)(args)
+
+    return run
+
+
 def build_parser() -> argparse.ArgumentParser:
     from app import __version__
 

@@ -154,28 +154,18 @@ async def throughput(port: int, n: int = 5000) -> float:
         received = 0
         done = asyncio.Event()
 
-        async def receive() -> None:
+        async def answered(ws, marker: str) -> None:  # a target, or a refusal, frees a place in the window
             nonlocal received
-            async for text in robot:
-                if '"target"' in text:
+            async for text in ws:
+                if marker in text:
                     received += 1
                     window.release()
                     if received == n:
                         done.set()
                         return
 
-        async def refused() -> None:  # a refused frame frees its place in the window too
-            nonlocal received
-            async for text in op:
-                if '"error"' in text:
-                    received += 1
-                    window.release()
-                    if received == n:
-                        done.set()
-                        return
-
-        rx = asyncio.create_task(receive())
-        rf = asyncio.create_task(refused())
+        rx = asyncio.create_task(answered(robot, '"target"'))
+        rf = asyncio.create_task(answered(op, '"error"'))
         t0 = time.perf_counter()
         for text in frames:
             await window.acquire()

@@ -6,16 +6,8 @@ Arguments are declared here (so `embody --help` needs no torch); each handler im
 from __future__ import annotations
 
 import argparse
-import importlib
 
-
-def _lazy(target: str):
-    module_name, func_name = target.split(":")
-
-    def run(args: argparse.Namespace) -> int:
-        return getattr(importlib.import_module(module_name), func_name)(args)
-
-    return run
+from app.cli import lazy as _lazy
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

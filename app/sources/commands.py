@@ -6,18 +6,12 @@ Arguments only (so `embody --help` stays quick); the handlers import their modul
 from __future__ import annotations
 
 import argparse
-import importlib
+
+from app.cli import lazy as _lazy
 
 DEFAULT_URL = "ws://127.0.0.1:8000/ws/operator"
 
 
-def _lazy(target: str):
-    module_name, func_name = target.split(":")
-
-    def run(args: argparse.Namespace) -> int:
-        return getattr(importlib.import_module(module_name), func_name)(args)
-
-    return run
 
 
 def _connection_args(p: argparse.ArgumentParser) -> None:
