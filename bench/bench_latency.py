@@ -44,18 +44,10 @@ def _wait_port(port: int, proc: subprocess.Popen, timeout: float = 60.0) -> None
 
 
 @contextlib.contextmanager
-def service(extra: list[str] | None = None, env: dict | None = None, viser: bool = False):
-    port = _free_port()
-    tmp = Path(tempfile.mkdtemp(prefix="embody-bench-"))
-    (tmp / "models").mkdir()
-    (tmp / "models" / "default.safetensors").write_bytes((ROOT / "models" / "default.safetensors").read_bytes())
-    # The flood limit (2,000 frames/s) would refuse the throughput run's frames: lift it for the benchmark.
-    environ = {**os.environ, "EMBODY_MODELS_DIR": str(tmp / "models"), "EMBODY_RECORDINGS_DIR": str(tmp),
-               "OMP_NUM_THREADS": "1", "EMBODY_MAX_FRAME_RATE_HZ": "1000000", **(env or {})}
-    scene = ["--viser-port", str(_free_port())] if viser else ["--no-viser"]
-    proc = subprocess.Popen([sys.executable, "-m", "app.cli", "serve", *scene, "--port", str(port),
-                             "--log-level", "warning", *(extra or [])], cwd=ROOT, env=environ,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+def _serving(args: list[str], port: int, env: dict | None = None):
+    """Run `python ARGS` from the repository root until the block ends; yields once `port` accepts."""
+    proc = subprocess.Popen([sys.executable, *args], cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
     try:
         _wait_port(port, proc)
         yield port
@@ -65,16 +57,27 @@ def service(extra: list[str] | None = None, env: dict | None = None, viser: bool
 
 
 @contextlib.contextmanager
+def service(extra: list[str] | None = None, env: dict | None = None, viser: bool = False):
+    port = _free_port()
+    with tempfile.TemporaryDirectory(prefix="embody-bench-") as tmp_name:
+        tmp = Path(tmp_name)
+        (tmp / "models").mkdir()
+        (tmp / "models" / "default.safetensors").write_bytes(
+            (ROOT / "models" / "default.safetensors").read_bytes())
+        # The flood limit (2,000 frames/s) would refuse the throughput run's frames: lift it for the benchmark.
+        environ = {**os.environ, "EMBODY_MODELS_DIR": str(tmp / "models"), "EMBODY_RECORDINGS_DIR": str(tmp),
+                   "OMP_NUM_THREADS": "1", "EMBODY_MAX_FRAME_RATE_HZ": "1000000", **(env or {})}
+        scene = ["--viser-port", str(_free_port())] if viser else ["--no-viser"]
+        args = ["-m", "app.cli", "serve", *scene, "--port", str(port), "--log-level", "warning", *(extra or [])]
+        with _serving(args, port, environ):
+            yield port
+
+
+@contextlib.contextmanager
 def relay():
     port = _free_port()
-    proc = subprocess.Popen([sys.executable, "-m", "bench.relay", "--port", str(port)], cwd=ROOT,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    try:
-        _wait_port(port, proc)
+    with _serving(["-m", "bench.relay", "--port", str(port)], port):
         yield port
-    finally:
-        proc.terminate()
-        proc.wait(10)
 
 
 def _angles(seq: int, rate: float) -> list[float]:
