@@ -93,7 +93,6 @@ class SafetyFilter:
         self.vmax = np.array(description.velocity_limits, dtype=float) * config.velocity_scale  # rad/s
         self.amax = np.array(description.acceleration_limits, dtype=float) * config.acceleration_scale  # rad/s^2
         self._continuous = np.array(description.continuous or (False,) * description.dof, dtype=bool)
-        self._any_continuous = bool(self._continuous.any())
         # plain-float copies for the per-joint hot path
         self._continuous_list = self._continuous.tolist()
         self._lower_list, self._upper_list = self.lower.tolist(), self.upper.tolist()
