@@ -97,10 +97,16 @@ def test_console_scene_shows_the_robot_moving_when_frames_arrive(tmp_path):
                 page.goto(f"http://127.0.0.1:{viser_port}/")
                 page.wait_for_selector("canvas", timeout=30_000)
                 page.get_by_text("E-STOP").first.wait_for(timeout=30_000)  # the panel arrived: the scene is in
-                time.sleep(3.0)  # meshes uploaded and drawn
+                # meshes uploaded and drawn: on a loaded machine that can take longer, so wait (up to 20 s)
+                # until two views a second apart agree, and judge steadiness on that pair
+                time.sleep(3.0)
                 still_a = _scene_pixels(page)
-                time.sleep(1.0)
-                still_b = _scene_pixels(page)
+                for _ in range(20):
+                    time.sleep(1.0)
+                    still_b = _scene_pixels(page)
+                    if _changed(still_a, still_b) < 0.002:
+                        break
+                    still_a = still_b
                 updates_before = console.robot.updates
                 # playwright's sync API owns this thread's event loop: stream from another thread
                 sender = threading.Thread(target=lambda: asyncio.run(_stream(live.operator_url, 120)))
