@@ -3,8 +3,9 @@
 `TorchPipeline` is the reference: the bundle's eager modules, mapper -> decoder -> step 0 -> atan2. Each call
 pays PyTorch's per-op dispatch (about 235 us median measured on this machine for these two tiny networks).
 
-`FastPipeline` computes the same function with a dozen small float64 numpy operations on preallocated buffers
-(bench/bench_inference.py compares it with eager torch and TorchScript side by side). What makes it short:
+`FastPipeline` computes the same function in one compiled call (`_pipeline_kernel`, numba, float64) over weights
+folded at load into one flat array (bench/bench_inference.py compares it side by side with eager torch,
+TorchScript, onnxruntime and the precomputed-numpy version it replaced). What makes it short:
 
 * Only decoded time step 0 is the command (see docs/learning.md), and the decoder GRUs start from h0 = 0, so each
   GRU layer is one cell step whose hidden-hidden product is just its bias: r = s(W_ir x + b_ir + b_hr),
@@ -15,9 +16,11 @@ pays PyTorch's per-op dispatch (about 235 us median measured on this machine for
 * The sigmoid is computed as 0.5 * (1 + tanh(x / 2)), the halves folded into the weights, so the r and u gates
   of a layer take one tanh over 56 values.
 * float64 keeps the result within ~1e-7 rad of the float32 torch model (tests require 1e-5).
+* One compiled call instead of ~30 small numpy calls: after the process idles between frames (200 Hz) each of
+  those runs from cold caches (see app/core/jit.py), so the kernel's advantage is largest exactly there.
 
-A FastPipeline instance reuses its buffers, so one instance must not be called from two threads at once (the
-service's control loop owns one; a model switch builds a new instance and swaps the reference).
+The kernel keeps no state between calls (it allocates its scratch and its result), so one instance may be called
+from several threads; a model switch builds a new instance and swaps the reference.
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ import math
 import numpy as np
 import torch
 
+from app.core.jit import kernel
 from app.learning.bundle import ModelBundle, numpy_state
 from app.learning.features import human_features
 from app.learning.mapper import LatentMapper
@@ -85,6 +89,49 @@ def _selu_folded(layers: list[tuple[np.ndarray, np.ndarray]]) -> list[tuple[np.n
     return out
 
 
+_SELU, _GRU, _OUT = 0, 1, 2
+_MAX_WIDTH = 256  # values in a layer's input or output (the paper's widest is 84)
+
+
+@kernel("float64[::1](float64[::1], float64[::1], int64[:, ::1], float64)")
+def _pipeline_kernel(angles_deg: np.ndarray, params: np.ndarray, layout: np.ndarray, ln_alpha: float) -> np.ndarray:
+    """The folded network of `FastPipeline` for one frame (see `FastPipeline._pack` for the layout)."""
+    x = np.empty(_MAX_WIDTH)  # the current layer's input
+    y = np.empty(_MAX_WIDTH)  # its affine output
+    n_in = angles_deg.shape[0]
+    for i in range(n_in):
+        r = angles_deg[i] * (math.pi / 180.0)
+        x[i] = math.cos(r)
+        x[n_in + i] = math.sin(r)
+    out = np.empty(0)
+    for li in range(layout.shape[0]):
+        kind, rows, cols, o = layout[li, 0], layout[li, 1], layout[li, 2], layout[li, 3]
+        b = o + rows * cols
+        for r in range(rows):
+            acc = 0.0
+            w = o + r * cols
+            for c in range(cols):
+                acc += params[w + c] * x[c]
+            y[r] = acc + params[b + r]
+        if kind == _SELU:  # folded SELU: the next layer sees max(h, 0) + exp(min(h, 0) + ln alpha)
+            for r in range(rows):
+                h = y[r]
+                x[r] = max(h, 0.0) + math.exp(min(h, 0.0) + ln_alpha)
+        elif kind == _GRU:  # halved r, u gates (sigmoid via tanh); hands over 2h, the 0.5 folded downstream
+            hd = rows // 3
+            c = b + rows
+            for k in range(hd):
+                t_r = math.tanh(y[k])
+                t_u = math.tanh(y[hd + k])
+                x[k] = (1.0 - t_u) * math.tanh(y[2 * hd + k] + t_r * params[c + k])
+        else:  # (cos, sin) pairs -> angles
+            half = rows // 2
+            out = np.empty(half)
+            for k in range(half):
+                out[k] = math.atan2(y[half + k], y[k])
+    return out
+
+
 class FastPipeline:
     """Precomputed float64 numpy pipeline, same function as `TorchPipeline` (see the module docstring)."""
 
@@ -136,75 +183,44 @@ class FastPipeline:
             self._out = (np.ascontiguousarray(w_o), b_o + 0.0)  # + 0.0: no -0.0 bias, so atan2 never gives -pi
         self._hdim = self._gru[0][2].shape[0] if self._gru else 0
         self._ln_alpha = math.log(SELU_ALPHA)
-        self._build_single_frame()
+        self._pack()
 
-    def _build_single_frame(self) -> None:
-        """Augmented matrices and preallocated views for `__call__`: 31 numpy calls per frame, no allocation
-        but the result.
+    def _pack(self) -> None:
+        """Every folded layer in one flat float64 array, described by rows of (kind, rows, cols, offset):
+        kind 0 = affine + SELU, 1 = GRU step from h0 = 0 (weights, bias, then the r * b_hn term), 2 = the
+        output affine + atan2 over (cos, sin) pairs. The kernel walks them in order."""
+        parts: list[np.ndarray] = []
+        layout: list[tuple[int, int, int, int]] = []
+        offset = 0
 
-        Each layer's input buffer ends with a constant 1 so its bias rides in the product. After a SELU layer
-        the buffer holds [max(h, 0), exp(min(h, 0)), 1] and the next matrix is [W, alpha W, b'] (the SELU
-        constant -alpha already folded into b'), so a SELU costs min, exp and max.
-        """
-        def aug(w: np.ndarray, b: np.ndarray, selu_input: bool) -> np.ndarray:
-            if selu_input:
-                w = np.concatenate([w, SELU_ALPHA * w], axis=1)
-            return np.ascontiguousarray(np.concatenate([w, b[:, None]], axis=1))
+        def add(kind: int, w: np.ndarray, b: np.ndarray, extra: np.ndarray | None = None) -> None:
+            nonlocal offset
+            rows, cols = w.shape
+            layout.append((kind, rows, cols, offset))
+            parts.extend([np.ascontiguousarray(w, dtype=np.float64).ravel(), np.asarray(b, dtype=np.float64)])
+            offset += rows * cols + rows
+            if extra is not None:
+                parts.append(np.asarray(extra, dtype=np.float64))
+                offset += extra.shape[0]
 
-        self._mats: list[np.ndarray] = []
-        self._bufs: list[np.ndarray] = []  # input of each product, trailing 1
-        x0 = np.ones(2 * N_ANGLES + 1)
-        self._bufs.append(x0)
-        self._in_cos, self._in_sin = x0[:N_ANGLES], x0[N_ANGLES:2 * N_ANGLES]
-        self._rad = np.empty(N_ANGLES)
-        self._selu_views: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # (h, max part, exp part)
-        for i, (w, b) in enumerate(self._hidden):
-            self._mats.append(aug(w, b, selu_input=i > 0))
-            k = w.shape[0]
-            h = np.empty(k)
-            nxt = np.ones(2 * k + 1)
-            self._bufs.append(nxt)
-            self._selu_views.append((h, nxt[:k], nxt[k:2 * k]))
-        hd = self._hdim
-        self._gru_views = []
-        for j, (w, b, c) in enumerate(self._gru):
-            self._mats.append(aug(w, b, selu_input=j == 0))
-            g = np.empty(3 * hd)
-            nxt = np.ones(hd + 1)
-            self._bufs.append(nxt)
-            self._gru_views.append((g, g[:2 * hd], g[:hd], g[hd:2 * hd], g[2 * hd:], c, np.empty(hd), nxt[:hd]))
-        w, b = self._out
-        self._out_mat = aug(w, b, selu_input=not self._gru)
-        self._f = np.empty(w.shape[0])
-        n7 = w.shape[0] // 2
-        self._f_cos, self._f_sin = self._f[:n7], self._f[n7:]
+        for w, b in self._hidden:
+            add(_SELU, w, b)
+        for w, b, c in self._gru:
+            add(_GRU, w, b, c)
+        add(_OUT, *self._out)
+        self._params = np.ascontiguousarray(np.concatenate(parts))
+        self._layout = np.ascontiguousarray(np.array(layout, dtype=np.int64))
+        if max(max(r, c) for _, r, c, _ in layout) > _MAX_WIDTH:
+            raise ValueError(f"a layer is wider than the kernel's {_MAX_WIDTH} values")
 
     def __call__(self, angles_deg: np.ndarray) -> np.ndarray:
-        """(12,) degrees -> (7,) radians in (-pi, pi]."""
-        a = np.asarray(angles_deg, dtype=np.float64)
+        """(12,) degrees -> (7,) radians in (-pi, pi], a new array; one compiled call."""
+        a = angles_deg
+        if type(a) is not np.ndarray or a.dtype != np.float64 or not a.flags.c_contiguous:
+            a = np.ascontiguousarray(a, dtype=np.float64)
         if a.shape != (N_ANGLES,):
             raise ValueError(f"expected ({N_ANGLES},) operator angles in degrees, got shape {a.shape}")
-        dot, minimum, maximum, exp, tanh, multiply = np.dot, np.minimum, np.maximum, np.exp, np.tanh, np.multiply
-        r = multiply(a, math.pi / 180.0, self._rad)
-        np.cos(r, self._in_cos)
-        np.sin(r, self._in_sin)
-        bufs, mats = self._bufs, self._mats
-        for i, (h, pos, neg) in enumerate(self._selu_views):
-            dot(mats[i], bufs[i], h)
-            minimum(h, 0.0, out=neg)
-            exp(neg, neg)
-            maximum(h, 0.0, out=pos)
-        k = len(self._selu_views)
-        for j, (g, ru, t_r, t_u, g_n, c, n, out) in enumerate(self._gru_views):
-            dot(mats[k + j], bufs[k + j], g)
-            tanh(ru, ru)  # halved r and u gates: sigmoid = 0.5 (1 + tanh(x / 2))
-            multiply(t_r, c, n)
-            n += g_n
-            tanh(n, n)
-            np.subtract(1.0, t_u, t_u)
-            multiply(t_u, n, out)  # 2 h; the 0.5 is folded into the next matrix
-        dot(self._out_mat, bufs[-1], self._f)
-        return np.arctan2(self._f_sin, self._f_cos)
+        return _pipeline_kernel(a, self._params, self._layout, self._ln_alpha)
 
     def batch(self, angles_deg: np.ndarray) -> np.ndarray:
         """(N, 12) degrees -> (N, 7) radians in (-pi, pi]."""

@@ -15,6 +15,8 @@ import math
 import numpy as np
 from scipy.interpolate import CubicSpline
 
+from app.core.jit import kernel
+
 
 def _path_limits(delta: np.ndarray, vmax: np.ndarray, amax: np.ndarray) -> tuple[float, float]:
     """Largest path speed and path acceleration (in path fraction per s, per s^2) that no joint violates."""
@@ -83,9 +85,10 @@ def braking_speed(distance: np.ndarray, accel: np.ndarray, dt: float) -> np.ndar
     return (distance / dt + adt * m * (m + 1.0) / 2.0) / (m + 1.0)
 
 
+@kernel("float64(float64, float64, float64)")
 def braking_speed_scalar(distance: float, accel: float, dt: float) -> float:
-    """`braking_speed` for one joint in plain floats (the safety filter's per-joint hot path): the same law,
-    the same IEEE operations, without numpy's per-call cost."""
+    """`braking_speed` for one joint, compiled (the safety filter's and the simulator's kernels call it): the
+    same law, the same IEEE operations, without numpy's per-call cost."""
     adt = accel * dt
     m = float(math.floor((math.sqrt(1.0 + 8.0 * distance / (dt * adt)) - 1.0) / 2.0))
     return (distance / dt + adt * m * (m + 1.0) / 2.0) / (m + 1.0)

@@ -43,8 +43,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from app.robots import safety_kernel
 from app.robots.description import RobotDescription
-from app.robots.planning import braking_speed_scalar
 
 #: s; a shorter step between targets counts as no time at all (nothing moves), which also keeps the braking law
 #: away from the overflow of dividing by a vanishing dt.
@@ -93,14 +93,12 @@ class SafetyFilter:
         self.vmax = np.array(description.velocity_limits, dtype=float) * config.velocity_scale  # rad/s
         self.amax = np.array(description.acceleration_limits, dtype=float) * config.acceleration_scale  # rad/s^2
         self._continuous = np.array(description.continuous or (False,) * description.dof, dtype=bool)
-        # plain-float copies for the per-joint hot path
-        self._continuous_list = self._continuous.tolist()
-        self._lower_list, self._upper_list = self.lower.tolist(), self.upper.tolist()
-        self._vmax_list, self._amax_list = self.vmax.tolist(), self.amax.tolist()
+        self._shape = (description.dof,)
         self._names = description.joint_names
         self._last = np.clip(np.array(description.home, dtype=float), self.lower, self.upper)
         self._velocity = np.zeros(description.dof)  # rad/s implied by the last two commands
-        self._prev_goal: np.ndarray | None = None  # the last (clamped) goal, for the goal's own velocity
+        self._prev_goal = np.zeros(description.dof)  # the last (clamped) goal, for the goal's own velocity
+        self._has_prev_goal = False  # False after arming or a hold: the goal's velocity is unknown
         self._t_last = 0.0  # s, time of the last command (or of arming)
         self._t_target = 0.0  # s, time of the last target received (the watchdog's reference)
         self._armed = False
@@ -140,7 +138,7 @@ class SafetyFilter:
             raise ValueError(f"arm() needs a finite ({self.description.dof},) measured pose, got {q!r}")
         self._last = np.clip(q, self.lower, self.upper)
         self._velocity[:] = 0.0
-        self._prev_goal = None
+        self._has_prev_goal = False
         self._t_last = self._t_target = float(now)
         self._armed = True
         self._holding = False
@@ -173,13 +171,15 @@ class SafetyFilter:
             return self._refuse("refused_unarmed")
         if self._estopped:
             return self._refuse("refused_estop")
-        try:
-            target = np.array(q_raw, dtype=float)
-        except (TypeError, ValueError):
+        target = q_raw
+        if type(target) is not np.ndarray or target.dtype != np.float64 or not target.flags.c_contiguous:
+            try:
+                target = np.ascontiguousarray(q_raw, dtype=np.float64)
+            except (TypeError, ValueError):
+                return self._refuse("refused_shape")
+        if target.shape != self._shape:
             return self._refuse("refused_shape")
-        if target.shape != (self.description.dof,):
-            return self._refuse("refused_shape")
-        if not np.isfinite(target).all():
+        if not safety_kernel.all_finite(target):
             return self._refuse("refused_nonfinite")
         return self._follow(target, dt, gap)
 
@@ -194,75 +194,34 @@ class SafetyFilter:
 
     # -- internals -----------------------------------------------------------------------------------------------
     def _follow(self, target: np.ndarray, dt: float, gap: bool) -> SafetyResult:
-        # The hot path, per joint in plain Python floats: for seven joints that is several times faster than
-        # small-array numpy (whose per-call overhead dominates) and gives the same IEEE results op for op.
-        actions: list[str] = ["soft_start"] if self._soft_start else []
-        names = self._names
-        last = self._last.tolist()
-        tgt = target.tolist()
-        lower, upper = self._lower_list, self._upper_list
-        vmax, amax = self._vmax_list, self._amax_list
-        vel = self._velocity.tolist()
-        prev = None if self._prev_goal is None or gap else self._prev_goal.tolist()
-        continuous = self._continuous_list
-        two_pi = 2.0 * math.pi
-        goals, out, new_vel = [0.0] * len(tgt), [0.0] * len(tgt), [0.0] * len(tgt)
-        clamped_pos, outside_pos, too_fast_v, limited_a = [], [], [], []
-        any_limited, all_close = False, True
-        for j, t in enumerate(tgt):
-            lj = last[j]
-            if continuous[j]:
-                u = lj + (t - lj + math.pi) % two_pi - math.pi  # the turn nearest the last command
-                if abs(u - t) > 1e-9:  # whole turns; below that it is rounding, keep the input
-                    actions.append(f"unwrapped:{names[j]}")
-                    t = u
-            g = min(max(t, lower[j]), upper[j])
-            clamped = g != t
-            if clamped:
-                clamped_pos.append(names[j])
-            goals[j] = g
-            error = g - lj
-            if dt > 0.0:
-                # move with the goal's own velocity, plus close the rest no faster than still allows stopping on it
-                v_goal = (g - prev[j]) / dt if prev is not None else 0.0
-                rest = error - v_goal * dt
-                adt = amax[j] * dt
-                v = v_goal + ((rest > 0.0) - (rest < 0.0)) * braking_speed_scalar(abs(rest), amax[j], dt)
-                v = min(max(v, vel[j] - adt), vel[j] + adt)
-                v = min(max(v, -vmax[j]), vmax[j])
-                q = lj + v * dt
-                on_goal = abs(q - g) <= 1e-10
-                if on_goal:
-                    q = g
-                if q < lower[j] or q > upper[j]:  # braking overshoot at a limit: the limit wins
-                    if not clamped:
-                        outside_pos.append(names[j])
-                    q = min(max(q, lower[j]), upper[j])
-                new_vel[j] = (q - lj) / dt
-                if not on_goal:
-                    any_limited = True
-                    (too_fast_v if abs(error / dt) > vmax[j] else limited_a).append(names[j])
-            else:  # no time has passed: nothing may move (the velocity estimate is kept)
-                q = lj
-                new_vel[j] = vel[j]
-                if abs(error) > 1e-12:
-                    any_limited = True
-                    too_fast_v.append(names[j])
-            out[j] = q
-            if abs(g - q) > SOFT_START_DONE:
-                all_close = False
-        actions += [f"clamped_position:{n}" for n in clamped_pos + outside_pos]
-        actions += [f"clamped_velocity:{n}" for n in too_fast_v]
-        actions += [f"clamped_acceleration:{n}" for n in limited_a]
-        if self._soft_start and (not any_limited or all_close):
-            self._soft_start = False  # the goal is reached: the ramp is over
-        q_arr = np.array(out)
-        self._velocity = np.array(new_vel)
-        self._last = q_arr
-        self._prev_goal = np.array(goals)
+        # The per-joint law is one compiled call (app.robots.safety_kernel); only a step that did something
+        # worth reporting pays for wording it.
+        has_prev = self._has_prev_goal and not gap
+        q, flags, status = safety_kernel.follow(
+            target, self._last, self._velocity, self._prev_goal, has_prev, self.lower, self.upper, self.vmax,
+            self.amax, self._continuous, dt, SOFT_START_DONE)
+        self._has_prev_goal = True
+        actions: tuple[str, ...] = ()
+        if self._soft_start:
+            actions = ("soft_start",)
+            if not status & safety_kernel.ANY_LIMITED or status & safety_kernel.ALL_CLOSE:
+                self._soft_start = False  # the goal is reached: the ramp is over
+        if status & safety_kernel.ANY_FLAG:
+            actions += self._words(flags.tolist())
         self._holding = False
         self._streaming = True
-        return SafetyResult(q=q_arr.copy(), actions=tuple(actions), accepted=True)
+        return SafetyResult(q, actions, True)
+
+    def _words(self, flags: list[int]) -> tuple[str, ...]:
+        """The actions for the kernel's per-joint flags, in the vocabulary's order."""
+        names = self._names
+        k = safety_kernel
+        words = [f"unwrapped:{names[j]}" for j, f in enumerate(flags) if f & k.UNWRAPPED]
+        words += [f"clamped_position:{names[j]}" for j, f in enumerate(flags) if f & k.CLAMPED_POSITION]
+        words += [f"clamped_position:{names[j]}" for j, f in enumerate(flags) if f & k.OUTSIDE_POSITION]
+        words += [f"clamped_velocity:{names[j]}" for j, f in enumerate(flags) if f & k.CLAMPED_VELOCITY]
+        words += [f"clamped_acceleration:{names[j]}" for j, f in enumerate(flags) if f & k.CLAMPED_ACCELERATION]
+        return tuple(words)
 
     def _refuse(self, reason: str) -> SafetyResult:
         self._hold()
@@ -271,7 +230,7 @@ class SafetyFilter:
     def _hold(self) -> None:
         """Stop at the last command; the next accepted target ramps up from rest."""
         self._velocity[:] = 0.0
-        self._prev_goal = None
+        self._has_prev_goal = False
         self._holding = True
         self._streaming = False
         self._soft_start = True

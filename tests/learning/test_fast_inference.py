@@ -164,3 +164,27 @@ def test_single_frame_is_far_cheaper_than_eager_torch(bundle):
     fast_us, torch_us = median_us(fast), median_us(ref)
     assert fast_us < 100.0
     assert fast_us * 3 < torch_us
+
+
+@pytest.mark.parametrize("use_baseline", [False, True])
+def test_compiled_kernel_equals_its_python_source(untrained, use_baseline):
+    """The numba kernel and the same source run by the interpreter give the same numbers (to the last bits
+    that libm's tanh/exp may differ in), so the kernel's code is the specification one can read and step."""
+    from app.core.jit import interpreted
+    from app.learning.fast_inference import _pipeline_kernel
+
+    fast = FastPipeline(untrained, use_baseline=use_baseline)
+    py = interpreted(_pipeline_kernel)
+    for a in _inputs(200, seed=9):
+        compiled = fast(a)
+        source = py(a, fast._params, fast._layout, fast._ln_alpha)
+        assert np.abs(compiled - source).max() < 1e-13
+
+
+def test_single_frame_input_checks(untrained):
+    fast = FastPipeline(untrained)
+    assert fast([0] * 12).shape == (7,)  # lists and ints are converted
+    with pytest.raises(ValueError, match=r"\(12,\)"):
+        fast(np.zeros(11))
+    a = np.zeros(24)[::2]  # a non-contiguous view is copied, not misread
+    assert np.array_equal(fast(a), fast(np.zeros(12)))

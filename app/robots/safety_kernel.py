@@ -1,0 +1,112 @@
+"""The safety filter's per-joint law, compiled: `follow` is what `SafetyFilter._follow` runs on every target.
+
+Kept apart from `app.robots.safety` so that module stays the readable contract (guarantees, vocabulary, state)
+and this one the arithmetic. The source is plain Python over floats and arrays (see `app.core.jit`): the tests
+run it interpreted and compiled and require the same results, and the filter's property tests run on it.
+
+Per joint `j`, with `dt > 0`: a continuous joint's target is moved by whole turns to the one nearest the last
+command; the goal is the target clamped into the band; the joint moves with the goal's own velocity (from the
+previous goal) plus a closing speed that still allows stopping on the goal within `amax` (the discrete braking
+law of `app.robots.planning`), limited to `amax * dt` of change from the last velocity and to `vmax`; a step
+that would leave the band (braking overshoot at a limit) ends on the limit. With `dt == 0` nothing moves.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from app.core.jit import kernel
+from app.robots.planning import braking_speed_scalar
+
+#: per-joint flags in `follow`'s result, each one of `SafetyResult.actions`' words
+UNWRAPPED = 1  # unwrapped:<joint>
+CLAMPED_POSITION = 2  # clamped_position:<joint> (the target was outside the band)
+OUTSIDE_POSITION = 4  # clamped_position:<joint> (the step would have left the band)
+CLAMPED_VELOCITY = 8  # clamped_velocity:<joint>
+CLAMPED_ACCELERATION = 16  # clamped_acceleration:<joint>
+
+#: bits of `follow`'s status
+ANY_LIMITED = 1  # some joint did not reach its goal this step
+ALL_CLOSE = 2  # every joint ends within `done_tol` of its goal
+ANY_FLAG = 4  # some joint has a flag: the caller words the actions
+
+_SIGNATURE = ("Tuple((float64[::1], int64[::1], int64))(float64[::1], float64[::1], float64[::1], float64[::1], "
+              "boolean, float64[::1], float64[::1], float64[::1], float64[::1], boolean[::1], float64, float64)")
+
+
+@kernel(_SIGNATURE)
+def follow(target: np.ndarray, last: np.ndarray, velocity: np.ndarray, prev_goal: np.ndarray, has_prev: bool,
+           lower: np.ndarray, upper: np.ndarray, vmax: np.ndarray, amax: np.ndarray, continuous: np.ndarray,
+           dt: float, done_tol: float) -> tuple[np.ndarray, np.ndarray, int]:
+    """One step toward `target` (rad, finite, (dof,)). Updates `last` (the command), `velocity` (rad/s implied
+    by the last two commands) and `prev_goal` (this step's clamped goal) in place; returns (the command as a new
+    array, per-joint flags, status bits). `has_prev`: `prev_goal` holds the previous step's goal (False after a
+    hold or a pause: the goal's own velocity is then taken as 0)."""
+    n = target.shape[0]
+    out = np.empty(n)
+    flags = np.zeros(n, dtype=np.int64)
+    two_pi = 2.0 * math.pi
+    any_limited = False
+    all_close = True
+    any_flag = False
+    for j in range(n):
+        lj = last[j]
+        t = target[j]
+        f = 0
+        if continuous[j]:
+            u = lj + (t - lj + math.pi) % two_pi - math.pi  # the turn nearest the last command
+            if abs(u - t) > 1e-9:  # whole turns; below that it is rounding, keep the input
+                f |= UNWRAPPED
+                t = u
+        g = min(max(t, lower[j]), upper[j])
+        clamped = g != t
+        if clamped:
+            f |= CLAMPED_POSITION
+        error = g - lj
+        if dt > 0.0:
+            # move with the goal's own velocity, plus close the rest no faster than still allows stopping on it
+            v_goal = (g - prev_goal[j]) / dt if has_prev else 0.0
+            rest = error - v_goal * dt
+            adt = amax[j] * dt
+            sign = 1.0 if rest > 0.0 else (-1.0 if rest < 0.0 else 0.0)
+            v = v_goal + sign * braking_speed_scalar(abs(rest), amax[j], dt)
+            v = min(max(v, velocity[j] - adt), velocity[j] + adt)
+            v = min(max(v, -vmax[j]), vmax[j])
+            q = lj + v * dt
+            on_goal = abs(q - g) <= 1e-10
+            if on_goal:
+                q = g
+            if q < lower[j] or q > upper[j]:  # braking overshoot at a limit: the limit wins
+                if not clamped:
+                    f |= OUTSIDE_POSITION
+                q = min(max(q, lower[j]), upper[j])
+            velocity[j] = (q - lj) / dt
+            if not on_goal:
+                any_limited = True
+                f |= CLAMPED_VELOCITY if abs(error / dt) > vmax[j] else CLAMPED_ACCELERATION
+        else:  # no time has passed: nothing may move (the velocity estimate is kept)
+            q = lj
+            if abs(error) > 1e-12:
+                any_limited = True
+                f |= CLAMPED_VELOCITY
+        out[j] = q
+        last[j] = q
+        prev_goal[j] = g
+        if abs(g - q) > done_tol:
+            all_close = False
+        if f:
+            flags[j] = f
+            any_flag = True
+    status = (ANY_LIMITED if any_limited else 0) | (ALL_CLOSE if all_close else 0) | (ANY_FLAG if any_flag else 0)
+    return out, flags, status
+
+
+@kernel("boolean(float64[::1])")
+def all_finite(x: np.ndarray) -> bool:
+    """No NaN or inf in `x`."""
+    for v in x:  # noqa: SIM110 (a generator is not compiled as a loop)
+        if not math.isfinite(v):
+            return False
+    return True
