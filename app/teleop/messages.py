@@ -14,11 +14,16 @@ server -> client on `/ws/operator`:
 from __future__ import annotations
 
 import math
-from typing import Any, Literal
+from typing import Any, Final, Literal
 
+import orjson
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-from app.operator.angles import N_ANGLES, out_of_range
+from app.operator.angles import N_ANGLES, PLAUSIBLE_RANGES_DEG, out_of_range
+
+#: The largest `seq` accepted: targets echo it through orjson, which only encodes 64-bit integers, so a larger one
+#: would only fail when the target is sent, after the robot moved.
+SEQ_MAX: Final = 2**63 - 1
 
 
 class OperatorFrame(BaseModel):
@@ -27,7 +32,7 @@ class OperatorFrame(BaseModel):
     model_config = ConfigDict(extra="forbid", strict=True)  # "1" or true is not a number
 
     type: Literal["frame"] = "frame"
-    seq: int = Field(ge=0, description="sender's sample counter, echoed in targets and errors")
+    seq: int = Field(ge=0, le=SEQ_MAX, description="sender's sample counter, echoed in targets and errors")
     t: float | None = Field(default=None, description="sender's clock in seconds (optional)")
     angles: list[float] = Field(min_length=N_ANGLES, max_length=N_ANGLES,
                                 description="12 angles in degrees, in app.operator.angles.ANGLE_NAMES order")
@@ -49,6 +54,66 @@ class OperatorFrame(BaseModel):
         if v is not None and not math.isfinite(v):
             raise ValueError("t is not finite")
         return v
+
+
+# The fast path below reads these as plain floats: no numpy, no attribute look-ups per frame.
+_LOW: Final[tuple[float, ...]] = tuple(float(lo) for lo, _ in PLAUSIBLE_RANGES_DEG)
+_HIGH: Final[tuple[float, ...]] = tuple(float(hi) for _, hi in PLAUSIBLE_RANGES_DEG)
+_isfinite: Final = math.isfinite
+
+
+def parse_frame_fast(text: str) -> tuple[int, float | None, list[float]] | None:
+    """(seq, t, angles) of a frame message that is provably one `OperatorFrame` accepts; None when not proven.
+
+    Why: `json.loads` + `OperatorFrame.model_validate` costs ~130 us per frame when the caches are cold (frames
+    arrive every 5 ms), most of it pydantic and its numpy range check. This does the same checks in a handful of
+    plain Python comparisons on orjson's output. It only ever says "valid" or "don't know": on None the caller runs
+    the normal `json.loads` + pydantic path, which accepts the frame or words the error, so the fast path never
+    has to explain a rejection and cannot change which messages are accepted. Every check is at least as strict
+    as the contract's (tests/teleop/test_frame_parse.py checks this with hypothesis):
+
+    * orjson rejects what `json.loads` rejects and more (NaN/Infinity literals, overflow to infinity, lone
+      surrogates), and like it keeps the last of duplicate keys; an integer literal beyond 64 bits comes back as
+      a float (so such a seq is refused here, and such a t is the float pydantic would make of json.loads's int);
+    * exact types: `bool` is not a number (strict pydantic agrees); an int is a float field's value (strict
+      pydantic accepts it too and converts it, as done here);
+    * keys exactly {type, seq, angles} or {type, seq, t, angles} ("type" is required here, not defaulted);
+    * `lo <= a <= hi` is false for NaN, so the range test also proves each angle finite.
+    """
+    try:
+        d = orjson.loads(text)
+    except Exception:  # malformed, too deep, not UTF-8: let json.loads word the error
+        return None
+    if type(d) is not dict or d.get("type") != "frame":
+        return None
+    seq = d.get("seq")
+    angles = d.get("angles")
+    if type(seq) is not int or not 0 <= seq <= SEQ_MAX or type(angles) is not list or len(angles) != N_ANGLES:
+        return None
+    n = len(d)
+    if n == 4:
+        if "t" not in d:  # an unknown key (type, seq and angles are present, as checked above)
+            return None
+        t = d["t"]
+        if t is not None:
+            tt = type(t)
+            if tt is int:
+                t = float(t)  # orjson hands over at most 64-bit ints: always finite as a float
+            elif tt is not float or not _isfinite(t):
+                return None
+    elif n == 3:  # exactly type, seq and angles
+        t = None
+    else:
+        return None
+    # In place on orjson's fresh list (ours alone; discarded on None): no second list per frame.
+    for i, a in enumerate(angles):
+        if type(a) is not float:
+            if type(a) is not int:
+                return None
+            a = angles[i] = float(a)
+        if not _LOW[i] <= a <= _HIGH[i]:  # false for NaN too
+            return None
+    return seq, t, angles
 
 
 class Hello(BaseModel):
