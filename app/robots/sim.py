@@ -4,7 +4,8 @@ The simulation is a per-joint rate limiter at a fixed control rate, like the pos
 step the joint velocity is pulled toward the speed that still allows braking to rest at the target
 (`|v| <= sqrt(2 a |error|)`, in its exact discrete-time form, so it stops on the target without overshoot), changing by at most `a * dt` per step and never
 faster than `vmax`. Targets can jump anywhere; the state never moves faster or accelerates harder than the
-description's limits. Tool poses come from Pinocchio (`app.robots.kinematics`).
+description's limits. Tool poses come from the compiled forward kinematics of `app.robots.fast_kinematics`
+(identical to Pinocchio's).
 
 Two clocks:
 - `realtime=True` (the console and the service): `connect()` starts a daemon thread that steps at
@@ -12,7 +13,10 @@ Two clocks:
 - `realtime=False` (tests, deterministic data generation): nothing moves until the caller runs `step(n)`;
   the state's time is `steps * dt` from 0.
 
-Thread-safe: one lock guards the state; `read_state()` returns copies.
+Thread-safe: one lock guards the state; `read_state()` returns copies. The step, the target's check-and-clip and
+the tool pose are compiled kernels (`app.core.jit`) that release the GIL: the 250 Hz control thread then holds
+the interpreter for a few microseconds per tick instead of a dozen numpy calls, and competes less with the
+service's event loop.
 """
 
 from __future__ import annotations
@@ -22,17 +26,71 @@ import threading
 import time
 
 import numpy as np
-import pinocchio as pin
 
 from app.core.errors import DeviceNotConnectedError, EmbodyError
+from app.core.jit import kernel
 from app.robots.description import RobotDescription, get_robot
 from app.robots.driver import RobotDriver, RobotState, ToolPose
+from app.robots.fast_kinematics import ToolPoseKernel
 from app.robots.kinematics import Kinematics
-from app.robots.planning import braking_speed
+from app.robots.planning import braking_speed_scalar
 
 #: Ticks the real-time loop may fall behind and still catch up (beyond that it skips them: after a long stall,
 #: e.g. a suspended process, the arm must not replay seconds of motion at once).
 MAX_CATCH_UP_STEPS = 10
+
+
+@kernel("void(float64[::1], float64[::1], float64[::1], float64[::1], float64[::1], float64, int64)")
+def advance(q: np.ndarray, dq: np.ndarray, target: np.ndarray, vmax: np.ndarray, amax: np.ndarray, dt: float,
+            steps: int) -> None:
+    """`steps` control steps of the rate limiter, updating `q` and `dq` in place.
+
+    Per joint, the same IEEE operations as the numpy law it replaces (and `np.sign`, `np.minimum`, `np.clip`'s
+    comparisons): `reachable = min(vmax, braking_speed(|e|, amax, dt))` for the error `e = target - q`, the
+    velocity pulled toward `sign(e) * reachable` by at most `amax * dt` and clipped to `vmax`, then
+    `q += dq * dt`."""
+    for _ in range(steps):
+        for j in range(q.shape[0]):
+            error = target[j] - q[j]
+            v_max = vmax[j]
+            brake = braking_speed_scalar(abs(error), amax[j], dt)
+            reachable = v_max if (v_max <= brake or v_max != v_max) else brake
+            if error > 0.0:
+                desired = reachable
+            elif error < 0.0:
+                desired = -1.0 * reachable
+            elif error == 0.0:
+                desired = 0.0 * reachable
+            else:
+                desired = error  # NaN, as np.sign(NaN) * reachable
+            adt = amax[j] * dt
+            dv = desired - dq[j]
+            if dv == dv:  # np.clip keeps a NaN
+                dv = dv if dv > -adt else -adt
+                dv = dv if dv < adt else adt
+            v = dq[j] + dv
+            if v == v:
+                v = v if v > -v_max else -v_max
+                v = v if v < v_max else v_max
+            dq[j] = v
+            q[j] = q[j] + v * dt
+
+
+@kernel("boolean(float64[:], float64[::1], float64[::1], float64[::1])")
+def clip_target(target: np.ndarray, lower: np.ndarray, upper: np.ndarray, out: np.ndarray) -> bool:
+    """`out = np.clip(target, lower, upper)` when every value is finite (True); False, `out` untouched, when one
+    is NaN or infinite (the caller words the error). One call instead of copy, isfinite, all and clip."""
+    n = target.shape[0]
+    for j in range(n):
+        if not math.isfinite(target[j]):
+            return False
+    for j in range(n):
+        x = target[j]
+        lo = lower[j]
+        hi = upper[j]
+        x = x if x > lo else lo
+        out[j] = x if x < hi else hi
+    return True
 
 
 class SimGen3(RobotDriver):
@@ -55,7 +113,9 @@ class SimGen3(RobotDriver):
         self._lower, self._upper = self.description.limits()
         self._vmax = np.array(self.description.velocity_limits, dtype=float)
         self._amax = np.array(self.description.acceleration_limits, dtype=float)
-        self._kin = Kinematics(self.description)  # used under the lock only (not thread-safe)
+        self._pose_into = ToolPoseKernel(Kinematics(self.description)).pose_into  # stateless: any thread
+        self._pose = np.empty(7)  # the tool pose buffer (under the lock)
+        self._shape = (self.description.dof,)
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -97,12 +157,12 @@ class SimGen3(RobotDriver):
 
     def read_state(self) -> RobotState:
         with self._lock:
-            self._require_connected()
-            pose = self._kin.tool_pose(self._q)
+            if not self._connected:
+                raise self._not_connected()
+            self._pose_into(self._q, self._pose)
+            p = self._pose.tolist()
             state_q, state_dq, target, t = self._q.copy(), self._dq.copy(), self._target.copy(), self._t
-        quat = pin.Quaternion(pose.rotation)
-        tool = ToolPose(xyz=(float(pose.translation[0]), float(pose.translation[1]), float(pose.translation[2])),
-                        quat_wxyz=(float(quat.w), float(quat.x), float(quat.y), float(quat.z)))
+        tool = ToolPose(xyz=(p[0], p[1], p[2]), quat_wxyz=(p[3], p[4], p[5], p[6]))
         return RobotState(t=t, q=state_q, dq=state_dq, q_target=target, tool=tool)
 
     def send_target(self, q: np.ndarray) -> np.ndarray:
@@ -111,15 +171,17 @@ class SimGen3(RobotDriver):
         A target of the wrong shape or with NaN/inf raises `ValueError` (the safety filter refuses those before
         they get here; the driver still never stores one).
         """
-        target = np.array(q, dtype=float)
-        self._check_shape(target, "target")
-        if not np.all(np.isfinite(target)):
+        target = np.asarray(q, dtype=np.float64)  # no copy for a float64 array: `clip_target` makes the new one
+        if target.shape != self._shape:
+            self._check_shape(target, "target")
+        clipped = np.empty(self._shape)
+        if not clip_target(target, self._lower, self._upper, clipped):
             raise ValueError(f"target has non-finite values at joints {np.flatnonzero(~np.isfinite(target)).tolist()}")
-        target = np.clip(target, self._lower, self._upper)
         with self._lock:
-            self._require_connected()
-            self._target = target
-        return target.copy()
+            if not self._connected:
+                raise self._not_connected()
+            self._target = clipped
+        return clipped.copy()
 
     # -- stepping ---------------------------------------------------------------------------------------------------
     def step(self, n: int = 1) -> RobotState:
@@ -128,8 +190,8 @@ class SimGen3(RobotDriver):
             raise EmbodyError("step() drives a realtime=False SimGen3; this one runs its own control thread")
         with self._lock:
             self._require_connected()
-            for _ in range(n):
-                self._advance()
+            if n > 0:
+                self._advance(n)
                 self._t = self._steps * self.dt
         return self.read_state()
 
@@ -142,16 +204,10 @@ class SimGen3(RobotDriver):
             self._dq = np.zeros_like(self._q)
             self._target = self._q.copy()
 
-    def _advance(self) -> None:
-        """One control step (caller holds the lock)."""
-        dt = self.dt
-        error = self._target - self._q
-        reachable = np.minimum(self._vmax, braking_speed(np.abs(error), self._amax, dt))
-        desired = np.sign(error) * reachable
-        dv = np.clip(desired - self._dq, -self._amax * dt, self._amax * dt)
-        self._dq = np.clip(self._dq + dv, -self._vmax, self._vmax)
-        self._q = self._q + self._dq * dt
-        self._steps += 1
+    def _advance(self, n: int = 1) -> None:
+        """`n` control steps (caller holds the lock): `advance` updates `_q` and `_dq` in place."""
+        advance(self._q, self._dq, self._target, self._vmax, self._amax, self.dt, n)
+        self._steps += n
 
     def _run(self) -> None:
         """The real-time loop: one `_advance` per tick of an absolute schedule."""
@@ -166,16 +222,18 @@ class SimGen3(RobotDriver):
                 next_tick += behind * self.dt
                 behind = 0
             with self._lock:
-                for _ in range(behind + 1):
-                    self._advance()
+                self._advance(behind + 1)
                 self._t = now
             next_tick += (behind + 1) * self.dt
 
     # -- helpers ------------------------------------------------------------------------------------------------------
     def _require_connected(self) -> None:
         if not self._connected:
-            raise DeviceNotConnectedError(f"{type(self).__name__} ({self.description.name}) is not connected; "
-                                          "call connect() or use it as a context manager")
+            raise self._not_connected()
+
+    def _not_connected(self) -> DeviceNotConnectedError:
+        return DeviceNotConnectedError(f"{type(self).__name__} ({self.description.name}) is not connected; "
+                                       "call connect() or use it as a context manager")
 
     def _check_shape(self, q: np.ndarray, what: str) -> None:
         if q.shape != (self.description.dof,):

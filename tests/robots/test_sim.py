@@ -9,8 +9,10 @@ import pinocchio as pin
 import pytest
 
 from app.core.errors import DeviceNotConnectedError, EmbodyError
+from app.core.jit import interpreted
+from app.robots.description import get_robot
 from app.robots.factory import UnknownDriverError, make_driver
-from app.robots.sim import SimGen3
+from app.robots.sim import SimGen3, advance, clip_target
 
 
 @pytest.fixture
@@ -155,3 +157,106 @@ def test_factory_builds_a_sim_and_lists_kinds_for_an_unknown_one(gen3):
     assert isinstance(robot, SimGen3) and robot.description is gen3 and robot.dt == pytest.approx(0.01)
     with pytest.raises(UnknownDriverError, match="kinds: sim"):
         make_driver("kortex")
+
+
+def _numpy_step(q, dq, target, vmax, amax, dt):
+    """The numpy law `SimGen3._advance` ran before it was compiled (with `planning.braking_speed`), kept here as
+    the reference the kernel must reproduce bit for bit."""
+    def braking_speed(distance, accel, dt):
+        adt = accel * dt
+        m = np.floor((np.sqrt(1.0 + 8.0 * distance / (dt * adt)) - 1.0) / 2.0)
+        return (distance / dt + adt * m * (m + 1.0) / 2.0) / (m + 1.0)
+
+    error = target - q
+    reachable = np.minimum(vmax, braking_speed(np.abs(error), amax, dt))
+    desired = np.sign(error) * reachable
+    dv = np.clip(desired - dq, -amax * dt, amax * dt)
+    dq = np.clip(dq + dv, -vmax, vmax)
+    q = q + dq * dt
+    return q, dq
+
+
+def _bits(a: np.ndarray) -> bytes:
+    return np.ascontiguousarray(a, dtype=np.float64).tobytes()  # -0.0 and 0.0 differ here
+
+
+@pytest.mark.parametrize("name", ["gen3", "panda"])  # panda: a different speed limit per joint
+def test_compiled_step_is_bit_identical_to_the_numpy_law(name, rng):
+    desc = get_robot(name)
+    lo, hi = desc.limits()
+    vmax, amax = np.array(desc.velocity_limits), np.array(desc.acceleration_limits)
+    dt = 1.0 / 250.0
+    source = interpreted(advance)
+    steps = 0
+    for trial in range(200):
+        q = rng.uniform(lo, hi)
+        dq = rng.uniform(-vmax, vmax) * rng.choice([0.0, 0.1, 1.0])
+        # far targets, targets within a few braking steps, and joints exactly on target
+        target = q + rng.choice([1.0, 1e-3, 1e-6, 0.0], size=q.shape) * rng.uniform(-1.0, 1.0, size=q.shape)
+        ref_q, ref_dq = q.copy(), dq.copy()
+        fast_q, fast_dq = q.copy(), dq.copy()
+        for _ in range(int(rng.integers(1, 40))):
+            ref_q, ref_dq = _numpy_step(ref_q, ref_dq, target, vmax, amax, dt)
+            advance(fast_q, fast_dq, target, vmax, amax, dt, 1)
+            steps += 1
+            assert _bits(fast_q) == _bits(ref_q) and _bits(fast_dq) == _bits(ref_dq), (trial, steps)
+        n = trial % 3 + 1  # a few more steps in one call of the same source run by Python
+        source(fast_q, fast_dq, target, vmax, amax, dt, n)
+        for _ in range(n):
+            ref_q, ref_dq = _numpy_step(ref_q, ref_dq, target, vmax, amax, dt)
+        assert _bits(fast_q) == _bits(ref_q) and _bits(fast_dq) == _bits(ref_dq), trial
+    assert steps > 3000
+
+
+def test_stepping_n_at_once_equals_n_single_steps(gen3, rng):
+    lo, hi = gen3.limits()
+    with SimGen3(gen3, realtime=False) as one, SimGen3(gen3, realtime=False) as many:
+        for _ in range(20):
+            target = rng.uniform(lo, hi)
+            one.send_target(target)
+            many.send_target(target)
+            n = int(rng.integers(1, 60))
+            for _ in range(n):
+                a = one.step()
+            b = many.step(n)
+            assert _bits(a.q) == _bits(b.q) and _bits(a.dq) == _bits(b.dq) and a.t == b.t
+
+
+def test_send_target_clips_like_np_clip_into_a_new_array(sim, gen3, rng):
+    lo, hi = gen3.limits()
+    for _ in range(200):
+        target = rng.uniform(lo - 1.0, hi + 1.0)
+        sent = sim.send_target(target)
+        assert _bits(sent) == _bits(np.clip(target, lo, hi))
+        assert sent is not target
+    sent[:] = 0.0  # the caller owns what it got back: the driver's target does not change with it
+    assert _bits(sim.read_state().q_target) == _bits(np.clip(target, lo, hi))
+    assert np.array_equal(sim.send_target(list(gen3.home)), np.array(gen3.home))  # lists, ints, views
+    assert np.array_equal(sim.send_target(np.zeros(7, dtype=np.int64)), np.zeros(7))
+    assert np.array_equal(sim.send_target(np.zeros((7, 2))[:, 0]), np.zeros(7))
+    with pytest.raises(ValueError, match=r"non-finite values at joints \[0, 5\]"):
+        sim.send_target(np.array([np.inf, 0, 0, 0, 0, -np.inf, 0]))
+    assert np.array_equal(sim.read_state().q_target, np.zeros(7))  # a refused target is never stored
+    with pytest.raises(ValueError, match=r"shape \(7,\)"):
+        sim.send_target(np.zeros((1, 7)))
+
+
+def test_clip_target_refuses_non_finite_values_without_writing(gen3):
+    lo, hi = gen3.limits()
+    out = np.full(7, 5.0)
+    assert not clip_target(np.array([0, 0, 0, np.nan, 0, 0, 0.0]), lo, hi, out)
+    assert np.all(out == 5.0)
+    assert clip_target(np.full(7, -0.0), lo, hi, out)
+    assert _bits(out) == _bits(np.clip(np.full(7, -0.0), lo, hi))
+
+
+def test_read_state_tool_pose_is_pinocchios_along_a_motion(sim, kin, gen3, rng):
+    lo, hi = gen3.limits()
+    for _ in range(20):
+        sim.send_target(rng.uniform(lo, hi))
+        state = sim.step(int(rng.integers(1, 100)))
+        pose = kin.tool_pose(state.q)
+        quat = pin.Quaternion(pose.rotation)
+        assert np.abs(np.array(state.tool.xyz) - pose.translation).max() <= 1e-12
+        assert np.abs(np.array(state.tool.quat_wxyz) - [quat.w, quat.x, quat.y, quat.z]).max() <= 1e-12
+        assert all(type(v) is float for v in (*state.tool.xyz, *state.tool.quat_wxyz))
