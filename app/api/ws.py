@@ -18,7 +18,7 @@ from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 from pydantic import ValidationError
 
 from app.api.deps import websocket_token_ok
-from app.teleop.messages import Hello, OperatorFrame
+from app.teleop.messages import Hello, OperatorFrame, parse_frame_fast
 from app.teleop.operator_slot import OperatorConnection
 from app.teleop.service import TeleopService
 
@@ -101,7 +101,17 @@ async def operator_socket(websocket: WebSocket) -> None:
                 await _error(service, websocket, None, f"message of {len(text)} bytes exceeds the limit of "
                              f"{settings.max_message_bytes} bytes")
                 continue
-            await _handle_text(service, conn, websocket, text, recv_ns, limiter, activate)
+            parsed = parse_frame_fast(text)  # None: not proven a valid frame; the full path decides and words it
+            if parsed is None:
+                await _handle_text(service, conn, websocket, text, recv_ns, limiter, activate)
+            else:
+                seq = parsed[0]
+                if not service.operator.is_active(conn):
+                    await _not_active(service, websocket, seq)
+                elif not limiter.allow(recv_ns * 1e-9):
+                    await _flood(service, websocket, seq)
+                else:
+                    await _drive(service, websocket, *parsed, recv_ns)
             # Let the subscribers' pumps send this target now, even when frames arrive in a burst.
             await asyncio.sleep(0)
     except WebSocketDisconnect:
@@ -128,22 +138,14 @@ async def _handle_text(service: TeleopService, conn: OperatorConnection, websock
     kind = data.get("type")
     if kind == "frame":
         if not service.operator.is_active(conn):
-            return await _error(service, websocket, seq, "you are not the active operator; "
-                                'send {"type": "hello", "takeover": true} to take over')
-        if not limiter.allow(recv_ns * 1e-9):
-            return await _error(service, websocket, seq, f"flood: more than {service.settings.max_frame_rate_hz:.0f}"
-                                " frames/s; frame dropped")
+            return await _not_active(service, websocket, seq)
+        if not limiter.allow(recv_ns * 1e-9):  # before validation: a flood of bad frames is a flood too
+            return await _flood(service, websocket, seq)
         try:
             frame = OperatorFrame.model_validate(data)
         except ValidationError as exc:
             return await _error(service, websocket, seq, _validation_detail(exc))
-        try:
-            if service.handle_frame(frame, recv_ns) is None:
-                await _error(service, websocket, seq, "no model is active: activate one (POST /api/models/{id}/"
-                             "activate); the robot holds")
-        except Exception as exc:  # a model or driver fault: report it, hold, keep serving
-            log.exception("frame %s failed", seq)
-            await _error(service, websocket, seq, f"internal error on this frame, robot holds: {exc}")
+        await _drive(service, websocket, frame.seq, frame.t, frame.angles, recv_ns)
     elif kind == "hello":
         try:
             hello = Hello.model_validate(data)
@@ -173,6 +175,28 @@ async def _handle_text(service: TeleopService, conn: OperatorConnection, websock
         await _send(websocket, {"type": "pong", "seq": seq, "t": time.time()})
     else:
         await _error(service, websocket, seq, f"unknown message type {kind!r}; expected \"frame\" or \"hello\"")
+
+
+async def _drive(service: TeleopService, websocket: WebSocket, seq: int, t: float | None, angles: list[float],
+                 recv_ns: int) -> None:
+    """A valid frame from the active operator, within the rate limit: drive the robot with it."""
+    try:
+        if service.handle_values(seq, t, angles, recv_ns) is None:
+            await _error(service, websocket, seq, "no model is active: activate one (POST /api/models/{id}/"
+                         "activate); the robot holds")
+    except Exception as exc:  # a model or driver fault: report it, hold, keep serving
+        log.exception("frame %s failed", seq)
+        await _error(service, websocket, seq, f"internal error on this frame, robot holds: {exc}")
+
+
+async def _flood(service: TeleopService, websocket: WebSocket, seq: int | None) -> None:
+    await _error(service, websocket, seq, f"flood: more than {service.settings.max_frame_rate_hz:.0f} frames/s; "
+                 "frame dropped")
+
+
+async def _not_active(service: TeleopService, websocket: WebSocket, seq: int | None) -> None:
+    await _error(service, websocket, seq, "you are not the active operator; "
+                 'send {"type": "hello", "takeover": true} to take over')
 
 
 async def _error(service: TeleopService, websocket: WebSocket, seq: int | None, detail: str) -> None:

@@ -10,12 +10,15 @@ from __future__ import annotations
 import time
 from collections import deque
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
 
-@dataclass(frozen=True)
-class Snapshot:
+class Snapshot(NamedTuple):
+    """Immutable; a NamedTuple because the hot path builds one per frame (a frozen dataclass costs several
+    times as much to construct)."""
+
     t: float = 0.0  # s, time.perf_counter() of the last target
     seq: int = -1
     angles: np.ndarray | None = None  # (12,) deg, the last accepted operator frame

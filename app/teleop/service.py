@@ -21,6 +21,7 @@ import orjson
 from app.core.config import Settings
 from app.robots.description import get_robot
 from app.robots.driver import RobotDriver
+from app.robots.fast_kinematics import ToolPoseKernel
 from app.robots.kinematics import Kinematics
 from app.robots.safety import SafetyConfig, SafetyFilter
 from app.teleop.hub import Hub
@@ -36,11 +37,9 @@ log = logging.getLogger("embody.service")
 Tap = Callable[[str, dict[str, Any]], None]  # (topic, message) -> None; must not block
 
 
-def _quat_wxyz(rotation: np.ndarray) -> list[float]:
-    import pinocchio as pin
-
-    q = pin.Quaternion(rotation)
-    return [q.w, q.x, q.y, q.z]
+def _frame_record(seq: int, t: float | None, angles_deg: list[float], recv_t: float) -> dict[str, Any]:
+    """What recorders store of an operator frame (the `OperatorFrame` fields, plus the receipt time)."""
+    return {"type": "frame", "seq": seq, "t": t, "angles": list(angles_deg), "recv_t": recv_t}
 
 
 class TeleopService:
@@ -56,6 +55,7 @@ class TeleopService:
             position_margin=settings.position_margin, velocity_scale=settings.velocity_scale,
             watchdog_timeout=settings.watchdog_timeout))
         self.kin = Kinematics(self.description)
+        self.tool = ToolPoseKernel(self.kin)  # the tool pose of every target, one compiled call
         self.models = ModelStore(settings.models_dir, self.description.name, settings.max_upload_bytes)
         self.active: ActiveModel | None = None
         self.previous_model_id: str | None = None
@@ -115,28 +115,34 @@ class TeleopService:
 
     # -- the hot path -----------------------------------------------------------------------------------------
     def handle_frame(self, frame: OperatorFrame, recv_ns: int) -> dict[str, Any] | None:
-        """Turn one validated frame into a safe target, send it and publish it. Returns the target message,
-        or None when no model is active."""
+        """`handle_values` for a validated `OperatorFrame`."""
+        return self.handle_values(frame.seq, frame.t, frame.angles, recv_ns)
+
+    def handle_values(self, seq: int, t: float | None, angles_deg: list[float], recv_ns: int) -> dict[str, Any] | None:
+        """Turn one validated frame (`seq`, sender's `t`, 12 angles in degrees) received at `recv_ns`
+        (`time.perf_counter_ns()`) into a safe target, send it and publish it. Returns the target message,
+        `{"type": "recorded", ...}` in demonstration mode, or None when no model is active.
+
+        Every step is one compiled call or a few plain operations (see app/core/jit.py for why that matters
+        more than arithmetic here)."""
         active = self.active  # one read: a switch between frames is atomic for this frame
         now = recv_ns * 1e-9
         self.live.source.frame(now)
         self.counters["frames"] += 1
-        angles = np.asarray(frame.angles, dtype=float)
+        angles = np.array(angles_deg, dtype=np.float64)
         if self.smoother is not None:
             angles = self.smoother(angles, now)
         if self.mode == "demonstration":  # the operator mimics; the robot plays the action
-            snap = self.live.snapshot
-            self.live.snapshot = Snapshot(t=snap.t, seq=frame.seq, angles=angles, q=snap.q, q_raw=snap.q_raw,
-                                          tool_xyz=snap.tool_xyz, safety=snap.safety)
+            self.live.snapshot = self.live.snapshot._replace(seq=seq, angles=angles)
             if self.taps:
-                self._tap("/operator/frame", {**frame.model_dump(), "recv_t": now})
-            return {"type": "recorded", "seq": frame.seq}
+                self._tap("/operator/frame", _frame_record(seq, t, angles_deg, now))
+            return {"type": "recorded", "seq": seq}
         if active is None:
             return None
         q_raw = active.pipeline(angles)
-        msg = self._command(q_raw, now, recv_ns, frame.seq, angles)
+        msg = self._command(q_raw, now, recv_ns, seq, angles)
         if self.taps:
-            self._tap("/operator/frame", {**frame.model_dump(), "recv_t": now})
+            self._tap("/operator/frame", _frame_record(seq, t, angles_deg, now))
             self._tap("/robot/target", {**msg, "recv_t": now})
         return msg
 
@@ -154,13 +160,14 @@ class TeleopService:
                  source: str | None = None) -> dict[str, Any]:
         result = self.safety.filter(q_raw, now)
         sent = self.driver.send_target(result.q)
-        pose = self.kin.tool_pose(sent)
+        pose = self.tool.pose(sent)  # (7,): xyz, then the quaternion w, x, y, z
+        p = pose.tolist()
         msg: dict[str, Any] = {
             "type": "target",
             "seq": seq,
             "q": sent.tolist(),
             "q_raw": q_raw.tolist(),
-            "tool": {"xyz": pose.translation.tolist(), "quat_wxyz": _quat_wxyz(pose.rotation)},
+            "tool": {"xyz": p[:3], "quat_wxyz": p[3:]},
             "latency_us": 0,
             "safety": list(result.actions),
         }
@@ -171,10 +178,11 @@ class TeleopService:
         self.counters["targets"] += 1
         if not result.accepted:
             self.counters["held"] += 1
-        self.live.snapshot = Snapshot(t=now, seq=seq, angles=angles, q=sent, q_raw=q_raw,
-                                      tool_xyz=pose.translation.copy(), safety=result.actions)
-        self.live.latency_us.append(msg["latency_us"])
-        self.live.trail.append(pose.translation.copy())
+        live = self.live
+        xyz = pose[:3]
+        live.snapshot = Snapshot(now, seq, angles, sent, q_raw, xyz, result.actions)
+        live.latency_us.append(msg["latency_us"])
+        live.trail.append(xyz)
         return msg
 
     async def _watchdog_loop(self) -> None:
