@@ -138,11 +138,24 @@ async def measure(port: int, rate_hz: float, seconds: float) -> dict:
             await asyncio.wait_for(done.wait(), 3.0)
         rx.cancel()
         drain.cancel()
-    lat = (got_at - sent_at) * 1000.0
+    return _stats([(got_at - sent_at) * 1000.0], [server_us])
+
+
+def _stats(latencies_ms: list[np.ndarray], server_us: list[np.ndarray]) -> dict:
+    """Pooled statistics of one or more runs (each run's frames: latency in ms, NaN = never received)."""
+    lat = np.concatenate(latencies_ms)
+    srv = np.concatenate(server_us)
     ok = ~np.isnan(lat)
-    return {"n": n, "lost": int((~ok).sum()), "p50": float(np.median(lat[ok])), "p99": float(np.percentile(lat[ok], 99)),
-            "max": float(lat[ok].max()), "server_p50_us": float(np.nanmedian(server_us)) if np.isfinite(server_us).any() else float("nan"),
-            "server_p99_us": float(np.nanpercentile(server_us, 99)) if np.isfinite(server_us).any() else float("nan")}
+    has_srv = np.isfinite(srv).any()
+    return {"n": int(lat.size), "lost": int((~ok).sum()), "p50": float(np.median(lat[ok])),
+            "p99": float(np.percentile(lat[ok], 99)), "max": float(lat[ok].max()),
+            "server_p50_us": float(np.nanmedian(srv)) if has_srv else float("nan"),
+            "server_p99_us": float(np.nanpercentile(srv, 99)) if has_srv else float("nan"),
+            "run_p50s": [float(np.nanmedian(x)) for x in latencies_ms], "_lat": latencies_ms, "_srv": server_us}
+
+
+def _pool(runs: list[dict]) -> dict:
+    return _stats([x for r in runs for x in r["_lat"]], [x for r in runs for x in r["_srv"]])
 
 
 async def throughput(port: int, n: int = 5000) -> float:
@@ -181,7 +194,8 @@ async def throughput(port: int, n: int = 5000) -> float:
 
 
 def _row(label: str, r: dict) -> str:
-    return (f"| {label} | {r['n']} | {r['lost']} | {r['p50']:.3f} | {r['p99']:.3f} | {r['max']:.2f} | "
+    runs = " / ".join(f"{x:.3f}" for x in r["run_p50s"])
+    return (f"| {label} | {r['n']} | {r['lost']} | {r['p50']:.3f} | {r['p99']:.3f} | {r['max']:.2f} | {runs} | "
             f"{r['server_p50_us']:.0f} | {r['server_p99_us']:.0f} |")
 
 
@@ -193,16 +207,22 @@ def _start_retrain(port: int) -> str:
     return r.json()["id"]
 
 
+ROUNDS = 3  # the relay and the service alternate, so a change in the machine's load hits both alike
+
+
 def run(quick: bool = False) -> str:
-    s200, s1k = (5.0, 5.0) if quick else (30.0, 10.0)
+    s200, s1k = (5.0, 5.0) if quick else (30.0, 10.0)  # in all, per configuration, split into ROUNDS runs
     rows = []
     results = {}
-    with relay() as rport:
-        results["relay200"] = asyncio.run(measure(rport, 200, s200))
-        results["relay1k"] = asyncio.run(measure(rport, 1000, s1k))
-    with service() as sport:
-        results["svc200"] = asyncio.run(measure(sport, 200, s200))
-        results["svc1k"] = asyncio.run(measure(sport, 1000, s1k))
+    load_start = os.getloadavg()[0]
+    runs: dict[str, list[dict]] = {"relay200": [], "svc200": [], "relay1k": [], "svc1k": []}
+    with relay() as rport, service() as sport:
+        for _ in range(ROUNDS):
+            runs["relay200"].append(asyncio.run(measure(rport, 200, s200 / ROUNDS)))
+            runs["svc200"].append(asyncio.run(measure(sport, 200, s200 / ROUNDS)))
+            runs["relay1k"].append(asyncio.run(measure(rport, 1000, s1k / ROUNDS)))
+            runs["svc1k"].append(asyncio.run(measure(sport, 1000, s1k / ROUNDS)))
+        results.update({k: _pool(v) for k, v in runs.items()})
         results["fps"] = asyncio.run(throughput(sport, 2000 if quick else 5000))
         job = _start_retrain(sport)
         time.sleep(3.0)  # let the training process get going
@@ -235,11 +255,16 @@ def run(quick: bool = False) -> str:
         "## End-to-end latency (frame sent -> target received, loopback)",
         "",
         "Command: `python -m bench --only latency`. Each client sends at a fixed rate and timestamps the target "
-        "with the same seq on `/ws/robot`; the relay rows are a bare websockets relay run in the same session. The service runs as "
-        "`embody serve --no-viser` in its own process unless the row says the scene is on.",
+        "with the same seq on `/ws/robot`; the relay rows are a bare websockets relay (bench/relay.py). The "
+        "service runs as `embody serve --no-viser` in its own process unless the row says the scene is on. "
+        f"Relay and service run side by side: both servers up, the client alternating between them in {ROUNDS} "
+        "rounds (200 Hz, then 1 kHz, each round a third of the 30 s / 10 s); the first four rows pool the "
+        "rounds, and \"run p50s\" gives each round's own median. `latency_us` is the server's time from "
+        "receipt of the frame to the target's hand-over to the subscribers' queues.",
+        f"Load average at the start: {load_start:.2f}.",
         "",
-        "| run | frames | lost | p50 ms | p99 ms | max ms | server p50 us | server p99 us |",
-        "|---|---|---|---|---|---|---|---|",
+        "| run | frames | lost | p50 ms | p99 ms | max ms | run p50s ms | server p50 us | server p99 us |",
+        "|---|---|---|---|---|---|---|---|---|",
         *rows,
         "",
         f"- 200 Hz p99 {results['svc200']['p99']:.3f} ms (target <= 2 ms): "
