@@ -9,6 +9,8 @@ COPY app ./app
 COPY static ./static
 COPY models ./models
 RUN pip install -e . && mkdir -p recordings data
+# Compile the hot path's numba kernels into their on-disk cache now, so the container starts without it.
+RUN python -c "import app.teleop.service, app.teleop.smoothing"
 EXPOSE 8000 8080
 # Bound to 0.0.0.0 the service refuses to start without EMBODY_API_TOKEN.
 CMD ["embody", "serve", "--host", "0.0.0.0", "--port", "8000", "--viser-port", "8080", "--demo"]
