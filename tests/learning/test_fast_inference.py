@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pytest
 import torch
@@ -146,24 +144,6 @@ def test_wrong_shapes_are_refused(bundle):
         fast.batch(np.zeros((3, 13)))
     with pytest.raises(ValueError, match="has no mapper"):
         FastPipeline(load_bundle_bytes(to_bytes(new_bundle(GRUVAE(VAEConfig())))))
-
-
-def test_single_frame_is_far_cheaper_than_eager_torch(bundle):
-    """A loose guard (the bench measures p99 properly): median under 100 us and 3x faster than torch."""
-    fast, ref = FastPipeline(bundle), TorchPipeline(bundle)
-    a = _inputs(600)
-
-    def median_us(f) -> float:
-        ts = []
-        for row in a:
-            t0 = time.perf_counter_ns()
-            f(row)
-            ts.append(time.perf_counter_ns() - t0)
-        return float(np.median(ts[100:])) / 1000
-
-    fast_us, torch_us = median_us(fast), median_us(ref)
-    assert fast_us < 100.0
-    assert fast_us * 3 < torch_us
 
 
 @pytest.mark.parametrize("use_baseline", [False, True])

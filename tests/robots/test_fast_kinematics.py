@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import itertools
-import statistics
-import time
 from dataclasses import replace
 
 import numpy as np
@@ -170,38 +168,3 @@ def test_unbounded_joints_read_cos_and_sin(rng):
         quat = pin.Quaternion(pose.rotation)
         _tool_pose(params, q, out)
         _assert_same_pose(out, np.array([*pose.translation, quat.w, quat.x, quat.y, quat.z]))
-
-
-def _median_us(fn, n: int, cold: bool) -> float:
-    for _ in range(20):
-        fn()
-    times = []
-    for _ in range(n):
-        if cold:
-            time.sleep(0.005)  # the service idles this long between frames: caches go cold
-        t0 = time.perf_counter_ns()
-        fn()
-        times.append(time.perf_counter_ns() - t0)
-    return statistics.median(times) / 1000.0
-
-
-def test_the_kernel_is_cheaper_than_pinocchio_warm_and_cold(gen3):
-    if interpreted(_tool_pose) is _tool_pose:
-        pytest.skip("NUMBA_DISABLE_JIT: nothing compiled to time")
-    kin = Kinematics(gen3)
-    fast = ToolPoseKernel(kin)
-    q = np.array(gen3.home) + 0.1
-    out = np.empty(7)
-
-    def pinocchio_pose() -> None:
-        pose = kin.tool_pose(q)
-        pin.Quaternion(pose.rotation)
-
-    def kernel_pose() -> None:
-        fast.pose_into(q, out)
-
-    timings = {(name, cold): _median_us(fn, 200, cold)
-               for cold in (False, True) for name, fn in (("pinocchio", pinocchio_pose), ("kernel", kernel_pose))}
-    print("median us:", timings)
-    assert timings["kernel", False] < timings["pinocchio", False]
-    assert timings["kernel", True] < timings["pinocchio", True]

@@ -1,0 +1,160 @@
+"""The service's per-frame hot path, stage by stage, warm and after idling, beside the implementations it replaced.
+
+In one process (no sockets): a `TeleopService` with the shipped default bundle and the simulated Gen3. Each
+stage is timed alone, one call per sample, warm (calls back to back) and cold (one call after a 5 ms sleep, the
+idle between frames at 200 Hz, after which every call runs from caches that other work evicted). Where the
+previous implementation is still at hand it is timed in the same loop, interleaved, so load hits both alike:
+parsing (json.loads + the pydantic contract), the network (the precomputed-numpy path, bench/bench_inference.py)
+and the tool pose (Pinocchio + pin.Quaternion). The last rows are the whole `handle_values` (what `latency_us`
+measures, minus the socket) with the parse in front. `python -m bench --only hot_path`.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+
+from bench.bench_inference import NumpyFolded
+from bench.bench_latency import _angles
+
+ROOT = Path(__file__).resolve().parents[1]
+COLD_GAP_S = 0.005
+
+
+def _paths(svc, texts: list[str]) -> dict[str, list[tuple[str, Callable[[int], object]]]]:
+    """The frame's stages in order, as the service runs them, and the same with the previous implementations
+    where they are still at hand (the safety filter and the driver are the same in both)."""
+    from app.teleop.messages import OperatorFrame, parse_frame_fast
+
+    pipeline = svc.active.pipeline
+    numpy_path = NumpyFolded(pipeline)
+    kin, tool = svc.kin, svc.tool
+    state: dict[str, object] = {}
+    clock = [time.perf_counter()]
+
+    def parse_fast(i: int) -> None:
+        seq, t, angles = parse_frame_fast(texts[i])
+        state["a"] = np.array(angles, dtype=np.float64)
+
+    def parse_pydantic(i: int) -> None:
+        frame = OperatorFrame.model_validate(json.loads(texts[i]))
+        state["a"] = np.array(frame.angles, dtype=np.float64)
+
+    def safety(i: int) -> None:
+        clock[0] += 0.005
+        state["q"] = svc.safety.filter(state["q_raw"], clock[0]).q
+
+    def send(i: int) -> None:
+        state["sent"] = svc.driver.send_target(state["q"])
+
+    def pinocchio_pose(i: int) -> None:
+        pose = kin.tool_pose(state["sent"])
+        q = pin.Quaternion(pose.rotation)
+        state["tool"] = [*pose.translation.tolist(), q.w, q.x, q.y, q.z]
+
+    return {
+        "current": [("parse", parse_fast), ("network", lambda i: state.__setitem__("q_raw", pipeline(state["a"]))),
+                    ("safety filter", safety), ("driver send_target", send),
+                    ("tool pose", lambda i: state.__setitem__("tool", tool.pose(state["sent"]).tolist()))],
+        "previous": [("parse", parse_pydantic),
+                     ("network", lambda i: state.__setitem__("q_raw", numpy_path(state["a"]))),
+                     ("safety filter", safety), ("driver send_target", send), ("tool pose", pinocchio_pose)],
+    }
+
+
+def run(quick: bool = False) -> str:
+    from app.core.config import Settings
+    from app.teleop.service import TeleopService
+
+    n_warm, n_cold = (300, 100) if quick else (2000, 600)
+    texts = [json.dumps({"type": "frame", "seq": i, "t": 1.0 + i / 200, "angles": _angles(i, 200.0)})
+             for i in range(max(n_warm, n_cold))]
+    load_start = os.getloadavg()[0]
+    with tempfile.TemporaryDirectory(prefix="embody-bench-") as tmp:
+        settings = Settings(models_dir=ROOT / "models", recordings_dir=Path(tmp), viser=False)
+
+        async def measure() -> tuple[dict, dict]:
+            svc = TeleopService(settings)
+            await svc.start()
+            try:
+                paths = _paths(svc, texts)
+                times = {(p, name, mode): [] for p, stages in paths.items() for name, _ in stages
+                         for mode in ("warm", "cold")}
+                whole = {(p, mode): [] for p in paths for mode in ("warm", "cold")}
+                for mode, n in (("warm", n_warm), ("cold", n_cold)):
+                    for i in range(n):
+                        for p, stages in paths.items():  # the two paths alternate frame by frame
+                            if mode == "cold":
+                                time.sleep(COLD_GAP_S)
+                            start = time.perf_counter_ns()
+                            for name, fn in stages:
+                                t0 = time.perf_counter_ns()
+                                fn(i)
+                                times[p, name, mode].append((time.perf_counter_ns() - t0) / 1000.0)
+                            whole[p, mode].append((time.perf_counter_ns() - start) / 1000.0)
+                # the service's own entry point, cold, as the socket calls it
+                handle: list[float] = []
+                from app.teleop.messages import parse_frame_fast
+                for i in range(n_cold):
+                    time.sleep(COLD_GAP_S)
+                    t0 = time.perf_counter_ns()
+                    svc.handle_values(*parse_frame_fast(texts[i]), t0)
+                    handle.append((time.perf_counter_ns() - t0) / 1000.0)
+                whole["service", "cold"] = handle
+                return times, whole
+            finally:
+                await svc.stop()
+
+        times, whole = asyncio.run(measure())
+
+    def cell(v: list[float]) -> str:
+        a = np.array(v[10:])
+        return f"{np.median(a):.1f} / {np.percentile(a, 99):.1f}"
+
+    stage_names = [name for name, _ in _STAGES]
+    rows = [f"| {name} | {cell(times['current', name, 'warm'])} | {cell(times['current', name, 'cold'])} | "
+            f"{cell(times['previous', name, 'warm'])} | {cell(times['previous', name, 'cold'])} |"
+            for name in stage_names]
+    rows.append(f"| **all five** | {cell(whole['current', 'warm'])} | {cell(whole['current', 'cold'])} | "
+                f"{cell(whole['previous', 'warm'])} | {cell(whole['previous', 'cold'])} |")
+    cur, prev, svc_cold = (np.median(whole["current", "cold"][10:]), np.median(whole["previous", "cold"][10:]),
+                           np.median(whole["service", "cold"][10:]))
+    return "\n".join([
+        "## The hot path, stage by stage (in process)",
+        "",
+        f"Command: `python -m bench --only hot_path`. A frame's stages in the service's order, each timed, "
+        f"{n_warm} frames back to back (warm) and {n_cold} frames each after a {COLD_GAP_S * 1000:.0f} ms sleep "
+        "(cold: the idle between frames at 200 Hz). The current path and the previous implementations (where "
+        "still at hand: the pydantic parse, the precomputed-numpy network, Pinocchio's tool pose; the safety "
+        "filter and driver are today's in both) alternate frame by frame in the same run. Shipped default "
+        f"bundle, simulated Gen3, frames as in the latency bench. Load average at the start: {load_start:.2f}. "
+        "Microseconds per frame, median / p99.",
+        "",
+        "| stage | current, warm | current, cold | previous, warm | previous, cold |",
+        "|---|---|---|---|---|",
+        *rows,
+        "",
+        f"- Cold frame, the five stages: {cur:.0f} us now against {prev:.0f} us with the previous parse, network "
+        f"and tool pose. The service's own entry point, parse + `handle_values` (message, publish and live state "
+        f"included), cold: median {svc_cold:.0f} us. That is what the server-side `latency_us` of the latency "
+        "section times on the live socket, where it comes out lower: the socket's receive path, run just "
+        "before it, leaves part of the interpreter warm.",
+        "- A stage's cold cost tracks how much code it touches more than its arithmetic: that is why each stage "
+        "is one compiled call (app/core/jit.py).",
+    ])
+
+
+_STAGES = [("parse", None), ("network", None), ("safety filter", None), ("driver send_target", None),
+           ("tool pose", None)]
+
+
+if __name__ == "__main__":
+    print(run(quick=True))
