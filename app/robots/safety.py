@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -71,8 +72,9 @@ class SafetyConfig:
             raise ValueError(f"SafetyConfig.position_margin must be >= 0, got {self.position_margin}")
 
 
-@dataclass(frozen=True)
-class SafetyResult:
+class SafetyResult(NamedTuple):
+    """Immutable (a NamedTuple: the hot path builds one per frame)."""
+
     q: np.ndarray  # (dof,) the command to send
     actions: tuple[str, ...]  # what the filter did, e.g. ("clamped_velocity:joint_2",); () = unchanged
     accepted: bool  # False: the target was refused and q is the held pose
@@ -93,14 +95,14 @@ class SafetyFilter:
         self.vmax = np.array(description.velocity_limits, dtype=float) * config.velocity_scale  # rad/s
         self.amax = np.array(description.acceleration_limits, dtype=float) * config.acceleration_scale  # rad/s^2
         self._continuous = np.array(description.continuous or (False,) * description.dof, dtype=bool)
+        self._limits = np.ascontiguousarray(np.stack([self.lower, self.upper, self.vmax, self.amax]))
         self._shape = (description.dof,)
         self._names = description.joint_names
-        self._last = np.clip(np.array(description.home, dtype=float), self.lower, self.upper)
-        self._velocity = np.zeros(description.dof)  # rad/s implied by the last two commands
-        self._prev_goal = np.zeros(description.dof)  # the last (clamped) goal, for the goal's own velocity
+        # rows: the last command, the velocity (rad/s) the last two commands imply, the last (clamped) goal
+        self._state = np.zeros((3, description.dof))
+        self._state[safety_kernel.LAST] = np.clip(np.array(description.home, dtype=float), self.lower, self.upper)
         self._has_prev_goal = False  # False after arming or a hold: the goal's velocity is unknown
-        self._t_last = 0.0  # s, time of the last command (or of arming)
-        self._t_target = 0.0  # s, time of the last target received (the watchdog's reference)
+        self._clock = np.zeros(2)  # s: [last command (or arming), last target received (the watchdog's)]
         self._armed = False
         self._estopped = False
         self._holding = False
@@ -128,7 +130,7 @@ class SafetyFilter:
     @property
     def last_command(self) -> np.ndarray:
         """(dof,) the last command the filter issued (a copy)."""
-        return self._last.copy()
+        return self._state[safety_kernel.LAST].copy()
 
     # -- life cycle ----------------------------------------------------------------------------------------------
     def arm(self, q_measured: np.ndarray, now: float) -> None:
@@ -136,10 +138,10 @@ class SafetyFilter:
         q = np.array(q_measured, dtype=float)
         if q.shape != (self.description.dof,) or not np.all(np.isfinite(q)):
             raise ValueError(f"arm() needs a finite ({self.description.dof},) measured pose, got {q!r}")
-        self._last = np.clip(q, self.lower, self.upper)
-        self._velocity[:] = 0.0
+        self._state[safety_kernel.LAST] = np.clip(q, self.lower, self.upper)
+        self._state[safety_kernel.VELOCITY] = 0.0
         self._has_prev_goal = False
-        self._t_last = self._t_target = float(now)
+        self._clock[:] = float(now)
         self._armed = True
         self._holding = False
         self._soft_start = True
@@ -158,60 +160,51 @@ class SafetyFilter:
     # -- the filter ----------------------------------------------------------------------------------------------
     def filter(self, q_raw: np.ndarray, now: float) -> SafetyResult:
         """The safe command for target `q_raw` (rad) received at `now` (s, a monotonic clock)."""
-        now = float(now)
-        real_dt = now - self._t_last if math.isfinite(now) else 0.0
-        dt = min(max(real_dt, 0.0), self.config.max_dt)  # s, the step the clamps allow for
-        if dt < MIN_DT:
-            dt = 0.0
-        gap = real_dt > self.config.max_dt  # a pause in the stream: the goal's velocity is unknown
-        if math.isfinite(now):
-            self._t_last = max(self._t_last, now)
-            self._t_target = max(self._t_target, now)
-        if not self._armed:
-            return self._refuse("refused_unarmed")
-        if self._estopped:
-            return self._refuse("refused_estop")
-        target = q_raw
-        if type(target) is not np.ndarray or target.dtype != np.float64 or not target.flags.c_contiguous:
+        # One compiled call: the clock, the shape and finiteness checks and the per-joint law
+        # (app.robots.safety_kernel). A target the kernel's signature does not take (a list, another dtype, a
+        # strided view, an empty list; numba's dispatcher raises TypeError or ValueError) is converted first;
+        # one that cannot be is refused.
+        refuse = not self._armed or self._estopped
+        try:
+            q, flags, status = safety_kernel.step(
+                self._state[0] if refuse else q_raw, now, self._clock, self._state, self._has_prev_goal, refuse,
+                self._limits, self._continuous, self.config.max_dt, MIN_DT, SOFT_START_DONE)
+        except (TypeError, ValueError):
+            now = float(now)
             try:
                 target = np.ascontiguousarray(q_raw, dtype=np.float64)
+                if target.ndim != 1:
+                    raise ValueError("not a vector")
             except (TypeError, ValueError):
-                return self._refuse("refused_shape")
-        if target.shape != self._shape:
-            return self._refuse("refused_shape")
-        if not safety_kernel.all_finite(target):
-            return self._refuse("refused_nonfinite")
-        return self._follow(target, dt, gap)
-
-    def watchdog(self, now: float) -> SafetyResult | None:
-        """A hold when targets were flowing and none came within `watchdog_timeout`; once per lapse."""
-        if not (self._armed and self._streaming) or self._estopped:
-            return None
-        if float(now) - self._t_target <= self.config.watchdog_timeout:
-            return None
-        self._hold()
-        return SafetyResult(q=self._last.copy(), actions=("watchdog_hold",), accepted=False)
-
-    # -- internals -----------------------------------------------------------------------------------------------
-    def _follow(self, target: np.ndarray, dt: float, gap: bool) -> SafetyResult:
-        # The per-joint law is one compiled call (app.robots.safety_kernel); only a step that did something
-        # worth reporting pays for wording it.
-        has_prev = self._has_prev_goal and not gap
-        q, flags, status = safety_kernel.follow(
-            target, self._last, self._velocity, self._prev_goal, has_prev, self.lower, self.upper, self.vmax,
-            self.amax, self._continuous, dt, SOFT_START_DONE)
+                target = np.empty(0)  # the kernel refuses it (wrong shape) after updating the clock
+            q, flags, status = safety_kernel.step(
+                self._state[0] if refuse else target, now, self._clock, self._state, self._has_prev_goal, refuse,
+                self._limits, self._continuous, self.config.max_dt, MIN_DT, SOFT_START_DONE)
+        if status >= safety_kernel.REFUSED:
+            return self._refuse("refused_unarmed" if not self._armed else "refused_estop" if self._estopped
+                                else "refused_shape" if status & safety_kernel.WRONG_SHAPE else "refused_nonfinite")
         self._has_prev_goal = True
         actions: tuple[str, ...] = ()
         if self._soft_start:
             actions = ("soft_start",)
             if not status & safety_kernel.ANY_LIMITED or status & safety_kernel.ALL_CLOSE:
                 self._soft_start = False  # the goal is reached: the ramp is over
-        if status & safety_kernel.ANY_FLAG:
+        if status & safety_kernel.ANY_FLAG:  # only a step that did something worth reporting pays for words
             actions += self._words(flags.tolist())
         self._holding = False
         self._streaming = True
         return SafetyResult(q, actions, True)
 
+    def watchdog(self, now: float) -> SafetyResult | None:
+        """A hold when targets were flowing and none came within `watchdog_timeout`; once per lapse."""
+        if not (self._armed and self._streaming) or self._estopped:
+            return None
+        if float(now) - self._clock[safety_kernel.T_TARGET] <= self.config.watchdog_timeout:
+            return None
+        self._hold()
+        return SafetyResult(q=self.last_command, actions=("watchdog_hold",), accepted=False)
+
+    # -- internals -----------------------------------------------------------------------------------------------
     def _words(self, flags: list[int]) -> tuple[str, ...]:
         """The actions for the kernel's per-joint flags, in the vocabulary's order."""
         names = self._names
@@ -225,11 +218,11 @@ class SafetyFilter:
 
     def _refuse(self, reason: str) -> SafetyResult:
         self._hold()
-        return SafetyResult(q=self._last.copy(), actions=(reason,), accepted=False)
+        return SafetyResult(q=self.last_command, actions=(reason,), accepted=False)
 
     def _hold(self) -> None:
         """Stop at the last command; the next accepted target ramps up from rest."""
-        self._velocity[:] = 0.0
+        self._state[safety_kernel.VELOCITY] = 0.0
         self._has_prev_goal = False
         self._holding = True
         self._streaming = False

@@ -31,19 +31,31 @@ CLAMPED_ACCELERATION = 16  # clamped_acceleration:<joint>
 ANY_LIMITED = 1  # some joint did not reach its goal this step
 ALL_CLOSE = 2  # every joint ends within `done_tol` of its goal
 ANY_FLAG = 4  # some joint has a flag: the caller words the actions
+REFUSED = 8  # (`step`) the caller asked for the clock update only: nothing moved
+NONFINITE = 16  # (`step`) the target has NaN or inf: nothing moved
+WRONG_SHAPE = 32  # (`step`) the target is not a (dof,) vector: nothing moved
 
-_SIGNATURE = ("Tuple((float64[::1], int64[::1], int64))(float64[::1], float64[::1], float64[::1], float64[::1], "
-              "boolean, float64[::1], float64[::1], float64[::1], float64[::1], boolean[::1], float64, float64)")
+#: `step`'s clock array: [time of the last command (or of arming), time of the last target (the watchdog's)]
+T_LAST, T_TARGET = 0, 1
+
+#: rows of the (3, dof) state array: the last command, the velocity (rad/s) the last two commands imply, the
+#: last (clamped) goal
+LAST, VELOCITY, PREV_GOAL = 0, 1, 2
+#: rows of the (4, dof) limits array: the band (lower, upper), vmax (rad/s), amax (rad/s^2)
+LOWER, UPPER, VMAX, AMAX = 0, 1, 2, 3
+
+_SIGNATURE = ("Tuple((float64[::1], int64[::1], int64))(float64[::1], float64[:, ::1], boolean, float64[:, ::1], "
+              "boolean[::1], float64, float64)")
 
 
 @kernel(_SIGNATURE)
-def follow(target: np.ndarray, last: np.ndarray, velocity: np.ndarray, prev_goal: np.ndarray, has_prev: bool,
-           lower: np.ndarray, upper: np.ndarray, vmax: np.ndarray, amax: np.ndarray, continuous: np.ndarray,
+def follow(target: np.ndarray, state: np.ndarray, has_prev: bool, limits: np.ndarray, continuous: np.ndarray,
            dt: float, done_tol: float) -> tuple[np.ndarray, np.ndarray, int]:
-    """One step toward `target` (rad, finite, (dof,)). Updates `last` (the command), `velocity` (rad/s implied
-    by the last two commands) and `prev_goal` (this step's clamped goal) in place; returns (the command as a new
-    array, per-joint flags, status bits). `has_prev`: `prev_goal` holds the previous step's goal (False after a
-    hold or a pause: the goal's own velocity is then taken as 0)."""
+    """One step toward `target` (rad, finite, (dof,)). Updates `state` in place (rows LAST, VELOCITY, PREV_GOAL);
+    returns (the command as a new array, per-joint flags, status bits). `has_prev`: the PREV_GOAL row holds the
+    previous step's goal (False after a hold or a pause: the goal's own velocity is then taken as 0)."""
+    last, velocity, prev_goal = state[LAST], state[VELOCITY], state[PREV_GOAL]
+    lower, upper, vmax, amax = limits[LOWER], limits[UPPER], limits[VMAX], limits[AMAX]
     n = target.shape[0]
     out = np.empty(n)
     flags = np.zeros(n, dtype=np.int64)
@@ -110,3 +122,35 @@ def all_finite(x: np.ndarray) -> bool:
         if not math.isfinite(v):
             return False
     return True
+
+
+_STEP_SIGNATURE = ("Tuple((float64[::1], int64[::1], int64))(float64[::1], float64, float64[::1], float64[:, ::1], "
+                   "boolean, boolean, float64[:, ::1], boolean[::1], float64, float64, float64)")
+
+
+@kernel(_STEP_SIGNATURE)
+def step(target: np.ndarray, now: float, clock: np.ndarray, state: np.ndarray, has_prev: bool, refuse: bool,
+         limits: np.ndarray, continuous: np.ndarray, max_dt: float, min_dt: float,
+         done_tol: float) -> tuple[np.ndarray, np.ndarray, int]:
+    """A target received at `now` (s): the clock first (`clock`, in place), then, unless `refuse`, the target has
+    the wrong length or is not finite (status REFUSED / WRONG_SHAPE / NONFINITE, nothing else touched), `follow`
+    with the step the clamps allow: `dt = min(max(now - last time, 0), max_dt)`, 0 below `min_dt`; a pause
+    longer than `max_dt` forgets the goal's velocity. A non-finite `now` counts as no time and leaves the clock
+    alone."""
+    finite_now = math.isfinite(now)
+    real_dt = now - clock[T_LAST] if finite_now else 0.0
+    dt = min(max(real_dt, 0.0), max_dt)
+    if dt < min_dt:
+        dt = 0.0
+    gap = real_dt > max_dt
+    if finite_now:
+        clock[T_LAST] = max(clock[T_LAST], now)
+        clock[T_TARGET] = max(clock[T_TARGET], now)
+    if refuse:
+        return np.empty(0), np.empty(0, dtype=np.int64), REFUSED
+    if target.shape[0] != state.shape[1]:
+        return np.empty(0), np.empty(0, dtype=np.int64), WRONG_SHAPE
+    for v in target:
+        if not math.isfinite(v):
+            return np.empty(0), np.empty(0, dtype=np.int64), NONFINITE
+    return follow(target, state, has_prev and not gap, limits, continuous, dt, done_tol)

@@ -143,17 +143,35 @@ def test_compiled_kernel_equals_its_source_interpreted():
     f = SafetyFilter(GEN3)
     py = interpreted(safety_kernel.follow)
     for _ in range(500):
-        state = [rng.uniform(f.lower, f.upper), rng.normal(0, 0.5, 7), rng.uniform(f.lower, f.upper)]
+        state = np.stack([rng.uniform(f.lower, f.upper), rng.normal(0, 0.5, 7), rng.uniform(f.lower, f.upper)])
         target = rng.uniform(f.lower - 1, f.upper + 1) + 2 * np.pi * rng.integers(-1, 2, 7)
         dt = float(rng.choice([0.0, 0.004, 0.05]))
         has_prev = bool(rng.random() < 0.7)
-        a = [s.copy() for s in state]
-        b = [s.copy() for s in state]
-        args = (f.lower, f.upper, f.vmax, f.amax, f._continuous, dt, SOFT_START_DONE)
-        qa, fa, sa = safety_kernel.follow(target, *a, has_prev, *args)
-        qb, fb, sb = py(target, *b, has_prev, *args)
+        a, b = state.copy(), state.copy()
+        args = (f._limits, f._continuous, dt, SOFT_START_DONE)
+        qa, fa, sa = safety_kernel.follow(target, a, has_prev, *args)
+        qb, fb, sb = py(target, b, has_prev, *args)
         assert qa.tolist() == qb.tolist() and fa.tolist() == fb.tolist() and sa == sb
-        assert all(x.tolist() == y.tolist() for x, y in zip(a, b, strict=True))
+        assert a.tolist() == b.tolist()
+
+
+def test_step_keeps_the_clock_even_when_it_refuses():
+    """Refusals still count as targets for the watchdog; a non-finite time counts as no time."""
+    f = SafetyFilter(GEN3)
+    f.arm(np.array(GEN3.home), 1.0)
+    held = f.filter(np.full(7, np.nan), 1.5)
+    assert not held.accepted and held.actions == ("refused_nonfinite",)
+    assert f._clock.tolist() == [1.5, 1.5]
+    assert f.filter([0.0] * 6, 1.6).actions == ("refused_shape",)  # a list: converted, then refused
+    assert f.filter(np.zeros((7, 1)), 1.7).actions == ("refused_shape",)
+    assert f.filter(np.zeros(14)[::2], 1.8).accepted  # a strided view is converted, not misread
+    assert f._clock.tolist() == [1.8, 1.8]
+    before = f.last_command
+    assert f.filter(np.array(GEN3.home) + 0.1, float("nan")).q.tolist() == before.tolist()  # no time: no motion
+    assert f._clock.tolist() == [1.8, 1.8]
+    f.estop()
+    assert f.filter(np.array(GEN3.home), 2.0).actions == ("refused_estop",)
+    assert f._clock.tolist() == [2.0, 2.0]
 
 
 def test_all_finite():
