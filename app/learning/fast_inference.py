@@ -96,6 +96,8 @@ _MAX_WIDTH = 256  # values in a layer's input or output (the paper's widest is 8
 @kernel("float64[::1](float64[::1], float64[::1], int64[:, ::1], float64)")
 def _pipeline_kernel(angles_deg: np.ndarray, params: np.ndarray, layout: np.ndarray, ln_alpha: float) -> np.ndarray:
     """The folded network of `FastPipeline` for one frame (see `FastPipeline._pack` for the layout)."""
+    if 2 * angles_deg.shape[0] != layout[0, 2]:
+        raise ValueError("wrong number of operator angles")
     x = np.empty(_MAX_WIDTH)  # the current layer's input
     y = np.empty(_MAX_WIDTH)  # its affine output
     n_in = angles_deg.shape[0]
@@ -215,12 +217,13 @@ class FastPipeline:
 
     def __call__(self, angles_deg: np.ndarray) -> np.ndarray:
         """(12,) degrees -> (7,) radians in (-pi, pi], a new array; one compiled call."""
-        a = angles_deg
-        if type(a) is not np.ndarray or a.dtype != np.float64 or not a.flags.c_contiguous:
-            a = np.ascontiguousarray(a, dtype=np.float64)
-        if a.shape != (N_ANGLES,):
-            raise ValueError(f"expected ({N_ANGLES},) operator angles in degrees, got shape {a.shape}")
-        return _pipeline_kernel(a, self._params, self._layout, self._ln_alpha)
+        try:  # a contiguous float64 vector goes straight in (no checks in Python: see app/core/jit.py)
+            return _pipeline_kernel(angles_deg, self._params, self._layout, self._ln_alpha)
+        except (TypeError, ValueError):  # another type, dtype or layout (numba's dispatcher), or length
+            a = np.ascontiguousarray(angles_deg, dtype=np.float64)
+            if a.shape != (N_ANGLES,):
+                raise ValueError(f"expected ({N_ANGLES},) operator angles in degrees, got shape {a.shape}") from None
+            return _pipeline_kernel(a, self._params, self._layout, self._ln_alpha)
 
     def batch(self, angles_deg: np.ndarray) -> np.ndarray:
         """(N, 12) degrees -> (N, 7) radians in (-pi, pi]."""
