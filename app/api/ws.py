@@ -111,7 +111,9 @@ async def operator_socket(websocket: WebSocket) -> None:
                 elif not limiter.allow(recv_ns * 1e-9):
                     await _flood(service, websocket, seq)
                 else:
-                    await _drive(service, websocket, *parsed, recv_ns)
+                    problem = _drive(service, seq, parsed[1], parsed[2], recv_ns)
+                    if problem:
+                        await _error(service, websocket, seq, problem)
             # Let the subscribers' pumps send this target now, even when frames arrive in a burst.
             await asyncio.sleep(0)
     except WebSocketDisconnect:
@@ -145,7 +147,9 @@ async def _handle_text(service: TeleopService, conn: OperatorConnection, websock
             frame = OperatorFrame.model_validate(data)
         except ValidationError as exc:
             return await _error(service, websocket, seq, _validation_detail(exc))
-        await _drive(service, websocket, frame.seq, frame.t, frame.angles, recv_ns)
+        problem = _drive(service, frame.seq, frame.t, frame.angles, recv_ns)
+        if problem:
+            await _error(service, websocket, seq, problem)
     elif kind == "hello":
         try:
             hello = Hello.model_validate(data)
@@ -177,16 +181,16 @@ async def _handle_text(service: TeleopService, conn: OperatorConnection, websock
         await _error(service, websocket, seq, f"unknown message type {kind!r}; expected \"frame\" or \"hello\"")
 
 
-async def _drive(service: TeleopService, websocket: WebSocket, seq: int, t: float | None, angles: list[float],
-                 recv_ns: int) -> None:
-    """A valid frame from the active operator, within the rate limit: drive the robot with it."""
+def _drive(service: TeleopService, seq: int, t: float | None, angles: list[float], recv_ns: int) -> str | None:
+    """A valid frame from the active operator, within the rate limit: drive the robot with it. Plain function
+    (the hot path: no coroutine of its own); returns what to answer when the robot could not be driven."""
     try:
         if service.handle_values(seq, t, angles, recv_ns) is None:
-            await _error(service, websocket, seq, "no model is active: activate one (POST /api/models/{id}/"
-                         "activate); the robot holds")
+            return "no model is active: activate one (POST /api/models/{id}/activate); the robot holds"
     except Exception as exc:  # a model or driver fault: report it, hold, keep serving
         log.exception("frame %s failed", seq)
-        await _error(service, websocket, seq, f"internal error on this frame, robot holds: {exc}")
+        return f"internal error on this frame, robot holds: {exc}"
+    return None
 
 
 async def _flood(service: TeleopService, websocket: WebSocket, seq: int | None) -> None:

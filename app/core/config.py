@@ -47,6 +47,9 @@ class Settings(BaseSettings):
 
     # input limits
     max_message_bytes: int = Field(4096, ge=256, description="larger operator messages are refused")
+    ws_compression: bool = Field(
+        False, description="offer permessage-deflate on the WebSockets; off: for messages of a few hundred bytes it "
+        "saves little bandwidth and costs ~0.1-0.2 ms per frame round trip (bench/RESULTS.md, latency)")
     max_frame_rate_hz: float = Field(2000.0, gt=0, description="frames beyond this rate are refused (flood)")
     subscriber_queue: int = Field(256, ge=1, description="messages a slow /ws/robot subscriber may fall behind")
 

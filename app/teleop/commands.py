@@ -48,5 +48,6 @@ def _serve(args: argparse.Namespace) -> int:
     print(f"embody: console http://{settings.host}:{settings.port}  scene http://{settings.host}:"
           f"{settings.viser_port}  docs http://{settings.host}:{settings.port}/docs", flush=True)
     uvicorn.run(app, host=settings.host, port=settings.port, log_level=args.log_level,
-                ws_max_size=1 << 20, ws_ping_interval=20, ws_ping_timeout=20)
+                ws_max_size=1 << 20, ws_ping_interval=20, ws_ping_timeout=20,
+                ws_per_message_deflate=settings.ws_compression)
     return 0

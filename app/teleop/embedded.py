@@ -47,7 +47,8 @@ def run_server(settings: Settings, driver: Any = None, timeout: float = 30.0) ->
 
     app = create_app(settings, driver=driver)
     config = uvicorn.Config(app, host="127.0.0.1", port=settings.port, log_level="warning", lifespan="on",
-                            ws_max_size=1 << 20, ws_ping_interval=None)
+                            ws_max_size=1 << 20, ws_ping_interval=None,
+                            ws_per_message_deflate=settings.ws_compression)
     server = uvicorn.Server(config)
     thread = threading.Thread(target=server.run, daemon=True, name="embody-uvicorn")
     thread.start()

@@ -127,24 +127,29 @@ class TeleopService:
         more than arithmetic here)."""
         active = self.active  # one read: a switch between frames is atomic for this frame
         now = recv_ns * 1e-9
-        self.live.source.frame(now)
-        self.counters["frames"] += 1
         angles = np.array(angles_deg, dtype=np.float64)
         if self.smoother is not None:
             angles = self.smoother(angles, now)
         if self.mode == "demonstration":  # the operator mimics; the robot plays the action
+            self._count_frame(now)
             self.live.snapshot = self.live.snapshot._replace(seq=seq, angles=angles)
             if self.taps:
                 self._tap("/operator/frame", _frame_record(seq, t, angles_deg, now))
             return {"type": "recorded", "seq": seq}
         if active is None:
+            self._count_frame(now)
             return None
         q_raw = active.pipeline(angles)
         msg = self._command(q_raw, now, recv_ns, seq, angles)
+        self._count_frame(now)  # bookkeeping after the target is out
         if self.taps:
             self._tap("/operator/frame", _frame_record(seq, t, angles_deg, now))
             self._tap("/robot/target", {**msg, "recv_t": now})
         return msg
+
+    def _count_frame(self, now: float) -> None:
+        self.live.source.frame(now)
+        self.counters["frames"] += 1
 
     def command_direct(self, q: np.ndarray, source: str = "demonstration") -> dict[str, Any]:
         """Command joint positions that come from the console itself (a demonstration action), through the
