@@ -74,9 +74,9 @@ def service(extra: list[str] | None = None, env: dict | None = None, viser: bool
 
 
 @contextlib.contextmanager
-def relay():
+def relay(compression: bool = False):
     port = _free_port()
-    with _serving(["-m", "bench.relay", "--port", str(port)], port):
+    with _serving(["-m", "bench.relay", "--port", str(port), *(["--compression"] if compression else [])], port):
         yield port
 
 
@@ -232,6 +232,12 @@ def run(quick: bool = False) -> str:
         state = httpx.get(f"http://127.0.0.1:{sport}/api/training/{job}").json()
         results["train_state"] = f"{state['state']}, step {state['step']}"
         httpx.delete(f"http://127.0.0.1:{sport}/api/training/{job}")
+    with relay(compression=True) as rport, service(env={"EMBODY_WS_COMPRESSION": "true"}) as sport:
+        zipped = {"relay": [], "svc": []}
+        for _ in range(ROUNDS):
+            zipped["relay"].append(asyncio.run(measure(rport, 200, s200 / ROUNDS / 3)))
+            zipped["svc"].append(asyncio.run(measure(sport, 200, s200 / ROUNDS / 3)))
+        results["relay200_deflate"], results["svc200_deflate"] = _pool(zipped["relay"]), _pool(zipped["svc"])
     with service(["--smoothing", "one_euro"]) as sport:
         results["svc200_euro"] = asyncio.run(measure(sport, 200, s200))
     with service(viser=True) as sport:
@@ -241,12 +247,17 @@ def run(quick: bool = False) -> str:
     rows.append(_row("relay (floor), 1 kHz", results["relay1k"]))
     rows.append(_row("service, 1 kHz", results["svc1k"]))
     rows.append(_row("service, 200 Hz, retrain running", results["svc200_train"]))
+    rows.append(_row("relay with permessage-deflate, 200 Hz", results["relay200_deflate"]))
+    rows.append(_row("service with permessage-deflate (EMBODY_WS_COMPRESSION=true), 200 Hz",
+                     results["svc200_deflate"]))
     rows.append(_row("service, 200 Hz, One Euro smoothing", results["svc200_euro"]))
     rows.append(_row("service + Viser scene (30 Hz render, no browser), 200 Hz", results["svc200_viser"]))
     d200 = results["svc200"]["p50"] - results["relay200"]["p50"]
     d1k = results["svc1k"]["p50"] - results["relay1k"]["p50"]
     ratio = results["svc200_train"]["p99"] / results["svc200"]["p99"]
     euro = results["svc200_euro"]["server_p50_us"] - results["svc200"]["server_p50_us"]
+    deflate = (results["svc200_deflate"]["p50"] - results["svc200"]["p50"],
+               results["relay200_deflate"]["p50"] - results["relay200"]["p50"])
 
     def verdict(ok: bool) -> str:
         return "PASS" if ok else "MISS"
@@ -260,7 +271,8 @@ def run(quick: bool = False) -> str:
         f"Relay and service run side by side: both servers up, the client alternating between them in {ROUNDS} "
         "rounds (200 Hz, then 1 kHz, each round a third of the 30 s / 10 s); the first four rows pool the "
         "rounds, and \"run p50s\" gives each round's own median. `latency_us` is the server's time from "
-        "receipt of the frame to the target's hand-over to the subscribers' queues.",
+        "receipt of the frame to the target's hand-over to the subscribers' queues. Neither offers permessage-deflate "
+        "unless a row says so (the service's default, `EMBODY_WS_COMPRESSION`).",
         f"Load average at the start: {load_start:.2f}.",
         "",
         "| run | frames | lost | p50 ms | p99 ms | max ms | run p50s ms | server p50 us | server p99 us |",
@@ -278,6 +290,8 @@ def run(quick: bool = False) -> str:
         f"- server-side latency_us p50 {results['svc200']['server_p50_us']:.0f} us (target <= 150 us): "
         f"{verdict(results['svc200']['server_p50_us'] <= 150)}.",
         f"- One Euro smoothing adds {euro:.1f} us server-side at p50 (plus its filter lag on the motion).",
+        f"- permessage-deflate (off by default in both) adds {deflate[0]:.3f} ms at p50 to the service and "
+        f"{deflate[1]:.3f} ms to the relay (its own rounds, beside each other): the service's messages are larger.",
         f"- Throughput: {results['fps']:.0f} frames/s with 32 frames in flight.",
     ]
     return "\n".join(lines)

@@ -1,5 +1,6 @@
 """A bare websockets relay, the floor of this machine and stack: receive on /ws/operator, forward the text
-unchanged to every /ws/robot subscriber, nothing else. `python -m bench.relay --port 8765`."""
+unchanged to every /ws/robot subscriber, nothing else. `python -m bench.relay --port 8765 [--compression]`.
+Like the service by default (`EMBODY_WS_COMPRESSION`), it offers no permessage-deflate unless asked."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ import asyncio
 import websockets
 
 
-async def main(port: int) -> None:
+async def main(port: int, compression: bool = False) -> None:
     subscribers: set = set()
 
     async def handler(ws) -> None:
@@ -27,7 +28,8 @@ async def main(port: int) -> None:
                     except websockets.ConnectionClosed:
                         subscribers.discard(sub)
 
-    async with websockets.serve(handler, "127.0.0.1", port, max_size=1 << 20):
+    async with websockets.serve(handler, "127.0.0.1", port, max_size=1 << 20,
+                                compression="deflate" if compression else None):
         print("ready", flush=True)
         await asyncio.Future()
 
@@ -35,4 +37,6 @@ async def main(port: int) -> None:
 if __name__ == "__main__":
     parser = argparse.ArgumentParser()
     parser.add_argument("--port", type=int, required=True)
-    asyncio.run(main(parser.parse_args().port))
+    parser.add_argument("--compression", action="store_true", help="offer permessage-deflate")
+    args = parser.parse_args()
+    asyncio.run(main(args.port, args.compression))
