@@ -1,12 +1,12 @@
 """The service's per-frame hot path, stage by stage, warm and after idling, beside the implementations it replaced.
 
-In one process (no sockets): a `TeleopService` with the shipped default bundle and the simulated Gen3. Each
-stage is timed alone, one call per sample, warm (calls back to back) and cold (one call after a 5 ms sleep, the
-idle between frames at 200 Hz, after which every call runs from caches that other work evicted). Where the
-previous implementation is still at hand it is timed in the same loop, interleaved, so load hits both alike:
-parsing (json.loads + the pydantic contract), the network (the precomputed-numpy path, bench/bench_inference.py)
-and the tool pose (Pinocchio + pin.Quaternion). The last rows are the whole `handle_values` (what `latency_us`
-measures, minus the socket) with the parse in front. `python -m bench --only hot_path`.
+In one process (no sockets): a `TeleopService` with the shipped default bundle and the simulated Gen3. A frame's
+five stages (parse, network, safety filter, driver, tool pose) run in the service's order, each timed: frames
+back to back (warm), then each frame after a 5 ms sleep (cold: the idle between frames at 200 Hz, after which
+every call runs from caches that other work evicted). The same stages with the previous implementations where
+they are still at hand (json.loads + the pydantic contract, the precomputed-numpy network of
+bench/bench_inference.py, Pinocchio + pin.Quaternion) alternate with them frame by frame, so load hits both
+alike. Last, the service's own entry point (parse + `handle_values`) cold. `python -m bench --only hot_path`.
 """
 
 from __future__ import annotations
@@ -81,7 +81,7 @@ def run(quick: bool = False) -> str:
     with tempfile.TemporaryDirectory(prefix="embody-bench-") as tmp:
         settings = Settings(models_dir=ROOT / "models", recordings_dir=Path(tmp), viser=False)
 
-        async def measure() -> tuple[dict, dict]:
+        async def measure() -> tuple[dict, dict, list[str]]:
             svc = TeleopService(settings)
             await svc.start()
             try:
@@ -109,17 +109,16 @@ def run(quick: bool = False) -> str:
                     svc.handle_values(*parse_frame_fast(texts[i]), t0)
                     handle.append((time.perf_counter_ns() - t0) / 1000.0)
                 whole["service", "cold"] = handle
-                return times, whole
+                return times, whole, [name for name, _ in paths["current"]]
             finally:
                 await svc.stop()
 
-        times, whole = asyncio.run(measure())
+        times, whole, stage_names = asyncio.run(measure())
 
     def cell(v: list[float]) -> str:
         a = np.array(v[10:])
         return f"{np.median(a):.1f} / {np.percentile(a, 99):.1f}"
 
-    stage_names = [name for name, _ in _STAGES]
     rows = [f"| {name} | {cell(times['current', name, 'warm'])} | {cell(times['current', name, 'cold'])} | "
             f"{cell(times['previous', name, 'warm'])} | {cell(times['previous', name, 'cold'])} |"
             for name in stage_names]
@@ -150,10 +149,6 @@ def run(quick: bool = False) -> str:
         "- A stage's cold cost tracks how much code it touches more than its arithmetic: that is why each stage "
         "is one compiled call (app/core/jit.py).",
     ])
-
-
-_STAGES = [("parse", None), ("network", None), ("safety filter", None), ("driver send_target", None),
-           ("tool pose", None)]
 
 
 if __name__ == "__main__":

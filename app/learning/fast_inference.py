@@ -135,7 +135,8 @@ def _pipeline_kernel(angles_deg: np.ndarray, params: np.ndarray, layout: np.ndar
 
 
 class FastPipeline:
-    """Precomputed float64 numpy pipeline, same function as `TorchPipeline` (see the module docstring)."""
+    """The folded float64 pipeline as one compiled call, same function as `TorchPipeline` (see the module
+    docstring); `batch` is the numpy form for many frames at once."""
 
     def __init__(self, bundle: ModelBundle, *, use_baseline: bool = False) -> None:
         net = bundle.baseline if use_baseline else bundle.mapper

@@ -96,13 +96,14 @@ class SafetyFilter:
         self.amax = np.array(description.acceleration_limits, dtype=float) * config.acceleration_scale  # rad/s^2
         self._continuous = np.array(description.continuous or (False,) * description.dof, dtype=bool)
         self._limits = np.ascontiguousarray(np.stack([self.lower, self.upper, self.vmax, self.amax]))
-        self._shape = (description.dof,)
         self._names = description.joint_names
         # rows: the last command, the velocity (rad/s) the last two commands imply, the last (clamped) goal
         self._state = np.zeros((3, description.dof))
         self._state[safety_kernel.LAST] = np.clip(np.array(description.home, dtype=float), self.lower, self.upper)
         self._has_prev_goal = False  # False after arming or a hold: the goal's velocity is unknown
         self._clock = np.zeros(2)  # s: [last command (or arming), last target received (the watchdog's)]
+        # what `safety_kernel.step` takes after (target, now, clock, state, has_prev, refuse); all fixed objects
+        self._step_tail = (self._limits, self._continuous, config.max_dt, MIN_DT, SOFT_START_DONE)
         self._armed = False
         self._estopped = False
         self._holding = False
@@ -165,10 +166,10 @@ class SafetyFilter:
         # strided view, an empty list; numba's dispatcher raises TypeError or ValueError) is converted first;
         # one that cannot be is refused.
         refuse = not self._armed or self._estopped
+        target = self._state[safety_kernel.LAST] if refuse else q_raw
         try:
-            q, flags, status = safety_kernel.step(
-                self._state[0] if refuse else q_raw, now, self._clock, self._state, self._has_prev_goal, refuse,
-                self._limits, self._continuous, self.config.max_dt, MIN_DT, SOFT_START_DONE)
+            q, flags, status = safety_kernel.step(target, now, self._clock, self._state, self._has_prev_goal, refuse,
+                                                  *self._step_tail)
         except (TypeError, ValueError):
             now = float(now)
             try:
@@ -177,9 +178,8 @@ class SafetyFilter:
                     raise ValueError("not a vector")
             except (TypeError, ValueError):
                 target = np.empty(0)  # the kernel refuses it (wrong shape) after updating the clock
-            q, flags, status = safety_kernel.step(
-                self._state[0] if refuse else target, now, self._clock, self._state, self._has_prev_goal, refuse,
-                self._limits, self._continuous, self.config.max_dt, MIN_DT, SOFT_START_DONE)
+            q, flags, status = safety_kernel.step(target, now, self._clock, self._state, self._has_prev_goal, refuse,
+                                                  *self._step_tail)
         if status >= safety_kernel.REFUSED:
             return self._refuse("refused_unarmed" if not self._armed else "refused_estop" if self._estopped
                                 else "refused_shape" if status & safety_kernel.WRONG_SHAPE else "refused_nonfinite")

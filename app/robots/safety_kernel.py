@@ -1,4 +1,5 @@
-"""The safety filter's per-joint law, compiled: `follow` is what `SafetyFilter._follow` runs on every target.
+"""The safety filter's per-joint law, compiled: `step` (the clock, the input checks, then `follow`) is what
+`SafetyFilter.filter` runs on every target.
 
 Kept apart from `app.robots.safety` so that module stays the readable contract (guarantees, vocabulary, state)
 and this one the arithmetic. The source is plain Python over floats and arrays (see `app.core.jit`): the tests
@@ -150,7 +151,6 @@ def step(target: np.ndarray, now: float, clock: np.ndarray, state: np.ndarray, h
         return np.empty(0), np.empty(0, dtype=np.int64), REFUSED
     if target.shape[0] != state.shape[1]:
         return np.empty(0), np.empty(0, dtype=np.int64), WRONG_SHAPE
-    for v in target:
-        if not math.isfinite(v):
-            return np.empty(0), np.empty(0, dtype=np.int64), NONFINITE
+    if not all_finite(target):
+        return np.empty(0), np.empty(0, dtype=np.int64), NONFINITE
     return follow(target, state, has_prev and not gap, limits, continuous, dt, done_tol)
