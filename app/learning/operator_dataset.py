@@ -125,8 +125,13 @@ def record_action(action: Action, control_rate_hz: float = CONTROL_RATE_HZ) -> t
 
 # -- lag ---------------------------------------------------------------------------------------------------------
 def _speed(t: np.ndarray, x: np.ndarray, grid: np.ndarray, smooth_s: float) -> np.ndarray:
-    """Norm of the time derivative of `x` (a spline through the samples, Gaussian-smoothed) on `grid`."""
-    on_grid = CubicSpline(t, x, axis=0)(grid)
+    """Norm of the time derivative of `x` (a spline through the samples, Gaussian-smoothed) on `grid`.
+
+    Outside the samples the signal holds its first or last value (speed zero): a spline extrapolated past its
+    data invents motion, and a recording that starts late (an operator who connects after the robot moved)
+    would pull the lag estimate toward whatever that invented motion matches.
+    """
+    on_grid = CubicSpline(t, x, axis=0)(np.clip(grid, t[0], t[-1]))
     if smooth_s > 0:
         on_grid = gaussian_filter1d(on_grid, smooth_s * LAG_RATE_HZ, axis=0, mode="nearest")
     return np.linalg.norm(np.gradient(on_grid, 1.0 / LAG_RATE_HZ, axis=0), axis=1)
@@ -177,6 +182,7 @@ def pair_action(t_r: np.ndarray, q_r: np.ndarray, t_h: np.ndarray, a_h: np.ndarr
     """
     last = min(t_r[-1] - WINDOW_DT_S, t_h[-1] - lag_s)
     t = t_r[0] + np.arange(0.0, last - t_r[0] + 1e-9, 1.0 / PAIR_RATE_HZ)
+    t = t[t + lag_s >= t_h[0]]  # the person's recording may start after the robot's (a late connection)
     robot = CubicSpline(t_r, q_r, axis=0)
     angles = CubicSpline(t_h, a_h, axis=0)(t + lag_s)
     angles = np.clip(angles, PLAUSIBLE_LOW_DEG, PLAUSIBLE_HIGH_DEG)  # a spline may overshoot by a hair

@@ -77,6 +77,26 @@ def test_lag_is_estimated_from_the_recordings_and_compensated(small):
     assert errors["estimated"] < 0.5 * errors["none"]
 
 
+@pytest.mark.parametrize("late_s", [0.3, 0.6, 0.9])
+def test_a_person_recording_that_starts_late_keeps_the_lag_and_invents_no_pairs(late_s):
+    """An operator who connects after the robot started (the first calibration take once reached the search
+    bound, 1.0 s, this way): the missing start is motion not seen, not motion extrapolated from a spline."""
+    profile = get_profile(1)
+    action = get_action("shoulder-abduction-60@forward")
+    t_r, q_r = record_action(action)
+    t_h, a_h = profile.mimic(t_r, q_r, np.random.default_rng(3))
+    full = estimate_lag([(t_r, q_r)], [(t_h, a_h)], max_lag_s=1.0)
+    keep = t_h >= t_h[0] + late_s
+    late = estimate_lag([(t_r, q_r)], [(t_h[keep], a_h[keep])], max_lag_s=1.0)
+    assert late == pytest.approx(full, abs=0.03)
+
+    t, angles, _, _ = pair_action(t_r, q_r, t_h[keep], a_h[keep], late)
+    assert t.size > 0 and t[0] + late >= t_h[keep][0]  # no pair reads the person before the first frame
+    reference = pair_action(t_r, q_r, t_h, a_h, late)
+    inside = np.isin(reference[0], t)
+    np.testing.assert_allclose(angles, reference[1][inside], atol=0.5)  # the same person where both have frames
+
+
 def test_whole_actions_are_held_out_80_10_10_single_and_multi_separately():
     codes = split_actions(0)
     assert np.bincount(codes, minlength=3).tolist() == [70, 8, 8]

@@ -31,11 +31,14 @@ class SimulatedOperator:
         self.history: list[tuple[float, np.ndarray]] = [(0.0, np.array(live.service.description.start))]
         self.sent = 0
         self._stop = threading.Event()
+        self._connected = threading.Event()
         self._thread = threading.Thread(target=lambda: asyncio.run(self._main()), daemon=True)
         self.rng = np.random.default_rng(3)
 
     def __enter__(self) -> SimulatedOperator:
         self._thread.start()
+        # A person puts the suit on before calibration starts: the first take must not begin unwatched.
+        assert self._connected.wait(timeout=20), "the simulated operator did not connect"
         return self
 
     def __exit__(self, *exc) -> None:
@@ -55,6 +58,7 @@ class SimulatedOperator:
         async with websockets.connect(self.live.robot_url) as robot, \
                 websockets.connect(self.live.operator_url) as op:
             await op.recv()
+            self._connected.set()
             watcher = asyncio.create_task(self._watch(robot))
             t0 = time.monotonic()
             seq = 0
