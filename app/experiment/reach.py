@@ -48,6 +48,15 @@ class TrialLog:
     model_id: str | None = None
 
 
+def surface_crossing(side_a: float, a: np.ndarray, side_b: float, b: np.ndarray) -> np.ndarray:
+    """Where the tip's straight path from `a` (signed distance `side_a` > 0, in front) to `b` (`side_b` <= 0)
+    passes through the surface plane. The pose is sampled at the participant's rate, so the sample behind the
+    surface can lie outside the area even when the tip went through it (a slanted approach); the contact is
+    judged where it happened."""
+    s = side_a / (side_a - side_b)
+    return a + s * (b - a)
+
+
 async def _trial(op: Any, latest: dict[str, Any], participant: Any, number: int, trial: int,
                  seq0: int, timeout_s: float, settle_s: float) -> tuple[TrialLog, int]:
     rate = participant.profile.rate_hz
@@ -67,7 +76,7 @@ async def _trial(op: Any, latest: dict[str, Any], participant: Any, number: int,
         best = (math.inf, 0.0)
         touched = False
         next_tick = start
-        previous_side = None
+        previous: tuple[float, np.ndarray] | None = None  # (signed distance, tip) at the last sample
         while True:
             now = time.perf_counter()
             if now - start > timeout_s:
@@ -80,11 +89,12 @@ async def _trial(op: Any, latest: dict[str, Any], participant: Any, number: int,
                     best = (dist, orientation_similarity(target, rot))
                 side = signed_distance(target, xyz)
                 # contact: the tip passes through the surface from the front, inside the target area
-                if previous_side is not None and previous_side > 0.0 >= side and in_area(target, xyz):
+                if previous is not None and previous[0] > 0.0 >= side \
+                        and in_area(target, surface_crossing(previous[0], previous[1], side, xyz)):
                     touched = True
                     best = (dist, orientation_similarity(target, rot))
                     break
-                previous_side = side
+                previous = (side, xyz)
             angles = participant.step(now, dt, target)
             await op.send(json.dumps({"type": "frame", "seq": seq, "t": now,
                                       "angles": [round(float(a), 4) for a in angles]}))

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from app.console.targets import TARGETS, in_area, orientation_similarity, signed_distance
+from app.experiment.reach import surface_crossing
 from tests.live import DEFAULT_BUNDLE
 
 
@@ -15,6 +16,23 @@ def test_target_geometry_is_consistent():
         assert signed_distance(target, target.centre + 0.01 * target.normal) == pytest.approx(0.01)
         assert orientation_similarity(target, target.pose.rotation) == pytest.approx(1.0)
         assert not in_area(target, target.centre + target.rotation[:, 0] * 0.06)
+
+
+def test_a_contact_is_judged_where_the_tip_went_through_the_surface():
+    target = TARGETS[1]
+    x, n = target.rotation[:, 0], target.normal
+    # a slanted approach: in front and inside, then one sample later behind the surface and outside the area
+    a = target.centre + 0.03 * n + 0.02 * x
+    b = target.centre - 0.03 * n + 0.07 * x
+    assert in_area(target, a) and not in_area(target, b)
+    crossing = surface_crossing(signed_distance(target, a), a, signed_distance(target, b), b)
+    assert signed_distance(target, crossing) == pytest.approx(0.0, abs=1e-12)
+    np.testing.assert_allclose(crossing, target.centre + 0.045 * x, atol=1e-12)
+    assert in_area(target, crossing)
+    # through the surface beside the area: no contact
+    c = b + 0.06 * x
+    assert not in_area(target, surface_crossing(signed_distance(target, a + 0.06 * x), a + 0.06 * x,
+                                                signed_distance(target, c), c))
 
 
 def _trial_ok(contacts) -> str | None:
