@@ -6,7 +6,8 @@ back to back (warm), then each frame after a 5 ms sleep (cold: the idle between 
 every call runs from caches that other work evicted). The same stages with the previous implementations where
 they are still at hand (json.loads + the pydantic contract, the precomputed-numpy network of
 bench/bench_inference.py, Pinocchio + pin.Quaternion) alternate with them frame by frame, so load hits both
-alike. Last, the service's own entry point (parse + `handle_values`) cold. `python -m bench --only hot_path`.
+alike. Then the service's own entry point (parse + `handle_values`) cold, and the same after a gap spent
+sleeping vs spinning (what `--busy-poll` changes). `python -m bench --only hot_path`.
 """
 
 from __future__ import annotations
@@ -70,6 +71,38 @@ def _paths(svc, texts: list[str]) -> dict[str, list[tuple[str, Callable[[int], o
     }
 
 
+GAP_BLOCK = 100
+GAP_BLOCKS = 4
+
+
+def _sleep_or_spin(svc, texts: list[str], n: int) -> dict[tuple[str, str], list[float]]:
+    """The entry point after a gap slept vs spun, in alternating blocks; and the network right after each frame."""
+    from app.teleop.messages import parse_frame_fast
+
+    out: dict[tuple[str, str], list[float]] = {(m, k): [] for m in ("sleeping", "spinning") for k in ("frame", "network")}
+    seq = 10**6
+    block = min(GAP_BLOCK, n)
+    for _ in range(GAP_BLOCKS):
+        for mode in ("sleeping", "spinning"):
+            for i in range(block):
+                if mode == "sleeping":
+                    time.sleep(COLD_GAP_S)
+                else:
+                    end = time.perf_counter() + COLD_GAP_S
+                    while time.perf_counter() < end:
+                        os.sched_yield()  # as the busy poller does: the GIL and the CPU go to whoever waits
+                t0 = time.perf_counter_ns()
+                _, t, angles = parse_frame_fast(texts[i])
+                svc.handle_values(seq, t, angles, t0)
+                t1 = time.perf_counter_ns()
+                svc.active.pipeline(np.array(angles))
+                t2 = time.perf_counter_ns()
+                out[mode, "frame"].append((t1 - t0) / 1000.0)
+                out[mode, "network"].append((t2 - t1) / 1000.0)
+                seq += 1
+    return out
+
+
 def run(quick: bool = False) -> str:
     from app.core.config import Settings
     from app.teleop.service import TeleopService
@@ -109,11 +142,11 @@ def run(quick: bool = False) -> str:
                     svc.handle_values(*parse_frame_fast(texts[i]), t0)
                     handle.append((time.perf_counter_ns() - t0) / 1000.0)
                 whole["service", "cold"] = handle
-                return times, whole, [name for name, _ in paths["current"]]
+                return times, whole, [name for name, _ in paths["current"]], _sleep_or_spin(svc, texts, n_cold)
             finally:
                 await svc.stop()
 
-        times, whole, stage_names = asyncio.run(measure())
+        times, whole, stage_names, gaps = asyncio.run(measure())
 
     def cell(v: list[float]) -> str:
         a = np.array(v[10:])
@@ -124,6 +157,9 @@ def run(quick: bool = False) -> str:
             for name in stage_names]
     rows.append(f"| **all five** | {cell(whole['current', 'warm'])} | {cell(whole['current', 'cold'])} | "
                 f"{cell(whole['previous', 'warm'])} | {cell(whole['previous', 'cold'])} |")
+    def ratio(kind: str) -> float:
+        return float(np.median(gaps["sleeping", kind][10:]) / np.median(gaps["spinning", kind][10:]))
+
     cur, prev, svc_cold = (np.median(whole["current", "cold"][10:]), np.median(whole["previous", "cold"][10:]),
                            np.median(whole["service", "cold"][10:]))
     return "\n".join([
@@ -148,6 +184,20 @@ def run(quick: bool = False) -> str:
         "before it, leaves part of the interpreter warm.",
         "- A stage's cold cost tracks how much code it touches more than its arithmetic: that is why each stage "
         "is one compiled call (app/core/jit.py).",
+        "",
+        f"The gap between frames, slept or spun (`--busy-poll`, app/teleop/busy_poll.py): the service's entry point "
+        f"after {COLD_GAP_S * 1000:.0f} ms spent in `time.sleep` or in a loop of `sched_yield` (touching no "
+        f"memory, as the busy poller), in blocks of {GAP_BLOCK} frames alternating {GAP_BLOCKS} times (the CPU's state follows its "
+        "recent history, so frames of the two kinds are not interleaved one by one); then the network alone, "
+        "called right after each frame (warm code and data either way).",
+        "",
+        "| gap spent | frame (parse + handle_values), us | network right after, us |",
+        "|---|---|---|",
+        *[f"| {mode} | {cell(gaps[mode, 'frame'])} | {cell(gaps[mode, 'network'])} |" for mode in ("sleeping", "spinning")],
+        "",
+        f"- After sleeping the frame takes {ratio('frame'):.1f}x as long as after spinning, and the warm call after "
+        f"it {ratio('network'):.1f}x: when the second ratio is above 1 the CPU itself runs slower after idling (a "
+        "virtual CPU here), not only its caches are colder. Spinning keeps it awake.",
     ])
 
 

@@ -22,6 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
+from app.teleop.busy_poll import HOLD_S
+
 ROOT = Path(__file__).resolve().parents[1]
 NEUTRAL = [0.0, 0.0, 0.0, 10.0, 0.0, 80.0, 5.0, 10.0, 70.0, 0.0, 0.0, 0.0]
 
@@ -215,23 +217,34 @@ def run(quick: bool = False) -> str:
     rows = []
     results = {}
     load_start = os.getloadavg()[0]
-    runs: dict[str, list[dict]] = {"relay200": [], "svc200": [], "relay1k": [], "svc1k": []}
-    with relay() as rport, service() as sport:
+    runs: dict[str, list[dict]] = {k: [] for k in ("relay200", "svc200", "busy200", "relay1k", "svc1k", "busy1k")}
+    busy_env = {"EMBODY_BUSY_POLL": "true"}
+
+    def after_busy() -> None:
+        time.sleep(HOLD_S + 0.3)  # the busy-polling server spins for HOLD_S after its last frame: let it stop
+
+    with relay() as rport, service() as sport, service(env=busy_env) as bport:
         for _ in range(ROUNDS):
             runs["relay200"].append(asyncio.run(measure(rport, 200, s200 / ROUNDS)))
             runs["svc200"].append(asyncio.run(measure(sport, 200, s200 / ROUNDS)))
+            runs["busy200"].append(asyncio.run(measure(bport, 200, s200 / ROUNDS)))
+            after_busy()
             runs["relay1k"].append(asyncio.run(measure(rport, 1000, s1k / ROUNDS)))
             runs["svc1k"].append(asyncio.run(measure(sport, 1000, s1k / ROUNDS)))
+            runs["busy1k"].append(asyncio.run(measure(bport, 1000, s1k / ROUNDS)))
+            after_busy()
         results.update({k: _pool(v) for k, v in runs.items()})
         results["fps"] = asyncio.run(throughput(sport, 2000 if quick else 5000))
-        job = _start_retrain(sport)
-        time.sleep(3.0)  # let the training process get going
-        results["svc200_train"] = asyncio.run(measure(sport, 200, s200))
-        import httpx
+        for label, port in (("svc200_train", sport), ("busy200_train", bport)):
+            job = _start_retrain(port)
+            time.sleep(3.0)  # let the training process get going
+            results[label] = asyncio.run(measure(port, 200, s200 / 2))
+            import httpx
 
-        state = httpx.get(f"http://127.0.0.1:{sport}/api/training/{job}").json()
-        results["train_state"] = f"{state['state']}, step {state['step']}"
-        httpx.delete(f"http://127.0.0.1:{sport}/api/training/{job}")
+            state = httpx.get(f"http://127.0.0.1:{port}/api/training/{job}").json()
+            results[label + "_state"] = f"{state['state']}, step {state['step']}"
+            httpx.delete(f"http://127.0.0.1:{port}/api/training/{job}")
+            after_busy()
     with relay(compression=True) as rport, service(env={"EMBODY_WS_COMPRESSION": "true"}) as sport:
         zipped = {"relay": [], "svc": []}
         for _ in range(ROUNDS):
@@ -242,19 +255,22 @@ def run(quick: bool = False) -> str:
         results["svc200_euro"] = asyncio.run(measure(sport, 200, s200))
     with service(viser=True) as sport:
         results["svc200_viser"] = asyncio.run(measure(sport, 200, s200))
+    with service(viser=True, env=busy_env) as sport:
+        results["busy200_viser"] = asyncio.run(measure(sport, 200, s200))
     rows.append(_row("relay (floor), 200 Hz", results["relay200"]))
     rows.append(_row("service, 200 Hz", results["svc200"]))
     rows.append(_row("relay (floor), 1 kHz", results["relay1k"]))
     rows.append(_row("service, 1 kHz", results["svc1k"]))
+    rows.append(_row("service --busy-poll, 200 Hz", results["busy200"]))
+    rows.append(_row("service --busy-poll, 1 kHz", results["busy1k"]))
     rows.append(_row("service, 200 Hz, retrain running", results["svc200_train"]))
+    rows.append(_row("service --busy-poll, 200 Hz, retrain running", results["busy200_train"]))
     rows.append(_row("relay with permessage-deflate, 200 Hz", results["relay200_deflate"]))
     rows.append(_row("service with permessage-deflate (EMBODY_WS_COMPRESSION=true), 200 Hz",
                      results["svc200_deflate"]))
     rows.append(_row("service, 200 Hz, One Euro smoothing", results["svc200_euro"]))
     rows.append(_row("service + Viser scene (30 Hz render, no browser), 200 Hz", results["svc200_viser"]))
-    d200 = results["svc200"]["p50"] - results["relay200"]["p50"]
-    d1k = results["svc1k"]["p50"] - results["relay1k"]["p50"]
-    ratio = results["svc200_train"]["p99"] / results["svc200"]["p99"]
+    rows.append(_row("service --busy-poll + Viser scene, 200 Hz", results["busy200_viser"]))
     euro = results["svc200_euro"]["server_p50_us"] - results["svc200"]["server_p50_us"]
     deflate = (results["svc200_deflate"]["p50"] - results["svc200"]["p50"],
                results["relay200_deflate"]["p50"] - results["relay200"]["p50"])
@@ -262,14 +278,33 @@ def run(quick: bool = False) -> str:
     def verdict(ok: bool) -> str:
         return "PASS" if ok else "MISS"
 
+    def verdicts(name: str, key: str) -> list[str]:
+        """The issue's targets for one configuration of the service (key: its rows' prefix)."""
+        r200, r1k, train = results[key + "200"], results[key + "1k"], results[key + "200_train"]
+        d200 = r200["p50"] - results["relay200"]["p50"]
+        d1k = r1k["p50"] - results["relay1k"]["p50"]
+        ratio = train["p99"] / r200["p99"]
+        return [
+            f"- {name}: 200 Hz p99 {r200['p99']:.3f} ms (target <= 2 ms): {verdict(r200['p99'] <= 2.0)}; 1 kHz "
+            f"p99 {r1k['p99']:.3f} ms (<= 5 ms): {verdict(r1k['p99'] <= 5.0)}; frames lost: "
+            f"{r200['lost'] + r1k['lost']} (target 0).",
+            f"- {name}: p50 above the relay's {d200:.3f} ms at 200 Hz, {d1k:.3f} ms at 1 kHz (target <= 0.3 ms): "
+            f"{verdict(d200 <= 0.3 and d1k <= 0.3)}.",
+            f"- {name}: 200 Hz p99 while a retrain runs ({results[key + '200_train_state']}): {ratio:.2f}x idle "
+            f"(target <= 2x): {verdict(ratio <= 2.0)}.",
+            f"- {name}: server-side latency_us p50 {r200['server_p50_us']:.0f} us at 200 Hz, "
+            f"{r1k['server_p50_us']:.0f} us at 1 kHz (target <= 150 us): {verdict(r200['server_p50_us'] <= 150)}.",
+        ]
+
     lines = [
         "## End-to-end latency (frame sent -> target received, loopback)",
         "",
         "Command: `python -m bench --only latency`. Each client sends at a fixed rate and timestamps the target "
         "with the same seq on `/ws/robot`; the relay rows are a bare websockets relay (bench/relay.py). The "
         "service runs as `embody serve --no-viser` in its own process unless the row says the scene is on. "
-        f"Relay and service run side by side: both servers up, the client alternating between them in {ROUNDS} "
-        "rounds (200 Hz, then 1 kHz, each round a third of the 30 s / 10 s); the first four rows pool the "
+        "Relay and service run side by side: the relay, the default service and the service with `--busy-poll` "
+        f"all up, the client alternating between them in {ROUNDS} rounds (200 Hz, then 1 kHz, each round a third "
+        "of the 30 s / 10 s; after a busy-poll run a pause until it stops spinning); the first six rows pool the "
         "rounds, and \"run p50s\" gives each round's own median. `latency_us` is the server's time from "
         "receipt of the frame to the target's hand-over to the subscribers' queues. Neither offers permessage-deflate "
         "unless a row says so (the service's default, `EMBODY_WS_COMPRESSION`).",
@@ -279,16 +314,10 @@ def run(quick: bool = False) -> str:
         "|---|---|---|---|---|---|---|---|---|",
         *rows,
         "",
-        f"- 200 Hz p99 {results['svc200']['p99']:.3f} ms (target <= 2 ms): "
-        f"{verdict(results['svc200']['p99'] <= 2.0)}; 1 kHz p99 {results['svc1k']['p99']:.3f} ms (<= 5 ms): "
-        f"{verdict(results['svc1k']['p99'] <= 5.0)}; frames lost: "
-        f"{results['svc200']['lost'] + results['svc1k']['lost']} (target 0).",
-        f"- service p50 above the relay's: {d200:.3f} ms at 200 Hz, {d1k:.3f} ms at 1 kHz (target <= 0.3 ms): "
-        f"{verdict(d200 <= 0.3 and d1k <= 0.3)}.",
-        f"- 200 Hz p99 while a retrain runs ({results['train_state']}): {ratio:.2f}x idle (target <= 2x): "
-        f"{verdict(ratio <= 2.0)}.",
-        f"- server-side latency_us p50 {results['svc200']['server_p50_us']:.0f} us (target <= 150 us): "
-        f"{verdict(results['svc200']['server_p50_us'] <= 150)}.",
+        "Targets, for the default service and for `--busy-poll` (app/teleop/busy_poll.py: the event loop spins "
+        "while frames stream, one core busy; the relay never spins):",
+        *verdicts("default", "svc"),
+        *verdicts("--busy-poll", "busy"),
         f"- One Euro smoothing adds {euro:.1f} us server-side at p50 (plus its filter lag on the motion).",
         f"- permessage-deflate (off by default in both) adds {deflate[0]:.3f} ms at p50 to the service and "
         f"{deflate[1]:.3f} ms to the relay (its own rounds, beside each other): the service's messages are larger.",

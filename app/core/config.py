@@ -50,6 +50,9 @@ class Settings(BaseSettings):
     ws_compression: bool = Field(
         False, description="offer permessage-deflate on the WebSockets; off: for messages of a few hundred bytes it "
         "saves little bandwidth and costs ~0.1-0.2 ms per frame round trip (bench/RESULTS.md, latency)")
+    busy_poll: bool = Field(
+        False, description="keep the event loop spinning while an operator streams (one core at 100 %): a frame "
+        "is handled by a CPU that never slept, ~2-3x faster server-side on a VM (app/teleop/busy_poll.py)")
     max_frame_rate_hz: float = Field(2000.0, gt=0, description="frames beyond this rate are refused (flood)")
     subscriber_queue: int = Field(256, ge=1, description="messages a slow /ws/robot subscriber may fall behind")
 

@@ -19,6 +19,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     serve.add_argument("--no-viser", action="store_true", help="no 3D scene (headless service)")
     serve.add_argument("--smoothing", choices=("none", "one_euro"), default=None,
                        help="filter jittery IMU input (default none)")
+    serve.add_argument("--busy-poll", action="store_true", default=None,
+                       help="keep the event loop spinning while an operator streams: lowest latency, one core "
+                       "busy (or EMBODY_BUSY_POLL=true)")
     serve.add_argument("--log-level", default="info")
     serve.set_defaults(func=_serve)
 
@@ -34,7 +37,7 @@ def _serve(args: argparse.Namespace) -> int:
     from app.teleop.app import create_app
 
     overrides = {"host": args.host, "port": args.port, "viser_port": args.viser_port, "model": args.model,
-                 "robot": args.robot, "demo": args.demo, "api_token": args.token, "smoothing": args.smoothing}
+                 "robot": args.robot, "demo": args.demo, "api_token": args.token, "smoothing": args.smoothing, "busy_poll": args.busy_poll}
     if args.no_viser:
         overrides["viser"] = False
     try:

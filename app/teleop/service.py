@@ -24,6 +24,7 @@ from app.robots.driver import RobotDriver
 from app.robots.fast_kinematics import ToolPoseKernel
 from app.robots.kinematics import Kinematics
 from app.robots.safety import SafetyConfig, SafetyFilter
+from app.teleop.busy_poll import BusyPoller
 from app.teleop.hub import Hub
 from app.teleop.live_state import LiveState, Snapshot
 from app.teleop.messages import OperatorFrame, event
@@ -73,6 +74,8 @@ class TeleopService:
         self.started = time.time()
         self._loop: asyncio.AbstractEventLoop | None = None
         self._watchdog_task: asyncio.Task | None = None
+        self._busy_task: asyncio.Task | None = None
+        self.busy_poller: BusyPoller | None = None  # settings.busy_poll: spins the loop while frames stream
         self._switch_lock = asyncio.Lock()
 
     # -- life cycle -------------------------------------------------------------------------------------------
@@ -87,10 +90,14 @@ class TeleopService:
         else:
             log.warning("no model at %s: targets are refused until one is activated", path)
         self._watchdog_task = asyncio.create_task(self._watchdog_loop(), name="embody-watchdog")
+        if self.settings.busy_poll:
+            self.busy_poller = BusyPoller(lambda: self.live.source.last_frame_t)
+            self._busy_task = asyncio.create_task(self.busy_poller.run(), name="embody-busy-poll")
 
     async def stop(self) -> None:
-        if self._watchdog_task:
-            self._watchdog_task.cancel()
+        for task in (self._watchdog_task, self._busy_task):
+            if task:
+                task.cancel()
         self.training.shutdown()
         self.driver.disconnect()
 

@@ -25,4 +25,6 @@ def health(service: ServiceDep) -> dict:
         "counters": dict(service.counters),
         "uptime_s": round(time.time() - service.started, 1),
         "viser_port": getattr(service, "console_port", None),  # the console's scene (None: not running)
+        # --busy-poll: None when off; else whether the loop spins now (frames within the last second)
+        "busy_poll": None if service.busy_poller is None else {"spinning": service.busy_poller.spinning},
     }

@@ -1,0 +1,80 @@
+"""`--busy-poll`: the loop spins only while frames stream, and everything the socket contract promises still holds."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+
+import httpx
+import pytest
+import websockets
+
+from app.teleop.busy_poll import BusyPoller
+from tests.live import DEFAULT_BUNDLE
+from tests.teleop.helpers import frame, recv_json, recv_until, wave
+
+
+def test_the_poller_spins_while_frames_are_recent_and_blocks_after_the_hold():
+    async def scenario() -> tuple[int, int, int, bool]:
+        last: list[float | None] = [None]
+        poller = BusyPoller(lambda: last[0], hold_s=0.2)
+        task = asyncio.create_task(poller.run())
+        await asyncio.sleep(0.1)
+        idle = poller.spins  # no frame yet
+        last[0] = time.perf_counter()
+        await asyncio.sleep(0.1)
+        streaming = poller.spins - idle
+        spinning_then = poller.spinning
+        await asyncio.sleep(0.25)  # past the hold
+        settled = poller.spins
+        await asyncio.sleep(0.1)
+        task.cancel()
+        return idle, streaming, poller.spins - settled, spinning_then and not poller.spinning
+
+    idle, streaming, after, switched = asyncio.run(scenario())
+    assert idle == 0 and after == 0
+    assert streaming >= 1000  # thousands of loop iterations in 0.1 s: the loop never blocked
+    assert switched
+
+
+@pytest.mark.skipif(not DEFAULT_BUNDLE.exists(), reason="no shipped bundle yet")
+def test_a_busy_polling_server_serves_frames_holds_on_the_watchdog_and_reports_it(make_server):
+    with make_server(busy_poll=True) as live:
+        assert httpx.get(f"{live.http_url}/api/health").json()["busy_poll"] == {"spinning": False}
+
+        async def scenario():
+            async with websockets.connect(live.robot_url) as robot, websockets.connect(live.operator_url) as op:
+                await recv_json(op)
+                for seq in range(20):
+                    await op.send(frame(seq, wave(seq)))
+                    await asyncio.sleep(0.005)
+                targets = []
+                while len(targets) < 20:
+                    msg = await recv_json(robot)
+                    if msg["type"] == "target":
+                        targets.append(msg["seq"])
+                spinning = (await asyncio.to_thread(httpx.get, f"{live.http_url}/api/health")).json()["busy_poll"]
+                last_sent = time.perf_counter()
+                await recv_until(robot, lambda m: m["type"] == "event" and m["kind"] == "watchdog_hold")
+                return targets, spinning, time.perf_counter() - last_sent
+
+        targets, spinning, hold_after = asyncio.run(asyncio.wait_for(scenario(), 60))
+        assert targets == list(range(20)) and spinning == {"spinning": True}
+        assert 0.1 <= hold_after <= 0.35  # the watchdog task still runs on a spinning loop
+        time.sleep(1.3)  # past the one-second hold: the loop blocks again
+        assert httpx.get(f"{live.http_url}/api/health").json()["busy_poll"] == {"spinning": False}
+        assert live.service.busy_poller.spins > 0
+
+
+def test_serve_has_the_flag_and_the_setting_defaults_off():
+    from app.core.config import Settings
+
+    assert Settings().busy_poll is False
+    import argparse
+
+    from app.teleop.commands import register
+
+    parser = argparse.ArgumentParser()
+    register(parser.add_subparsers())
+    assert parser.parse_args(["serve", "--busy-poll"]).busy_poll is True
+    assert parser.parse_args(["serve"]).busy_poll is None  # the setting (or EMBODY_BUSY_POLL) decides
