@@ -28,6 +28,8 @@ from typing import Final
 
 #: Seconds after the last frame before the loop blocks again (a stream that pauses briefly keeps the CPU awake).
 HOLD_S: Final[float] = 1.0
+#: `os.sched_yield` where the OS has it (Linux, macOS); elsewhere the loop spins without yielding.
+_sched_yield: Final[Callable[[], None]] = getattr(os, "sched_yield", lambda: None)
 #: How often an idle poller checks whether frames resumed (s): the first frames of a stream run as without it.
 IDLE_CHECK_S: Final[float] = 0.01
 
@@ -48,7 +50,7 @@ class BusyPoller:
                 self.spinning = True
                 for _ in range(1000):  # re-read the clock every 1000 iterations, not every one
                     await asyncio.sleep(0)  # one loop iteration: a zero-timeout select, then the ready callbacks
-                    os.sched_yield()  # another runnable thread or process on this CPU goes first (the GIL too)
+                    _sched_yield()  # another runnable thread or process on this CPU goes first (the GIL too)
                 self.spins += 1000
             else:
                 self.spinning = False
