@@ -73,24 +73,26 @@ def _paths(svc, texts: list[str]) -> dict[str, list[tuple[str, Callable[[int], o
 
 GAP_BLOCK = 100
 GAP_BLOCKS = 4
+#: How each gap between frames is spent: (name, seconds of it spun at its end; the rest slept).
+GAP_MODES: tuple[tuple[str, float], ...] = (("sleeping", 0.0), ("sleeping 3 ms, then spinning 2 ms", 0.002),
+                                            ("spinning", COLD_GAP_S))
 
 
 def _sleep_or_spin(svc, texts: list[str], n: int) -> dict[tuple[str, str], list[float]]:
     """The entry point after a gap slept vs spun, in alternating blocks; and the network right after each frame."""
     from app.teleop.messages import parse_frame_fast
 
-    out: dict[tuple[str, str], list[float]] = {(m, k): [] for m in ("sleeping", "spinning") for k in ("frame", "network")}
+    out: dict[tuple[str, str], list[float]] = {(m, k): [] for m, _ in GAP_MODES for k in ("frame", "network")}
     seq = 10**6
     block = min(GAP_BLOCK, n)
     for _ in range(GAP_BLOCKS):
-        for mode in ("sleeping", "spinning"):
+        for mode, spun in GAP_MODES:
             for i in range(block):
-                if mode == "sleeping":
-                    time.sleep(COLD_GAP_S)
-                else:
-                    end = time.perf_counter() + COLD_GAP_S
-                    while time.perf_counter() < end:
-                        os.sched_yield()  # as the busy poller does: the GIL and the CPU go to whoever waits
+                if spun < COLD_GAP_S:
+                    time.sleep(COLD_GAP_S - spun)
+                end = time.perf_counter() + spun
+                while time.perf_counter() < end:
+                    os.sched_yield()  # as the busy poller does: the GIL and the CPU go to whoever waits
                 t0 = time.perf_counter_ns()
                 _, t, angles = parse_frame_fast(texts[i])
                 svc.handle_values(seq, t, angles, t0)
@@ -186,18 +188,19 @@ def run(quick: bool = False) -> str:
         "is one compiled call (app/core/jit.py).",
         "",
         f"The gap between frames, slept or spun (`--busy-poll`, app/teleop/busy_poll.py): the service's entry point "
-        f"after {COLD_GAP_S * 1000:.0f} ms spent in `time.sleep` or in a loop of `sched_yield` (touching no "
-        f"memory, as the busy poller), in blocks of {GAP_BLOCK} frames alternating {GAP_BLOCKS} times (the CPU's state follows its "
-        "recent history, so frames of the two kinds are not interleaved one by one); then the network alone, "
-        "called right after each frame (warm code and data either way).",
+        f"after a {COLD_GAP_S * 1000:.0f} ms gap spent in `time.sleep`, in a loop of `sched_yield` (touching no "
+        f"memory, as the busy poller) or first one then the other, in blocks of {GAP_BLOCK} frames, the kinds "
+        f"taking turns {GAP_BLOCKS} times (the CPU's state follows its recent history, so they are not interleaved "
+        "frame by frame); then the network alone, called right after each frame (warm code and data either way).",
         "",
         "| gap spent | frame (parse + handle_values), us | network right after, us |",
         "|---|---|---|",
-        *[f"| {mode} | {cell(gaps[mode, 'frame'])} | {cell(gaps[mode, 'network'])} |" for mode in ("sleeping", "spinning")],
+        *[f"| {mode} | {cell(gaps[mode, 'frame'])} | {cell(gaps[mode, 'network'])} |" for mode, _ in GAP_MODES],
         "",
         f"- After sleeping the frame takes {ratio('frame'):.1f}x as long as after spinning, and the warm call after "
         f"it {ratio('network'):.1f}x: when the second ratio is above 1 the CPU itself runs slower after idling (a "
-        "virtual CPU here), not only its caches are colder. Spinning keeps it awake.",
+        "virtual CPU here), not only its caches are colder. Spinning keeps it awake, and only spinning the whole gap "
+        "does: a CPU that slept at all in the gap comes back slow (the middle row).",
     ])
 
 
