@@ -217,33 +217,35 @@ def run(quick: bool = False) -> str:
     rows = []
     results = {}
     load_start = os.getloadavg()[0]
-    runs: dict[str, list[dict]] = {k: [] for k in ("relay200", "svc200", "busy200", "relay1k", "svc1k", "busy1k")}
+    arms = ("svc", "busy", "pin")  # the default service, --busy-poll, --busy-poll --cpu N
+    runs: dict[str, list[dict]] = {f"{k}{rate}": [] for k in ("relay", *arms) for rate in ("200", "1k")}
     busy_env = {"EMBODY_BUSY_POLL": "true"}
+    pin_cpu = max(os.sched_getaffinity(0))  # the last CPU: the scheduler puts the client on the others
+    pin_env = {**busy_env, "EMBODY_CPU": str(pin_cpu)}
 
     def after_busy() -> None:
         time.sleep(HOLD_S + 0.3)  # the busy-polling server spins for HOLD_S after its last frame: let it stop
 
-    with relay() as rport, service() as sport, service(env=busy_env) as bport:
+    with relay() as rport, service() as sport, service(env=busy_env) as bport, service(env=pin_env) as pport:
+        ports = {"svc": sport, "busy": bport, "pin": pport}
         for _ in range(ROUNDS):
-            runs["relay200"].append(asyncio.run(measure(rport, 200, s200 / ROUNDS)))
-            runs["svc200"].append(asyncio.run(measure(sport, 200, s200 / ROUNDS)))
-            runs["busy200"].append(asyncio.run(measure(bport, 200, s200 / ROUNDS)))
-            after_busy()
-            runs["relay1k"].append(asyncio.run(measure(rport, 1000, s1k / ROUNDS)))
-            runs["svc1k"].append(asyncio.run(measure(sport, 1000, s1k / ROUNDS)))
-            runs["busy1k"].append(asyncio.run(measure(bport, 1000, s1k / ROUNDS)))
-            after_busy()
+            for rate, seconds, tag in ((200, s200, "200"), (1000, s1k, "1k")):
+                runs["relay" + tag].append(asyncio.run(measure(rport, rate, seconds / ROUNDS)))
+                for arm in arms:
+                    runs[arm + tag].append(asyncio.run(measure(ports[arm], rate, seconds / ROUNDS)))
+                    if arm != "svc":
+                        after_busy()
         results.update({k: _pool(v) for k, v in runs.items()})
         results["fps"] = asyncio.run(throughput(sport, 2000 if quick else 5000))
-        for label, port in (("svc200_train", sport), ("busy200_train", bport)):
-            job = _start_retrain(port)
+        for arm in arms:
+            job = _start_retrain(ports[arm])
             time.sleep(3.0)  # let the training process get going
-            results[label] = asyncio.run(measure(port, 200, s200 / 2))
+            results[arm + "200_train"] = asyncio.run(measure(ports[arm], 200, s200 / 2))
             import httpx
 
-            state = httpx.get(f"http://127.0.0.1:{port}/api/training/{job}").json()
-            results[label + "_state"] = f"{state['state']}, step {state['step']}"
-            httpx.delete(f"http://127.0.0.1:{port}/api/training/{job}")
+            state = httpx.get(f"http://127.0.0.1:{ports[arm]}/api/training/{job}").json()
+            results[arm + "200_train_state"] = f"{state['state']}, step {state['step']}"
+            httpx.delete(f"http://127.0.0.1:{ports[arm]}/api/training/{job}")
             after_busy()
     with relay(compression=True) as rport, service(env={"EMBODY_WS_COMPRESSION": "true"}) as sport:
         zipped = {"relay": [], "svc": []}
@@ -263,8 +265,11 @@ def run(quick: bool = False) -> str:
     rows.append(_row("service, 1 kHz", results["svc1k"]))
     rows.append(_row("service --busy-poll, 200 Hz", results["busy200"]))
     rows.append(_row("service --busy-poll, 1 kHz", results["busy1k"]))
+    rows.append(_row(f"service --busy-poll --cpu {pin_cpu}, 200 Hz", results["pin200"]))
+    rows.append(_row(f"service --busy-poll --cpu {pin_cpu}, 1 kHz", results["pin1k"]))
     rows.append(_row("service, 200 Hz, retrain running", results["svc200_train"]))
     rows.append(_row("service --busy-poll, 200 Hz, retrain running", results["busy200_train"]))
+    rows.append(_row(f"service --busy-poll --cpu {pin_cpu}, 200 Hz, retrain running", results["pin200_train"]))
     rows.append(_row("relay with permessage-deflate, 200 Hz", results["relay200_deflate"]))
     rows.append(_row("service with permessage-deflate (EMBODY_WS_COMPRESSION=true), 200 Hz",
                      results["svc200_deflate"]))
@@ -302,9 +307,9 @@ def run(quick: bool = False) -> str:
         "Command: `python -m bench --only latency`. Each client sends at a fixed rate and timestamps the target "
         "with the same seq on `/ws/robot`; the relay rows are a bare websockets relay (bench/relay.py). The "
         "service runs as `embody serve --no-viser` in its own process unless the row says the scene is on. "
-        "Relay and service run side by side: the relay, the default service and the service with `--busy-poll` "
-        f"all up, the client alternating between them in {ROUNDS} rounds (200 Hz, then 1 kHz, each round a third "
-        "of the 30 s / 10 s; after a busy-poll run a pause until it stops spinning); the first six rows pool the "
+        "Relay and service run side by side: the relay, the default service, the service with `--busy-poll` and "
+        f"with `--busy-poll --cpu {pin_cpu}` all up, the client taking turns between them in {ROUNDS} rounds (200 Hz, then 1 kHz, each round a third "
+        "of the 30 s / 10 s; after a busy-poll run a pause until it stops spinning); the first eight rows pool the "
         "rounds, and \"run p50s\" gives each round's own median. `latency_us` is the server's time from "
         "receipt of the frame to the target's hand-over to the subscribers' queues. Neither offers permessage-deflate "
         "unless a row says so (the service's default, `EMBODY_WS_COMPRESSION`).",
@@ -314,10 +319,12 @@ def run(quick: bool = False) -> str:
         "|---|---|---|---|---|---|---|---|---|",
         *rows,
         "",
-        "Targets, for the default service and for `--busy-poll` (app/teleop/busy_poll.py: the event loop spins "
-        "while frames stream, one core busy; the relay never spins):",
+        "Targets, for the default service, for `--busy-poll` (app/teleop/busy_poll.py: the event loop spins "
+        "while frames stream, one core busy) and for `--busy-poll --cpu N` (app/teleop/cpu_pin.py: the loop "
+        "pinned to the last CPU, training on the others); the relay neither spins nor is pinned:",
         *verdicts("default", "svc"),
         *verdicts("--busy-poll", "busy"),
+        *verdicts(f"--busy-poll --cpu {pin_cpu}", "pin"),
         f"- One Euro smoothing adds {euro:.1f} us server-side at p50 (plus its filter lag on the motion).",
         f"- permessage-deflate (off by default in both) adds {deflate[0]:.3f} ms at p50 to the service and "
         f"{deflate[1]:.3f} ms to the relay (its own rounds, beside each other): the service's messages are larger.",

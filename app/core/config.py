@@ -53,6 +53,9 @@ class Settings(BaseSettings):
     busy_poll: bool = Field(
         False, description="keep the event loop spinning while an operator streams (one core at 100 %): a frame "
         "is handled by a CPU that never slept, ~2-3x faster server-side on a VM (app/teleop/busy_poll.py)")
+    cpu: int | None = Field(
+        None, ge=0, description="pin the event loop (and the threads it starts) to this CPU, training elsewhere; "
+        "with busy_poll it keeps the spinning loop's CPU to itself (Linux; app/teleop/cpu_pin.py)")
     max_frame_rate_hz: float = Field(2000.0, gt=0, description="frames beyond this rate are refused (flood)")
     subscriber_queue: int = Field(256, ge=1, description="messages a slow /ws/robot subscriber may fall behind")
 
@@ -73,6 +76,18 @@ class Settings(BaseSettings):
                 f"refusing to bind {self.host}: beyond loopback an API token is required "
                 "(--token or EMBODY_API_TOKEN); every mutating route and both sockets then require it"
             )
+        return self
+
+    @model_validator(mode="after")
+    def _cpu_is_ours(self) -> Settings:
+        if self.cpu is not None:
+            import os
+
+            if not hasattr(os, "sched_getaffinity"):
+                raise ValueError("--cpu needs Linux (os.sched_setaffinity); leave it unset here")
+            allowed = os.sched_getaffinity(0)
+            if self.cpu not in allowed:
+                raise ValueError(f"--cpu {self.cpu}: this process may run on CPUs {sorted(allowed)}")
         return self
 
     def model_path(self) -> Path:

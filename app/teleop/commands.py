@@ -22,6 +22,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     serve.add_argument("--busy-poll", action="store_true", default=None,
                        help="keep the event loop spinning while an operator streams: lowest latency, one core "
                        "busy (or EMBODY_BUSY_POLL=true)")
+    serve.add_argument("--cpu", type=int, default=None,
+                       help="pin the event loop to this CPU, training on the others (Linux; with --busy-poll)")
     serve.add_argument("--log-level", default="info")
     serve.set_defaults(func=_serve)
 
@@ -37,7 +39,7 @@ def _serve(args: argparse.Namespace) -> int:
     from app.teleop.app import create_app
 
     overrides = {"host": args.host, "port": args.port, "viser_port": args.viser_port, "model": args.model,
-                 "robot": args.robot, "demo": args.demo, "api_token": args.token, "smoothing": args.smoothing, "busy_poll": args.busy_poll}
+                 "robot": args.robot, "demo": args.demo, "api_token": args.token, "smoothing": args.smoothing, "busy_poll": args.busy_poll, "cpu": args.cpu}
     if args.no_viser:
         overrides["viser"] = False
     try:

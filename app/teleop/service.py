@@ -25,6 +25,7 @@ from app.robots.fast_kinematics import ToolPoseKernel
 from app.robots.kinematics import Kinematics
 from app.robots.safety import SafetyConfig, SafetyFilter
 from app.teleop.busy_poll import BusyPoller
+from app.teleop.cpu_pin import pin_loop_thread
 from app.teleop.hub import Hub
 from app.teleop.live_state import LiveState, Snapshot
 from app.teleop.messages import OperatorFrame, event
@@ -76,11 +77,15 @@ class TeleopService:
         self._watchdog_task: asyncio.Task | None = None
         self._busy_task: asyncio.Task | None = None
         self.busy_poller: BusyPoller | None = None  # settings.busy_poll: spins the loop while frames stream
+        self.other_cpus: set[int] | None = None  # settings.cpu: the CPUs left to everything but the event loop
         self._switch_lock = asyncio.Lock()
 
     # -- life cycle -------------------------------------------------------------------------------------------
     async def start(self) -> None:
         self._loop = asyncio.get_running_loop()
+        if self.settings.cpu is not None:  # first: the threads started below inherit the pin
+            self.other_cpus = pin_loop_thread(self.settings.cpu)
+            self.training.cpus = self.other_cpus
         self.driver.connect()
         self.safety.arm(self.driver.read_state().q, time.perf_counter())
         path = self.settings.model_path()

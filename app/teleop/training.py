@@ -44,7 +44,10 @@ class TrainingJob:
         return d
 
 
-def _child(spec: dict[str, Any], queue: Any, cancel: Any) -> None:  # runs in the spawned process
+def _child(spec: dict[str, Any], queue: Any, cancel: Any, cpus: set[int] | None = None) -> None:  # spawned
+    from app.teleop.cpu_pin import move_to
+
+    move_to(cpus)  # off the pinned service's CPU (`--cpu`), if it has one
     try:
         os.nice(10)
     except OSError:
@@ -69,13 +72,14 @@ class TrainingManager:
         self._ctx = mp.get_context("spawn")
         self._on_event = on_event  # callable(kind, detail, **extra), thread-safe
         self._lock = threading.Lock()
+        self.cpus: set[int] | None = None  # where training processes run (set when the service is pinned: --cpu)
 
     def start(self, spec: dict[str, Any]) -> TrainingJob:
         job_id = uuid.uuid4().hex[:10]
         spec = {**spec, "out_dir": str(self.out_dir)}
         job = TrainingJob(id=job_id, kind=spec.get("kind", "mapper"), spec=spec)
         queue, cancel = self._ctx.Queue(), self._ctx.Event()
-        proc = self._ctx.Process(target=_child, args=(spec, queue, cancel), name=f"embody-train-{job_id}",
+        proc = self._ctx.Process(target=_child, args=(spec, queue, cancel, self.cpus), name=f"embody-train-{job_id}",
                                  daemon=True)
         with self._lock:
             self.jobs[job_id] = job

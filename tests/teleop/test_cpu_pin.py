@@ -1,0 +1,53 @@
+"""`--cpu N`: the event loop runs on that CPU, training processes on the others; a CPU that is not ours is refused."""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import time
+
+import pytest
+from pydantic import ValidationError
+
+from app.core.config import Settings
+from tests.live import DEFAULT_BUNDLE
+
+pytestmark = pytest.mark.skipif(not hasattr(os, "sched_setaffinity"), reason="CPU affinity is Linux-only")
+
+
+def test_a_cpu_this_process_may_not_use_is_refused_with_the_ones_it_may():
+    allowed = sorted(os.sched_getaffinity(0))
+    with pytest.raises(ValidationError, match=rf"--cpu 4096: this process may run on CPUs \{allowed}"):
+        Settings(cpu=4096)
+    with pytest.raises(ValidationError):
+        Settings(cpu=-1)
+
+
+@pytest.mark.skipif(not DEFAULT_BUNDLE.exists(), reason="no shipped bundle yet")
+def test_the_loop_is_pinned_and_a_training_process_runs_on_the_other_cpus(make_server):
+    allowed = os.sched_getaffinity(0)
+    cpu = max(allowed)
+    others = (allowed - {cpu}) or {cpu}
+    with make_server(cpu=cpu) as live:
+        service = live.service
+
+        async def loop_affinity() -> set[int]:
+            return os.sched_getaffinity(0)
+
+        assert asyncio.run_coroutine_threadsafe(loop_affinity(), service._loop).result(10) == {cpu}
+        assert os.sched_getaffinity(0) == allowed  # the test's own thread is left alone
+        assert service.other_cpus == others and service.training.cpus == others
+
+        job = service.training.start({"kind": "mapper", "base_bundle": str(service.active.path), "recordings": [],
+                                      "include_base_pairs": True, "steps": 2000, "seed": 0})
+        pid = service.training.pid(job.id)
+        seen: set[int] = set()
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and seen != others:
+            try:
+                seen = os.sched_getaffinity(pid)
+            except ProcessLookupError:  # not started yet, or already gone
+                pass
+            time.sleep(0.05)
+        service.training.cancel(job.id)
+        assert seen == others
