@@ -13,6 +13,15 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[2]
 
 
+def is_stored_file(path: Path) -> bool:
+    """`path.is_file()`, but False for a name no file can have here (longer than the filesystem allows, a NUL
+    byte) instead of an OSError or ValueError: ids in URLs are the client's text."""
+    try:
+        return path.is_file()
+    except (OSError, ValueError):
+        return False
+
+
 def models_dir() -> Path:
     """Stored model bundles and robot descriptions (`EMBODY_MODELS_DIR`, default `models/`)."""
     return Path(os.environ.get("EMBODY_MODELS_DIR", ROOT / "models"))

@@ -16,6 +16,7 @@ from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
+from app.core.paths import is_stored_file
 from app.recording import topics
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -117,7 +118,7 @@ class RecordingStore:
     def path_of(self, rec_id: str) -> Path:
         stem = rec_id[:-5] if rec_id.endswith(".mcap") else rec_id
         path = self.directory / f"{stem}.mcap"
-        if "/" in stem or "\\" in stem or stem.startswith(".") or not path.is_file():
+        if "/" in stem or "\\" in stem or stem.startswith(".") or not is_stored_file(path):
             raise RecordingNotFound(f"no recording {rec_id!r}; stored: {', '.join(self.ids()) or 'none'}")
         return path
 

@@ -138,6 +138,13 @@ def test_unknown_ids_give_404_and_a_running_recording_cannot_be_deleted(rec_serv
         assert http.post("/api/recordings/nope/stop").status_code == 404
         assert http.delete("/api/recordings/nope").status_code == 404
         assert http.get("/api/recordings/..%2F..%2Fetc%2Fpasswd").status_code == 404
+        # ids no file can have here (the OpenAPI fuzzer found a 500 on the first): too long, a NUL byte
+        for bad in ("\u1e70" * 200, "a%00b"):
+            for method, path in (("GET", f"/api/recordings/{bad}"), ("POST", f"/api/recordings/{bad}/stop"),
+                                 ("DELETE", f"/api/recordings/{bad}")):
+                assert http.request(method, path).status_code == 404, (method, path[:40])
+        r = http.post("/api/training", json={"kind": "mapper", "recordings": ["\u1e70" * 200]})
+        assert r.status_code == 404, r.text
         rec = http.post("/api/recordings", json={"name": "busy"}).json()
         r = http.delete(f"/api/recordings/{rec['id']}")
         assert r.status_code == 409 and "in progress" in r.json()["detail"]

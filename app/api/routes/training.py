@@ -7,6 +7,7 @@ from pydantic import BaseModel, Field
 
 from app.api.deps import ServiceDep, TokenDep
 from app.api.errors import responses
+from app.core.paths import is_stored_file
 
 router = APIRouter(prefix="/api/training", tags=["training"])
 
@@ -23,7 +24,7 @@ class TrainingRequest(BaseModel):
 def _recording_path(service, rec_id: str) -> str:
     directory = service.settings.recordings_dir
     path = directory / (rec_id if rec_id.endswith(".mcap") else f"{rec_id}.mcap")
-    if not path.is_file() or path.resolve().parent != directory.resolve():
+    if not is_stored_file(path) or path.resolve().parent != directory.resolve():
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"no recording {rec_id!r} in {directory}")
     return str(path)
 
