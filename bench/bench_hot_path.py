@@ -159,6 +159,7 @@ def run(quick: bool = False) -> str:
             for name in stage_names]
     rows.append(f"| **all five** | {cell(whole['current', 'warm'])} | {cell(whole['current', 'cold'])} | "
                 f"{cell(whole['previous', 'warm'])} | {cell(whole['previous', 'cold'])} |")
+
     def ratio(kind: str) -> float:
         return float(np.median(gaps["sleeping", kind][10:]) / np.median(gaps["spinning", kind][10:]))
 

@@ -1,8 +1,9 @@
 """End-to-end loopback latency: frame sent on /ws/operator -> target received on /ws/robot.
 
 One client sends at 200 Hz for 30 s and at 1 kHz for 10 s, against the service (`embody serve --no-viser` in
-its own process) and, side by side in the same run, against a bare websockets relay (bench/relay.py: receive,
-forward, nothing else), the floor of this machine and stack. Then again at 200 Hz while a mapper retrain runs,
+its own process: as it ships, with `--busy-poll`, and with `--busy-poll --cpu N`) and, side by side in the same
+run, against a bare websockets relay (bench/relay.py: receive, forward, nothing else), the floor of this machine
+and stack. Then again at 200 Hz while a mapper retrain runs (each service arm),
 the server-side `latency_us`, the One Euro smoothing cost, and the throughput (frames per second, sent as
 fast as the server answers). `python -m bench --only latency` (`--quick`: 5 s per run).
 """
@@ -237,12 +238,12 @@ def run(quick: bool = False) -> str:
                         after_busy()
         results.update({k: _pool(v) for k, v in runs.items()})
         results["fps"] = asyncio.run(throughput(sport, 2000 if quick else 5000))
+        import httpx
+
         for arm in arms:
             job = _start_retrain(ports[arm])
             time.sleep(3.0)  # let the training process get going
             results[arm + "200_train"] = asyncio.run(measure(ports[arm], 200, s200 / 2))
-            import httpx
-
             state = httpx.get(f"http://127.0.0.1:{ports[arm]}/api/training/{job}").json()
             results[arm + "200_train_state"] = f"{state['state']}, step {state['step']}"
             httpx.delete(f"http://127.0.0.1:{ports[arm]}/api/training/{job}")
@@ -308,8 +309,8 @@ def run(quick: bool = False) -> str:
         "with the same seq on `/ws/robot`; the relay rows are a bare websockets relay (bench/relay.py). The "
         "service runs as `embody serve --no-viser` in its own process unless the row says the scene is on. "
         "Relay and service run side by side: the relay, the default service, the service with `--busy-poll` and "
-        f"with `--busy-poll --cpu {pin_cpu}` all up, the client taking turns between them in {ROUNDS} rounds (200 Hz, then 1 kHz, each round a third "
-        "of the 30 s / 10 s; after a busy-poll run a pause until it stops spinning); the first eight rows pool the "
+        f"with `--busy-poll --cpu {pin_cpu}` all up, the client taking turns between them in {ROUNDS} rounds "
+        "(200 Hz, then 1 kHz, each round a third of the 30 s / 10 s; after a busy-poll run a pause until it stops spinning); the first eight rows pool the "
         "rounds, and \"run p50s\" gives each round's own median. `latency_us` is the server's time from "
         "receipt of the frame to the target's hand-over to the subscribers' queues. Neither offers permessage-deflate "
         "unless a row says so (the service's default, `EMBODY_WS_COMPRESSION`).",

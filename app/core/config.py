@@ -6,6 +6,7 @@ Every field can be set as `EMBODY_<NAME>` (for example `EMBODY_API_TOKEN`, `EMBO
 from __future__ import annotations
 
 import ipaddress
+import os
 from pathlib import Path
 from typing import Literal
 
@@ -52,7 +53,7 @@ class Settings(BaseSettings):
         "saves little bandwidth and costs ~0.1-0.2 ms per frame round trip (bench/RESULTS.md, latency)")
     busy_poll: bool = Field(
         False, description="keep the event loop spinning while an operator streams (one core at 100 %): a frame "
-        "is handled by a CPU that never slept, ~2-3x faster server-side on a VM (app/teleop/busy_poll.py)")
+        "is handled by a CPU that never slept (app/teleop/busy_poll.py; bench/RESULTS.md, latency)")
     cpu: int | None = Field(
         None, ge=0, description="pin the event loop (and the threads it starts) to this CPU, training elsewhere; "
         "with busy_poll it keeps the spinning loop's CPU to itself (Linux; app/teleop/cpu_pin.py)")
@@ -81,8 +82,6 @@ class Settings(BaseSettings):
     @model_validator(mode="after")
     def _cpu_is_ours(self) -> Settings:
         if self.cpu is not None:
-            import os
-
             if not hasattr(os, "sched_getaffinity"):
                 raise ValueError("--cpu needs Linux (os.sched_setaffinity); leave it unset here")
             allowed = os.sched_getaffinity(0)

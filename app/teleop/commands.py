@@ -39,7 +39,8 @@ def _serve(args: argparse.Namespace) -> int:
     from app.teleop.app import create_app
 
     overrides = {"host": args.host, "port": args.port, "viser_port": args.viser_port, "model": args.model,
-                 "robot": args.robot, "demo": args.demo, "api_token": args.token, "smoothing": args.smoothing, "busy_poll": args.busy_poll, "cpu": args.cpu}
+                 "robot": args.robot, "demo": args.demo, "api_token": args.token, "smoothing": args.smoothing,
+                 "busy_poll": args.busy_poll, "cpu": args.cpu}
     if args.no_viser:
         overrides["viser"] = False
     try:
