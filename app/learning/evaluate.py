@@ -15,6 +15,9 @@ What it measures (each section of report.md says how, on what data, with which s
    actions of profile 1 and on profiles 2-4, which the model never saw.
 6. The VAE pipeline against the direct baseline on configurations absent from training: new random
    mimicable multi-joint actions (app.operator.actions.random_actions), mimicked by profile 1.
+7. Correspondence sweeps (app.learning.sweeps) of the VAE pipeline and the baseline: does each mapped operator
+   angle move its paired robot joint most, monotonically, without null-space wrist spin, inside the operator's
+   comfortable ranges and at or beyond their edges; with issue 11's targets.
 
 The targets of issue 3 are stated with PASS/MISS and the margin. Runtime on the shared 2-core machine: about
 two minutes with the default 10,000 trials, plus about 80 s the first time (the two comparison VAEs).
@@ -41,6 +44,7 @@ import torch
 
 from app.core.paths import data_dir, models_dir
 from app.learning.features import human_features
+from app.learning.sweeps import N_POSES, SweepReport, correspondence_sweeps, sweep_table
 from app.operator.model import wrap_robot_deg
 
 INTERPOLATION_STEPS = 100  # the paper's
@@ -204,6 +208,18 @@ def mapper_latent_mae(bundle: Any, angles: np.ndarray, windows: np.ndarray) -> n
     z = encode_means(bundle.vae, windows)
     z_hat = bundle.mapper(torch.from_numpy(human_features(angles).astype(np.float32))).numpy()
     return np.abs(z_hat - z).mean(0)
+
+
+def bundle_sweeps(bundle: Any, seed: int = 0, n_poses: int = N_POSES) -> dict[str, SweepReport]:
+    """Correspondence sweeps of a bundle's VAE pipeline and direct baseline (those it has), same base poses."""
+    from app.learning.fast_inference import FastPipeline
+
+    out = {}
+    for label, use_baseline, net in (("VAE pipeline", False, bundle.mapper), ("baseline", True, bundle.baseline)):
+        if net is not None:
+            out[label] = correspondence_sweeps(FastPipeline(bundle, use_baseline=use_baseline).batch, seed=seed,
+                                               n_poses=n_poses, label=label)
+    return out
 
 
 # -- figures ----------------------------------------------------------------------------------------------------
@@ -436,6 +452,29 @@ def _report(m: dict[str, Any], targets: list[Target], figures: list[str]) -> str
             "![novel](novel_comparison.png)",
             "",
         ]
+    sw = m.get("sweeps")
+    if sw:
+        lines += [
+            "## 7. Correspondence sweeps",
+            "",
+            f"Each mapped operator angle swept by +-{sw['span_deg']:g} deg ({sw['steps']} points, the other 11 angles "
+            f"held) from {sw['n_poses']} random base poses per angle and set (seed {sw['seed']}; the same sweeps for "
+            "both pipelines). *Inside*: every frame inside the operator's comfortable ranges (the training ranges "
+            "through the nominal correspondence), at least 3 motions 10 deg or more from rest; wrist flexion from "
+            "bent wrists held near the flexion plane. *Edge*: the swept motion starts from 5 deg inside one end of "
+            "its comfortable range to 30 deg beyond it, each other motion at or beyond an edge with probability 1/3 "
+            "(the wrist half of the time straight). *Dominant*: the paired joint's path length is the largest of "
+            "the seven; *monotonic*: it moves against its net direction by at most 0.25 deg in total; "
+            "*direction*: its net change has the nominal correspondence's sign; *spin*: the part of the J5 and J7 "
+            "changes that cancels in J5+J7, summed over the sweep's steps (deg per 30 deg sweep; not a target for "
+            "wrist flexion, where the correspondence turns J5 against J7). Definitions: app/learning/sweeps.py.",
+            "",
+            sweep_table(sw["reports"]),
+            "",
+            *[f"{label}: {sum(c.passed for c in r.checks())} of {len(r.checks())} sweep targets met."
+              for label, r in sw["reports"].items()],
+            "",
+        ]
     lines += ["## Figures", "", *[f"- [{f}]({f})" for f in figures], ""]
     return "\n".join(lines)
 
@@ -450,6 +489,8 @@ def _strip(x: Any) -> Any:
         return [_strip(v) for v in x]
     if isinstance(x, np.floating | np.integer):
         return x.item()
+    if isinstance(x, SweepReport):
+        return x.to_dict()
     return x
 
 
@@ -457,13 +498,15 @@ def _strip(x: Any) -> Any:
 def evaluate(bundle_path: Path | str, out_dir: Path | str, *, trials: int = 10000, seed: int = 0,
              robot_dataset: Any = None, compare_vae: Any = None, compare_steps: int = COMPARE_STEPS,
              profiles: Sequence[int] = (1, 2, 3, 4), actions: Sequence[Any] | None = None,
-             novel: int = NOVEL_ACTIONS, progress: bool = True, command: str = "embody evaluate") -> dict[str, Any]:
+             novel: int = NOVEL_ACTIONS, sweep_poses: int = N_POSES, progress: bool = True,
+             command: str = "embody evaluate") -> dict[str, Any]:
     """Measure everything in the module docstring, write report.md, metrics.json and the PNGs to `out_dir`.
 
     `robot_dataset`: a RobotDataset or a path (default data/robot_trajectories.safetensors). `compare_vae`:
     `{label: (vae, annealed)}` of further VAEs for sections 2-3 (default: one with and one without annealing,
     trained for `compare_steps` steps each and cached). `actions`: the
-    operator actions to play (default all 86; tests pass a few). Returns the metrics (also in metrics.json).
+    operator actions to play (default all 86; tests pass a few). `sweep_poses`: base poses per angle and set of
+    the correspondence sweeps (0: no sweeps). Returns the metrics (also in metrics.json).
     """
     from app.learning.bundle import load_bundle
     from app.learning.dataset_io import content_hash
@@ -587,6 +630,14 @@ def evaluate(bundle_path: Path | str, out_dir: Path | str, *, trials: int = 1000
                 novel_paths[key] = np.array([kin.tool_position(q) for q in q_hat[first]])
         m["novel"] = nv
 
+    # 7. correspondence sweeps
+    if sweep_poses > 0:
+        reports = bundle_sweeps(bundle, seed=seed, n_poses=sweep_poses)
+        if reports:
+            first = next(iter(reports.values()))
+            m["sweeps"] = {"seed": seed, "n_poses": sweep_poses, "span_deg": first.span_deg, "steps": first.steps,
+                           "reports": reports}
+
     # The VAE targets on the whole window (what the VAE reconstructs) and on its command step (what drives the
     # robot); both are stated so neither hides the other.
     targets = [
@@ -623,4 +674,8 @@ def cli_main(args: argparse.Namespace) -> int:
     for t in m["targets"]:
         print(f"  {'PASS' if t['passed'] else 'MISS'}  {t['name']}: {t['measured']:.2f} {t['unit']} "
               f"(limit {t['limit']:g})")
+    for label, rep in (m.get("sweeps") or {}).get("reports", {}).items():
+        checks = rep.checks()
+        print(f"  {'PASS' if rep.passed else 'MISS'}  correspondence sweeps, {label}: "
+              f"{sum(c.passed for c in checks)} of {len(checks)} targets met")
     return 0

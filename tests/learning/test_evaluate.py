@@ -48,7 +48,7 @@ def few_actions() -> list:
 def test_a_small_run_writes_the_report_and_figures_with_its_numbers(robot_ds, bundle_path, tmp_path):
     out = tmp_path / "eval"
     m = evaluate(bundle_path, out, trials=40, seed=0, robot_dataset=robot_ds, compare_vae={"no annealing, untrained": (GRUVAE(VAEConfig()), False)},
-                 profiles=(1, 2), actions=few_actions(), novel=2, progress=False)
+                 profiles=(1, 2), actions=few_actions(), novel=2, sweep_poses=8, progress=False)
     report = (out / "report.md").read_text()
     for name in ("vae_reconstruction.png", "latent_correlation.png", "interpolation.png", "end_to_end.png",
                  "novel_comparison.png"):
@@ -66,6 +66,12 @@ def test_a_small_run_writes_the_report_and_figures_with_its_numbers(robot_ds, bu
     assert np.array(saved["studies"]["no annealing, untrained"]["correlation"]).shape == (10, 7)
     assert "J5+J7" in report and "constant beta (no annealing)" in report
     assert m["novel"]["nn_deg_median"] > 0
+    sweeps = m["sweeps"]["reports"]
+    assert set(sweeps) == {"VAE pipeline", "baseline"} and "## 7. Correspondence sweeps" in report
+    assert report.count("| VAE pipeline | inside |") == 6 and report.count("| baseline | edge |") == 6
+    assert saved["sweeps"]["reports"]["baseline"]["n_poses"] == 8
+    row = sweeps["baseline"].row("inside", "elbow")
+    assert f"{100 * row.monotonic:.0f} %" in report
 
 
 def test_interpolation_study_measures_smoothness_and_correlation():
