@@ -1,7 +1,8 @@
 """The learning targets of `embody evaluate` (issue: learned mapping), measured on the shipped bundle.
 
 `python -m bench --only evaluation` runs the full evaluation (10,000 latent interpolation trials, all profiles)
-into reports/evaluation/ and copies its target table here, so the figures live beside the other benchmarks.
+into reports/evaluation/ and copies its target table and its correspondence-sweep table (section 7) here, so
+the figures live beside the other benchmarks.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ def run(quick: bool = False) -> str:
     import torch
 
     from app.learning.evaluate import evaluate
+    from app.learning.sweeps import sweep_table
 
     torch.set_num_threads(1)
     out = ROOT / "reports" / "evaluation"
@@ -26,6 +28,9 @@ def run(quick: bool = False) -> str:
     rows = [f"| {t['name']} | {t['limit']:g} {t['unit']} | {t['measured']:.2f} {t['unit']} | "
             f"{'PASS' if t['passed'] else 'MISS by ' + format(t['measured'] - t['limit'], '.2f')} |"
             for t in m["targets"]]
+    sweeps = (m.get("sweeps") or {}).get("reports") or {}
+    sweep_lines = ["", "Correspondence sweeps (section 7 of the report; definitions in app/learning/sweeps.py):",
+                   "", sweep_table(sweeps)] if sweeps else []
     return "\n".join([
         "## Learned mapping: evaluation targets",
         "",
@@ -36,4 +41,5 @@ def run(quick: bool = False) -> str:
         "| target | limit | measured | verdict |",
         "|---|---|---|---|",
         *rows,
+        *sweep_lines,
     ])
