@@ -33,7 +33,7 @@ COLD_GAP_S = 0.005
 def _paths(svc, texts: list[str]) -> dict[str, list[tuple[str, Callable[[int], object]]]]:
     """The frame's stages in order, as the service runs them, and the same with the previous implementations
     where they are still at hand (the safety filter and the driver are the same in both)."""
-    from app.teleop.messages import OperatorFrame, parse_frame_fast
+    from app.wire.messages import OperatorFrame, parse_frame_fast
 
     pipeline = svc.active.pipeline
     numpy_path = NumpyFolded(pipeline)
@@ -80,7 +80,7 @@ GAP_MODES: tuple[tuple[str, float], ...] = (("sleeping", 0.0), ("sleeping 3 ms, 
 
 def _sleep_or_spin(svc, texts: list[str], n: int) -> dict[tuple[str, str], list[float]]:
     """The entry point after a gap slept vs spun, in alternating blocks; and the network right after each frame."""
-    from app.teleop.messages import parse_frame_fast
+    from app.wire.messages import parse_frame_fast
 
     out: dict[tuple[str, str], list[float]] = {(m, k): [] for m, _ in GAP_MODES for k in ("frame", "network")}
     seq = 10**6
@@ -137,7 +137,7 @@ def run(quick: bool = False) -> str:
                             whole[p, mode].append((time.perf_counter_ns() - start) / 1000.0)
                 # the service's own entry point, cold, as the socket calls it
                 handle: list[float] = []
-                from app.teleop.messages import parse_frame_fast
+                from app.wire.messages import parse_frame_fast
                 for i in range(n_cold):
                     time.sleep(COLD_GAP_S)
                     t0 = time.perf_counter_ns()

@@ -26,7 +26,7 @@ from app.sources.track import MotionTrack
 from app.sources.ws_client import OperatorClient
 from app.sources.xsens_bridge import XsensBridge
 from app.sources.xsens_protocol import SampleAssembler, build_datagram, right_arm_items
-from app.teleop.messages import OperatorFrame
+from app.wire.messages import OperatorFrame
 
 
 def _sink_main(conn) -> None:

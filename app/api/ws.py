@@ -18,7 +18,7 @@ from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 from pydantic import ValidationError
 
 from app.api.deps import websocket_token_ok
-from app.teleop.messages import Hello, OperatorFrame, parse_frame_fast
+from app.wire.messages import Hello, OperatorFrame, parse_frame_fast
 from app.teleop.operator_slot import OperatorConnection
 from app.teleop.service import TeleopService
 

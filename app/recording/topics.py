@@ -1,7 +1,7 @@
 """The MCAP recording contract: one channel per stream, JSON messages with a JSON schema.
 
 Recordings in `recordings/` open in Foxglove and any MCAP tool. Each channel carries the WebSocket message of
-the same name (app.teleop.messages) plus `recv_t`, the server's monotonic receive time in seconds. Log times are
+the same name (app.wire.messages) plus `recv_t`, the server's monotonic receive time in seconds. Log times are
 nanoseconds of the server's wall clock.
 
 | topic              | message                                   | written by                 |

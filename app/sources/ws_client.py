@@ -4,7 +4,7 @@
         await client.send_frame(seq, t, angles)      # False: refused locally or not connected; never raises
     client.stats                                      # sent, refused, server errors, reconnects, ...
 
-- Every frame is validated with app.teleop.messages.OperatorFrame before it is sent; one the contract refuses
+- Every frame is validated with app.wire.messages.OperatorFrame before it is sent; one the contract refuses
   (non-finite, outside the plausible human range) is counted and reported, never sent.
 - Server messages are read in the background: `error` messages are collected (bounded), `welcome` and `event`
   are kept, any other type is ignored, so a newer server cannot break an older source.
@@ -26,7 +26,7 @@ from typing import Any
 
 from pydantic import ValidationError
 
-from app.teleop.messages import ErrorMessage, Hello, OperatorFrame
+from app.wire.messages import ErrorMessage, Hello, OperatorFrame
 
 CLOSE_TAKEN_OVER = 4001  # the service's close code for "another operator took over" (app/api/ws.py)
 MAX_KEPT_ERRORS = 200

@@ -28,7 +28,7 @@ from app.teleop.busy_poll import BusyPoller
 from app.teleop.cpu_pin import pin_loop_thread
 from app.teleop.hub import Hub
 from app.teleop.live_state import LiveState, Snapshot
-from app.teleop.messages import OperatorFrame, event
+from app.wire.messages import OperatorFrame, event
 from app.teleop.models_store import ActiveModel, ModelStore
 from app.teleop.operator_slot import OperatorSlot
 from app.teleop.smoothing import OneEuroFilter

@@ -13,7 +13,7 @@ from typing import Any
 import pytest
 from pydantic import ValidationError
 
-from app.teleop.messages import OperatorFrame
+from app.wire.messages import OperatorFrame
 
 
 @dataclass

@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 from pydantic import ValidationError
 
 from app.operator.angles import N_ANGLES, PLAUSIBLE_RANGES_DEG
-from app.teleop.messages import SEQ_MAX, OperatorFrame, parse_frame_fast
+from app.wire.messages import SEQ_MAX, OperatorFrame, parse_frame_fast
 
 PROPERTY = settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 KEYS = ("type", "seq", "t", "angles")
