@@ -18,15 +18,23 @@ from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 from pydantic import ValidationError
 
 from app.api.deps import websocket_token_ok
-from app.wire.messages import Hello, OperatorFrame, parse_frame_fast
 from app.teleop.operator_slot import OperatorConnection
 from app.teleop.service import TeleopService
+from app.wire.messages import (
+    CLOSE_POLICY,
+    CLOSE_TAKEN_OVER,
+    ErrorMessage,
+    EventMessage,
+    Hello,
+    Message,
+    OperatorFrame,
+    Pong,
+    Welcome,
+    parse_frame_fast,
+)
 
 log = logging.getLogger("embody.ws")
 router = APIRouter()
-
-CLOSE_POLICY = 1008
-CLOSE_TAKEN_OVER = 4001
 
 
 def _validation_detail(exc: ValidationError) -> str:
@@ -53,9 +61,9 @@ class _RateLimiter:
         return False
 
 
-async def _send(ws: WebSocket, msg: dict[str, Any]) -> None:
+async def _send(ws: WebSocket, msg: Message) -> None:
     try:
-        await ws.send_text(json.dumps(msg))
+        await ws.send_text(msg.to_json())
     except Exception:  # the client went away; the receive loop will notice
         pass
 
@@ -79,14 +87,14 @@ async def operator_socket(websocket: WebSocket) -> None:
 
     if service.operator.try_acquire(conn):
         activate()
-        await _send(websocket, {"type": "welcome", "active": True, "model": service.active and service.active.id,
-                                "angle_order": "app.operator.angles.ANGLE_NAMES"})
+        await _send(websocket, Welcome(model=service.active and service.active.id,
+                                       angle_order="app.operator.angles.ANGLE_NAMES"))
         service.emit("operator", f"operator {conn.name} connected", name=conn.name)
     else:
         current = service.operator.current
-        await _send(websocket, {"type": "error", "seq": None, "detail":
-                                f"another operator ({current.name if current else '?'}) is driving the robot; "
-                                'send {"type": "hello", "takeover": true} to take over'})
+        await _send(websocket, ErrorMessage(seq=None, detail=f"another operator ({current.name if current else '?'}) "
+                                            'is driving the robot; send {"type": "hello", "takeover": true} to '
+                                            "take over"))
     try:
         while True:
             message = await websocket.receive()
@@ -159,24 +167,24 @@ async def _handle_text(service: TeleopService, conn: OperatorConnection, websock
             conn.name = hello.name
         if service.operator.is_active(conn):
             activate()
-            await _send(websocket, {"type": "welcome", "active": True})
+            await _send(websocket, Welcome())
         elif hello.takeover:
             previous = service.operator.take_over(conn)
             activate()
             if previous is not None:
-                await _send(previous.websocket, {"type": "event", "kind": "operator", "detail":
-                                                 f"taken over by {conn.name}; closing", "taken_over_by": conn.name})
+                await _send(previous.websocket, EventMessage(kind="operator", detail=f"taken over by {conn.name}; "
+                                                             "closing", taken_over_by=conn.name))
                 try:
                     await previous.websocket.close(code=CLOSE_TAKEN_OVER, reason=f"taken over by {conn.name}")
                 except Exception:
                     pass
             service.emit("operator", f"operator {conn.name} took over"
                          + (f" from {previous.name}" if previous else ""), name=conn.name)
-            await _send(websocket, {"type": "welcome", "active": True, "took_over": previous.name if previous else None})
+            await _send(websocket, Welcome(took_over=previous.name if previous else None))
         else:
             await _error(service, websocket, seq, "another operator is driving; send takeover: true to take over")
     elif kind == "ping":
-        await _send(websocket, {"type": "pong", "seq": seq, "t": time.time()})
+        await _send(websocket, Pong(seq=seq, t=time.time()))
     else:
         await _error(service, websocket, seq, f"unknown message type {kind!r}; expected \"frame\" or \"hello\"")
 
@@ -207,7 +215,7 @@ async def _error(service: TeleopService, websocket: WebSocket, seq: int | None, 
     service.live.source.errors += 1
     service.live.source.last_error = detail
     service.counters["errors"] += 1
-    await _send(websocket, {"type": "error", "seq": seq, "detail": detail})
+    await _send(websocket, ErrorMessage(seq=seq, detail=detail))
 
 
 @router.websocket("/ws/robot")

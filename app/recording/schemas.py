@@ -1,7 +1,9 @@
 """JSON schemas of the recording channels (app.recording.topics), so Foxglove and other MCAP tools can show and
 plot every field without knowing embody.
 
-Each schema describes the message the channel carries; extra fields are allowed (a newer writer may add some).
+The channels that carry a WebSocket message (frames, targets, events) take its schema from the pydantic model in
+app.wire.messages, with `recv_t` added; each schema is self-contained (no `$ref`), and extra fields are allowed
+(a newer writer may add some).
 """
 
 from __future__ import annotations
@@ -9,8 +11,11 @@ from __future__ import annotations
 import json
 from typing import Any, Final
 
-from app.operator.angles import ANGLE_NAMES, N_ANGLES
+from pydantic import BaseModel
+
+from app.operator.angles import N_ANGLES
 from app.recording import topics
+from app.wire.messages import EventMessage, OperatorFrame, TargetMessage
 
 
 def _numbers(n: int | None = None, what: str = "") -> dict[str, Any]:
@@ -19,6 +24,35 @@ def _numbers(n: int | None = None, what: str = "") -> dict[str, Any]:
         out["minItems"] = out["maxItems"] = n
     if what:
         out["description"] = what
+    return out
+
+
+_RECV_T: Final = {"type": "number", "description": "server monotonic receive time, s"}
+
+
+def _inline(node: Any, defs: dict[str, Any]) -> Any:
+    """`node` with every local `$ref` replaced by its definition, and `anyOf [X, null]` written as X or null."""
+    if isinstance(node, list):
+        return [_inline(v, defs) for v in node]
+    if not isinstance(node, dict):
+        return node
+    if "$ref" in node:
+        return _inline(defs[node["$ref"].rsplit("/", 1)[-1]], defs)
+    out = {k: _inline(v, defs) for k, v in node.items() if k not in ("$defs", "additionalProperties", "title")}
+    options = out.get("anyOf")
+    if options and len(options) == 2 and {"type": "null"} in options:
+        (other,) = [o for o in options if o != {"type": "null"}]
+        if isinstance(other.get("type"), str):
+            del out["anyOf"]
+            out = {**other, **out, "type": [other["type"], "null"]}
+    return out
+
+
+def model_schema(model: type[BaseModel], **extra: dict[str, Any]) -> dict[str, Any]:
+    """The JSON schema of a message model as a recording channel's schema, plus `extra` properties."""
+    schema = model.model_json_schema(mode="serialization")
+    out = _inline(schema, schema.get("$defs", {}))
+    out["properties"] = {**out["properties"], **extra}
     return out
 
 
@@ -32,30 +66,14 @@ SCHEMAS: Final[dict[str, tuple[str, dict[str, Any]]]] = {
                        "model_id": {"type": ["string", "null"]}, "angle_names": {"type": "array"},
                        "started": {"type": "string", "description": "ISO UTC"}},
     }),
-    topics.OPERATOR_FRAME: ("embody.OperatorFrame", {
-        "type": "object",
-        "properties": {"type": {"const": "frame"}, "seq": {"type": "integer"}, "t": {"type": ["number", "null"]},
-                       "angles": _numbers(N_ANGLES, "deg, in this order: " + ", ".join(ANGLE_NAMES)),
-                       "recv_t": {"type": "number", "description": "server monotonic receive time, s"}},
-    }),
-    topics.ROBOT_TARGET: ("embody.TargetMessage", {
-        "type": "object",
-        "properties": {"type": {"const": "target"}, "seq": {"type": "integer"},
-                       "q": _numbers(None, "rad, as sent after the safety filter"),
-                       "q_raw": _numbers(None, "rad, the model's output"), "tool": _TOOL,
-                       "latency_us": {"type": "integer"}, "safety": {"type": "array", "items": {"type": "string"}},
-                       "source": {"type": "string"}, "recv_t": {"type": "number"}},
-    }),
+    topics.OPERATOR_FRAME: ("embody.OperatorFrame", model_schema(OperatorFrame, recv_t=_RECV_T)),
+    topics.ROBOT_TARGET: ("embody.TargetMessage", model_schema(TargetMessage, recv_t=_RECV_T)),
     topics.ROBOT_STATE: ("embody.RobotState", {
         "type": "object",
         "properties": {"t": {"type": "number"}, "q": _numbers(None, "rad, measured"), "dq": _numbers(None, "rad/s"),
                        "tool": _TOOL},
     }),
-    topics.EVENTS: ("embody.Event", {
-        "type": "object",
-        "properties": {"type": {"const": "event"}, "kind": {"type": "string"}, "detail": {"type": ["string", "null"]},
-                       "t": {"type": "number"}},
-    }),
+    topics.EVENTS: ("embody.Event", model_schema(EventMessage)),
     topics.DEMO_PAIR: ("embody.DemoPair", {
         "type": "object",
         "properties": {"t": {"type": "number", "description": "s from the start of the take"},

@@ -26,9 +26,8 @@ from typing import Any
 
 from pydantic import ValidationError
 
-from app.wire.messages import ErrorMessage, Hello, OperatorFrame
+from app.wire.messages import CLOSE_TAKEN_OVER, ErrorMessage, Hello, OperatorFrame
 
-CLOSE_TAKEN_OVER = 4001  # the service's close code for "another operator took over" (app/api/ws.py)
 MAX_KEPT_ERRORS = 200
 
 

@@ -13,6 +13,7 @@ from fastapi.staticfiles import StaticFiles
 
 from app import __version__
 from app.api import ws
+from app.api.openapi import document_messages
 from app.api.routes import health, models, robot, training
 from app.core.config import Settings
 from app.core.paths import static_dir
@@ -57,7 +58,9 @@ def create_app(settings: Settings | None = None, driver: RobotDriver | None = No
 
     app = FastAPI(title="embody", version=__version__, lifespan=lifespan,
                   description="Teleoperate a redundant 7-DOF arm with a person's own arm. WebSockets: "
-                  "`/ws/operator` (frames in) and `/ws/robot` (targets and events out).")
+                  "`/ws/operator` (frames in) and `/ws/robot` (targets and events out); their messages' schemas "
+                  "are among the components (`OperatorFrame`, `TargetMessage`, ...).")
+    document_messages(app)
     app.state.service = service
     app.state.shutdown_hooks = []
     for module in (health, robot, models, training):

@@ -28,11 +28,11 @@ from app.teleop.busy_poll import BusyPoller
 from app.teleop.cpu_pin import pin_loop_thread
 from app.teleop.hub import Hub
 from app.teleop.live_state import LiveState, Snapshot
-from app.wire.messages import OperatorFrame, event
 from app.teleop.models_store import ActiveModel, ModelStore
 from app.teleop.operator_slot import OperatorSlot
 from app.teleop.smoothing import OneEuroFilter
 from app.teleop.training import TrainingManager
+from app.wire.messages import OperatorFrame, event
 
 log = logging.getLogger("embody.service")
 
@@ -179,6 +179,7 @@ class TeleopService:
         sent = self.driver.send_target(result.q)
         pose = self.tool.pose(sent)  # (7,): xyz, then the quaternion w, x, y, z
         p = pose.tolist()
+        # An app.wire.messages.TargetMessage, as a dict for orjson (tests/wire check the keys against the model).
         msg: dict[str, Any] = {
             "type": "target",
             "seq": seq,

@@ -1,14 +1,20 @@
-"""The WebSocket messages, defined once (pydantic): bridges, replay clients, the service and tests import these.
+"""The WebSocket messages, defined once (pydantic): the service, bridges, replay clients and tests import these,
+and the MCAP channel schemas (app.recording.schemas) and the OpenAPI document's components are generated from them.
 
 `/ws/operator` (one operator drives at a time), client -> server:
-    {"type": "frame", "seq": int, "t": float | null, "angles": [12 degrees, app.operator.angles order]}
-    {"type": "hello", "takeover": bool, "name": str | null}
+    `OperatorFrame` {"type": "frame", "seq": int, "t": float | null, "angles": [12 degrees, ANGLE_NAMES order]}
+    `Hello`         {"type": "hello", "takeover": bool, "name": str | null}
+    {"type": "ping", "seq": int}, answered with `Pong`
 server -> client on `/ws/operator`:
-    {"type": "error", "seq": int | null, "detail": str}
-    {"type": "welcome", ...}, and events such as {"type": "event", "kind": "operator", ...} when taken over.
+    `ErrorMessage`  {"type": "error", "seq": int | null, "detail": str}
+    `Welcome`       {"type": "welcome", "active": true, ...}, and `EventMessage`s such as
+                    {"type": "event", "kind": "operator", ...} when taken over
 `/ws/robot` (any number of subscribers), server -> client:
-    {"type": "target", "seq", "q", "q_raw", "tool": {"xyz", "quat_wxyz"}, "latency_us", "safety"}
-    {"type": "event", "kind": "estop" | "reset" | "watchdog_hold" | "model_switch" | "operator" | ..., ...}
+    `TargetMessage` {"type": "target", "seq", "q", "q_raw", "tool": {"xyz", "quat_wxyz"}, "latency_us", "safety"}
+    `EventMessage`  {"type": "event", "kind": "estop" | "reset" | "watchdog_hold" | "model_switch" | ..., ...}
+
+Each message serialises with `to_json` (the fields that were set, `type` always): a field is sent only by the
+sender that fills it, as `Welcome` shows.
 """
 
 from __future__ import annotations
@@ -19,14 +25,28 @@ from typing import Any, Final, Literal
 import orjson
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-from app.operator.angles import N_ANGLES, PLAUSIBLE_RANGES_DEG, out_of_range
+from app.operator.angles import ANGLE_NAMES, N_ANGLES, PLAUSIBLE_RANGES_DEG, out_of_range
 
 #: The largest `seq` accepted: targets echo it through orjson, which only encodes 64-bit integers, so a larger one
 #: would only fail when the target is sent, after the robot moved.
 SEQ_MAX: Final = 2**63 - 1
+#: The close code of `/ws/operator` for "another operator took over": a client does not reconnect after it.
+CLOSE_TAKEN_OVER: Final = 4001
+#: The close code of both sockets for a missing or wrong API token.
+CLOSE_POLICY: Final = 1008
 
 
-class OperatorFrame(BaseModel):
+class Message(BaseModel):
+    """A message on the wire: `type` counts as set, so `to_json` always writes it."""
+
+    def model_post_init(self, context: Any, /) -> None:
+        self.__pydantic_fields_set__.add("type")
+
+    def to_json(self) -> str:
+        return self.model_dump_json(exclude_unset=True)
+
+
+class OperatorFrame(Message):
     """One sample of the operator's right arm."""
 
     model_config = ConfigDict(extra="forbid", strict=True)  # "1" or true is not a number
@@ -35,7 +55,7 @@ class OperatorFrame(BaseModel):
     seq: int = Field(ge=0, le=SEQ_MAX, description="sender's sample counter, echoed in targets and errors")
     t: float | None = Field(default=None, description="sender's clock in seconds (optional)")
     angles: list[float] = Field(min_length=N_ANGLES, max_length=N_ANGLES,
-                                description="12 angles in degrees, in app.operator.angles.ANGLE_NAMES order")
+                                description="deg, in this order: " + ", ".join(ANGLE_NAMES))
 
     @field_validator("angles")
     @classmethod
@@ -116,46 +136,88 @@ def parse_frame_fast(text: str) -> tuple[int, float | None, list[float]] | None:
     return seq, t, angles
 
 
-class Hello(BaseModel):
+class Hello(Message):
     model_config = ConfigDict(extra="forbid", strict=True)  # "1" or true is not a number
 
     type: Literal["hello"] = "hello"
-    takeover: bool = False
-    name: str | None = Field(default=None, max_length=100)
+    takeover: bool = Field(default=False, description="take the robot from the operator driving it")
+    name: str | None = Field(default=None, max_length=100, description="shown in the console and in events")
 
 
-class ErrorMessage(BaseModel):
+class Welcome(Message):
+    """This client is the active operator. Sent on connect (with `model` and `angle_order`), after a `hello` of
+    the active operator, and after a takeover (with `took_over`)."""
+
+    type: Literal["welcome"] = "welcome"
+    active: bool = True
+
+    def model_post_init(self, context: Any, /) -> None:
+        self.__pydantic_fields_set__.update(("type", "active"))
+    model: str | None = Field(default=None, description="the active model's id (null: none, frames are refused)")
+    angle_order: str | None = Field(default=None, description="where the order of the 12 angles is defined")
+    took_over: str | None = Field(default=None, description="the operator this client took the robot from")
+
+
+class ErrorMessage(Message):
     type: Literal["error"] = "error"
-    seq: int | None = None
+    seq: int | None = Field(default=None, description="the refused message's seq, when it had one")
     detail: str
 
 
+class Pong(Message):
+    type: Literal["pong"] = "pong"
+    seq: int | None = Field(default=None, description="the ping's seq")
+    t: float = Field(description="server wall clock, s")
+
+
 class ToolPoseMessage(BaseModel):
-    xyz: list[float]  # 3, m
-    quat_wxyz: list[float]  # 4
+    model_config = ConfigDict(extra="forbid")
+
+    xyz: list[float] = Field(min_length=3, max_length=3, description="m, in the robot base frame")
+    quat_wxyz: list[float] = Field(min_length=4, max_length=4, description="unit quaternion w, x, y, z")
 
 
-class TargetMessage(BaseModel):
+# The hot path (app.teleop.service) builds the target as a dict with these keys and sends it with orjson, for
+# speed; tests/wire/test_messages.py validates every target it emits against this model, which forbids other keys.
+# A new field is one line here, with a default (so earlier recordings stay valid), and one where the service
+# computes it; the MCAP channel schema and the OpenAPI document follow from this class.
+class TargetMessage(Message):
+    """One joint target sent to the robot, after the safety filter."""
+
+    model_config = ConfigDict(extra="forbid")
+
     type: Literal["target"] = "target"
-    seq: int
-    q: list[float]  # 7 rad, as sent after the safety filter
-    q_raw: list[float]  # 7 rad, the model's output
-    tool: ToolPoseMessage
-    latency_us: int  # server time from receipt of the frame to this send
-    safety: list[str]  # what the filter did (empty: passed unchanged)
+    seq: int = Field(description="the frame's seq (-1: a command from the console, see `source`)")
+    q: list[float] = Field(description="rad, as sent after the safety filter")
+    q_raw: list[float] = Field(description="rad, the model's output")
+    tool: ToolPoseMessage = Field(description="tool pose of the sent configuration")
+    latency_us: int = Field(description="server time from receipt of the frame to this send, us")
+    safety: list[str] = Field(description="what the safety filter did (empty: passed unchanged)")
+    source: str | None = Field(default=None, description="set when the target did not come from a frame")
 
 
-class EventMessage(BaseModel):
+class EventMessage(Message):
+    """Something happened: `kind` says what (`EVENT_KINDS`), `detail` in words; kinds add fields of their own."""
+
     model_config = ConfigDict(extra="allow")
 
     type: Literal["event"] = "event"
     kind: str
     detail: str | None = None
+    t: float | None = Field(default=None, description="server wall clock, s")
+
+
+#: Every message of the contract, by its `type`.
+MESSAGES: Final[dict[str, type[Message]]] = {
+    m.model_fields["type"].default: m
+    for m in (OperatorFrame, Hello, Welcome, ErrorMessage, Pong, TargetMessage, EventMessage)}
+#: The keys of a target message, in order: what the hot path's dict holds.
+TARGET_KEYS: Final = tuple(TargetMessage.model_fields)
 
 
 EVENT_KINDS = ("estop", "reset", "watchdog_hold", "model_switch", "operator", "training", "recording", "source")
 
 
 def event(kind: str, detail: str | None = None, **extra: Any) -> dict[str, Any]:
-    """An event message as a plain dict (ready for json.dumps)."""
-    return {"type": "event", "kind": kind, "detail": detail, **extra}
+    """An `EventMessage` as a plain dict (ready for json.dumps; the console and recorders keep it as it is)."""
+    return EventMessage(kind=kind, detail=detail, **extra).model_dump(exclude_unset=True)
