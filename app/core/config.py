@@ -35,6 +35,8 @@ class Settings(BaseSettings):
     viser: bool = True
     model: Path | None = Field(None, description="bundle to activate at start (default: models/default.safetensors)")
     robot: str = "gen3"
+    driver: str = Field("sim", description="the arm: sim (kinematic, SimGen3) or mujoco (physics, MujocoGen3); "
+                        "app.robots.factory lists the kinds")
     pipeline: Literal["vae", "baseline"] = Field(
         "vae", description="vae: mapper + VAE decoder (the paper's method); baseline: the direct network")
     demo: bool = Field(False, description="start the looping synthetic operator (profile 1) on /ws/operator")
@@ -44,7 +46,8 @@ class Settings(BaseSettings):
     watchdog_timeout: float = Field(0.2, gt=0, le=5.0, description="s without a frame before the robot holds")
     position_margin: float = Field(0.035, ge=0, le=0.5, description="rad kept inside each joint limit")
     velocity_scale: float = Field(1.0, gt=0, le=1.0, description="fraction of the arm's velocity limits")
-    control_rate_hz: float = Field(250.0, gt=0, le=2000, description="simulated arm's control loop")
+    control_rate_hz: float = Field(250.0, gt=0, le=2000, description="simulated arm's control loop (mujoco: how "
+                                   "often its physics thread wakes; the physics itself steps at 1 kHz)")
 
     # input limits
     max_message_bytes: int = Field(4096, ge=256, description="larger operator messages are refused")

@@ -23,6 +23,17 @@ class ToolPose:
 
 
 @dataclass(frozen=True)
+class Contact:
+    """A link of the arm touching something in its work cell."""
+
+    link: str  # the arm's link
+    other: str  # what it touches (the work cell's name for it, e.g. "table")
+    position: tuple[float, float, float]  # m, in the base frame
+    depth: float  # m, how far the two interpenetrate
+    force: float  # N, the normal force
+
+
+@dataclass(frozen=True)
 class RobotState:
     """A snapshot of the arm."""
 
@@ -30,7 +41,9 @@ class RobotState:
     q: np.ndarray  # (dof,) rad, measured joint positions
     dq: np.ndarray  # (dof,) rad/s, measured joint velocities
     q_target: np.ndarray  # (dof,) rad, the last target the driver accepted
-    tool: ToolPose
+    tool: ToolPose  # the tool pose of the measured joints
+    tau: np.ndarray | None = None  # (dof,) N m, the applied joint torques (None: the driver has no dynamics)
+    contacts: tuple[Contact, ...] = ()  # the arm's contacts with its surroundings (drivers that sense them)
 
 
 class RobotDriver(ABC):

@@ -3,6 +3,7 @@
     make_driver()                              # SimGen3, real-time, Gen3
     make_driver("sim", realtime=False)         # stepped by the caller (tests, data generation)
     make_driver("sim", robot="panda")          # the same simulation for another described arm
+    make_driver("mujoco")                      # MujocoGen3: the Gen3 with mass, gravity, servos and contact
 
 A real Kinova Kortex driver is added here as another kind, behind the same `RobotDriver` interface.
 """
@@ -27,7 +28,13 @@ def _sim(robot: str, **kw: Any) -> RobotDriver:
     return SimGen3(get_robot(robot), **kw)
 
 
-DRIVERS: dict[str, Callable[..., RobotDriver]] = {"sim": _sim}
+def _mujoco(robot: str, **kw: Any) -> RobotDriver:
+    from app.robots.mujoco_sim import MujocoGen3
+
+    return MujocoGen3(get_robot(robot), **kw)
+
+
+DRIVERS: dict[str, Callable[..., RobotDriver]] = {"sim": _sim, "mujoco": _mujoco}
 
 
 def driver_kinds() -> tuple[str, ...]:

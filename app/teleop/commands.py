@@ -13,6 +13,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     serve.add_argument("--viser-port", type=int, default=None, help="3D scene port (default 8080)")
     serve.add_argument("--model", default=None, help="bundle to activate (default models/default.safetensors)")
     serve.add_argument("--robot", default=None, help="robot description (default gen3)")
+    serve.add_argument("--driver", default=None, help="the arm: sim (kinematic, default) or mujoco (physics: mass, "
+                       "gravity, servos, contact); or EMBODY_DRIVER")
     serve.add_argument("--demo", action="store_true", default=None,
                        help="also start a looping synthetic operator (profile 1) on /ws/operator")
     serve.add_argument("--token", default=None, help="API token (or EMBODY_API_TOKEN)")
@@ -36,10 +38,11 @@ def _serve(args: argparse.Namespace) -> int:
     from pydantic import ValidationError
 
     from app.core.config import Settings
+    from app.core.errors import EmbodyError
     from app.teleop.app import create_app
 
     overrides = {"host": args.host, "port": args.port, "viser_port": args.viser_port, "model": args.model,
-                 "robot": args.robot, "demo": args.demo, "api_token": args.token, "smoothing": args.smoothing,
+                 "robot": args.robot, "driver": args.driver, "demo": args.demo, "api_token": args.token, "smoothing": args.smoothing,
                  "busy_poll": args.busy_poll, "cpu": args.cpu}
     if args.no_viser:
         overrides["viser"] = False
@@ -50,7 +53,11 @@ def _serve(args: argparse.Namespace) -> int:
             print(f"embody serve: {err['msg'].removeprefix('Value error, ')}", file=sys.stderr)
         return 2
     logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    app = create_app(settings)
+    try:
+        app = create_app(settings)
+    except EmbodyError as exc:  # an unknown driver or robot, a driver that cannot drive that robot
+        print(f"embody serve: {exc}", file=sys.stderr)
+        return 2
     print(f"embody: console http://{settings.host}:{settings.port}  scene http://{settings.host}:"
           f"{settings.viser_port}  docs http://{settings.host}:{settings.port}/docs", flush=True)
     uvicorn.run(app, host=settings.host, port=settings.port, log_level=args.log_level,

@@ -51,7 +51,7 @@ class TeleopService:
         if driver is None:
             from app.robots.factory import make_driver
 
-            driver = make_driver("sim", robot=settings.robot, control_rate_hz=settings.control_rate_hz)
+            driver = make_driver(settings.driver, robot=settings.robot, control_rate_hz=settings.control_rate_hz)
         self.driver = driver
         self.safety = SafetyFilter(self.description, SafetyConfig(
             position_margin=settings.position_margin, velocity_scale=settings.velocity_scale,

@@ -1,0 +1,274 @@
+"""`MujocoGen3`: the Gen3 as a physics simulation (MuJoCo), behind the same `RobotDriver` interface as `SimGen3`.
+
+The model (`app.robots.mjcf_builder`) has Kinova's link inertias, Menagerie's position servos with their gains
+and torque limits, gravity, joint damping and the work cell as contact geometry, integrated implicit-fast at
+`physics_rate_hz` (1 kHz). A target sets the servos' set-points; what `read_state` reports is measured: joint
+positions and velocities, the servo torques, the tool pose of the measured joints and the arm's contacts with
+the work cell, so the command and the state differ as on a real arm (servo lag, sag under gravity, a table in
+the way).
+
+Two clocks, as `SimGen3`:
+- `realtime=True`: `connect()` starts a daemon thread that wakes at `control_rate_hz` on an absolute
+  `time.monotonic()` schedule and integrates the physics steps due since its last wake in one `mj_step` call
+  (MuJoCo releases the GIL while it integrates), so the service's event loop is not held for the physics.
+- `realtime=False` (tests, benchmarks): nothing moves until the caller runs `step(n)` (n physics steps).
+
+Thread-safe: the physics thread alone touches MuJoCo's data; `send_target` and `read_state` only exchange small
+arrays with it under one lock, never waiting for an integration.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from app.core.errors import DeviceNotConnectedError, EmbodyError
+from app.robots import gen3
+from app.robots.description import RobotDescription, get_robot
+from app.robots.driver import Contact, RobotDriver, RobotState, ToolPose
+from app.robots.mjcf_builder import CELL_PREFIX, DEFAULT_CELL, Box, build_gen3_mjcf
+
+#: Physics steps the real-time loop may fall behind and still catch up (beyond that it skips them, as SimGen3).
+MAX_CATCH_UP_STEPS = 50
+
+
+@dataclass
+class _Measured:
+    """What the physics thread publishes after each batch of steps (replaced whole, under the lock)."""
+
+    t: float
+    q: np.ndarray
+    dq: np.ndarray
+    tau: np.ndarray
+    pose: np.ndarray  # (7,) xyz, then the quaternion w, x, y, z
+    contacts: tuple[Contact, ...]
+
+
+class MujocoGen3(RobotDriver):
+    """A Kinova Gen3 with mass, gravity, position servos and contact (MuJoCo)."""
+
+    def __init__(
+        self,
+        description: RobotDescription | None = None,
+        *,
+        control_rate_hz: float = 250.0,
+        physics_rate_hz: float = 1000.0,
+        initial_q: np.ndarray | None = None,
+        realtime: bool = True,
+        cell: tuple[Box, ...] = DEFAULT_CELL,
+    ) -> None:
+        self.description = description if description is not None else get_robot("gen3")
+        if self.description.name != "gen3":
+            raise EmbodyError(f"MujocoGen3 models the Kinova Gen3 only, not {self.description.name!r}; "
+                              "use the kinematic driver ('sim') for other arms")
+        for name, rate in (("control_rate_hz", control_rate_hz), ("physics_rate_hz", physics_rate_hz)):
+            if not (math.isfinite(rate) and rate > 0):
+                raise ValueError(f"{name} must be a positive number, got {rate}")
+        if physics_rate_hz < 500.0:
+            raise ValueError(f"physics_rate_hz must be at least 500 Hz for stable servos, got {physics_rate_hz}")
+        self.physics_rate_hz = float(physics_rate_hz)
+        self.dt = 1.0 / self.physics_rate_hz  # s per physics step
+        self.control_rate_hz = min(float(control_rate_hz), self.physics_rate_hz)  # thread wakes per second
+        self.realtime = realtime
+        self.model = mujoco.MjModel.from_xml_string(build_gen3_mjcf(cell, timestep=self.dt))
+        self._data = mujoco.MjData(self.model)
+        self._site = self.model.site(gen3.TOOL_FRAME).id
+        self._cell_geoms = {g: self.model.geom(g).name.removeprefix(CELL_PREFIX)
+                            for g in range(self.model.ngeom) if self.model.geom(g).name.startswith(CELL_PREFIX)}
+        self._lower, self._upper = self.description.limits()
+        self._shape = (self.description.dof,)
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._connected = False
+        self._steps = 0
+        self._pending_reset: np.ndarray | None = None  # a reset for the physics thread to apply
+        q0 = np.array(self.description.home if initial_q is None else initial_q, dtype=float)
+        self._check_shape(q0, "initial_q")
+        self._target = np.clip(q0, self._lower, self._upper)
+        self._measured = self._place(self._target, 0.0)
+
+    # -- RobotDriver ----------------------------------------------------------------------------------------------
+    def connect(self) -> None:
+        """Start the simulation (and its physics thread when real-time); connecting twice is a no-op."""
+        with self._lock:
+            if self._connected:
+                return
+            self._connected = True
+            t = time.monotonic() if self.realtime else self._steps * self.dt
+            self._measured = _replace_t(self._measured, t)
+        if self.realtime:
+            self._stop.clear()
+            self._thread = threading.Thread(target=self._run, name="MujocoGen3-physics", daemon=True)
+            self._thread.start()
+
+    def disconnect(self) -> None:
+        """Stop the physics thread; the arm keeps its last state (a later `connect()` resumes from it)."""
+        self._stop.set()
+        thread, self._thread = self._thread, None
+        if thread is not None:
+            thread.join(timeout=2.0)
+        with self._lock:
+            self._connected = False
+
+    @property
+    def is_connected(self) -> bool:
+        return self._connected
+
+    def read_state(self) -> RobotState:
+        with self._lock:
+            if not self._connected:
+                raise self._not_connected()
+            m, target = self._measured, self._target
+        p = m.pose.tolist()
+        tool = ToolPose(xyz=(p[0], p[1], p[2]), quat_wxyz=(p[3], p[4], p[5], p[6]))
+        return RobotState(t=m.t, q=m.q.copy(), dq=m.dq.copy(), q_target=target.copy(), tool=tool,
+                          tau=m.tau.copy(), contacts=m.contacts)
+
+    def send_target(self, q: np.ndarray) -> np.ndarray:
+        """Set the servos' set-points (rad); returns them after clipping to the arm's hard position limits.
+
+        A target of the wrong shape or with NaN/inf raises `ValueError` (the safety filter refuses those first)."""
+        target = np.asarray(q, dtype=np.float64)
+        if target.shape != self._shape:
+            self._check_shape(target, "target")
+        if not np.all(np.isfinite(target)):
+            raise ValueError(f"target has non-finite values at joints {np.flatnonzero(~np.isfinite(target)).tolist()}")
+        clipped = np.minimum(np.maximum(target, self._lower), self._upper)
+        with self._lock:
+            if not self._connected:
+                raise self._not_connected()
+            self._target = clipped  # a fresh array: the physics thread reads whole references
+        return clipped.copy()
+
+    # -- stepping -------------------------------------------------------------------------------------------------
+    def step(self, n: int = 1) -> RobotState:
+        """Advance a `realtime=False` simulation by `n` physics steps; returns the state after them."""
+        if self.realtime:
+            raise EmbodyError("step() drives a realtime=False MujocoGen3; this one runs its own physics thread")
+        with self._lock:
+            self._require_connected()
+        if n > 0:
+            self._integrate(n, None)
+        return self.read_state()
+
+    def reset(self, q: np.ndarray | None = None) -> None:
+        """Put the arm at rest at `q` (default: home) with the target there too (experiments, tests).
+
+        A real-time arm is reset between two batches of its physics thread."""
+        q_new = np.array(self.description.home if q is None else q, dtype=float)
+        self._check_shape(q_new, "q")
+        q_new = np.clip(q_new, self._lower, self._upper)
+        with self._lock:
+            t = self._measured.t
+            self._target = q_new
+            self._pending_reset = q_new
+        if not self.realtime or self._thread is None:
+            self._apply_reset(t)
+
+    @property
+    def steps(self) -> int:
+        """Physics steps integrated so far."""
+        return self._steps
+
+    # -- internals ------------------------------------------------------------------------------------------------
+    def _apply_reset(self, t: float) -> None:
+        with self._lock:
+            q, self._pending_reset = self._pending_reset, None
+        if q is not None:
+            measured = self._place(q, t)
+            with self._lock:
+                self._measured = measured
+
+    def _place(self, q: np.ndarray, t: float) -> _Measured:
+        """Put the model at rest at `q` with the servos holding it (physics thread, or before it starts)."""
+        d = self._data
+        d.qpos[:] = q
+        d.qvel[:] = 0.0
+        d.ctrl[:] = q
+        mujoco.mj_forward(self.model, d)
+        return self._measure(t)
+
+    def _integrate(self, n: int, t: float | None) -> None:
+        """`n` physics steps toward the latest target, then publish the measured state."""
+        with self._lock:
+            target = self._target
+        d = self._data
+        d.ctrl[:] = target
+        mujoco.mj_step(self.model, d, nstep=n)  # releases the GIL while it integrates
+        self._steps += n
+        measured = self._measure(self._steps * self.dt if t is None else t)
+        with self._lock:
+            self._measured = measured
+
+    def _measure(self, t: float) -> _Measured:
+        d = self._data
+        quat = np.empty(4)
+        mujoco.mju_mat2Quat(quat, d.site_xmat[self._site])
+        pose = np.concatenate((d.site_xpos[self._site], quat))
+        return _Measured(t, d.qpos.copy(), d.qvel.copy(), d.actuator_force.copy(), pose, self._contacts())
+
+    def _contacts(self) -> tuple[Contact, ...]:
+        """The arm's contacts with the work cell (none, almost always: then this costs one comparison)."""
+        d = self._data
+        if d.ncon == 0:
+            return ()
+        out = []
+        force = np.empty(6)
+        for i in range(d.ncon):
+            c = d.contact[i]
+            g1, g2 = int(c.geom1), int(c.geom2)
+            cell, arm = (g1, g2) if g1 in self._cell_geoms else (g2, g1)
+            if cell not in self._cell_geoms:
+                continue
+            mujoco.mj_contactForce(self.model, d, i, force)
+            out.append(Contact(link=self.model.body(self.model.geom_bodyid[arm]).name, other=self._cell_geoms[cell],
+                               position=tuple(float(v) for v in c.pos), depth=float(-c.dist),
+                               force=float(abs(force[0]))))
+        return tuple(out)
+
+    def _run(self) -> None:
+        """The real-time loop: each wake integrates the physics steps due on an absolute schedule."""
+        period = 1.0 / self.control_rate_hz
+        start = time.monotonic()
+        done = 0  # physics steps integrated since `start` (skipped ones included)
+        next_wake = start + period
+        while not self._stop.is_set():
+            delay = next_wake - time.monotonic()
+            if delay > 0 and self._stop.wait(delay):
+                break
+            now = time.monotonic()
+            if self._pending_reset is not None:
+                self._apply_reset(now)
+            due = int((now - start) / self.dt) - done
+            if due > MAX_CATCH_UP_STEPS:  # a stall: skip the missed steps instead of replaying them
+                done += due - MAX_CATCH_UP_STEPS
+                due = MAX_CATCH_UP_STEPS
+            if due > 0:
+                self._integrate(due, now)
+                done += due
+            next_wake += period
+            if next_wake < now:
+                next_wake = now + period
+
+    def _require_connected(self) -> None:
+        if not self._connected:
+            raise self._not_connected()
+
+    def _not_connected(self) -> DeviceNotConnectedError:
+        return DeviceNotConnectedError(f"{type(self).__name__} ({self.description.name}) is not connected; "
+                                       "call connect() or use it as a context manager")
+
+    def _check_shape(self, q: np.ndarray, what: str) -> None:
+        if q.shape != (self.description.dof,):
+            raise ValueError(f"{what} must have shape ({self.description.dof},) for {self.description.name}, "
+                             f"got {q.shape}")
+
+
+def _replace_t(m: _Measured, t: float) -> _Measured:
+    return _Measured(t, m.q, m.dq, m.tau, m.pose, m.contacts)
