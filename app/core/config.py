@@ -60,6 +60,9 @@ class Settings(BaseSettings):
     cpu: int | None = Field(
         None, ge=0, description="pin the event loop (and the threads it starts) to this CPU, training elsewhere; "
         "with busy_poll it keeps the spinning loop's CPU to itself (Linux; app/teleop/cpu_pin.py)")
+    realtime: bool = Field(
+        False, description="raise the control path's thread to SCHED_FIFO (else nice -10) where the system permits "
+        "it; refused: one warning, ordinary priority (app/teleop/realtime.py)")
     max_frame_rate_hz: float = Field(2000.0, gt=0, description="frames beyond this rate are refused (flood)")
     subscriber_queue: int = Field(256, ge=1, description="messages a slow /ws/robot subscriber may fall behind")
 
@@ -78,7 +81,7 @@ class Settings(BaseSettings):
         if not is_loopback(self.host) and not self.api_token:
             raise ValueError(
                 f"refusing to bind {self.host}: beyond loopback an API token is required "
-                "(--token or EMBODY_API_TOKEN); every mutating route and both sockets then require it"
+                "(--token or EMBODY_API_TOKEN); every route but GET /api/health then requires it"
             )
         return self
 

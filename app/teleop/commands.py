@@ -1,4 +1,4 @@
-"""`embody serve`: FastAPI (REST + WebSockets) and the Viser scene in one process."""
+"""`embody serve`: FastAPI (REST + WebSockets, the scene proxied at `/scene/`) and the Viser scene's process."""
 
 from __future__ import annotations
 
@@ -26,6 +26,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                        "busy (or EMBODY_BUSY_POLL=true)")
     serve.add_argument("--cpu", type=int, default=None,
                        help="pin the event loop to this CPU, training on the others (Linux; with --busy-poll)")
+    serve.add_argument("--realtime", action="store_true", default=None,
+                       help="run the control path at real-time priority (SCHED_FIFO, else nice -10) where "
+                       "permitted (or EMBODY_REALTIME=true; app/teleop/realtime.py)")
     serve.add_argument("--log-level", default="info")
     serve.set_defaults(func=_serve)
 
@@ -42,8 +45,8 @@ def _serve(args: argparse.Namespace) -> int:
     from app.teleop.app import create_app
 
     overrides = {"host": args.host, "port": args.port, "viser_port": args.viser_port, "model": args.model,
-                 "robot": args.robot, "driver": args.driver, "demo": args.demo, "api_token": args.token, "smoothing": args.smoothing,
-                 "busy_poll": args.busy_poll, "cpu": args.cpu}
+                 "robot": args.robot, "driver": args.driver, "demo": args.demo, "api_token": args.token,
+                 "smoothing": args.smoothing, "busy_poll": args.busy_poll, "cpu": args.cpu, "realtime": args.realtime}
     if args.no_viser:
         overrides["viser"] = False
     try:
@@ -58,8 +61,8 @@ def _serve(args: argparse.Namespace) -> int:
     except EmbodyError as exc:  # an unknown driver or robot, a driver that cannot drive that robot
         print(f"embody serve: {exc}", file=sys.stderr)
         return 2
-    print(f"embody: console http://{settings.host}:{settings.port}  scene http://{settings.host}:"
-          f"{settings.viser_port}  docs http://{settings.host}:{settings.port}/docs", flush=True)
+    print(f"embody: console http://{settings.host}:{settings.port}  scene http://{settings.host}:{settings.port}"
+          f"/scene/  docs http://{settings.host}:{settings.port}/docs", flush=True)
     uvicorn.run(app, host=settings.host, port=settings.port, log_level=args.log_level,
                 ws_max_size=1 << 20, ws_ping_interval=20, ws_ping_timeout=20,
                 ws_per_message_deflate=settings.ws_compression)
