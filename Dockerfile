@@ -1,5 +1,5 @@
 # embody: the console and service, CPU build of PyTorch. Build: docker build -t embody .
-# Run: docker run -p 8000:8000 -p 8080:8080 -e EMBODY_API_TOKEN=change-me embody
+# Run: docker run -p 8000:8000 -e EMBODY_API_TOKEN=change-me embody   (the scene at /scene/ on the same port)
 FROM python:3.11-slim
 ENV PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 PIP_NO_CACHE_DIR=1
 WORKDIR /opt/embody
@@ -11,6 +11,6 @@ COPY models ./models
 RUN pip install -e . && mkdir -p recordings data
 # Compile the hot path's numba kernels into their on-disk cache now, so the container starts without it.
 RUN python -c "import app.teleop.service, app.teleop.smoothing"
-EXPOSE 8000 8080
+EXPOSE 8000
 # Bound to 0.0.0.0 the service refuses to start without EMBODY_API_TOKEN.
 CMD ["embody", "serve", "--host", "0.0.0.0", "--port", "8000", "--viser-port", "8080", "--demo"]

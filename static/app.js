@@ -4,8 +4,30 @@
 
 const $ = (sel) => document.querySelector(sel);
 const tokenInput = $("#token");
-tokenInput.value = sessionStorage.getItem("embody-token") || "";
-tokenInput.addEventListener("change", () => sessionStorage.setItem("embody-token", tokenInput.value));
+tokenInput.value = new URLSearchParams(location.search).get("token") || sessionStorage.getItem("embody-token") || "";
+tokenInput.addEventListener("change", () => { sessionStorage.setItem("embody-token", tokenInput.value); tokenChecked = false; });
+let tokenChecked = false;
+
+// Beyond loopback every route but /api/health needs the token: ask for it once, check it with one read (which
+// also leaves the server's HttpOnly cookie, so the scene at /scene/ and the download links work), keep it for
+// this tab.
+async function ensureToken(required) {
+  if (!required || tokenChecked) return;
+  let token = tokenInput.value;
+  for (let tries = 0; tries < 3; tries++) {
+    if (!token) token = window.prompt("This service needs its API token (the one given to embody serve --token):") || "";
+    if (!token) return;
+    const r = await fetch(`/api/robot/state?token=${encodeURIComponent(token)}`);
+    if (r.ok) {
+      tokenInput.value = token;
+      sessionStorage.setItem("embody-token", token);
+      tokenChecked = true;
+      return;
+    }
+    token = "";
+    toast("wrong API token", true);
+  }
+}
 
 function headers(extra = {}) {
   const h = { ...extra };
@@ -68,20 +90,21 @@ function mae(metrics) {
 async function refreshHealth() {
   try {
     const h = await api("GET", "/api/health");
+    await ensureToken(h.token_required);
     const s = $("#status");
     const src = h.operator || {};
     if (h.estopped) { s.textContent = "E-STOP latched"; s.className = "pill bad"; }
     else if (!h.model) { s.textContent = "no model active"; s.className = "pill warn"; }
     else if (!src.connected) { s.textContent = `model ${h.model} - no operator`; s.className = "pill warn"; }
     else { s.textContent = `model ${h.model} - operator ${src.rate_hz} frames/s`; s.className = "pill ok"; }
-    setScene(h.viser_port);
+    setScene(h.scene_path);
   } catch (e) { $("#status").textContent = "server unreachable"; $("#status").className = "pill bad"; }
 }
 
 let sceneUrl = null;
-function setScene(port) {
-  if (!port) { $("#scene").hidden = true; $("#scene-missing").hidden = false; return; }
-  const url = `${location.protocol}//${location.hostname}:${port}/`;
+function setScene(path) {
+  if (!path) { $("#scene").hidden = true; $("#scene-missing").hidden = false; return; }
+  const url = path;  // the scene through this port (the token's cookie authorises it beyond loopback)
   if (url === sceneUrl) return;
   sceneUrl = url;
   $("#scene").hidden = false; $("#scene-missing").hidden = true;
@@ -185,5 +208,4 @@ $("#record").addEventListener("submit", (ev) => {
   act("start recording", () => api("POST", "/api/recordings", { name: $("#rec-name").value, kind: $("#rec-kind").value }));
 });
 
-refreshAll();
-setInterval(refreshAll, 2000);
+refreshHealth().finally(() => { refreshAll(); setInterval(refreshAll, 2000); });  // the token first, once

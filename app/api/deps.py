@@ -1,9 +1,15 @@
-"""Dependencies shared by the routes: the running service and the API-token check."""
+"""Dependencies shared by the routes: the running service and the API-token checks.
+
+Token rules, when the service has an API token (always, beyond loopback): mutating routes need
+`Authorization: Bearer <token>` (`require_token`); every other route but `GET /api/health`, the page at `/` and
+its static files needs the token too, as that header, `?token=` or the `embody_token` cookie
+(`app/api/token_gate.py` checks them); the two sockets take the header or `?token=` (`websocket_token_ok`).
+"""
 
 from __future__ import annotations
 
 import secrets
-from typing import Annotated
+from typing import Annotated, Any
 
 from fastapi import Depends, HTTPException, Request, WebSocket, status
 
@@ -22,6 +28,25 @@ def bearer(header: str | None) -> str | None:
     if header and header.lower().startswith("bearer "):
         return header[7:].strip()
     return None
+
+
+TOKEN_COOKIE = "embody_token"
+
+
+def supplied_token(headers: Any, query: Any, cookies: Any) -> tuple[str | None, str]:
+    """The token a read supplies and where it came from ("header", "query", "cookie" or "")."""
+    token = bearer(headers.get("authorization"))
+    if token:
+        return token, "header"
+    if query.get("token"):
+        return query.get("token"), "query"
+    if cookies.get(TOKEN_COOKIE):
+        return cookies.get(TOKEN_COOKIE), "cookie"
+    return None, ""
+
+
+def token_ok(expected: str | None, supplied: str | None) -> bool:
+    return _token_ok(expected, supplied)
 
 
 def require_token(request: Request) -> None:

@@ -44,7 +44,7 @@ class Console:
         from app.console.urdf_view import UrdfView, load_urdf
 
         self.service = service
-        host = host or service.settings.host
+        host = host or "127.0.0.1"  # loopback only: beyond it the app proxies the scene at /scene/ with the token
         self.server = viser.ViserServer(host=host, port=port, label="embody console", verbose=False)
         self.port = self.server.get_port()
         service.console_port = self.port  # /api/health reports it; the page at / embeds the scene from it
@@ -147,5 +147,5 @@ class Console:
 def start_console(service: Any, port: int, host: str | None = None) -> Console:
     """Start the Viser console for a running service (the app's lifespan calls this)."""
     console = Console(service, port, host)
-    log.info("console at http://%s:%d", host or service.settings.host, console.port)
+    log.info("console at http://%s:%d (proxied at /scene/)", host or "127.0.0.1", console.port)
     return console

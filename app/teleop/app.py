@@ -1,4 +1,5 @@
-"""Wire the FastAPI app: the service, the routes, the sockets, the plain page at `/` and the Viser console."""
+"""Wire the FastAPI app: the service, the routes, the sockets, the plain page at `/`, the Viser console (proxied
+at `/scene/`), the token rule for reads and the control path's priority."""
 
 from __future__ import annotations
 
@@ -14,10 +15,12 @@ from fastapi.staticfiles import StaticFiles
 from app import __version__
 from app.api import ws
 from app.api.openapi import document_messages
-from app.api.routes import health, models, robot, training
+from app.api.routes import health, models, robot, scene_proxy, training
+from app.api.token_gate import TokenGate
 from app.core.config import Settings
 from app.core.paths import static_dir
 from app.robots.driver import RobotDriver
+from app.teleop.realtime import raise_priority
 from app.teleop.service import TeleopService
 
 log = logging.getLogger("embody")
@@ -29,6 +32,9 @@ def create_app(settings: Settings | None = None, driver: RobotDriver | None = No
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        if settings.realtime:  # on the event loop's thread: the control path's
+            service.priority = raise_priority()
+            log.info("control path priority: %s", service.priority)
         await service.start()
         console = None
         if settings.viser:
@@ -72,6 +78,8 @@ def create_app(settings: Settings | None = None, driver: RobotDriver | None = No
     except ModuleNotFoundError:
         pass
     app.include_router(ws.router)
+    app.include_router(scene_proxy.router)
+    app.add_middleware(TokenGate, expected=lambda: service.settings.api_token)
 
     static = static_dir()
     if (static / "index.html").exists():

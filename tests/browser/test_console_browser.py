@@ -140,6 +140,6 @@ def test_console_scene_shows_the_robot_moving_when_frames_arrive(tmp_path):
     assert still < 0.002, f"{still:.2%} of the view changed with no frames: the scene is not steady"
     assert motion > 0.01, f"only {motion:.2%} of the view changed while the arm moved"
     assert console.robot.updates > updates_before + 20  # the joint nodes were written as targets came in
-    assert iframe_src == f"http://127.0.0.1:{viser_port}/"
+    assert iframe_src == "/scene/"  # the scene through the app's own port
     assert requests_outside == []  # nothing from a CDN or the internet
     assert stats["mean_ms"] < 15.0, stats

@@ -177,6 +177,7 @@ def test_health_reports_the_console_port_for_the_page(console_server):
 
     health = httpx.get(console_server.http_url + "/api/health").json()
     assert health["viser_port"] == console_server.app.state.console.port
+    assert health["scene_path"] == "/scene/"
     page = httpx.get(console_server.http_url + "/")
     assert page.status_code == 200 and "/static/app.js" in page.text
     for asset in ("/static/app.js", "/static/style.css"):

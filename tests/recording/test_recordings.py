@@ -164,7 +164,9 @@ def test_mutating_recording_routes_need_the_token_when_one_is_set(tmp_path):
         r = httpx.post(live.http_url + "/api/recordings", json={"name": "x"},
                        headers={"Authorization": "Bearer s3cret"})
         assert r.status_code == 201
-        assert httpx.get(live.http_url + "/api/recordings").status_code == 200
+        assert httpx.get(live.http_url + "/api/recordings").status_code == 401  # reads need it too
+        assert httpx.get(live.http_url + "/api/recordings",
+                         headers={"Authorization": "Bearer s3cret"}).status_code == 200
 
 
 SERVER_SCRIPT = """
