@@ -16,6 +16,7 @@ import time
 from typing import Any
 
 from app.console.plots import LatencyPlot, LossPlot
+from app.operator.angles import MOTION_NAMES
 
 log = logging.getLogger("embody.console")
 
@@ -300,6 +301,14 @@ class Panel:
             self._activate(job.bundle_id)
 
     @staticmethod
+    def range_text(out_of_range: dict[str, float]) -> str:
+        """The status line's warning when the last target clamped operator angles to the model's range."""
+        if not out_of_range:
+            return ""
+        parts = ", ".join(f"{MOTION_NAMES.get(k, k)} {v:+.1f} deg" for k, v in out_of_range.items())
+        return f"<br/>**OUTSIDE THE MODEL'S RANGE** (held at its edge): {parts}"
+
+    @staticmethod
     def better(metrics: dict[str, Any] | None) -> tuple[bool, str]:
         """Whether a retrained bundle beats its parent on the held-out pairs (joint MAE), and why."""
         retrain = (metrics or {}).get("retrain") or {}
@@ -318,7 +327,8 @@ class Panel:
         active = s.active
         state = "E-STOP LATCHED" if safety.estopped else ("holding" if safety.holding else "running")
         mode = s.mode
-        self._set(self.status, f"**{state}** - mode *{mode}* - model `{active.id if active else 'none'}`")
+        self._set(self.status, f"**{state}** - mode *{mode}* - model `{active.id if active else 'none'}`"
+                               + self.range_text(s.live.snapshot.out_of_range))
         src = s.live.source
         err = f"<br/>last error: {src.last_error}" if src.last_error else ""
         self._set(self.source, f"{'connected' if src.connected else '**not connected**'}"

@@ -6,7 +6,8 @@ included). String metadata (JSON where structured):
     format "embody-bundle", version "1", id (short content hash of weights + configs), created (ISO UTC),
     robot, joint_names, angle_names (app.operator.angles.ANGLE_NAMES), vae_config, mapper_config,
     baseline_config, command_step ("0": the decoded time step sent to the robot), dataset_hashes, training,
-    metrics, parent (id of the bundle it was fine-tuned from, or "").
+    metrics, parent (id of the bundle it was fine-tuned from, or ""), and optionally input_ranges (the operator
+    angle ranges the mapper was trained on, app.learning.input_ranges; part of the id when present).
 
 Loading never unpickles anything: the header is parsed as JSON and the tensors read by safetensors. Every tensor
 name and shape is checked against the models the configs describe, the angle names against the contract and
@@ -29,6 +30,8 @@ import torch
 
 from app.core.atomic import write_bytes_atomic
 from app.core.errors import BundleError, UnknownRobotError
+from app.learning.input_ranges import METADATA_KEY as RANGES_KEY
+from app.learning.input_ranges import InputRangeError, InputRanges
 from app.learning.mapper import DirectBaseline, LatentMapper, MapperConfig
 from app.learning.vae import GRUVAE, VAEConfig
 from app.operator.angles import ANGLE_NAMES
@@ -38,7 +41,7 @@ VERSION = "1"
 COMMAND_STEP = 0
 #: Metadata keys stored as JSON text (the rest are plain strings).
 JSON_KEYS = ("joint_names", "angle_names", "vae_config", "mapper_config", "baseline_config", "command_step",
-             "dataset_hashes", "training", "metrics")
+             "dataset_hashes", "training", "metrics", "input_ranges")
 REQUIRED_KEYS = ("format", "version", "id", "robot", "joint_names", "angle_names", "vae_config")
 MAX_HEADER = 1_000_000  # bytes of JSON header a bundle may have
 
@@ -72,8 +75,10 @@ class ModelBundle:
 def new_bundle(vae: GRUVAE, mapper: LatentMapper | None = None, baseline: DirectBaseline | None = None, *,
                robot: str = "gen3", dataset_hashes: dict[str, str] | None = None,
                training: dict[str, Any] | None = None, metrics: dict[str, Any] | None = None,
-               parent: str = "") -> ModelBundle:
-    """A bundle for freshly trained models, with the robot's joint names and the angle contract filled in."""
+               parent: str = "", input_ranges: InputRanges | None = None) -> ModelBundle:
+    """A bundle for freshly trained models, with the robot's joint names and the angle contract filled in;
+    `input_ranges`: the operator angles the mapper was trained on (without: inference uses the comfortable
+    ranges, app.learning.input_ranges.of_metadata)."""
     from app.robots.description import get_robot
 
     desc = get_robot(robot)
@@ -81,6 +86,8 @@ def new_bundle(vae: GRUVAE, mapper: LatentMapper | None = None, baseline: Direct
             "robot": robot, "joint_names": list(desc.joint_names), "angle_names": list(ANGLE_NAMES),
             "command_step": COMMAND_STEP, "dataset_hashes": dataset_hashes or {}, "training": training or {},
             "metrics": metrics or {}, "parent": parent}
+    if input_ranges is not None:
+        meta[RANGES_KEY] = input_ranges.to_metadata()
     bundle = ModelBundle(meta, vae, mapper, baseline)
     bundle.metadata.update(_config_metadata(bundle))
     bundle.metadata["id"] = compute_id(bundle)
@@ -91,6 +98,15 @@ def _config_metadata(bundle: ModelBundle) -> dict[str, Any]:
     return {"vae_config": bundle.vae.config.to_dict(),
             "mapper_config": bundle.mapper.config.to_dict() if bundle.mapper is not None else None,
             "baseline_config": bundle.baseline.config.to_dict() if bundle.baseline is not None else None}
+
+
+def _hashed_configs(bundle: ModelBundle) -> dict[str, Any]:
+    """What the id covers besides the tensors: the configs, and the input ranges when the bundle has them (they
+    change what the pipeline computes)."""
+    configs = _config_metadata(bundle)
+    if bundle.metadata.get(RANGES_KEY) is not None:
+        configs[RANGES_KEY] = bundle.metadata[RANGES_KEY]
+    return configs
 
 
 def _tensors(bundle: ModelBundle) -> dict[str, torch.Tensor]:
@@ -113,7 +129,7 @@ def _hash(tensors: dict[str, torch.Tensor], configs: dict[str, Any]) -> str:
 
 def compute_id(bundle: ModelBundle) -> str:
     """Short content hash over the weights and the configs: identical models get the same id."""
-    return _hash(_tensors(bundle), _config_metadata(bundle))
+    return _hash(_tensors(bundle), _hashed_configs(bundle))
 
 
 def to_bytes(bundle: ModelBundle) -> bytes:
@@ -189,6 +205,11 @@ def _decode_metadata(raw: dict[str, str]) -> dict[str, Any]:
     meta.setdefault("command_step", COMMAND_STEP)
     if meta["command_step"] != COMMAND_STEP:
         raise BundleError(f"command_step {meta['command_step']!r}: this code sends decoded step {COMMAND_STEP}")
+    if meta.get(RANGES_KEY) is not None:
+        try:
+            InputRanges.from_metadata(meta[RANGES_KEY])
+        except InputRangeError as exc:
+            raise BundleError(f"metadata {RANGES_KEY!r}: {exc}") from None
     return meta
 
 

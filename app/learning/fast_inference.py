@@ -3,6 +3,10 @@
 `TorchPipeline` is the reference: the bundle's eager modules, mapper -> decoder -> step 0 -> atan2. Each call
 pays PyTorch's per-op dispatch (about 235 us median measured on this machine for these two tiny networks).
 
+Both clamp each operator angle into the range the bundle was trained on before the mapper
+(`app.learning.input_ranges`: past the edge the command saturates), and `out_of_range(angles)` names the angles
+that were clamped and by how much.
+
 `FastPipeline` computes the same function in one compiled call (`_pipeline_kernel`, numba, float64) over weights
 folded at load into one flat array (bench/bench_inference.py compares it side by side with eager torch,
 TorchScript, onnxruntime and the precomputed-numpy version it replaced). What makes it short:
@@ -34,6 +38,7 @@ import torch
 from app.core.jit import kernel
 from app.learning.bundle import ModelBundle, numpy_state
 from app.learning.features import human_features
+from app.learning.input_ranges import InputRanges, flag, of_metadata
 from app.learning.mapper import LatentMapper
 from app.learning.vae import GRUVAE, features_to_angles
 
@@ -52,14 +57,33 @@ def _check(angles: np.ndarray, batch: bool) -> np.ndarray:
     return a
 
 
-class TorchPipeline:
-    """Eager PyTorch reference: mapper (or baseline) -> decoder step 0 -> atan2, float32 (`double=True`: a
-    float64 copy, the exact reference that FastPipeline matches to ~1e-12)."""
+def _bounds(bundle: ModelBundle, ranges: InputRanges | None, clamp: bool) -> tuple[InputRanges, np.ndarray,
+                                                                                      np.ndarray]:
+    """(the ranges, the clamp's low and high): the bundle's ranges unless given; no clamp: +-inf."""
+    r = ranges if ranges is not None else of_metadata(bundle.metadata)
+    if clamp:
+        return r, r.low.copy(), r.high.copy()
+    return r, np.full(N_ANGLES, -np.inf), np.full(N_ANGLES, np.inf)
 
-    def __init__(self, bundle: ModelBundle, *, use_baseline: bool = False, double: bool = False) -> None:
+
+def _vector(angles_deg: np.ndarray) -> np.ndarray:
+    a = np.ascontiguousarray(angles_deg, dtype=np.float64)
+    if a.shape != (N_ANGLES,):
+        raise ValueError(f"expected ({N_ANGLES},) operator angles in degrees, got shape {a.shape}")
+    return a
+
+
+class TorchPipeline:
+    """Eager PyTorch reference: clamp -> mapper (or baseline) -> decoder step 0 -> atan2, float32
+    (`double=True`: a float64 copy, the exact reference that FastPipeline matches to ~1e-12). `ranges` replaces
+    the bundle's input ranges; `clamp=False` feeds the angles to the networks as they are."""
+
+    def __init__(self, bundle: ModelBundle, *, use_baseline: bool = False, double: bool = False,
+                 ranges: InputRanges | None = None, clamp: bool = True) -> None:
         net = bundle.baseline if use_baseline else bundle.mapper
         if net is None:
             raise ValueError(f"bundle {bundle.id} has no {'baseline' if use_baseline else 'mapper'}")
+        self.ranges, self._low, self._high = _bounds(bundle, ranges, clamp)
         self.dtype = torch.float64 if double else torch.float32
         self.vae: GRUVAE = (copy.deepcopy(bundle.vae).double() if double else bundle.vae).eval()
         self.net: LatentMapper = (copy.deepcopy(net).double() if double else net).eval()
@@ -67,7 +91,7 @@ class TorchPipeline:
 
     @torch.no_grad()
     def batch(self, angles_deg: np.ndarray) -> np.ndarray:
-        a = _check(angles_deg, batch=True)
+        a = np.clip(_check(angles_deg, batch=True), self._low, self._high)
         x = torch.from_numpy(human_features(a)).to(self.dtype)  # (N, 24)
         if self.use_baseline:
             feats = self.net(x)  # (N, 14)
@@ -77,6 +101,9 @@ class TorchPipeline:
 
     def __call__(self, angles_deg: np.ndarray) -> np.ndarray:
         return self.batch(_check(angles_deg, batch=False)[None])[0]
+
+    def out_of_range(self, angles_deg: np.ndarray) -> dict[str, float]:
+        return self.ranges.out_of_range(_vector(angles_deg))
 
 
 def _selu_folded(layers: list[tuple[np.ndarray, np.ndarray]]) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -93,16 +120,40 @@ _SELU, _GRU, _OUT = 0, 1, 2
 _MAX_WIDTH = 256  # values in a layer's input or output (the paper's widest is 84)
 
 
-@kernel("float64[::1](float64[::1], float64[::1], int64[:, ::1], float64)")
-def _pipeline_kernel(angles_deg: np.ndarray, params: np.ndarray, layout: np.ndarray, ln_alpha: float) -> np.ndarray:
-    """The folded network of `FastPipeline` for one frame (see `FastPipeline._pack` for the layout)."""
-    if 2 * angles_deg.shape[0] != layout[0, 2]:
+@kernel("float64[::1](float64[::1], float64[::1], float64[::1])")
+def _excess_kernel(angles_deg: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    """Signed degrees beyond [low, high] per angle, (12,); an empty array when every angle is inside."""
+    n = angles_deg.shape[0]
+    if low.shape[0] != n or high.shape[0] != n:
+        raise ValueError("wrong number of operator angles")
+    inside = True
+    for i in range(n):
+        if angles_deg[i] < low[i] or angles_deg[i] > high[i]:
+            inside = False
+    if inside:
+        return np.empty(0)
+    out = np.zeros(n)
+    for i in range(n):
+        if angles_deg[i] > high[i]:
+            out[i] = angles_deg[i] - high[i]
+        elif angles_deg[i] < low[i]:
+            out[i] = angles_deg[i] - low[i]
+    return out
+
+
+@kernel("float64[::1](float64[::1], float64[::1], int64[:, ::1], float64, float64[::1], float64[::1])")
+def _pipeline_kernel(angles_deg: np.ndarray, params: np.ndarray, layout: np.ndarray, ln_alpha: float,
+                     low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    """The folded network of `FastPipeline` for one frame (see `FastPipeline._pack` for the layout), each angle
+    clamped into [low, high] first."""
+    if 2 * angles_deg.shape[0] != layout[0, 2] or low.shape[0] != angles_deg.shape[0] \
+            or high.shape[0] != angles_deg.shape[0]:
         raise ValueError("wrong number of operator angles")
     x = np.empty(_MAX_WIDTH)  # the current layer's input
     y = np.empty(_MAX_WIDTH)  # its affine output
     n_in = angles_deg.shape[0]
     for i in range(n_in):
-        r = angles_deg[i] * (math.pi / 180.0)
+        r = min(max(angles_deg[i], low[i]), high[i]) * (math.pi / 180.0)
         x[i] = math.cos(r)
         x[n_in + i] = math.sin(r)
     out = np.empty(0)
@@ -136,13 +187,16 @@ def _pipeline_kernel(angles_deg: np.ndarray, params: np.ndarray, layout: np.ndar
 
 class FastPipeline:
     """The folded float64 pipeline as one compiled call, same function as `TorchPipeline` (see the module
-    docstring); `batch` is the numpy form for many frames at once."""
+    docstring); `batch` is the numpy form for many frames at once. `ranges` and `clamp` as in `TorchPipeline`."""
 
-    def __init__(self, bundle: ModelBundle, *, use_baseline: bool = False) -> None:
+    def __init__(self, bundle: ModelBundle, *, use_baseline: bool = False, ranges: InputRanges | None = None,
+                 clamp: bool = True) -> None:
         net = bundle.baseline if use_baseline else bundle.mapper
         if net is None:
             raise ValueError(f"bundle {bundle.id} has no {'baseline' if use_baseline else 'mapper'}")
         self.use_baseline = use_baseline
+        self.ranges, self._low, self._high = _bounds(bundle, ranges, clamp)
+        self._range_low, self._range_high = self.ranges.low, self.ranges.high
         s = numpy_state(net)
         lin = [i for i, m in enumerate(net.net) if isinstance(m, torch.nn.Linear)]
         layers = [(s[f"net.{i}.weight"], s[f"net.{i}.bias"]) for i in lin]
@@ -219,16 +273,23 @@ class FastPipeline:
     def __call__(self, angles_deg: np.ndarray) -> np.ndarray:
         """(12,) degrees -> (7,) radians in (-pi, pi], a new array; one compiled call."""
         try:  # a contiguous float64 vector goes straight in (no checks in Python: see app/core/jit.py)
-            return _pipeline_kernel(angles_deg, self._params, self._layout, self._ln_alpha)
+            return _pipeline_kernel(angles_deg, self._params, self._layout, self._ln_alpha, self._low, self._high)
         except (TypeError, ValueError):  # another type, dtype or layout (numba's dispatcher), or length
-            a = np.ascontiguousarray(angles_deg, dtype=np.float64)
-            if a.shape != (N_ANGLES,):
-                raise ValueError(f"expected ({N_ANGLES},) operator angles in degrees, got shape {a.shape}") from None
-            return _pipeline_kernel(a, self._params, self._layout, self._ln_alpha)
+            a = _vector(angles_deg)
+            return _pipeline_kernel(a, self._params, self._layout, self._ln_alpha, self._low, self._high)
+
+    def out_of_range(self, angles_deg: np.ndarray) -> dict[str, float]:
+        """{angle name: signed degrees beyond the bundle's range} for the angles outside it, {} when none is
+        (one compiled call; the dict is built only for a frame outside)."""
+        try:
+            e = _excess_kernel(angles_deg, self._range_low, self._range_high)
+        except (TypeError, ValueError):
+            e = _excess_kernel(_vector(angles_deg), self._range_low, self._range_high)
+        return flag(e) if e.shape[0] else {}
 
     def batch(self, angles_deg: np.ndarray) -> np.ndarray:
         """(N, 12) degrees -> (N, 7) radians in (-pi, pi]."""
-        a = _check(angles_deg, batch=True)
+        a = np.clip(_check(angles_deg, batch=True), self._low, self._high)
         r = np.deg2rad(a)
         x = np.concatenate([np.cos(r), np.sin(r)], axis=1)  # (N, 24)
         for w, b in self._hidden:

@@ -30,6 +30,8 @@ from typing import Any
 
 import numpy as np
 
+from app.learning.input_ranges import of_metadata as ranges_of_metadata
+
 Report = Callable[[dict[str, Any]], None]
 
 HOLDOUT_FRACTION = 0.15
@@ -133,6 +135,7 @@ def run_training_job(spec: dict[str, Any], report: Report, should_stop: Callable
         train_baseline,
         train_mapper,
         train_vae,
+        trained_ranges,
     )
 
     kind = spec.get("kind", "mapper")
@@ -185,8 +188,10 @@ def run_training_job(spec: dict[str, Any], report: Report, should_stop: Callable
     metrics["retrain"] = {"before": before, "after": after}
     if kind == "full" and "test_joint_mae_deg" in training["vae"]:
         metrics["vae_test_joint_mae_deg"] = training["vae"]["test_joint_mae_deg"]
+    # The mapper now knows the base's range (fine-tuned) or the base pairs' (retrained) and the recordings'.
+    ranges = ranges_of_metadata(base.metadata).union(trained_ranges(pairs, seed), "base + recordings")
     bundle = new_bundle(vae, mapper, baseline, robot=base.robot, dataset_hashes=dataset_hashes,
-                        training=training, metrics=metrics, parent=base.id)
+                        training=training, metrics=metrics, parent=base.id, input_ranges=ranges)
     path = out_dir / f"{bundle.id}.safetensors"
     if not path.exists():
         save_bundle(bundle, path)

@@ -37,6 +37,9 @@ from torch import nn
 
 from app.learning.annealing import Constant, CyclicalSigmoid
 from app.learning.features import human_features
+from app.learning.input_ranges import InputRanges
+from app.learning.input_ranges import from_angles as ranges_from_angles
+from app.learning.input_ranges import of_metadata as ranges_of_metadata
 from app.learning.mapper import DirectBaseline, LatentMapper, MapperConfig, baseline_config
 from app.learning.vae import GRUVAE, VAEConfig, angular_error, features_to_angles, kl_per_dim
 
@@ -362,6 +365,13 @@ def encode_means(vae: GRUVAE, windows: np.ndarray, batch: int = 65536) -> np.nda
     return torch.cat([vae.encode(x[i:i + batch])[0] for i in range(0, len(x), batch)]).numpy()
 
 
+def trained_ranges(pairs: Any, seed: int = 0) -> InputRanges:
+    """The operator angle ranges of the pairs a mapper trains on (their train split): what inference clamps to."""
+    p = as_pairs(pairs)
+    tr, _ = _split_masks(p, seed)
+    return ranges_from_angles(p.angles[tr])
+
+
 def _split_masks(p: PairArrays, seed: int) -> tuple[np.ndarray, np.ndarray]:
     """(train, validation) masks: the pairs' own split when present (test frames go to neither)."""
     if p.split is not None and np.any(p.split == 1):
@@ -619,7 +629,8 @@ def cli_main(args: argparse.Namespace) -> int:
         metrics = {**_vae_metrics(vinfo), **_pair_metrics(vae, mapper, baseline, pairs)}
         bundle = new_bundle(vae, mapper, baseline, dataset_hashes={**hashes, "operator_profile1": digest},
                             training={"vae": _brief(vinfo), "mapper": _brief(minfo), "baseline": _brief(binfo),
-                                      "command": "embody train default", "seed": args.seed}, metrics=metrics)
+                                      "command": "embody train default", "seed": args.seed}, metrics=metrics,
+                            input_ranges=trained_ranges(pairs, args.seed))
         if d.main:
             print("pairs:", {k: v for k, v in metrics.items() if not k.startswith("vae_")})
         _save(bundle, Path(args.out) if args.out else models_dir() / "default.safetensors", d)
@@ -643,7 +654,9 @@ def cli_main(args: argparse.Namespace) -> int:
     metrics = {**(base.metadata.get("metrics") or {}), **_pair_metrics(base.vae, mapper, baseline, pairs)}
     training = {**(base.metadata.get("training") or {}), cmd: _brief(info)}
     hashes = {**(base.metadata.get("dataset_hashes") or {}), "operator_pairs": digest}
+    ranges = trained_ranges(pairs, args.seed) if cmd == "mapper" else (
+        ranges_of_metadata(base.metadata) if base.metadata.get("input_ranges") else None)
     bundle = new_bundle(base.vae, mapper, baseline, robot=base.robot, dataset_hashes=hashes, training=training,
-                        metrics=metrics, parent=base.id)
+                        metrics=metrics, parent=base.id, input_ranges=ranges)
     _save(bundle, Path(args.out) if args.out else models_dir() / f"{bundle.id}.safetensors", d)
     return 0

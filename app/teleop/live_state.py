@@ -26,6 +26,7 @@ class Snapshot(NamedTuple):
     q_raw: np.ndarray | None = None  # (7,) rad, the model's output
     tool_xyz: np.ndarray | None = None
     safety: tuple[str, ...] = ()
+    out_of_range: dict[str, float] = {}  # the target's angles beyond the model's range (never mutated)
 
 
 @dataclass

@@ -151,8 +151,8 @@ class TeleopService:
         if active is None:
             self._count_frame(now)
             return None
-        q_raw = active.pipeline(angles)
-        msg = self._command(q_raw, now, recv_ns, seq, angles)
+        q_raw = active.pipeline(angles)  # angles outside the bundle's input ranges are clamped first
+        msg = self._command(q_raw, now, recv_ns, seq, angles, out_of_range=active.pipeline.out_of_range(angles))
         self._count_frame(now)  # bookkeeping after the target is out
         if self.taps:
             self._tap("/operator/frame", _frame_record(seq, t, angles_deg, now))
@@ -174,7 +174,7 @@ class TeleopService:
         return msg
 
     def _command(self, q_raw: np.ndarray, now: float, recv_ns: int, seq: int, angles: np.ndarray | None,
-                 source: str | None = None) -> dict[str, Any]:
+                 source: str | None = None, out_of_range: dict[str, float] | None = None) -> dict[str, Any]:
         result = self.safety.filter(q_raw, now)
         sent = self.driver.send_target(result.q)
         pose = self.tool.pose(sent)  # (7,): xyz, then the quaternion w, x, y, z
@@ -188,6 +188,7 @@ class TeleopService:
             "tool": {"xyz": p[:3], "quat_wxyz": p[3:]},
             "latency_us": 0,
             "safety": list(result.actions),
+            "out_of_range": out_of_range or {},
         }
         if source:
             msg["source"] = source
@@ -198,7 +199,7 @@ class TeleopService:
             self.counters["held"] += 1
         live = self.live
         xyz = pose[:3]
-        live.snapshot = Snapshot(now, seq, angles, sent, q_raw, xyz, result.actions)
+        live.snapshot = Snapshot(now, seq, angles, sent, q_raw, xyz, result.actions, msg["out_of_range"])
         live.latency_us.append(msg["latency_us"])
         live.trail.append(xyz)
         return msg

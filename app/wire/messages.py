@@ -10,7 +10,7 @@ server -> client on `/ws/operator`:
     `Welcome`       {"type": "welcome", "active": true, ...}, and `EventMessage`s such as
                     {"type": "event", "kind": "operator", ...} when taken over
 `/ws/robot` (any number of subscribers), server -> client:
-    `TargetMessage` {"type": "target", "seq", "q", "q_raw", "tool": {"xyz", "quat_wxyz"}, "latency_us", "safety"}
+    `TargetMessage` {"type": "target", "seq", "q", "q_raw", "tool": {"xyz", "quat_wxyz"}, "latency_us", "safety", "out_of_range"}
     `EventMessage`  {"type": "event", "kind": "estop" | "reset" | "watchdog_hold" | "model_switch" | ..., ...}
 
 Each message serialises with `to_json` (the fields that were set, `type` always): a field is sent only by the
@@ -194,6 +194,11 @@ class TargetMessage(Message):
     latency_us: int = Field(description="server time from receipt of the frame to this send, us")
     safety: list[str] = Field(description="what the safety filter did (empty: passed unchanged)")
     source: str | None = Field(default=None, description="set when the target did not come from a frame")
+    out_of_range: dict[str, float] = Field(
+        default_factory=dict,
+        description="{angle name: signed degrees beyond the range the active model was trained on} for each "
+                    "operator angle clamped to that range before the mapper (> 0 above its high end, < 0 below "
+                    "its low end); {} when every angle is inside and for the console's own commands")
 
 
 class EventMessage(Message):

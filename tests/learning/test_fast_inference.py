@@ -157,7 +157,7 @@ def test_compiled_kernel_equals_its_python_source(untrained, use_baseline):
     py = interpreted(_pipeline_kernel)
     for a in _inputs(200, seed=9):
         compiled = fast(a)
-        source = py(a, fast._params, fast._layout, fast._ln_alpha)
+        source = py(a, fast._params, fast._layout, fast._ln_alpha, fast._low, fast._high)
         assert np.abs(compiled - source).max() < 1e-13
 
 
