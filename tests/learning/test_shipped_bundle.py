@@ -20,36 +20,37 @@ from app.learning.evaluate import bundle_sweeps
 SEED, N_POSES = 0, 200
 
 #: bundle id -> pipeline -> (set, motion) -> (dominant, monotonic, spin median, spin p95); spin None for wrist
-#: flexion. Measured with seed 0, 200 base poses per angle and set.
+#: flexion. Measured with seed 0, 200 base poses per angle and set, through the pipelines as served (operator
+#: angles clamped into the bundle's input ranges; 8e76c492a286 has none stored: the comfortable ranges +- 5 deg).
 RECORDED: dict[str, dict[str, dict[tuple[str, str], tuple[float, float, float | None, float | None]]]] = {
     "8e76c492a286": {
         "VAE pipeline": {
-            ("inside", "abduction"): (1.0, 1.0, 1.82, 9.11),
-            ("inside", "flexion"): (0.83, 1.0, 4.76, 23.29),
-            ("inside", "rotation"): (0.995, 1.0, 1.93, 8.64),
-            ("inside", "elbow"): (0.985, 1.0, 2.90, 11.04),
+            ("inside", "abduction"): (1, 1, 1.82, 9.11),
+            ("inside", "flexion"): (0.83, 1, 4.76, 23.29),
+            ("inside", "rotation"): (0.995, 1, 1.93, 8.64),
+            ("inside", "elbow"): (0.985, 1, 2.90, 11.04),
             ("inside", "pronation"): (0.995, 0.98, 2.24, 10.74),
             ("inside", "wrist flexion"): (0.795, 0.915, None, None),
-            ("edge", "abduction"): (0.415, 0.815, 1.65, 13.24),
-            ("edge", "flexion"): (0.185, 0.885, 3.80, 20.33),
-            ("edge", "rotation"): (0.57, 0.97, 1.78, 15.83),
-            ("edge", "elbow"): (0.335, 0.74, 1.94, 11.32),
-            ("edge", "pronation"): (0.82, 0.765, 1.67, 15.42),
-            ("edge", "wrist flexion"): (0.185, 0.55, None, None),
+            ("edge", "abduction"): (0.81, 1, 0.10, 4.56),
+            ("edge", "flexion"): (0.365, 1, 0.45, 12.44),
+            ("edge", "rotation"): (0.64, 1, 0.17, 5.68),
+            ("edge", "elbow"): (0.49, 1, 0.56, 5.93),
+            ("edge", "pronation"): (0.8, 0.815, 1.35, 13.71),
+            ("edge", "wrist flexion"): (0.28, 0.68, None, None),
         },
         "baseline": {
-            ("inside", "abduction"): (0.96, 1.0, 1.60, 9.44),
-            ("inside", "flexion"): (0.905, 1.0, 4.58, 14.81),
+            ("inside", "abduction"): (0.96, 1, 1.60, 9.44),
+            ("inside", "flexion"): (0.905, 1, 4.58, 14.81),
             ("inside", "rotation"): (0.96, 0.955, 3.00, 10.78),
-            ("inside", "elbow"): (0.97, 1.0, 1.58, 6.49),
-            ("inside", "pronation"): (1.0, 0.99, 1.10, 7.97),
-            ("inside", "wrist flexion"): (0.615, 1.0, None, None),
-            ("edge", "abduction"): (0.595, 0.985, 0.80, 9.18),
-            ("edge", "flexion"): (0.18, 1.0, 4.29, 24.30),
-            ("edge", "rotation"): (0.63, 0.83, 2.18, 13.20),
-            ("edge", "elbow"): (0.63, 1.0, 1.52, 11.07),
-            ("edge", "pronation"): (0.955, 0.95, 1.36, 9.79),
-            ("edge", "wrist flexion"): (0.185, 0.8, None, None),
+            ("inside", "elbow"): (0.97, 1, 1.58, 6.49),
+            ("inside", "pronation"): (1, 0.99, 1.10, 7.97),
+            ("inside", "wrist flexion"): (0.615, 1, None, None),
+            ("edge", "abduction"): (0.795, 1, 0.00, 3.30),
+            ("edge", "flexion"): (0.31, 1, 0.54, 12.95),
+            ("edge", "rotation"): (0.49, 0.81, 0.29, 6.50),
+            ("edge", "elbow"): (0.595, 1, 0.28, 4.93),
+            ("edge", "pronation"): (0.975, 0.965, 0.99, 8.88),
+            ("edge", "wrist flexion"): (0.15, 0.99, None, None),
         },
     },
 }
