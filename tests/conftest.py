@@ -10,7 +10,8 @@ import pytest
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
-SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+#: The team's shared motion-capture files: `../shared/data/` beside the checkout (`EMBODY_SHARED_DATA` moves it).
+SHARED_DATA = Path(os.environ.get("EMBODY_SHARED_DATA", Path(__file__).resolve().parents[1].parent / "shared" / "data"))
 
 
 @pytest.fixture(scope="session")
@@ -34,9 +35,13 @@ def rng() -> np.random.Generator:
 
 @pytest.fixture(scope="session")
 def shared_data() -> Path:
-    """`../shared/data/` (there in CI); tests that need it skip cleanly in a user's fresh clone."""
+    """`../shared/data/` (real motion-capture files, only in the team's checkout): tests that need it skip in a
+    user's fresh clone, and fail when `EMBODY_REQUIRE_SHARED_DATA=1` (set by `.ci/run`)."""
     if not SHARED_DATA.is_dir():
-        pytest.skip(f"{SHARED_DATA} is not there (real motion-capture files are only in the team's checkout)")
+        missing = f"{SHARED_DATA} is not there (real motion-capture files are only in the team's checkout)"
+        if os.environ.get("EMBODY_REQUIRE_SHARED_DATA") == "1":
+            pytest.fail(f"{missing}; EMBODY_REQUIRE_SHARED_DATA=1 requires it")
+        pytest.skip(missing)
     return SHARED_DATA
 
 

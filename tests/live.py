@@ -14,14 +14,21 @@ from app.teleop.embedded import run_server  # noqa: F401
 DEFAULT_BUNDLE = Path(os.environ.get("EMBODY_TEST_BUNDLE", ROOT / "models" / "default.safetensors"))
 
 
+def require_default_bundle() -> Path:
+    """The shipped bundle's path; a tracked file, so a missing one is a failure, not a skip."""
+    assert DEFAULT_BUNDLE.is_file(), f"{DEFAULT_BUNDLE} is missing: it is tracked (git checkout models/)"
+    return DEFAULT_BUNDLE
+
+
 def server_settings(tmp_path: Path, **overrides: Any) -> Any:
-    """Settings for a test server: its own models and recordings folders (the shipped bundle copied in)."""
+    """Settings for a test server: its own models and recordings folders (the shipped bundle copied in; the
+    bundle is tracked, so its absence fails the test)."""
     from app.core.config import Settings
 
     models = tmp_path / "models"
     models.mkdir(exist_ok=True)
-    if DEFAULT_BUNDLE.exists() and not (models / "default.safetensors").exists():
-        shutil.copy(DEFAULT_BUNDLE, models / "default.safetensors")
+    if not (models / "default.safetensors").exists():
+        shutil.copy(require_default_bundle(), models / "default.safetensors")
     recordings = tmp_path / "recordings"
     recordings.mkdir(exist_ok=True)
     values = {"port": 0, "viser": False, "models_dir": models, "recordings_dir": recordings}

@@ -15,11 +15,14 @@ import websockets
 from app.console.human import ARM_JOINTS, POSITION, WXYZ, arm_joint_values, human_urdf_path
 from app.operator.angles import ANGLE_NAMES
 from app.teleop.live_state import Snapshot
-from tests.live import DEFAULT_BUNDLE
 from tests.recording.bundles import ensure_bundle
 from tests.teleop.helpers import frame, wave
 
-pytestmark = pytest.mark.skipif(human_urdf_path() is None, reason="example-robot-data is not installed")
+
+def test_example_robot_data_provides_the_human_figure():
+    """example-robot-data is a dependency: the operator figure is always there."""
+    path = human_urdf_path()
+    assert path is not None and path.read_text().lstrip().startswith("<")
 
 
 def _angles(**named: float) -> np.ndarray:
@@ -205,7 +208,6 @@ def test_console_records_a_session_with_a_name_and_stops_it(console_server):
 
 
 @pytest.mark.timeout(240)
-@pytest.mark.skipif(not DEFAULT_BUNDLE.exists(), reason="needs the trained default bundle")
 def test_console_retrain_auto_activates_a_better_model_and_rolls_back(console_server):
     """Demonstration pairs of a different operator (profile 3), a retrain from the panel with auto-activation:
     the new bundle becomes active only because its held-out error is lower; one click rolls back."""

@@ -52,7 +52,6 @@ def _trial_ok(contacts) -> str | None:
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not DEFAULT_BUNDLE.exists(), reason="no shipped bundle yet")
 def test_participant_one_reaches_the_targets_through_the_service():
     """One real-time trial must reach the bar; up to three are run (new seed each), because the closed loop
     runs in wall-clock time and, on a loaded shared machine, a trial misses a target it came within centimetres

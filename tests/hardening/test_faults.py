@@ -3,18 +3,13 @@
 from __future__ import annotations
 
 import asyncio
-import json
 import socket
 import time
 
 import numpy as np
-import pytest
 import websockets
 
-from tests.live import DEFAULT_BUNDLE
 from tests.teleop.helpers import frame, recv_until, wave
-
-pytestmark = pytest.mark.skipif(not DEFAULT_BUNDLE.exists(), reason="no shipped bundle yet")
 
 
 def test_operator_disconnecting_mid_motion_holds_within_200ms_and_tells_subscribers(live_server):
@@ -40,39 +35,51 @@ def test_operator_disconnecting_mid_motion_holds_within_200ms_and_tells_subscrib
 
 def test_fifty_slow_or_abandoned_subscribers_do_not_slow_the_stream(make_server):
     with make_server(subscriber_queue=16) as live:
-        abandoned = []
-        for _ in range(25):  # handshake, then never read and never close
-            s = socket.socket()
-            s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 2048)
-            s.connect(("127.0.0.1", live.port))
-            s.sendall(b"GET /ws/robot HTTP/1.1\r\nHost: x\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
-                       b"Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n\r\n")
-            abandoned.append(s)
+        abandoned: list[socket.socket] = []
+
+        def abandon() -> None:
+            for _ in range(25):  # handshake, then never read and never close
+                s = socket.socket()
+                s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 2048)
+                s.connect(("127.0.0.1", live.port))
+                s.sendall(b"GET /ws/robot HTTP/1.1\r\nHost: x\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
+                           b"Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n\r\n")
+                abandoned.append(s)
+
+        async def stream(op, watcher, seqs) -> list[float]:
+            latencies = []
+            for seq in seqs:  # at 200 Hz
+                sent = time.perf_counter()
+                await op.send(frame(seq, wave(seq)))
+                await recv_until(watcher, lambda m, s=seq: m["type"] == "target" and m["seq"] == s)
+                latencies.append((time.perf_counter() - sent) * 1000)
+                await asyncio.sleep(max(0.0, 0.005 - (time.perf_counter() - sent)))
+            return latencies
 
         async def scenario():
-            slow = [await websockets.connect(live.robot_url, max_queue=1) for _ in range(25)]
             async with websockets.connect(live.robot_url) as watcher, \
                     websockets.connect(live.operator_url) as op:
                 await op.recv()
-                latencies = []
-                for seq in range(600):  # 3 s at 200 Hz
-                    sent = time.perf_counter()
-                    await op.send(frame(seq, wave(seq)))
-                    msg = await recv_until(watcher, lambda m, s=seq: m["type"] == "target" and m["seq"] == s)
-                    latencies.append((time.perf_counter() - sent) * 1000)
-                    await asyncio.sleep(max(0.0, 0.005 - (time.perf_counter() - sent)))
+                alone = await stream(op, watcher, range(300))  # the same server before the slow subscribers
+                abandon()
+                slow = [await websockets.connect(live.robot_url, max_queue=1, close_timeout=0.2)
+                        for _ in range(25)]
+                crowded = await stream(op, watcher, range(300, 900))  # 3 s at 200 Hz
                 subs = len(live.service.hub.subscribers)
-            for s in slow:
-                await s.close()
-            return latencies, subs, msg
+            await asyncio.gather(*(s.close() for s in slow))  # each waits at most its close_timeout
+            return alone, crowded, subs
 
         try:
-            latencies, subs, last = asyncio.run(asyncio.wait_for(scenario(), 60))
+            alone, crowded, subs = asyncio.run(asyncio.wait_for(scenario(), 60))
         finally:
             for s in abandoned:
                 s.close()
         assert subs == 51
-        assert last["seq"] == 599
-        assert np.percentile(latencies, 99) < 20.0, f"p99 {np.percentile(latencies, 99):.1f} ms"
-        assert live.service.counters["targets"] == 600
-        assert json.dumps(live.service.counters)
+        # Against the same stream with only the watcher, just before: bench/RESULTS.md (latency) holds the
+        # absolute figure (200 Hz p99 1.4 ms, no slow subscribers); measured here with them p50 0.55-1.0 ms and
+        # p99 3.7-11 ms at load average 10 on 2 cores, where the solo p99 moved as much.
+        (p50a, p99a), (p50c, p99c) = np.percentile(alone, [50, 99]), np.percentile(crowded, [50, 99])
+        assert p50c <= 2.0 * p50a + 0.5, f"p50 {p50c:.2f} ms with 50 slow subscribers, {p50a:.2f} ms without"
+        assert p99c <= 3.0 * p99a + 2.0, f"p99 {p99c:.2f} ms with 50 slow subscribers, {p99a:.2f} ms without"
+        assert live.service.counters["targets"] == 900
+        assert live.service.counters["frames"] == 900 and live.service.counters["errors"] == 0

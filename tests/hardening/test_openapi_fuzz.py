@@ -7,10 +7,6 @@ import schemathesis
 from hypothesis import HealthCheck, given, settings
 from schemathesis.specs.openapi import checks as openapi_checks
 
-from tests.live import DEFAULT_BUNDLE
-
-pytestmark = pytest.mark.skipif(not DEFAULT_BUNDLE.exists(), reason="no shipped bundle yet")
-
 #: Starting a training job spawns a process that imports torch; tests/teleop/test_routes.py covers that route
 #: with bounded jobs, so the fuzzing leaves it out and stays bounded in time.
 EXCLUDED = {("POST", "/api/training")}

@@ -11,8 +11,6 @@ from fastapi.testclient import TestClient
 
 from tests.live import DEFAULT_BUNDLE, server_settings
 
-pytestmark = pytest.mark.skipif(not DEFAULT_BUNDLE.exists(), reason="no shipped bundle yet")
-
 
 @pytest.fixture
 def client(tmp_path):

@@ -10,10 +10,7 @@ import numpy as np
 import pytest
 import websockets
 
-from tests.live import DEFAULT_BUNDLE
 from tests.teleop.helpers import NEUTRAL, wave
-
-pytestmark = pytest.mark.skipif(not DEFAULT_BUNDLE.exists(), reason="no shipped bundle yet")
 
 
 def _rss_mb() -> float:

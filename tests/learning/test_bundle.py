@@ -210,8 +210,7 @@ def test_the_shipped_default_bundle_loads_for_gen3_with_every_model_and_its_metr
     from app.core.paths import models_dir
 
     path = models_dir() / "default.safetensors"
-    if not path.exists():
-        pytest.skip("models/default.safetensors not trained yet (embody train default)")
+    assert path.is_file(), f"{path} is tracked: it must be there"
     assert path.stat().st_size < 1_000_000
     b = load_bundle(path, expected_robot="gen3")
     assert b.mapper is not None and b.baseline is not None

@@ -74,13 +74,45 @@ def test_a_small_run_writes_the_report_and_figures_with_its_numbers(robot_ds, bu
     assert f"{100 * row.monotonic:.0f} %" in report
 
 
+class _LinearDecoder(torch.nn.Module):
+    """A stand-in VAE whose decoded joints are known by hand: q_j = mid_j + 0.05 z_j rad for joints 1-7, the
+    latent's last three dimensions unused."""
+
+    config = VAEConfig()
+
+    def __init__(self, mid_rad: np.ndarray) -> None:
+        super().__init__()
+        self.mid = torch.tensor(mid_rad, dtype=torch.float32)
+
+    def decode(self, z: torch.Tensor) -> torch.Tensor:
+        q = self.mid + 0.05 * z[:, :7]
+        step = torch.cat([q.cos(), q.sin()], -1)
+        return torch.stack([step, step], 1)
+
+
 def test_interpolation_study_measures_smoothness_and_correlation():
-    torch.manual_seed(1)
-    st = interpolation_study(GRUVAE(VAEConfig()), trials=30, seed=0)
+    from app.operator.model import _RANGE_MID_DEG
+
+    st = interpolation_study(_LinearDecoder(np.deg2rad(_RANGE_MID_DEG)), trials=30, seed=0)
     c = st["correlation"]
-    assert c.shape == (10, 7) and np.all(np.abs(c) <= 1.0 + 1e-9)
-    assert st["max_step_deg"]["median"] <= st["max_step_deg"]["max"]
-    assert 0.0 <= st["spread"] <= st["selectivity"] <= 1.0
+    assert c.shape == (10, 7)
+    # the study's latent samples, drawn here as it documents them (one fixed start, `trials` ends, 100 steps)
+    rng = np.random.default_rng(0)
+    z0 = rng.standard_normal(10)
+    z1 = rng.standard_normal((30, 10))
+    z = (z0 + np.linspace(0, 1, 100)[None, :, None] * (z1 - z0)[:, None, :]).reshape(-1, 10)
+    # joint j is linear in latent j, so its correlation with latent i is that of latents i and j (numpy's own)
+    np.testing.assert_allclose(c, np.corrcoef(z.T)[:, :7], atol=1e-4)
+    np.testing.assert_allclose(np.diag(c[:7]), 1.0, atol=1e-4)
+    assert st["selectivity"] == pytest.approx(1.0, abs=1e-4)
+    assert st["spread"] == pytest.approx(np.abs(np.corrcoef(z.T)[:, :7]).mean(), abs=1e-4)
+    # a linear decoder moves in equal steps: the largest step is the straight line's, to float32 rounding
+    assert st["ratio"]["median"] == pytest.approx(1.0, abs=1e-3) and st["ratio"]["p95"] == pytest.approx(1.0, abs=1e-3)
+    assert st["jumps_over_10deg"] == 0.0
+    # each trial's straight step by hand: 0.05 rad per latent unit times its largest change, over 99 steps
+    straight = np.rad2deg(0.05 * np.abs(z1[:, :7] - z0[:7]).max(axis=1)) / 99
+    assert st["straight_step_deg_median"] == pytest.approx(np.median(straight), rel=1e-4)
+    assert st["max_step_deg"]["max"] == pytest.approx(straight.max(), rel=1e-3)
 
 
 def test_targets_state_pass_or_miss_and_by_how_much():

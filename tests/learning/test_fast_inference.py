@@ -112,8 +112,7 @@ def test_shipped_default_bundle_fast_path_matches_torch():
     itself is that far off (one decoded pair of length 0.04); on profile-1-like frames (pairs + 5 deg noise)
     the largest difference is 4.8e-6."""
     path = models_dir() / "default.safetensors"
-    if not path.exists():
-        pytest.skip("models/default.safetensors not trained yet (embody train default)")
+    assert path.is_file(), f"{path} is tracked: it must be there"
     b = load_bundle(path)
     a = _inputs(20000, seed=7)
     fast, t32, t64 = FastPipeline(b), TorchPipeline(b), TorchPipeline(b, double=True)

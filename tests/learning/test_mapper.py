@@ -44,14 +44,26 @@ def test_dropout_is_active_only_in_training_mode():
 
 
 def test_scaling_buffers_standardise_inputs_and_restore_outputs():
+    torch.manual_seed(0)
     m = LatentMapper(MapperConfig()).eval()
     x, y = torch.randn(500, 24) * 3 + 1, torch.randn(500, 10) * 0.5 - 2
     m.set_stats(x, y)
     assert torch.allclose(m.in_mean, x.mean(0), atol=1e-5)
     assert torch.allclose(m.out_std, y.std(0), atol=1e-5)
+    # Standardisation inside the module means data moved by any affine map, with stats taken from the moved data,
+    # gives the same network input, and outputs moved by the output map: m2(a x + b) == c m(x) + d.
+    a, b = torch.linspace(0.5, 4.0, 24), torch.linspace(-3.0, 3.0, 24)
+    c, d = torch.linspace(0.2, 2.0, 10), torch.linspace(5.0, -5.0, 10)
+    moved = LatentMapper(MapperConfig()).eval()
+    moved.load_state_dict(m.state_dict())
+    moved.set_stats(a * x + b, c * y + d)
     with torch.no_grad():
-        inner = m.net((x - m.in_mean) / m.in_std) * m.out_std + m.out_mean
-        assert torch.allclose(m(x), inner)
+        torch.testing.assert_close(moved(a * x[:50] + b), c * m(x[:50]) + d, atol=1e-4, rtol=1e-4)
+        # a network whose last layer outputs 0 maps every input to the output mean
+        last = m.linears()[-1]
+        last.weight.zero_()
+        last.bias.zero_()
+        torch.testing.assert_close(m(x[:5]), y.mean(0).expand(5, 10), atol=1e-5, rtol=0)
 
 
 def test_mapper_learns_the_encoder_means_and_drives_the_decoder():
@@ -76,7 +88,9 @@ def test_baseline_learns_the_command_step_directly():
     torch.manual_seed(0)
     p = operator_pairs(4000, seed=3)
     base, info = train_baseline(p, steps=1500, training=MapperTraining(eval_every=500), progress=False)
-    assert np.mean(info["val_joint_mae_deg"]) < 8.0
+    # bench/RESULTS.md has no baseline figure for these tiny synthetic pairs; measured here 2.25 deg over seeds,
+    # so 3.5 deg is ~1.5x that (an untrained baseline is above 20 deg)
+    assert np.mean(info["val_joint_mae_deg"]) < 3.5
     assert info["history"][-1]["val_loss"] < info["history"][0]["val_loss"]
 
 

@@ -39,9 +39,21 @@ def test_standardisation_lives_in_the_module_and_its_state_dict():
     assert torch.allclose(vae.feature_std, flat.std(0), atol=1e-4)
     state = vae.state_dict()
     assert "feature_mean" in state and "feature_std" in state
-    # decode returns raw features: de-standardised decode_scaled
+    # Standardisation inside the module: windows moved by an affine map (a x + b), with stats from the moved
+    # windows, encode to the same latent, and decode to the moved features.
+    a, b = torch.linspace(0.5, 3.0, 14), torch.linspace(-2.0, 2.0, 14)
+    moved = GRUVAE(VAEConfig()).eval()
+    moved.load_state_dict(state)
+    moved.set_feature_stats(a * x + b)
+    vae.eval()
     z = torch.randn(4, 10)
-    assert torch.allclose(vae.decode(z), vae.decode_scaled(z) * vae.feature_std + vae.feature_mean)
+    with torch.no_grad():
+        torch.testing.assert_close(moved.encode(a * x[:8] + b)[0], vae.encode(x[:8])[0], atol=1e-4, rtol=1e-4)
+        torch.testing.assert_close(moved.decode(z), a * vae.decode(z) + b, atol=1e-4, rtol=1e-4)
+        # a decoder whose output layer gives 0 (the standardised mean) decodes every z to the feature mean
+        vae.to_features.weight.zero_()
+        vae.to_features.bias.zero_()
+        torch.testing.assert_close(vae.decode(z), flat.mean(0).expand(4, 2, 14), atol=1e-5, rtol=0)
 
 
 def test_eval_mode_is_deterministic_and_training_mode_samples():

@@ -17,7 +17,6 @@ import websockets
 from app.operator.profiles import get_profile
 from app.recording import topics
 from app.recording.store import read_messages
-from tests.live import DEFAULT_BUNDLE
 
 LAG_S = 0.35  # the simulated person's reaction lag behind the robot
 
@@ -109,8 +108,6 @@ def test_a_take_can_be_discarded_and_bad_requests_are_refused(rec_server):
 
 @pytest.mark.slow
 @pytest.mark.timeout(300)
-@pytest.mark.skipif(not DEFAULT_BUNDLE.exists(), reason="needs the trained default bundle (models/default.safetensors):"
-                    " an untrained VAE cannot decode the demonstrated poses, whatever the mapper learns")
 def test_calibration_takes_then_mapper_fine_tune_moves_the_output_toward_the_demonstrations(rec_server):
     from app.learning.pairs import load_pairs_from_recordings
     from app.recording.calibration import Calibration, calibration_actions

@@ -18,6 +18,7 @@ import websockets
 
 from app.recording import topics
 from app.recording.store import is_complete, read_messages
+from tests.live import DEFAULT_BUNDLE
 from tests.recording.bundles import ensure_bundle
 from tests.teleop.helpers import frame, wave
 
@@ -85,16 +86,21 @@ def test_recording_round_trip_is_valid_mcap_and_replay_reproduces_the_targets(re
     targets = [m for _, _, m in read_messages(path, [topics.ROBOT_TARGET])]
     assert all(len(t["q"]) == 7 and len(t["tool"]["xyz"]) == 3 for t in targets)
 
-    # Replay with SOURCES' reader (what `embody replay` plays) through the same model and a fresh safety filter
-    # with the same settings, armed where the recording's first robot state was and fed at the recorded receive
-    # times: the same raw targets, and the same sent targets, to rounding.
+    # Replay with SOURCES' reader (what `embody replay` plays) through the same model, evaluated independently of
+    # the service (the float64 torch modules loaded from the bundle file, not the service's compiled pipeline),
+    # and a fresh safety filter with the same settings, armed where the recording's first robot state was and fed
+    # at the recorded receive times: the same raw targets, and the same sent targets, to rounding.
+    from app.learning.bundle import load_bundle
+    from app.learning.fast_inference import TorchPipeline
     from app.robots.safety import SafetyConfig, SafetyFilter
     from app.sources.mcap_source import read_mcap
 
     track = read_mcap(path)
     assert track.angles.shape == (150, 12)
     service = live.service
-    replayed_raw = np.array([service.active.pipeline(a) for a in track.angles])
+    bundle = load_bundle(DEFAULT_BUNDLE)
+    assert bundle.id == meta["model_id"]
+    replayed_raw = TorchPipeline(bundle, double=True).batch(track.angles)
     np.testing.assert_allclose(replayed_raw, [t["q_raw"] for t in targets], atol=1e-9)
     s = service.settings
     safety = SafetyFilter(service.description, SafetyConfig(position_margin=s.position_margin,

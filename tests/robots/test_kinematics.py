@@ -109,15 +109,63 @@ def test_rpy_pose_builds_the_documented_home_orientation(kin, gen3):
     assert pose_errors(home, rebuilt)[1] < 0.01
 
 
+def _rot(axis: np.ndarray, angle: float) -> np.ndarray:
+    """Rodrigues' rotation about a unit axis."""
+    k = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
+    return np.eye(3) + np.sin(angle) * k + (1.0 - np.cos(angle)) * (k @ k)
+
+
+def _urdf_chain_fk(urdf_path, tool: str, q_by_joint: dict[str, float]) -> np.ndarray:
+    """The tool link's 4x4 pose in the URDF's root link, by hand: the XML's joints from the tool up to the root,
+    each `origin` (xyz, then rpy as Rz(yaw) Ry(pitch) Rx(roll)) times its rotation about `axis`."""
+    import xml.etree.ElementTree as ET
+
+    joints = {j.find("child").get("link"): j for j in ET.parse(urdf_path).getroot().findall("joint")}
+    transform = np.eye(4)
+    link = tool
+    while link in joints:
+        j = joints[link]
+        origin = j.find("origin")
+        xyz = np.array([float(v) for v in (origin.get("xyz", "0 0 0") if origin is not None else "0 0 0").split()])
+        r, p, y = (float(v) for v in (origin.get("rpy", "0 0 0") if origin is not None else "0 0 0").split())
+        step = np.eye(4)
+        step[:3, :3] = _rot(np.array([0, 0, 1.0]), y) @ _rot(np.array([0, 1.0, 0]), p) @ _rot(np.array([1.0, 0, 0]), r)
+        step[:3, 3] = xyz
+        if j.get("type") in ("revolute", "continuous"):
+            axis = np.array([float(v) for v in j.find("axis").get("xyz").split()])
+            motion = np.eye(4)
+            motion[:3, :3] = _rot(axis / np.linalg.norm(axis), q_by_joint[j.get("name")])
+            step = step @ motion
+        else:
+            assert j.get("type") == "fixed", f"{j.get('name')}: {j.get('type')} joint in the arm chain"
+        transform = step @ transform
+        link = j.find("parent").get("link")
+    return transform
+
+
 @pytest.mark.parametrize("name", ["panda", "xarm7"])
 def test_other_arms_are_configuration_not_code(name):
+    """Pinocchio's FK of each arm against its URDF's own joint chain multiplied out by hand, at 50 random
+    configurations inside the limits, plus the Jacobian against finite differences of that hand FK."""
     from app.robots.description import get_robot
 
     desc = get_robot(name)
     kin = Kinematics(desc)
-    q = np.array(desc.home)
     assert kin.model.nq == 7
-    assert np.all(np.isfinite(kin.tool_position(q)))
+    lo, hi = desc.limits()
+    rng = np.random.default_rng(11)
+    for q in [np.array(desc.home)] + [rng.uniform(lo, hi) for _ in range(50)]:
+        expected = _urdf_chain_fk(desc.urdf_path, desc.tool_frame, dict(zip(desc.joint_names, q, strict=True)))
+        pose = kin.tool_pose(q)
+        np.testing.assert_allclose(pose.translation, expected[:3, 3], atol=1e-9)
+        np.testing.assert_allclose(pose.rotation, expected[:3, :3], atol=1e-9)
+    eps = 1e-6
+    jac = kin.tool_jacobian(q, reference="world")
+    for k in range(7):
+        dq = np.zeros(7)
+        dq[k] = eps
+        moved = _urdf_chain_fk(desc.urdf_path, desc.tool_frame, dict(zip(desc.joint_names, q + dq, strict=True)))
+        np.testing.assert_allclose(jac[:3, k], (moved[:3, 3] - expected[:3, 3]) / eps, atol=1e-5)
 
 
 def test_unknown_robot_lists_the_registered_ones():

@@ -13,14 +13,25 @@ import pytest
 from app.core.jit import interpreted
 from app.robots import safety_kernel
 from app.robots.description import get_robot
-from app.robots.planning import braking_speed
 from app.robots.safety import SOFT_START_DONE, SafetyConfig, SafetyFilter
 
 GEN3 = get_robot("gen3")
 
 
 def _braking(distance: float, accel: float, dt: float) -> float:
-    return float(braking_speed(np.array([distance]), np.array([accel]), dt)[0])
+    """The largest speed from which braking by `accel * dt` per step stops within `distance`, derived here
+    without `planning.braking_speed`: from speed v the steps are v, v - adt, ..., so with m whole decrements
+    before the last step the joint covers dt * (m + 1) * v - dt * adt * m (m + 1) / 2; the largest m whose
+    decrements alone fit, dt * adt * m (m + 1) / 2 <= distance, is found by integer search, then that
+    distance solved for v."""
+    adt = accel * dt
+    unit = dt * adt
+    m = math.isqrt(int(2.0 * distance / unit))  # a start near the answer, corrected below
+    while m > 0 and unit * m * (m + 1) / 2.0 > distance:
+        m -= 1
+    while unit * (m + 1) * (m + 2) / 2.0 <= distance:
+        m += 1
+    return (distance / dt + adt * m * (m + 1.0) / 2.0) / (m + 1.0)
 
 
 class OracleFollow:

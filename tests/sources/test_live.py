@@ -59,8 +59,7 @@ def _assert_safe(live, targets: list[dict]) -> None:
 
 
 def _require_model(live) -> None:
-    if live.service.active is None:
-        pytest.skip("no model at models/default.safetensors yet: the service refuses targets without one")
+    assert live.service.active is not None, "the shipped models/default.safetensors did not load"
 
 
 def test_bvh_from_another_skeleton_drives_the_robot_smoothly_within_limits(live_server, shared_data):
@@ -75,7 +74,7 @@ def test_bvh_from_another_skeleton_drives_the_robot_smoothly_within_limits(live_
     (summary, stats), targets = asyncio.run(_with_robot_subscriber(live_server, body))
     assert summary.sent == 2 * len(track) and summary.server_errors == 0, list(stats.errors)
     seqs = [t["seq"] for t in targets]
-    assert len(set(seqs) & set(range(summary.sent))) >= 0.95 * summary.sent  # targets for the frames sent
+    assert sorted(seqs) == list(range(summary.sent))  # every frame sent reached the subscriber: 0 lost
     _assert_safe(live_server, targets)
     q = np.array([t["q"] for t in targets])
     assert np.ptp(q, axis=0).max() > 0.01  # the robot did follow the motion
@@ -91,7 +90,7 @@ def test_mvnx_replay_reaches_the_robot(live_server, shared_data):
 
     summary, targets = asyncio.run(_with_robot_subscriber(live_server, body))
     assert summary.sent == len(track) and summary.server_errors == 0
-    assert len(targets) >= 0.95 * len(track)
+    assert sorted(t["seq"] for t in targets) == list(range(summary.sent))  # every target reached us: 0 lost
     _assert_safe(live_server, targets)
 
 
@@ -128,10 +127,9 @@ def test_xsens_bridge_frames_reach_the_service(live_server, shared_data):
     (bridge, stats), targets = asyncio.run(_with_robot_subscriber(live_server, body))
     assert bridge.stats.frames_sent == 60 and bridge.assembler.counters.other_types == 60
     assert live_server.service.counters["frames"] - frames_before == 60
-    if live_server.service.active is not None:
-        assert stats.server_errors == 0, list(stats.errors)
-        assert len(targets) >= 57
-        _assert_safe(live_server, targets)
+    assert stats.server_errors == 0, list(stats.errors)
+    assert len(targets) == 60  # one target per frame forwarded: 0 lost
+    _assert_safe(live_server, targets)
 
 
 def test_token_is_required_beyond_loopback_and_accepted(make_server):

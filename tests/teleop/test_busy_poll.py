@@ -6,11 +6,9 @@ import asyncio
 import time
 
 import httpx
-import pytest
 import websockets
 
 from app.teleop.busy_poll import BusyPoller
-from tests.live import DEFAULT_BUNDLE
 from tests.teleop.helpers import frame, recv_json, recv_until, wave
 
 
@@ -37,7 +35,6 @@ def test_the_poller_spins_while_frames_are_recent_and_blocks_after_the_hold():
     assert switched
 
 
-@pytest.mark.skipif(not DEFAULT_BUNDLE.exists(), reason="no shipped bundle yet")
 def test_a_busy_polling_server_serves_frames_holds_on_the_watchdog_and_reports_it(make_server):
     with make_server(busy_poll=True) as live:
         assert httpx.get(f"{live.http_url}/api/health").json()["busy_poll"] == {"spinning": False}

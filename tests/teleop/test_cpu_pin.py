@@ -10,7 +10,6 @@ import pytest
 from pydantic import ValidationError
 
 from app.core.config import Settings
-from tests.live import DEFAULT_BUNDLE
 
 pytestmark = pytest.mark.skipif(not hasattr(os, "sched_setaffinity"), reason="CPU affinity is Linux-only")
 
@@ -23,7 +22,6 @@ def test_a_cpu_this_process_may_not_use_is_refused_with_the_ones_it_may():
         Settings(cpu=-1)
 
 
-@pytest.mark.skipif(not DEFAULT_BUNDLE.exists(), reason="no shipped bundle yet")
 def test_the_loop_is_pinned_and_a_training_process_runs_on_the_other_cpus(make_server):
     allowed = os.sched_getaffinity(0)
     cpu = max(allowed)

@@ -13,8 +13,6 @@ from pydantic import ValidationError
 
 from tests.live import DEFAULT_BUNDLE, server_settings
 
-pytestmark = pytest.mark.skipif(not DEFAULT_BUNDLE.exists(), reason="no shipped bundle yet")
-
 
 @pytest.fixture
 def client(tmp_path):
@@ -60,7 +58,8 @@ def test_models_list_marks_the_active_one(client):
     assert [m["id"] for m in models if m["active"]] == [active["id"]]
     assert client.get(f"/api/models/{active['id']}").json()["robot"] == "gen3"
     download = client.get(f"/api/models/{active['id']}/download")
-    assert download.status_code == 200 and download.content[:8] != b""
+    assert download.status_code == 200
+    assert download.content == DEFAULT_BUNDLE.read_bytes()  # the stored file, byte for byte
 
 
 def test_upload_of_garbage_is_refused_and_active_model_untouched(client):
@@ -86,8 +85,6 @@ def test_upload_of_a_pickle_is_refused_without_unpickling(client, tmp_path):
 
 
 def test_upload_of_a_bundle_with_wrong_shapes_names_the_tensor(client, tmp_path):
-    import json
-
     from safetensors import safe_open
     from safetensors.numpy import load_file, save_file
 
@@ -102,7 +99,7 @@ def test_upload_of_a_bundle_with_wrong_shapes_names_the_tensor(client, tmp_path)
     r = _upload(client, bad.read_bytes())
     assert r.status_code == 400
     assert name in r.json()["detail"], r.json()
-    assert json.loads(meta["angle_names"])  # the metadata itself was intact
+    assert f"has shape {list(tensors[name].shape)}" in r.json()["detail"]  # the wrong shape it was given
 
 
 def test_upload_of_a_foreign_robot_bundle_is_refused(client, tmp_path):
@@ -182,6 +179,13 @@ def test_with_a_token_every_mutating_route_requires_it(tmp_path):
             assert c.post(path).status_code == 401, path
         assert c.post("/api/training", json={}).status_code == 401
         assert _upload(c, b"x").status_code == 401
+        assert c.post("/api/recordings", json={}).status_code == 401
+        for method, path in (("DELETE", "/api/training/nojob"), ("POST", "/api/recordings/norec/stop"),
+                             ("DELETE", "/api/recordings/norec")):
+            assert c.request(method, path).status_code == 401, (method, path)
+            assert c.request(method, path, headers={"Authorization": "Bearer wrong"}).status_code == 401
+            # with the token the route itself answers: the id is unknown
+            assert c.request(method, path, headers={"Authorization": "Bearer s3cret"}).status_code == 404
         auth = {"Authorization": "Bearer s3cret"}
         assert c.post("/api/robot/estop", headers=auth).status_code == 200
         assert c.post("/api/robot/estop", headers={"Authorization": "Bearer wrong"}).status_code == 401

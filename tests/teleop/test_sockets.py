@@ -13,8 +13,6 @@ import websockets
 from tests.live import DEFAULT_BUNDLE
 from tests.teleop.helpers import NEUTRAL, frame, recv_json, recv_until, wave
 
-pytestmark = pytest.mark.skipif(not DEFAULT_BUNDLE.exists(), reason="no shipped bundle yet")
-
 
 def run(coro):
     return asyncio.run(asyncio.wait_for(coro, 60))
