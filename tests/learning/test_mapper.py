@@ -88,8 +88,8 @@ def test_baseline_learns_the_command_step_directly():
     torch.manual_seed(0)
     p = operator_pairs(4000, seed=3)
     base, info = train_baseline(p, steps=1500, training=MapperTraining(eval_every=500), progress=False)
-    # bench/RESULTS.md has no baseline figure for these tiny synthetic pairs; measured here 2.25 deg over seeds,
-    # so 3.5 deg is ~1.5x that (an untrained baseline is above 20 deg)
+    # no benchmark holds a figure for these synthetic pairs: measured 2.25 deg (2.22 with pairs seed 4), so
+    # 3.5 deg is ~1.5x that
     assert np.mean(info["val_joint_mae_deg"]) < 3.5
     assert info["history"][-1]["val_loss"] < info["history"][0]["val_loss"]
 
