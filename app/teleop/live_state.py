@@ -27,6 +27,7 @@ class Snapshot(NamedTuple):
     tool_xyz: np.ndarray | None = None
     safety: tuple[str, ...] = ()
     out_of_range: dict[str, float] = {}  # the target's angles beyond the model's range (never mutated)
+    q_measured: np.ndarray | None = None  # (7,) rad, the arm as measured when the target was sent
 
 
 @dataclass

@@ -20,7 +20,7 @@ import orjson
 
 from app.core.config import Settings
 from app.robots.description import get_robot
-from app.robots.driver import RobotDriver
+from app.robots.driver import RobotDriver, RobotState
 from app.robots.fast_kinematics import ToolPoseKernel
 from app.robots.kinematics import Kinematics
 from app.robots.safety import SafetyConfig, SafetyFilter
@@ -42,6 +42,18 @@ Tap = Callable[[str, dict[str, Any]], None]  # (topic, message) -> None; must no
 def _frame_record(seq: int, t: float | None, angles_deg: list[float], recv_t: float) -> dict[str, Any]:
     """What recorders store of an operator frame (the `OperatorFrame` fields, plus the receipt time)."""
     return {"type": "frame", "seq": seq, "t": t, "angles": list(angles_deg), "recv_t": recv_t}
+
+
+def _measured(state: RobotState) -> dict[str, Any]:
+    """The measured-state fields of a target and of `GET /api/robot/state` (TargetMessage's `*_measured`)."""
+    p = state.tool
+    return {
+        "q_measured": state.q.tolist(), "dq_measured": state.dq.tolist(),
+        "tau": None if state.tau is None else state.tau.tolist(),
+        "tool_measured": {"xyz": list(p.xyz), "quat_wxyz": list(p.quat_wxyz)},
+        "contacts": [{"link": c.link, "other": c.other, "position": list(c.position), "depth": c.depth,
+                      "force": c.force} for c in state.contacts],
+    }
 
 
 class TeleopService:
@@ -192,6 +204,8 @@ class TeleopService:
         }
         if source:
             msg["source"] = source
+        measured = self.driver.read_state()
+        msg.update(_measured(measured))
         msg["latency_us"] = (time.perf_counter_ns() - recv_ns) // 1000
         self.hub.publish(orjson.dumps(msg).decode())  # ~10x faster than json.dumps for this message
         self.counters["targets"] += 1
@@ -199,7 +213,8 @@ class TeleopService:
             self.counters["held"] += 1
         live = self.live
         xyz = pose[:3]
-        live.snapshot = Snapshot(now, seq, angles, sent, q_raw, xyz, result.actions, msg["out_of_range"])
+        live.snapshot = Snapshot(now, seq, angles, sent, q_raw, xyz, result.actions, msg["out_of_range"],
+                                 measured.q)
         live.latency_us.append(msg["latency_us"])
         live.trail.append(xyz)
         return msg
@@ -252,4 +267,5 @@ class TeleopService:
             "tool": {"xyz": list(state.tool.xyz), "quat_wxyz": list(state.tool.quat_wxyz)},
             "joint_names": list(self.description.joint_names),
             "estopped": self.safety.estopped, "holding": self.safety.holding, "armed": self.safety.armed,
+            **_measured(state),
         }

@@ -177,6 +177,18 @@ class ToolPoseMessage(BaseModel):
     quat_wxyz: list[float] = Field(min_length=4, max_length=4, description="unit quaternion w, x, y, z")
 
 
+class ContactMessage(BaseModel):
+    """A link of the arm touching its work cell (drivers that sense contact: the physics arm)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    link: str = Field(description="the arm's link")
+    other: str = Field(description="what it touches, e.g. table")
+    position: list[float] = Field(min_length=3, max_length=3, description="m, in the robot base frame")
+    depth: float = Field(description="m, how far the two interpenetrate")
+    force: float = Field(description="N, the normal force")
+
+
 # The hot path (app.teleop.service) builds the target as a dict with these keys and sends it with orjson, for
 # speed; tests/wire/test_messages.py validates every target it emits against this model, which forbids other keys.
 # A new field is one line here, with a default (so earlier recordings stay valid), and one where the service
@@ -199,6 +211,15 @@ class TargetMessage(Message):
         description="{angle name: signed degrees beyond the range the active model was trained on} for each "
                     "operator angle clamped to that range before the mapper (> 0 above its high end, < 0 below "
                     "its low end); {} when every angle is inside and for the console's own commands")
+    # The arm as the driver measured it when this target was sent (the physics arm lags and sags; the kinematic
+    # one lags only its velocity and acceleration limits).
+    q_measured: list[float] | None = Field(default=None, description="rad, measured joint positions")
+    dq_measured: list[float] | None = Field(default=None, description="rad/s, measured joint velocities")
+    tau: list[float] | None = Field(default=None, description="N m, applied joint torques (null: a driver "
+                                    "without dynamics)")
+    tool_measured: ToolPoseMessage | None = Field(default=None, description="tool pose of the measured joints")
+    contacts: list[ContactMessage] | None = Field(default=None, description="the arm's contacts with its work "
+                                                  "cell (null: a driver that senses none)")
 
 
 class EventMessage(Message):
