@@ -8,13 +8,12 @@ import time
 import httpx
 import numpy as np
 import orjson
-import pytest
 
 from app.robots.mujoco_sim import MujocoGen3
 from app.robots.sim import SimGen3
 from app.teleop.service import TeleopService
 from app.wire.messages import TargetMessage
-from tests.live import DEFAULT_BUNDLE, server_settings
+from tests.live import server_settings
 
 Q_ABOVE = np.deg2rad([0.0, 95.0, 0.0, 130.0, 0.0, 80.0, 0.0])
 Q_THROUGH_TABLE = np.deg2rad([0.0, 110.0, 0.0, 105.0, 0.0, 80.0, 0.0])
@@ -90,7 +89,6 @@ def test_kinematic_driver_reports_no_torques_and_no_contacts(tmp_path, gen3):
     assert np.max(np.abs(measured - np.array([m["q"] for m in targets]))) < 0.05
 
 
-@pytest.mark.skipif(not DEFAULT_BUNDLE.exists(), reason="no shipped bundle yet")
 def test_robot_state_route_adds_the_measured_fields_and_keeps_the_old_ones(make_server):
     with make_server(driver=MujocoGen3()) as live:
         state = httpx.get(f"{live.http_url}/api/robot/state").json()

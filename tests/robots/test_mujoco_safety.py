@@ -19,7 +19,6 @@ from hypothesis import strategies as st
 from app.robots.gen3_dynamics import SERVOS
 from app.robots.mujoco_sim import MujocoGen3
 from app.robots.safety import SafetyFilter
-from tests.live import DEFAULT_BUNDLE
 from tests.teleop.helpers import frame, recv_json, recv_until, wave
 
 COMMAND_DT = 0.004
@@ -108,9 +107,6 @@ def test_estop_after_any_targets_leaves_the_arm_at_rest_without_sag(arm, gen3, t
     assert np.max(np.abs(rest[-1].dq)) < 1e-2
 
 
-pytestmark_live = pytest.mark.skipif(not DEFAULT_BUNDLE.exists(), reason="no shipped bundle yet")
-
-
 def _run(coro):
     return asyncio.run(asyncio.wait_for(coro, 60))
 
@@ -124,7 +120,6 @@ async def _sample_z(http: httpx.AsyncClient, seconds: float) -> list[float]:
     return out
 
 
-@pytestmark_live
 def test_service_on_the_physics_arm_watchdog_and_estop_hold_it(make_server):
     """The real service with the 1 kHz physics thread: frames move the arm, the watchdog holds it when they stop,
     the e-stop refuses what follows, and the held arm does not sag."""
@@ -160,7 +155,6 @@ def test_service_on_the_physics_arm_watchdog_and_estop_hold_it(make_server):
     assert np.max(np.abs(np.array(state["dq"]))) < 0.01
 
 
-@pytestmark_live
 def test_the_driver_setting_starts_the_physics_arm(tmp_path):
     from tests.live import run_server, server_settings
 
