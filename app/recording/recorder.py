@@ -3,10 +3,16 @@
 `Recorder.tap(topic, msg)` is what the service calls for every frame, target and event: it stamps the wall clock
 and puts the message on a bounded queue (never blocks; a full queue counts a drop instead of slowing the robot).
 The writer thread serialises to JSON, writes one MCAP channel per topic (JSON encoding, JSON schema from
-app.recording.schemas), samples `/robot/state` at 50 Hz, and closes the open chunk every `flush_s` seconds
+app.recording.schemas), samples `/robot/state` at 50 Hz, derives Foxglove's `/tf` and `/scene` (below), and closes the open chunk every `flush_s` seconds
 (`Writer.flush()`): the file on disk then holds every message up to the last flush, so a SIGKILL of the server
 loses at most `flush_s` (0.25 s) of data. Such a file lacks the MCAP summary and footer; app.recording.store reads
 it with a streaming reader.
+
+Foxglove's 3D panel (app.recording.foxglove): with each measured robot state (`/robot/state`; a recording without
+a state sampler takes its `/robot/target` messages, `q_measured` when present), at most every `STATE_PERIOD_S`,
+the writer adds a `/tf` of the arm's links and the operator's arm (from the newest `/operator/frame`); `/scene`
+(the arm, the operator, the work table, the targets) is written at the start and every `SCENE_PERIOD_S`, so a
+replay started anywhere shows it within a second.
 
 A recording file is created exclusively (`open(..., "xb")`): an existing file is never overwritten.
 """
@@ -31,6 +37,7 @@ import numpy as np
 from app.core.errors import EmbodyError
 from app.operator.angles import ANGLE_NAMES
 from app.recording import topics
+from app.recording.foxglove import FoxgloveScene
 from app.recording.schemas import schema_bytes
 
 log = logging.getLogger("embody.recording")
@@ -40,6 +47,8 @@ NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 FLUSH_S = 0.25
 #: /robot/state sample period (s).
 STATE_PERIOD_S = 0.02
+#: Seconds between two `/scene` messages.
+SCENE_PERIOD_S = 1.0
 
 
 _TAPS_LOCK = threading.Lock()
@@ -108,6 +117,7 @@ class Recorder:
     meta: dict[str, Any]
     state_fn: Callable[[], dict[str, Any]] | None = None  # /robot/state sampler (None: not recorded)
     flush_s: float = FLUSH_S
+    foxglove: FoxgloveScene | None = None  # /tf and /scene (None: not written)
     max_queue: int = 200_000
     id: str = ""
     started: float = field(default_factory=time.time)
@@ -129,8 +139,11 @@ class Recorder:
         self._channels: dict[str, int] = {}
         self._thread = threading.Thread(target=self._run, daemon=True, name=f"recorder-{self.id}")
         self._stop = threading.Event()
+        self._angles: list[float] | None = None  # the newest operator frame's, for /tf
+        self._tf_ns = 0  # log time of the last /tf
         self._write(topics.META, time.time_ns(), {**self.meta, "name": self.name, "kind": self.kind,
                                                   "angle_names": list(ANGLE_NAMES)})
+        self._write_scene()
         self._writer.flush()
         self._thread.start()
 
@@ -163,10 +176,36 @@ class Recorder:
         self._writer.add_message(self._channel(topic), log_time=log_ns, publish_time=log_ns, data=data,
                                  sequence=seq)
         self.counts[topic] = seq + 1
+        if self.foxglove is not None:
+            self._derive(topic, log_ns, msg)
+
+    def _derive(self, topic: str, log_ns: int, msg: Any) -> None:
+        """Foxglove's `/tf` from a message just written (see the module docstring)."""
+        if topic == topics.OPERATOR_FRAME:
+            self._angles = msg.get("angles")
+            return
+        if topic != (topics.ROBOT_STATE if self.state_fn is not None else topics.ROBOT_TARGET):
+            return
+        if log_ns - self._tf_ns < STATE_PERIOD_S * 1e9 * 0.9:
+            return
+        self._tf_ns = log_ns
+        q = msg.get("q_measured") or msg.get("q")
+        try:
+            tf = self.foxglove.transforms(log_ns, q, self._angles)
+        except Exception as exc:  # noqa: BLE001 - a bad pose must not end the recording
+            log.warning("recording %s: /tf not written: %s", self.id, exc)
+            return
+        self._write(topics.TF, log_ns, tf)
+
+    def _write_scene(self) -> None:
+        if self.foxglove is not None:
+            now = time.time_ns()
+            self._write(topics.SCENE, now, self.foxglove.scene(now))
 
     def _run(self) -> None:
         next_flush = time.monotonic() + self.flush_s
         next_state = time.monotonic()
+        next_scene = next_state + SCENE_PERIOD_S
         try:
             while True:
                 now = time.monotonic()
@@ -190,6 +229,9 @@ class Recorder:
                         self._write(topics.ROBOT_STATE, time.time_ns(), self.state_fn())
                     except Exception as exc:  # noqa: BLE001 - a failing sampler must not end the recording
                         log.warning("recording %s: robot state not sampled: %s", self.id, exc)
+                if self.foxglove is not None and now >= next_scene:
+                    next_scene = now + SCENE_PERIOD_S
+                    self._write_scene()
                 if now >= next_flush:
                     self._writer.flush()
                     next_flush = now + self.flush_s
@@ -261,13 +303,21 @@ class RecordingManager:
                     "started": datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ"), **(extra_meta or {})}
             try:
                 rec = Recorder(path, name=name, kind=kind, meta=meta,
-                               state_fn=self._state if robot_state else None)
+                               state_fn=self._state if robot_state else None, foxglove=self._foxglove())
             except FileExistsError:
                 raise RecordingConflict(f"{path.name} exists: recordings are never overwritten") from None
             self.active[rec.id] = rec
         if taps:
             add_tap(self.service, rec.tap)
         return rec
+
+    def _foxglove(self) -> FoxgloveScene | None:
+        """A scene builder for a new recording (its own kinematics: each recording's writer thread owns one)."""
+        try:
+            return FoxgloveScene(self.service.description, getattr(self.service, "scene_targets", ()))
+        except Exception:  # noqa: BLE001 - without it the recording still holds everything but /tf and /scene
+            log.exception("no Foxglove scene for the recording")
+            return None
 
     def unused_name(self, base: str) -> str:
         """`base`, or `base-2`, `base-3`, ... : the first name no stored or running recording has."""

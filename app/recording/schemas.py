@@ -15,6 +15,7 @@ from pydantic import BaseModel
 
 from app.operator.angles import N_ANGLES
 from app.recording import topics
+from app.recording.foxglove import FRAME_TRANSFORMS, SCENE_UPDATE, foxglove_schema
 from app.wire.messages import EventMessage, OperatorFrame, TargetMessage
 
 
@@ -85,8 +86,14 @@ SCHEMAS: Final[dict[str, tuple[str, dict[str, Any]]]] = {
     }),
 }
 
+#: Channels of Foxglove's own messages, with Foxglove's published schemas (app.recording.foxglove).
+FOXGLOVE_TOPICS: Final = {topics.TF: FRAME_TRANSFORMS, topics.SCENE: SCENE_UPDATE}
+
 
 def schema_bytes(topic: str) -> tuple[str, bytes]:
     """(schema name, JSON schema bytes) of a topic; a topic outside the contract gets a permissive schema."""
+    if topic in FOXGLOVE_TOPICS:
+        name = FOXGLOVE_TOPICS[topic]
+        return name, json.dumps(foxglove_schema(name)).encode()
     name, schema = SCHEMAS.get(topic, ("embody.Any", {"type": "object"}))
     return name, json.dumps(schema).encode()

@@ -12,11 +12,15 @@ nanoseconds of the server's wall clock.
 | /events            | EventMessage                              | every event                |
 | /demo/pair         | {t, angles, window (2x14), latent (10)}   | demonstration pairs        |
 | /meta              | {name, kind, robot, model_id, angle_names} | once at the start         |
+| /tf                | foxglove.FrameTransforms: arm links, operator's arm | with each measured state (<= 50 Hz) |
+| /scene             | foxglove.SceneUpdate: links, operator, table, targets | at the start, then every 1 s |
 
 The tool pose of a teleoperation session is the `tool` field of each /robot/target message (xyz and quat_wxyz
 of the sent configuration); /robot/state carries the measured one. Demonstration recordings add `action`,
 `via_deg`, `lag_s` and `take` to /meta and `take`, `action` to each /demo/pair. The JSON schema of every channel
 is in app.recording.schemas; app.recording.recorder writes, app.recording.store reads (crashed files too).
+`/tf` and `/scene` carry Foxglove's own messages with Foxglove's JSON schemas (app.recording.foxglove), so
+Foxglove's 3D panel shows the arm and the operator moving.
 """
 
 from typing import Final
@@ -27,5 +31,7 @@ ROBOT_STATE: Final = "/robot/state"
 EVENTS: Final = "/events"
 DEMO_PAIR: Final = "/demo/pair"
 META: Final = "/meta"
-ALL_TOPICS: Final = (META, OPERATOR_FRAME, ROBOT_TARGET, ROBOT_STATE, EVENTS, DEMO_PAIR)
+TF: Final = "/tf"
+SCENE: Final = "/scene"
+ALL_TOPICS: Final = (META, OPERATOR_FRAME, ROBOT_TARGET, ROBOT_STATE, EVENTS, DEMO_PAIR, TF, SCENE)
 RECORDING_KINDS: Final = ("teleop", "demonstration", "calibration")

@@ -17,8 +17,10 @@ from app.api import ws
 from app.api.openapi import document_messages
 from app.api.routes import health, models, robot, scene_proxy, training
 from app.api.token_gate import TokenGate
+from app.console.targets import TARGETS
 from app.core.config import Settings
 from app.core.paths import static_dir
+from app.recording.foxglove import target_boxes
 from app.robots.driver import RobotDriver
 from app.teleop.realtime import raise_priority
 from app.teleop.service import TeleopService
@@ -29,6 +31,7 @@ log = logging.getLogger("embody")
 def create_app(settings: Settings | None = None, driver: RobotDriver | None = None) -> FastAPI:
     settings = settings or Settings()
     service = TeleopService(settings, driver=driver)
+    service.scene_targets = target_boxes(TARGETS)  # what recordings show in Foxglove's 3D panel
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:

@@ -1,0 +1,190 @@
+"""Foxglove's 3D panel: `/tf` and `/scene` follow Foxglove's published JSON schemas and put the arm, the operator,
+the table and the targets where they are."""
+
+from __future__ import annotations
+
+import json
+
+import httpx
+import jsonschema
+import numpy as np
+import pytest
+
+from app.console.targets import TARGETS
+from app.operator.angles import index
+from app.recording import topics
+from app.recording.foxglove import (
+    CHEST,
+    FRAME_TRANSFORMS,
+    SCENE_UPDATE,
+    SCHEMA_DIR,
+    FoxgloveScene,
+    foxglove_schema,
+    target_boxes,
+    work_table,
+)
+from app.recording.store import read_messages
+from tests.recording.test_recordings import run, stream
+
+
+def validator(name: str) -> jsonschema.protocols.Validator:
+    schema = foxglove_schema(name)
+    cls = jsonschema.validators.validator_for(schema)
+    cls.check_schema(schema)
+    return cls(schema)
+
+
+def _matrix(q: dict) -> np.ndarray:
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_quat([q["x"], q["y"], q["z"], q["w"]]).as_matrix()
+
+
+def world_poses(msg: dict, root: str) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Every frame of a FrameTransforms message composed down to `root`: {frame: (R, p)}."""
+    by_child = {t["child_frame_id"]: t for t in msg["transforms"]}
+    out: dict[str, tuple[np.ndarray, np.ndarray]] = {root: (np.eye(3), np.zeros(3))}
+
+    def pose(frame: str) -> tuple[np.ndarray, np.ndarray]:
+        if frame not in out:
+            t = by_child[frame]
+            r0, p0 = pose(t["parent_frame_id"])
+            tr = t["translation"]
+            out[frame] = (r0 @ _matrix(t["rotation"]), p0 + r0 @ np.array([tr["x"], tr["y"], tr["z"]]))
+        return out[frame]
+
+    for child in by_child:
+        pose(child)
+    return out
+
+
+@pytest.fixture(scope="module")
+def scene(gen3):
+    return FoxgloveScene(gen3, target_boxes(TARGETS))
+
+
+def test_the_schemas_are_foxgloves_own(gen3):
+    for name in (FRAME_TRANSFORMS, SCENE_UPDATE):
+        schema = foxglove_schema(name)
+        assert schema["title"] == name and "foxglove-sdk" in schema["$comment"]
+        assert json.loads((SCHEMA_DIR / f"{name.split('.')[1]}.json").read_text()) == schema
+        jsonschema.validators.validator_for(schema).check_schema(schema)
+
+
+def test_transforms_follow_the_schema_and_place_every_link_by_forward_kinematics(scene, gen3, kin, rng):
+    v = validator(FRAME_TRANSFORMS)
+    lower, upper = kin.lower, kin.upper
+    for _ in range(20):
+        q = rng.uniform(np.maximum(lower, -3), np.minimum(upper, 3))
+        angles = rng.uniform(-40, 40, 12)
+        msg = scene.transforms(1_700_000_000_123_456_789, q, angles)
+        v.validate(msg)
+        assert msg["transforms"][0]["timestamp"] == {"sec": 1_700_000_000, "nsec": 123_456_789}
+        poses = world_poses(msg, gen3.base_frame)
+        expected = kin.link_poses(q)
+        assert set(expected) - {gen3.base_frame} <= set(poses)
+        for link, pose in expected.items():
+            np.testing.assert_allclose(poses[link][1], pose.translation, atol=1e-9)
+            np.testing.assert_allclose(poses[link][0], pose.rotation, atol=1e-9)
+    broken = scene.transforms(0, gen3.start, None)
+    del broken["transforms"][0]["rotation"]
+    with pytest.raises(jsonschema.ValidationError):
+        v.validate(broken)
+
+
+def _hand_end(scene, angles) -> np.ndarray:
+    poses = world_poses(scene.transforms(0, None, angles), scene.base)
+    r, p = poses["operator/hand"]
+    return p + r @ np.array([0.0, -0.09, 0.0])
+
+
+def test_the_operators_arm_moves_as_the_xsens_angles_say(scene):
+    shoulder = np.array(CHEST) + np.array([0.0, -0.18, 0.0])  # the right shoulder: towards the robot (-y)
+    length = 0.30 + 0.26 + 0.09
+    rest = _hand_end(scene, np.zeros(12))
+    np.testing.assert_allclose(rest, shoulder + [0.0, 0.0, -length], atol=1e-9)  # hanging down
+    flexed = np.zeros(12)
+    flexed[index("jRightShoulder_z")] = 90.0
+    np.testing.assert_allclose(_hand_end(scene, flexed), shoulder + [length, 0.0, 0.0], atol=1e-9)  # forward
+    abducted = np.zeros(12)
+    abducted[index("jRightShoulder_x")] = 90.0
+    np.testing.assert_allclose(_hand_end(scene, abducted), shoulder + [0.0, -length, 0.0], atol=1e-9)  # sideways
+    elbow = np.zeros(12)
+    elbow[index("jRightElbow_z")] = 90.0  # forearm and hand forward, upper arm still down
+    np.testing.assert_allclose(_hand_end(scene, elbow), shoulder + [0.35, 0.0, -0.30], atol=1e-9)
+
+
+def test_scene_follows_the_schema_and_holds_links_operator_table_and_targets(scene, gen3):
+    msg = scene.scene(5_000_000_001)
+    validator(SCENE_UPDATE).validate(msg)
+    ids = {e["id"]: e for e in msg["entities"]}
+    links = [n for n in scene.kin.link_frames if n != gen3.base_frame]
+    # every link but the last carries a rod to the next one, as long as that link's offset in the URDF
+    for link, child in zip([gen3.base_frame, *links[:-1]], links, strict=True):
+        rod = ids[f"robot/{link}"]["cylinders"][0]
+        assert ids[f"robot/{link}"]["frame_id"] == link and ids[f"robot/{link}"]["frame_locked"] is True
+        offset = (scene.kin.link_poses(gen3.start)[link].inverse() * scene.kin.link_poses(gen3.start)[child])
+        assert rod["size"]["z"] == pytest.approx(np.linalg.norm(offset.translation), abs=1e-9)
+    table = ids["work_table"]["cubes"][0]
+    top = table["pose"]["position"]["z"] + table["size"]["z"] / 2
+    assert top == pytest.approx(0.0) and table["size"]["x"] >= 1.2 and table["size"]["y"] >= 1.2
+    assert work_table().size[0] / 2 >= 0.6
+    targets = [e for i, e in ids.items() if i.startswith("target/")]
+    assert len(targets) == len(TARGETS) == 3
+    for entity, target in zip(targets, TARGETS, strict=True):
+        cube = entity["cubes"][0]
+        centre = np.array([cube["pose"]["position"][a] for a in "xyz"])
+        # the box's front face is the target surface: its centre lies depth/2 behind the target's centre
+        np.testing.assert_allclose(centre + target.normal * target.depth / 2, target.centre, atol=1e-9)
+    for seg in ("operator/trunk", "operator/upper_arm", "operator/forearm", "operator/hand"):
+        assert ids[seg]["cylinders"]
+
+
+def test_a_recording_carries_tf_and_scene_with_foxgloves_schemas(rec_server):
+    live = rec_server
+    live.service.scene_targets = target_boxes(TARGETS)
+    with httpx.Client(base_url=live.http_url) as http:
+        rec = http.post("/api/recordings", json={"name": "fox"}).json()
+        run(stream(live.operator_url, 150))
+        info = http.post(f"/api/recordings/{rec['id']}/stop").json()
+    path = live.service.settings.recordings_dir / rec["file"]
+    assert info["messages"][topics.TF] >= 40  # 50 Hz for >= 1.5 s, beside the states
+    assert abs(info["messages"][topics.TF] - info["messages"][topics.ROBOT_STATE]) <= 2
+    assert info["messages"][topics.SCENE] >= 2  # at the start and every second
+
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as fh:
+        summary = make_reader(fh).get_summary()
+    chans = {c.topic: c for c in summary.channels.values()}
+    for topic, name in ((topics.TF, FRAME_TRANSFORMS), (topics.SCENE, SCENE_UPDATE)):
+        schema = summary.schemas[chans[topic].schema_id]
+        assert (schema.name, schema.encoding, chans[topic].message_encoding) == (name, "jsonschema", "json")
+        assert json.loads(schema.data) == foxglove_schema(name)
+
+    v_tf, v_scene = validator(FRAME_TRANSFORMS), validator(SCENE_UPDATE)
+    states = {}
+    angles_seen = []
+    from app.robots.kinematics import Kinematics
+
+    kin = Kinematics(live.service.description)
+    n_tf = 0
+    for topic, log_ns, msg in read_messages(path, (topics.TF, topics.SCENE, topics.ROBOT_STATE)):
+        if topic == topics.ROBOT_STATE:
+            states[log_ns] = msg["q"]
+        elif topic == topics.TF:
+            v_tf.validate(msg)
+            n_tf += 1
+            stamp = msg["transforms"][0]["timestamp"]
+            assert stamp["sec"] * 10**9 + stamp["nsec"] == log_ns
+            q = states[log_ns]  # the /tf of a state carries that state's log time and pose
+            ee = next(t for t in msg["transforms"] if t["child_frame_id"] == "end_effector_link")
+            expected = kin.link_poses(np.array(q))["end_effector_link"].translation
+            np.testing.assert_allclose([ee["translation"][a] for a in "xyz"], expected, atol=1e-9)
+            arm = next(t for t in msg["transforms"] if t["child_frame_id"] == "operator/upper_arm")
+            angles_seen.append(arm["rotation"]["w"])
+        else:
+            v_scene.validate(msg)
+            assert len([e for e in msg["entities"] if e["id"].startswith("target/")]) == 3
+    assert n_tf == info["messages"][topics.TF]
+    assert np.ptp(angles_seen) > 0.01  # the operator's upper arm moved with the streamed frames
