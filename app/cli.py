@@ -7,6 +7,7 @@
     embody replay, embody bridge      app/sources/commands.py
     embody experiment reach           app/experiment/commands.py
     embody robot ...                  app/robots/commands.py
+    embody export lerobot             app/recording/commands.py
 
 A `commands` module defines `register(subparsers)`, which adds parsers whose `func(args) -> int` does the
 work; heavy imports (torch, pinocchio) stay inside the handlers so `embody --help` is quick.
@@ -24,6 +25,7 @@ COMMAND_MODULES = (
     "app.teleop.commands",
     "app.sources.commands",
     "app.experiment.commands",
+    "app.recording.commands",
 )
 
 

@@ -73,6 +73,10 @@ class Panel:
             self.rec_btn = gui.add_button("Start recording", color="red")
             self.rec_md = gui.add_markdown("not recording")
             self.rec_btn.on_click(self._guard(lambda: self._toggle_recording()))
+            self.export_btn = gui.add_button("Export newest as LeRobot dataset",
+                                             hint="the newest teleoperation or demonstration recording, downloaded "
+                                                  "as a zip (POST /api/recordings/{id}/export)")
+            self.export_btn.on_click(lambda e: self._guard(lambda: self._in_thread(lambda: self._export(e.client)))(e))
         with gui.add_folder("Demonstration", expand_by_default=False):
             from app.operator.actions import ACTION_NAMES
 
@@ -216,6 +220,21 @@ class Panel:
                 self.recording_id = rec.id
         except Exception as exc:  # noqa: BLE001 - a bad name is shown, not raised into viser
             self._error("recording", exc)
+
+    def _export(self, client: Any) -> None:
+        from app.recording.lerobot_export import EPISODE_KINDS, export_archive
+
+        try:
+            newest = next((r for r in self.recordings.store.list()
+                           if r["kind"] in EPISODE_KINDS and r["id"] not in self.recordings.active), None)
+            if newest is None:
+                raise ValueError("no stopped teleoperation or demonstration recording to export")
+            path = self.recordings.store.path_of(newest["id"])
+            data, filename = export_archive([path], f"{newest['id']}-lerobot", robot=self.service.description.name)
+            client.send_file_download(filename, data)
+            self.notify("exported", f"{filename}: {len(data) // 1024} KiB")
+        except Exception as exc:  # noqa: BLE001 - shown, not raised into viser
+            self._error("export", exc)
 
     # -- demonstration ----------------------------------------------------------------------------------------
     def _play(self) -> None:

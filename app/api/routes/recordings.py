@@ -5,11 +5,12 @@ from __future__ import annotations
 from typing import Literal
 
 from fastapi import APIRouter, HTTPException, Request, status
-from fastapi.responses import FileResponse
+from fastapi.responses import FileResponse, Response
 from pydantic import BaseModel, Field
 
 from app.api.deps import ServiceDep, TokenDep
 from app.api.errors import responses
+from app.recording.lerobot_export import ARCHIVE_FORMATS, ExportError, export_archive
 from app.recording.recorder import RecordingConflict, RecordingError, RecordingManager, recordings_for
 from app.recording.store import RecordingNotFound, RecordingStore
 
@@ -19,6 +20,14 @@ router = APIRouter(prefix="/api/recordings", tags=["recordings"])
 class StartRecording(BaseModel):
     name: str = Field(description="1-64 letters, digits, '_', '-', '.'; the file is <name>-<UTC timestamp>.mcap")
     kind: Literal["teleop", "demonstration", "calibration"] = "teleop"
+
+
+class ExportRecording(BaseModel):
+    format: Literal["lerobot"] = "lerobot"
+    fps: int = Field(30, ge=1, le=1000, description="frames per second of the dataset")
+    task: str | None = Field(None, max_length=500, description="the episode's task text (default: the kind's)")
+    archive: Literal["zip", "tar.gz"] = "zip"
+    allow_partial: bool = Field(False, description="also export a recording cut short by a crash")
 
 
 def _manager(request: Request, service) -> RecordingManager:
@@ -99,3 +108,28 @@ def delete_recording(rec_id: str, request: Request, service: ServiceDep) -> dict
     except RecordingNotFound as exc:
         raise HTTPException(status.HTTP_404_NOT_FOUND, str(exc)) from exc
     return {"deleted": rec_id}
+
+
+@router.post("/{rec_id}/export", dependencies=[TokenDep], responses={
+    **responses(400, 401, 404, 409),
+    200: {"content": {m: {} for m in ARCHIVE_FORMATS.values()}, "description": "the dataset, as an archive"}},
+    response_class=Response)
+def export_recording(rec_id: str, request: Request, service: ServiceDep, body: ExportRecording | None = None
+                     ) -> Response:
+    """The recording as a LeRobot v3.0 dataset (one episode), answered as an archive holding the dataset's
+    folder. A recording in progress, empty, cut short by a crash or of another robot is refused."""
+    body = body or ExportRecording()
+    try:
+        path = _store(service).path_of(rec_id)
+    except RecordingNotFound as exc:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, str(exc)) from exc
+    if path.stem in _manager(request, service).active:
+        raise HTTPException(status.HTTP_409_CONFLICT, f"recording {rec_id!r} is in progress: stop it first")
+    try:
+        data, filename = export_archive([path], f"{path.stem}-lerobot", body.archive, fps=body.fps,
+                                        task=body.task, robot=service.description.name,
+                                        allow_partial=body.allow_partial)
+    except ExportError as exc:
+        raise HTTPException(status.HTTP_400_BAD_REQUEST, str(exc)) from exc
+    return Response(data, media_type=ARCHIVE_FORMATS[body.archive],
+                    headers={"Content-Disposition": f'attachment; filename="{filename}"'})

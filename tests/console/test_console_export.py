@@ -1,0 +1,44 @@
+"""The console's export button: the newest teleoperation recording, downloaded as a LeRobot dataset zip."""
+
+from __future__ import annotations
+
+import io
+import json
+import zipfile
+
+from tests.console.test_console import _free_port
+from tests.recording.bundles import ensure_bundle
+from tests.recording.test_recordings import run, stream
+
+
+class Client:
+    """What the panel uses of a Viser client when it sends a download."""
+
+    def __init__(self) -> None:
+        self.files: list[tuple[str, bytes]] = []
+
+    def send_file_download(self, filename: str, content: bytes) -> None:
+        self.files.append((filename, content))
+
+
+def test_export_button_downloads_the_newest_recording_as_a_dataset(tmp_path):
+    from tests.live import run_server, server_settings
+
+    ensure_bundle(tmp_path / "models")
+    with run_server(server_settings(tmp_path, viser=True, viser_port=_free_port())) as live:
+        panel = live.app.state.console.panel
+        client = Client()
+        panel._export(client)  # nothing recorded yet: an error notice, no download
+        assert client.files == []
+        panel.rec_name.value = "to-export"
+        panel._toggle_recording()
+        rec_id = panel.recording_id
+        run(stream(live.operator_url, 120))
+        panel._toggle_recording()
+        panel._export(client)
+    [(filename, data)] = client.files
+    assert filename == f"{rec_id}-lerobot.zip"
+    zf = zipfile.ZipFile(io.BytesIO(data))
+    info = json.loads(zf.read(f"{rec_id}-lerobot/meta/info.json"))
+    assert info["total_episodes"] == 1 and info["robot_type"] == "gen3" and info["embody"]["recordings"] == [rec_id]
+    assert 30 <= info["total_frames"] <= 37  # 120 frames at 100 Hz, at 30 fps
