@@ -1,0 +1,30 @@
+"""The soak in short (bench/bench_soak.py, scaled): 75 s at 200 Hz through five fault cycles and a retrain that is
+activated and rolled back; no target lost, no file descriptor leak, memory bounded, recordings complete."""
+
+from __future__ import annotations
+
+import pytest
+
+from bench.bench_soak import MAX_RSS_GROWTH_MB, SoakConfig, passed, report, soak
+from tests.live import DEFAULT_BUNDLE
+
+pytestmark = pytest.mark.skipif(not DEFAULT_BUNDLE.exists(), reason="no shipped bundle yet")
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(420)
+def test_short_soak_loses_nothing_and_leaks_nothing():
+    result = soak(SoakConfig(duration_s=75, block_s=15, cycle_s=15, retrain_every_s=600, retrain_steps=100))
+    print(report(result, "tests/hardening/test_soak.py"))
+    met = passed(result)
+    assert result.errors == []
+    assert result.lost == 0 and result.sent >= 0.9 * 75 * 200 * 0.95, (result.lost, result.sent)
+    assert met["every bad frame answered"] and result.bad_sent == 5 * 4
+    assert result.events == {"bad_frames": 5, "estop_reset": 5, "reconnect": 5, "recording": 5, "retrain": 1,
+                             "subscribers_join": 5, "subscribers_vanish": 5, "takeover": 5}
+    assert met["no file descriptor leak"], (result.samples["warm"], result.samples["end"])
+    assert result.rss_growth_mb < MAX_RSS_GROWTH_MB, result.samples
+    assert met["recordings complete, readable, no gap"], result.recordings
+    assert all(r["tf"] > 0 and r["frames"] > 0 for r in result.recordings)
+    assert met["retrains activated and rolled back"], result.retrains
+    assert met["no subscriber left behind"], result.subscribers_end
