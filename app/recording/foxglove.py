@@ -132,10 +132,27 @@ def _rz(a: float) -> np.ndarray:
 
 
 def matrix_to_wxyz(r: np.ndarray) -> tuple[float, float, float, float]:
-    from scipy.spatial.transform import Rotation
-
-    x, y, z, w = Rotation.from_matrix(np.asarray(r, dtype=float)).as_quat()
-    return (float(w), float(x), float(y), float(z))
+    """A rotation matrix as a unit quaternion (w, x, y, z), w >= 0 (Shepperd's method: the largest of the four
+    computed from the diagonal, the rest from the off-diagonal terms)."""
+    m = np.asarray(r, dtype=float)
+    tr = m[0, 0] + m[1, 1] + m[2, 2]
+    if tr > 0.0:
+        s = 2.0 * np.sqrt(tr + 1.0)
+        q = (0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s)
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
+        q = ((m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s)
+    elif m[1, 1] > m[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
+        q = ((m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s)
+    else:
+        s = 2.0 * np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
+        q = ((m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s)
+    w, x, y, z = (float(v) for v in q)
+    if w < 0:
+        w, x, y, z = -w, -x, -y, -z
+    n = (w * w + x * x + y * y + z * z) ** 0.5
+    return (w / n, x / n, y / n, z / n)
 
 
 def joint_rotation(angles_deg: np.ndarray, joint: str, x_sign: float) -> np.ndarray:
