@@ -4,7 +4,7 @@ Each benchmark is a module `bench/bench_<name>.py` with `run(quick: bool) -> str
 median and p99, compared side by side in the same run) and returns a Markdown section. Its section is also kept
 in `bench/results/<name>.md`, so one benchmark can be rerun alone: `python -m bench --only dataset`.
 
-    python -m bench            # everything (several minutes)
+    python -m bench            # everything (about 40 minutes: the soak alone runs 30)
     python -m bench --quick    # fewer repetitions, for a smoke run
     python -m bench --only inference latency
 """

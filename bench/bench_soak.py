@@ -536,7 +536,8 @@ def report(r: SoakResult, command: str) -> str:
         f"reset, takeover), a retrain every {cfg['retrain_every_s']:.0f} s (activated, then rolled back). "
         f"Load average at the end {r.load_avg[0]:.2f} / {r.load_avg[1]:.2f} / {r.load_avg[2]:.2f} (1 / 5 / 15 min).",
         "",
-        f"- targets lost: **{r.lost}** of {r.sent} frames sent ({r.received} targets received by the watcher); "
+        f"- targets lost: **{r.lost}** of {r.sent} frames sent ({r.sent / max(r.wall_s, 1e-9):.0f} frames/s; "
+        f"{r.received} targets received by the watcher); "
         f"bad frames answered {r.bad_answered} / {r.bad_sent}",
         "- events: " + ", ".join(f"{k} {v}" for k, v in sorted(r.events.items())),
         f"- service memory (RSS): start {r.samples['start'].rss_mb:.1f} MB, warm (after the first cycle) "
