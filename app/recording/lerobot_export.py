@@ -10,7 +10,7 @@ value in the dataset is a value in the recording). Times are the recording's log
 | `observation.state`    | (dof) | the robot's measured joints, rad: a target's `q_measured`, else its `q`   |
 | `action`               | (dof) | the sent target `q`, rad (after the safety filter)                        |
 | `observation.operator` | (12)  | the operator frame's angles, deg (app.operator.angles order)              |
-| `observation.tool`     | (7)   | the target's tool pose: x, y, z (m, base frame), qw, qx, qy, qz           |
+| `observation.tool`     | (7)   | the tool pose, `tool_measured` else `tool`: x, y, z (m, base), qw..qz     |
 
 plus LeRobot's own `timestamp` (s from the episode's start), `frame_index`, `episode_index`, `index` and
 `task_index`. Files, as LeRobot v3.0 lays them out:
@@ -182,9 +182,10 @@ def load_episode(path: str | Path, fps: int = DEFAULT_FPS, task: str | None = No
         action[k] = _vector(msg.get("q"), dof, where, "q")
         measured = msg.get("q_measured")
         state[k] = action[k] if measured is None else _vector(measured, dof, where, "q_measured")
-        pose = msg.get("tool") if isinstance(msg.get("tool"), dict) else {}
-        tool[k, :3] = _vector(pose.get("xyz"), 3, where, "tool.xyz")
-        tool[k, 3:] = _vector(pose.get("quat_wxyz"), 4, where, "tool.quat_wxyz")
+        key = "tool_measured" if isinstance(msg.get("tool_measured"), dict) else "tool"
+        pose = msg.get(key) if isinstance(msg.get(key), dict) else {}
+        tool[k, :3] = _vector(pose.get("xyz"), 3, where, f"{key}.xyz")
+        tool[k, 3:] = _vector(pose.get("quat_wxyz"), 4, where, f"{key}.quat_wxyz")
     for k, j in enumerate(jf):
         operator[k] = _vector(frames[j][1].get("angles"), N_ANGLES, f"{name}: {topics.OPERATOR_FRAME} message {j}",
                               "angles")

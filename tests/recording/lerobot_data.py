@@ -33,6 +33,7 @@ def make_recording(directory: Path, name: str, *, kind: str = "teleop", robot: s
     xyz = rng.uniform(-0.5, 0.5, (n, 3))
     quat = rng.normal(size=(n, 4))
     quat /= np.linalg.norm(quat, axis=1, keepdims=True)
+    xyz_measured = xyz + 0.002 if measured else xyz
     crashed = None
     for i in range(n):
         if i == crash_after:
@@ -45,12 +46,13 @@ def make_recording(directory: Path, name: str, *, kind: str = "teleop", robot: s
                                         "recv_t": i / rate_hz}, int(t_frame[i]))
         msg = {"type": "target", "seq": i, "q": q[i].tolist(), "q_raw": q[i].tolist(),
                "tool": {"xyz": xyz[i].tolist(), "quat_wxyz": quat[i].tolist()}, "latency_us": 50, "safety": []}
-        if measured:
+        if measured:  # as the service sends them: the measured pose beside the commanded one
             msg["q_measured"] = q_measured[i].tolist()
+            msg["tool_measured"] = {"xyz": xyz_measured[i].tolist(), "quat_wxyz": quat[i].tolist()}
         rec.add(topics.ROBOT_TARGET, msg, int(t_target[i]))
     rec.stop()
     return path, {"t_target": t_target, "t_frame": t_frame, "q": q, "q_measured": q_measured, "angles": angles,
-                  "tool": np.hstack([xyz, quat]), "crashed": crashed}
+                  "tool": np.hstack([xyz_measured, quat]), "crashed": crashed}
 
 
 def expected_frames(data: dict[str, np.ndarray], fps: int) -> dict[str, np.ndarray]:
