@@ -3,14 +3,14 @@
     embody dataset robot|operator     app/learning/commands.py
     embody train vae|mapper|baseline  app/learning/commands.py
     embody evaluate                   app/learning/commands.py
-    embody serve                      app/teleop/commands.py
+    embody serve                      app/commands.py
     embody replay, embody bridge      app/sources/commands.py
     embody experiment reach           app/experiment/commands.py
     embody robot ...                  app/robots/commands.py
     embody export lerobot             app/recording/commands.py
 
 A `commands` module defines `register(subparsers)`, which adds parsers whose `func(args) -> int` does the
-work; heavy imports (torch, pinocchio) stay inside the handlers so `embody --help` is quick.
+work through `app.core.lazy.lazy`, so `embody --help` imports no torch, pinocchio or FastAPI.
 """
 
 from __future__ import annotations
@@ -19,29 +19,19 @@ import argparse
 import importlib
 import sys
 
+from app import __version__
+
 COMMAND_MODULES = (
     "app.robots.commands",
     "app.learning.commands",
-    "app.teleop.commands",
+    "app.commands",
     "app.sources.commands",
     "app.experiment.commands",
     "app.recording.commands",
 )
 
 
-def lazy(target: str):
-    """A handler `"package.module:function"` imported only when its subcommand runs."""
-    module_name, func_name = target.split(":")
-
-    def run(args: argparse.Namespace) -> int:
-        return getattr(importlib.import_module(module_name), func_name)(args)
-
-    return run
-
-
 def build_parser() -> argparse.ArgumentParser:
-    from app import __version__
-
     parser = argparse.ArgumentParser(prog="embody", description=__doc__.splitlines()[0].strip(),
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--version", action="version", version=f"embody {__version__}")

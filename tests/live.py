@@ -8,8 +8,8 @@ from pathlib import Path
 from typing import Any
 
 from app.core.paths import ROOT
-from app.teleop.embedded import EmbeddedServer as LiveServer  # noqa: F401  (the fixture's type)
-from app.teleop.embedded import run_server  # noqa: F401
+from app.embedded import EmbeddedServer as LiveServer  # noqa: F401  (the fixture's type)
+from app.embedded import run_server  # noqa: F401
 
 DEFAULT_BUNDLE = Path(os.environ.get("EMBODY_TEST_BUNDLE", ROOT / "models" / "default.safetensors"))
 

@@ -32,7 +32,9 @@ from typing import Any, Final
 
 import numpy as np
 
+from app.console.urdf_view import UrdfView, load_urdf
 from app.operator.angles import index
+from app.robots.description import example_robot_data_root
 
 #: The model joints the console drives, in the order `arm_joint_values` returns them.
 ARM_JOINTS: Final = ("right_clavicle_joint_X", "right_shoulder_Z", "right_shoulder_X", "right_shoulder_Y",
@@ -67,9 +69,7 @@ def arm_joint_values(angles_deg: np.ndarray) -> np.ndarray:
 
 
 def human_urdf_path() -> Path | None:
-    from app.robots.description import _example_robot_data_root
-
-    root = _example_robot_data_root()
+    root = example_robot_data_root()
     path = None if root is None else root / "human_description" / "robots" / "human.urdf"
     return path if path is not None and path.is_file() else None
 
@@ -78,8 +78,6 @@ class HumanView:
     """The human figure under `/human`; `set(angles)` shows the operator's right arm."""
 
     def __init__(self, server: Any, root: str = "/human") -> None:
-        from app.console.urdf_view import UrdfView, load_urdf
-
         path = human_urdf_path()
         if path is None:
             raise FileNotFoundError("example-robot-data's human.urdf is not installed (pip package "

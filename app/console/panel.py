@@ -16,7 +16,11 @@ import time
 from typing import Any
 
 from app.console.plots import LatencyPlot, LossPlot
+from app.operator.actions import ACTION_NAMES
 from app.operator.angles import MOTION_NAMES
+from app.recording.recorder import recordings_for
+from app.session.calibration import Calibration, start_retrain
+from app.session.demonstration import session_for
 
 log = logging.getLogger("embody.console")
 
@@ -31,9 +35,6 @@ def _fmt_age(age: float | None) -> str:
 
 class Panel:
     def __init__(self, server: Any, service: Any) -> None:
-        from app.recording.demonstration import session_for
-        from app.recording.recorder import recordings_for
-
         self.server = server
         self.service = service
         self.recordings = recordings_for(service)
@@ -78,8 +79,6 @@ class Panel:
                                                   "as a zip (POST /api/recordings/{id}/export)")
             self.export_btn.on_click(lambda e: self._guard(lambda: self._in_thread(lambda: self._export(e.client)))(e))
         with gui.add_folder("Demonstration", expand_by_default=False):
-            from app.operator.actions import ACTION_NAMES
-
             self.action = gui.add_dropdown("Action", ACTION_NAMES, initial_value=ACTION_NAMES[0])
             self.play_btn = gui.add_button("Play take", color="blue")
             self.keep_btn = gui.add_button("Keep take", color="green", disabled=True)
@@ -282,8 +281,6 @@ class Panel:
             self._error("discard", exc)
 
     def _calibrate(self) -> None:
-        from app.recording.calibration import Calibration
-
         if self.calibration is not None and self.calibration.state in ("playing", "training"):
             self.notify("calibration", "a calibration is already running", "yellow")
             return
@@ -299,8 +296,6 @@ class Panel:
 
     # -- retraining -------------------------------------------------------------------------------------------
     def _retrain(self) -> None:
-        from app.recording.calibration import start_retrain
-
         try:
             recs = [r.strip() for r in self.train_recs.value.split(",") if r.strip()]
             if not recs:

@@ -19,6 +19,11 @@ from typing import Any
 
 import numpy as np
 
+from app.console.human import HumanView
+from app.console.markers import Trail, add_targets
+from app.console.panel import Panel
+from app.console.urdf_view import UrdfView, load_urdf
+
 log = logging.getLogger("embody.console")
 
 RENDER_HZ = 30.0
@@ -38,10 +43,6 @@ class Console:
 
     def __init__(self, service: Any, port: int, host: str | None = None) -> None:
         import viser
-
-        from app.console.markers import Trail, add_targets
-        from app.console.panel import Panel
-        from app.console.urdf_view import UrdfView, load_urdf
 
         self.service = service
         host = host or "127.0.0.1"  # loopback only: beyond it the app proxies the scene at /scene/ with the token
@@ -65,8 +66,6 @@ class Console:
         scene.add_label("/base/robot/label", f"{desc.name} (sent targets)", position=(0.0, 0.0, 1.05))
         self.human: Any = None
         try:
-            from app.console.human import HumanView
-
             self.human = HumanView(self.server)
         except (FileNotFoundError, OSError, ValueError) as exc:
             log.warning("no operator figure: %s", exc)

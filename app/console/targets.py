@@ -16,6 +16,9 @@ from functools import cache
 
 import numpy as np
 
+from app.robots.description import get_robot
+from app.robots.kinematics import Kinematics
+
 
 @dataclass(frozen=True)
 class Target:
@@ -46,9 +49,6 @@ class Target:
 
 @cache
 def _pose(reference_deg: tuple[float, ...]):
-    from app.robots.description import get_robot
-    from app.robots.kinematics import Kinematics
-
     return Kinematics(get_robot("gen3")).tool_pose(np.deg2rad(reference_deg))
 
 

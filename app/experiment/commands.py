@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from app.core.lazy import lazy
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     experiment = subparsers.add_parser("experiment", help="the paper's experiments, in simulation")
@@ -17,10 +19,4 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     reach.add_argument("--seed", type=int, default=0)
     reach.add_argument("--model", default=None, help="bundle (default models/default.safetensors)")
     reach.add_argument("--out", default="reports/experiment")
-
-    def run(args: argparse.Namespace) -> int:
-        from app.experiment.reach import cli_main
-
-        return cli_main(args)
-
-    reach.set_defaults(func=run)
+    reach.set_defaults(func=lazy("app.experiment.reach:cli_main"))

@@ -25,6 +25,11 @@ import numpy as np
 import pinocchio as pin
 
 from app.console.targets import TARGETS, in_area, orientation_similarity, signed_distance
+from app.core.config import Settings
+from app.core.paths import models_dir
+from app.embedded import run_server
+from app.experiment.participant import SimulatedParticipant
+from app.operator.profiles import get_profile
 
 PAPER = {"all_distance_cm": (2.73, 0.95), "all_cosine": (0.98, 0.00),
          "participants": {1: 57.39, 2: 55.96, 3: 186.66, 4: 138.58}}
@@ -111,9 +116,6 @@ async def _run_participants(server: Any, profiles: list[int], trials: int, timeo
                             seed: int) -> list[TrialLog]:
     import websockets
 
-    from app.experiment.participant import SimulatedParticipant
-    from app.operator.profiles import get_profile
-
     logs: list[TrialLog] = []
     kin = server.service.kin
     latest: dict[str, Any] = {}
@@ -160,10 +162,6 @@ def run_experiment(pipeline: str = "vae", profiles: list[int] | None = None, tri
                    model: Path | None = None) -> list[TrialLog]:
     """Start a server with the given pipeline and run every participant's trials through it."""
     import tempfile
-
-    from app.core.config import Settings
-    from app.core.paths import models_dir
-    from app.teleop.embedded import run_server
 
     profiles = profiles or [1, 2, 3, 4]
     with tempfile.TemporaryDirectory(prefix="embody-reach-") as tmp:

@@ -35,6 +35,7 @@ from app.learning.input_ranges import InputRangeError, InputRanges
 from app.learning.mapper import DirectBaseline, LatentMapper, MapperConfig
 from app.learning.vae import GRUVAE, VAEConfig
 from app.operator.angles import ANGLE_NAMES
+from app.robots.description import get_robot
 
 FORMAT = "embody-bundle"
 VERSION = "1"
@@ -79,8 +80,6 @@ def new_bundle(vae: GRUVAE, mapper: LatentMapper | None = None, baseline: Direct
     """A bundle for freshly trained models, with the robot's joint names and the angle contract filled in;
     `input_ranges`: the operator angles the mapper was trained on (without: inference uses the comfortable
     ranges, app.learning.input_ranges.of_metadata)."""
-    from app.robots.description import get_robot
-
     desc = get_robot(robot)
     meta = {"format": FORMAT, "version": VERSION, "created": datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
             "robot": robot, "joint_names": list(desc.joint_names), "angle_names": list(ANGLE_NAMES),
@@ -245,8 +244,6 @@ def _build(meta: dict[str, Any]) -> tuple[GRUVAE, LatentMapper | None, DirectBas
 
 
 def _check_robot(meta: dict[str, Any], vae: GRUVAE, expected_robot: str | None) -> None:
-    from app.robots.description import get_robot
-
     robot = meta["robot"]
     if expected_robot is not None and robot != expected_robot:
         raise BundleError(f"bundle is for robot {robot!r}, expected {expected_robot!r}")

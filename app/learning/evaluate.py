@@ -43,9 +43,19 @@ import numpy as np
 import torch
 
 from app.core.paths import data_dir, models_dir
+from app.learning.bundle import load_bundle, new_bundle, save_bundle
+from app.learning.dataset_io import content_hash
+from app.learning.fast_inference import FastPipeline
 from app.learning.features import human_features
+from app.learning.operator_dataset import build_operator_dataset
+from app.learning.robot_dataset import load_robot_dataset
 from app.learning.sweeps import N_POSES, SweepReport, correspondence_sweeps, sweep_table
+from app.learning.train import VAETraining, train_vae, vae_joint_mae_deg
+from app.learning.vae import encode_means, features_to_angles
+from app.operator.actions import MULTI_SEED, random_actions
 from app.operator.model import wrap_robot_deg
+from app.robots.description import get_robot
+from app.robots.kinematics import Kinematics
 
 INTERPOLATION_STEPS = 100  # the paper's
 COMPARE_STEPS = 2000  # optimiser steps of each comparison VAE (about 40 s on one thread)
@@ -85,8 +95,6 @@ def wrapped_deg(a_rad: np.ndarray, b_rad: np.ndarray) -> np.ndarray:
 @torch.no_grad()
 def decode_joints(vae: Any, z: np.ndarray, step: int = 0) -> np.ndarray:
     """(M, latent) -> (M, 7) radians of decoded time step `step`, batched."""
-    from app.learning.vae import features_to_angles
-
     vae.eval()
     zt = torch.from_numpy(np.asarray(z, dtype=np.float32))
     out = [features_to_angles(vae.decode(zt[i:i + DECODE_BATCH])[:, step]) for i in range(0, len(zt), DECODE_BATCH)]
@@ -178,9 +186,6 @@ def comparison_vae(robot_ds: Any, anneal: bool, steps: int, seed: int, progress:
     """
     import hashlib
 
-    from app.learning.bundle import load_bundle, new_bundle, save_bundle
-    from app.learning.train import VAETraining, train_vae
-
     training = replace(VAETraining(), anneal=anneal, steps=steps)
     settings = {**asdict(training), "seed": seed}
     key = hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:8]
@@ -202,8 +207,6 @@ def comparison_vae(robot_ds: Any, anneal: bool, steps: int, seed: int, progress:
 @torch.no_grad()
 def mapper_latent_mae(bundle: Any, angles: np.ndarray, windows: np.ndarray) -> np.ndarray:
     """Per-latent |mapper(angles) - encoder mean(windows)|, (latent,)."""
-    from app.learning.train import encode_means
-
     bundle.mapper.eval()
     z = encode_means(bundle.vae, windows)
     z_hat = bundle.mapper(torch.from_numpy(human_features(angles).astype(np.float32))).numpy()
@@ -212,8 +215,6 @@ def mapper_latent_mae(bundle: Any, angles: np.ndarray, windows: np.ndarray) -> n
 
 def bundle_sweeps(bundle: Any, seed: int = 0, n_poses: int = N_POSES) -> dict[str, SweepReport]:
     """Correspondence sweeps of a bundle's VAE pipeline and direct baseline (those it has), same base poses."""
-    from app.learning.fast_inference import FastPipeline
-
     out = {}
     for label, use_baseline, net in (("VAE pipeline", False, bundle.mapper), ("baseline", True, bundle.baseline)):
         if net is not None:
@@ -508,16 +509,6 @@ def evaluate(bundle_path: Path | str, out_dir: Path | str, *, trials: int = 1000
     operator actions to play (default all 86; tests pass a few). `sweep_poses`: base poses per angle and set of
     the correspondence sweeps (0: no sweeps). Returns the metrics (also in metrics.json).
     """
-    from app.learning.bundle import load_bundle
-    from app.learning.dataset_io import content_hash
-    from app.learning.fast_inference import FastPipeline
-    from app.learning.operator_dataset import build_operator_dataset
-    from app.learning.robot_dataset import load_robot_dataset
-    from app.learning.train import vae_joint_mae_deg
-    from app.operator.actions import MULTI_SEED, random_actions
-    from app.robots.description import get_robot
-    from app.robots.kinematics import Kinematics
-
     if trials < 2:
         raise ValueError(f"trials must be at least 2, got {trials}")
     start = time.perf_counter()

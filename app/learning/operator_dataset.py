@@ -38,11 +38,14 @@ from scipy.ndimage import gaussian_filter1d
 
 from app.core.errors import DatasetError
 from app.core.paths import data_dir, models_dir
+from app.learning.bundle import load_bundle
 from app.learning.dataset_io import load_dataset, save_dataset
 from app.learning.features import robot_features
+from app.learning.vae import encode_means
 from app.operator.actions import ACTIONS, Action, action_trajectory
 from app.operator.angles import ANGLE_NAMES, PLAUSIBLE_HIGH_DEG, PLAUSIBLE_LOW_DEG
 from app.operator.profiles import get_profile
+from app.robots.sim import SimGen3
 
 FORMAT = "embody-operator-dataset"
 VERSION = 1
@@ -105,8 +108,6 @@ class OperatorDataset:
 # -- recording ---------------------------------------------------------------------------------------------------
 def record_action(action: Action, control_rate_hz: float = CONTROL_RATE_HZ) -> tuple[np.ndarray, np.ndarray]:
     """Play one action on a `SimGen3(realtime=False)`: `(t (M,), q (M, 7))`, the arm's measured joint angles."""
-    from app.robots.sim import SimGen3
-
     t_plan, q_plan = action_trajectory(action, control_rate_hz)
     sim = SimGen3(control_rate_hz=control_rate_hz, initial_q=q_plan[0], realtime=False)
     sim.connect()
@@ -221,8 +222,6 @@ def _resolve_vae(vae: Any) -> tuple[Any, dict[str, Any]]:
 
 def fill_latent(ds: OperatorDataset, vae: Any) -> OperatorDataset:
     """The dataset with `latent` replaced by `vae`'s encoder means (a GRUVAE or a ModelBundle)."""
-    from app.learning.train import encode_means
-
     model, info = _resolve_vae(vae)
     latent = encode_means(model, ds.windows).astype(np.float32)
     meta = dict(ds.metadata, vae=info, latent_size=int(latent.shape[1]))
@@ -340,8 +339,6 @@ def load_operator_dataset(path: Path | str | None = None) -> OperatorDataset:
 
 def _vae_from_args(args: argparse.Namespace) -> tuple[Any, str]:
     """(ModelBundle or None, what was used) from --vae / --bundle (`--bundle none`: no VAE)."""
-    from app.learning.bundle import load_bundle
-
     if getattr(args, "vae", None):
         return load_bundle(args.vae), str(args.vae)
     bundle = getattr(args, "bundle", None)

@@ -33,6 +33,9 @@ from app.core.errors import DatasetError
 from app.core.paths import data_dir
 from app.learning.dataset_io import load_dataset, save_dataset
 from app.learning.features import robot_features
+from app.robots.description import get_robot
+from app.robots.kinematics import Kinematics
+from app.robots.planning import plan_joint_trajectory, resample
 
 FORMAT = "embody-robot-dataset"
 VERSION = 1
@@ -101,9 +104,6 @@ _KINEMATICS: dict[str, Any] = {}
 def _kinematics(robot: str):
     """One `Kinematics` per process and robot (it is not thread-safe and costs a URDF parse to build)."""
     if robot not in _KINEMATICS:
-        from app.robots.description import get_robot
-        from app.robots.kinematics import Kinematics
-
         _KINEMATICS[robot] = Kinematics(get_robot(robot))
     return _KINEMATICS[robot]
 
@@ -133,8 +133,6 @@ def _reachable_configuration(kin, rng: np.random.Generator) -> tuple[np.ndarray,
 
 def _trajectory(job: tuple[str, int, int, float]) -> tuple[int, np.ndarray, np.ndarray, int]:
     """(index, resampled q (M, dof), start/end poses (2, 6), pose attempts) of trajectory `index`."""
-    from app.robots.planning import plan_joint_trajectory, resample
-
     robot, seed, index, rate_hz = job
     rng = np.random.default_rng(np.random.SeedSequence(entropy=seed, spawn_key=(index,)))
     kin = _kinematics(robot)
@@ -204,8 +202,6 @@ def generate_robot_dataset(
     The arrays are the ones `save_dataset` stores and `RobotDataset` holds; the result is the same for a seed
     whatever `workers` is.
     """
-    from app.robots.description import get_robot
-
     if n < 1:
         raise ValueError(f"need at least one trajectory, got n={n}")
     if rate_hz <= 0:

@@ -35,13 +35,22 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from app.core.paths import data_dir, models_dir
+from app.learning import operator_dataset as od
 from app.learning.annealing import Constant, CyclicalSigmoid
+from app.learning.bundle import load_bundle, new_bundle, save_bundle
 from app.learning.features import human_features
 from app.learning.input_ranges import InputRanges
 from app.learning.input_ranges import from_angles as ranges_from_angles
 from app.learning.input_ranges import of_metadata as ranges_of_metadata
 from app.learning.mapper import DirectBaseline, LatentMapper, MapperConfig, baseline_config
-from app.learning.vae import GRUVAE, VAEConfig, angular_error, features_to_angles, kl_per_dim
+from app.learning.robot_dataset import (
+    default_path,
+    generate_robot_dataset,
+    load_robot_dataset,
+    save_robot_dataset,
+)
+from app.learning.vae import GRUVAE, VAEConfig, angular_error, encode_means, features_to_angles, kl_per_dim
 
 Report = Callable[[dict[str, Any]], None]
 ShouldStop = Callable[[], bool]
@@ -357,14 +366,6 @@ def as_pairs(pairs: Any) -> PairArrays:
                       None if split is None else np.asarray(split, np.uint8))
 
 
-@torch.no_grad()
-def encode_means(vae: GRUVAE, windows: np.ndarray, batch: int = 65536) -> np.ndarray:
-    """Latent means of robot windows under `vae`'s encoder, (N, latent) float32."""
-    vae.eval()
-    x = torch.as_tensor(np.asarray(windows, dtype=np.float32))
-    return torch.cat([vae.encode(x[i:i + batch])[0] for i in range(0, len(x), batch)]).numpy()
-
-
 def trained_ranges(pairs: Any, seed: int = 0) -> InputRanges:
     """The operator angle ranges of the pairs a mapper trains on (their train split): what inference clamps to."""
     p = as_pairs(pairs)
@@ -502,13 +503,6 @@ def _threads(args: argparse.Namespace) -> None:
 
 def _robot_dataset(path: str | None) -> Any:
     """The robot dataset at `path` (default file), generated and saved first when the default is missing."""
-    from app.learning.robot_dataset import (
-        default_path,
-        generate_robot_dataset,
-        load_robot_dataset,
-        save_robot_dataset,
-    )
-
     if path is None and not default_path().exists():
         print(f"{default_path()} is missing: generating it (embody dataset robot)")
         arrays, meta = generate_robot_dataset(progress=True)
@@ -537,8 +531,6 @@ def _operator_pairs(path: str | None, vae: GRUVAE, seed: int, *, rebuild: bool =
     """(pairs, content hash): the given operator pairs file, else data/operator_profile1.safetensors; built
     from profile 1 and saved there when missing or when `rebuild` (the default chain: its latents must come
     from the VAE just trained). Trainers recompute latents with their own VAE either way."""
-    from app.learning import operator_dataset as od
-
     file = Path(path) if path else od.default_path(1)
     if file.exists() and not rebuild:
         ds = od.load_operator_dataset(file)
@@ -587,8 +579,6 @@ def _vae_metrics(info: dict[str, Any]) -> dict[str, Any]:
 
 
 def _save(bundle: Any, out: Path, d: Dist) -> None:
-    from app.learning.bundle import save_bundle
-
     if d.main:
         save_bundle(bundle, out, overwrite=True)
         print(f"wrote {out} (bundle {bundle.id})")
@@ -603,9 +593,6 @@ def _print_vae(info: dict[str, Any]) -> None:
 
 def cli_main(args: argparse.Namespace) -> int:
     """`embody train vae|mapper|baseline|default` (arguments in app.learning.commands)."""
-    from app.core.paths import data_dir, models_dir
-    from app.learning.bundle import load_bundle, new_bundle
-
     _threads(args)
     d = distributed()
     cmd = args.train_command

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -115,3 +116,11 @@ def scaled_mae(model: GRUVAE, x_hat_scaled: torch.Tensor, x: torch.Tensor) -> to
     """MAE in standardised feature units (the paper's reconstruction loss, on scaled features)."""
     xs = (x - model.feature_mean) / model.feature_std
     return F.l1_loss(x_hat_scaled, xs)
+
+
+@torch.no_grad()
+def encode_means(vae: GRUVAE, windows: np.ndarray, batch: int = 65536) -> np.ndarray:
+    """Latent means of robot windows under `vae`'s encoder, (N, latent) float32."""
+    vae.eval()
+    x = torch.as_tensor(np.asarray(windows, dtype=np.float32))
+    return torch.cat([vae.encode(x[i:i + batch])[0] for i in range(0, len(x), batch)]).numpy()

@@ -26,6 +26,7 @@ import numpy as np
 
 from app.operator import model
 from app.operator.model import NOMINAL, Correspondence, robot_to_human
+from app.operator.profiles import ARM_RANGE_DEG
 from app.robots import gen3
 from app.robots.planning import plan_joint_trajectory, resample
 
@@ -132,8 +133,6 @@ def _single_actions() -> list[tuple[str, str, str, tuple]]:
 
 def _comfortable(q_deg: np.ndarray) -> bool:
     """Whether a person can hold these robot poses: every nominal angle well inside the arm's range."""
-    from app.operator.profiles import ARM_RANGE_DEG
-
     h = robot_to_human(np.deg2rad(q_deg), NOMINAL)
     lo = np.array([r[0] for r in ARM_RANGE_DEG])
     hi = np.array([r[1] for r in ARM_RANGE_DEG])

@@ -39,6 +39,7 @@ from app.operator.angles import ANGLE_NAMES
 from app.recording import topics
 from app.recording.foxglove import FoxgloveScene
 from app.recording.schemas import schema_bytes
+from app.recording.store import RecordingStore
 
 log = logging.getLogger("embody.recording")
 
@@ -274,7 +275,6 @@ class RecordingManager:
         self.directory = Path(directory)
         self.active: dict[str, Recorder] = {}
         self._lock = threading.Lock()
-        from app.recording.store import RecordingStore
 
         self.store = RecordingStore(self.directory)
 

@@ -77,7 +77,7 @@ def _gen3() -> RobotDescription:
     )
 
 
-def _example_robot_data_root() -> Path | None:
+def example_robot_data_root() -> Path | None:
     """example-robot-data's `robots/` folder inside the installed wheel (data only, no Python loader)."""
     import sysconfig
 
@@ -92,7 +92,7 @@ def _from_urdf(name: str, relative: str, joints: tuple[str, ...], tool: str, bas
                home: tuple[float, ...], locked: dict[str, float] | None = None,
                velocity_scale: float = 1.0, acceleration: float = 5.0) -> RobotDescription:
     """A description whose limits come from an example-robot-data URDF; training ranges: the middle half."""
-    root = _example_robot_data_root()
+    root = example_robot_data_root()
     if root is None:
         raise UnknownRobotError(f"robot {name!r} needs the example-robot-data package, which is not installed")
     import pinocchio as pin

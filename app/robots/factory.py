@@ -16,6 +16,7 @@ from typing import Any
 from app.core.errors import EmbodyError
 from app.robots.description import get_robot
 from app.robots.driver import RobotDriver
+from app.robots.sim import SimGen3
 
 
 class UnknownDriverError(EmbodyError, ValueError):
@@ -23,8 +24,6 @@ class UnknownDriverError(EmbodyError, ValueError):
 
 
 def _sim(robot: str, **kw: Any) -> RobotDriver:
-    from app.robots.sim import SimGen3
-
     return SimGen3(get_robot(robot), **kw)
 
 

@@ -5,6 +5,7 @@ Run `python -m app.robots.urdf_builder` to regenerate `models/gen3.urdf` from `a
 
 from __future__ import annotations
 
+import argparse
 import math
 import sys
 from pathlib import Path
@@ -12,6 +13,7 @@ from xml.sax.saxutils import escape
 
 import numpy as np
 
+from app.core.paths import shipped_urdf_dir
 from app.robots import gen3
 
 
@@ -131,12 +133,15 @@ def build_gen3_urdf() -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from app.core.paths import shipped_urdf_dir
-
     target = Path(argv[0]) if argv else shipped_urdf_dir() / "gen3.urdf"
     target.write_text(build_gen3_urdf())
     print(f"wrote {target}")
     return 0
+
+
+def cli_main(args: argparse.Namespace) -> int:
+    """`embody robot urdf [--out PATH]`."""
+    return main([args.out] if args.out else [])
 
 
 if __name__ == "__main__":

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import argparse
 
-from app.cli import lazy as _lazy
+from app.core.lazy import lazy as _lazy
 
 DEFAULT_URL = "ws://127.0.0.1:8000/ws/operator"
 

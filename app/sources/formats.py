@@ -15,6 +15,10 @@ from collections.abc import Callable
 from pathlib import Path
 
 from app.core.errors import FormatError
+from app.sources.bvh import read_bvh
+from app.sources.csv_source import TIME_COLUMNS, read_csv
+from app.sources.mcap_source import MCAP_MAGIC, read_mcap
+from app.sources.mvnx import read_mvnx
 from app.sources.track import MotionTrack
 
 FORMATS = ("mcap", "bvh", "mvnx", "csv")
@@ -28,8 +32,6 @@ def detect_format(path: str | Path) -> str:
         raise FormatError(f"{path}: no such file")
     with open(path, "rb") as f:
         head = f.read(4096)
-    from app.sources.mcap_source import MCAP_MAGIC
-
     if head.startswith(MCAP_MAGIC):
         return "mcap"
     text = head.decode("utf-8", errors="replace").lstrip("\ufeff \t\r\n")
@@ -38,8 +40,6 @@ def detect_format(path: str | Path) -> str:
     if text.startswith("<") and "<mvnx" in text:
         return "mvnx"
     first_line = text.splitlines()[0] if text else ""
-    from app.sources.csv_source import TIME_COLUMNS
-
     if {c.strip().lower() for c in first_line.split(",")} & set(TIME_COLUMNS):
         return "csv"
     ext = EXTENSIONS.get(path.suffix.lower())
@@ -50,17 +50,11 @@ def detect_format(path: str | Path) -> str:
 
 
 def _reader(fmt: str) -> Callable[[Path], MotionTrack]:
-    if fmt == "mcap":
-        from app.sources.mcap_source import read_mcap as reader
-    elif fmt == "bvh":
-        from app.sources.bvh import read_bvh as reader
-    elif fmt == "mvnx":
-        from app.sources.mvnx import read_mvnx as reader
-    elif fmt == "csv":
-        from app.sources.csv_source import read_csv as reader
-    else:
+    readers: dict[str, Callable[[Path], MotionTrack]] = {
+        "mcap": read_mcap, "bvh": read_bvh, "mvnx": read_mvnx, "csv": read_csv}
+    if fmt not in readers:
         raise FormatError(f"unknown format {fmt!r}; valid: {', '.join(FORMATS)}")
-    return reader
+    return readers[fmt]
 
 
 def read_motion_file(path: str | Path, fmt: str | None = None) -> MotionTrack:

@@ -23,8 +23,10 @@ from pathlib import Path
 
 import numpy as np
 
+from app.core.errors import FormatError
+from app.sources.formats import read_motion_file
 from app.sources.track import MotionTrack
-from app.sources.ws_client import ClientStats, OperatorClient, monotonic, summary_lines
+from app.sources.ws_client import ClientStats, OperatorClient, OperatorConnectError, monotonic, summary_lines
 
 
 @dataclass
@@ -150,10 +152,6 @@ async def _run(args: argparse.Namespace, track: MotionTrack) -> int:
 
 def cli_main(args: argparse.Namespace) -> int:
     """Handler of `embody replay` (argparse declared in app/sources/commands.py)."""
-    from app.core.errors import FormatError
-    from app.sources.formats import read_motion_file
-    from app.sources.ws_client import OperatorConnectError
-
     if not args.rate > 0:
         print(f"embody replay: --rate must be positive, got {args.rate}", file=sys.stderr)
         return 2

@@ -16,6 +16,8 @@ from typing import Any
 
 from app.core.atomic import write_bytes_atomic
 from app.core.errors import BundleError, EmbodyError
+from app.learning.bundle import load_bundle, load_bundle_bytes
+from app.learning.fast_inference import FastPipeline
 
 
 class ModelNotFoundError(EmbodyError, KeyError):
@@ -100,8 +102,6 @@ class ModelStore:
 
     def add_upload(self, data: bytes) -> dict[str, Any]:
         """Validate an uploaded bundle completely, then store it as `<id>.safetensors` (never overwriting)."""
-        from app.learning.bundle import load_bundle_bytes
-
         if len(data) > self.max_bytes:
             raise BundleError(f"upload of {len(data)} bytes exceeds the limit of {self.max_bytes} bytes")
         bundle = load_bundle_bytes(data, expected_robot=self.robot, max_bytes=self.max_bytes)
@@ -115,9 +115,6 @@ class ModelStore:
     def prepare(self, model_id: str | None = None, path: Path | None = None, *,
                 use_baseline: bool = False) -> ActiveModel:
         """Load a bundle and build its fast pipeline (slow: call off the event loop)."""
-        from app.learning.bundle import load_bundle
-        from app.learning.fast_inference import FastPipeline
-
         path = Path(path) if path is not None else self.path_of(model_id or "")
         bundle = load_bundle(path, expected_robot=self.robot)
         if use_baseline and bundle.baseline is None:

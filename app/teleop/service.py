@@ -21,6 +21,7 @@ import orjson
 from app.core.config import Settings
 from app.robots.description import get_robot
 from app.robots.driver import RobotDriver, RobotState
+from app.robots.factory import make_driver
 from app.robots.fast_kinematics import ToolPoseKernel
 from app.robots.kinematics import Kinematics
 from app.robots.safety import SafetyConfig, SafetyFilter
@@ -61,8 +62,6 @@ class TeleopService:
         self.settings = settings
         self.description = get_robot(settings.robot)
         if driver is None:
-            from app.robots.factory import make_driver
-
             driver = make_driver(settings.driver, robot=settings.robot, control_rate_hz=settings.control_rate_hz)
         self.driver = driver
         self.safety = SafetyFilter(self.description, SafetyConfig(

@@ -17,6 +17,9 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
+from app.learning.jobs import run_training_job
+from app.teleop.cpu_pin import move_to
+
 JobState = Literal["queued", "running", "succeeded", "failed", "cancelled"]
 
 
@@ -45,7 +48,6 @@ class TrainingJob:
 
 
 def _child(spec: dict[str, Any], queue: Any, cancel: Any, cpus: set[int] | None = None) -> None:  # spawned
-    from app.teleop.cpu_pin import move_to
 
     move_to(cpus)  # off the pinned service's CPU (`--cpu`), if it has one
     try:
@@ -56,7 +58,6 @@ def _child(spec: dict[str, Any], queue: Any, cancel: Any, cpus: set[int] | None 
         import torch
 
         torch.set_num_threads(1)
-        from app.learning.jobs import run_training_job
 
         path = run_training_job(spec, report=queue.put, should_stop=cancel.is_set)
         queue.put({"result": str(path)})

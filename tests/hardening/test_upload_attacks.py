@@ -14,7 +14,7 @@ from tests.live import DEFAULT_BUNDLE, server_settings
 
 @pytest.fixture
 def client(tmp_path):
-    from app.teleop.app import create_app
+    from app.main import create_app
 
     with TestClient(create_app(server_settings(tmp_path))) as c:
         yield c

@@ -86,7 +86,7 @@ def _joint_error_deg(pipeline, angles: np.ndarray, windows: np.ndarray) -> float
 
 
 def test_a_take_can_be_discarded_and_bad_requests_are_refused(rec_server):
-    from app.recording.demonstration import session_for
+    from app.session.demonstration import session_for
 
     service = rec_server.service
     session = session_for(service)
@@ -110,7 +110,7 @@ def test_a_take_can_be_discarded_and_bad_requests_are_refused(rec_server):
 @pytest.mark.timeout(300)
 def test_calibration_takes_then_mapper_fine_tune_moves_the_output_toward_the_demonstrations(rec_server):
     from app.learning.pairs import load_pairs_from_recordings
-    from app.recording.calibration import Calibration, calibration_actions
+    from app.session.calibration import Calibration, calibration_actions
 
     live = rec_server
     service = live.service

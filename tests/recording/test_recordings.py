@@ -178,7 +178,7 @@ def test_mutating_recording_routes_need_the_token_when_one_is_set(tmp_path):
 SERVER_SCRIPT = """
 import sys, uvicorn
 from app.core.config import Settings
-from app.teleop.app import create_app
+from app.main import create_app
 settings = Settings(port=0, viser=False, models_dir=sys.argv[1], recordings_dir=sys.argv[2])
 config = uvicorn.Config(create_app(settings), host="127.0.0.1", port=0, log_level="warning", ws_ping_interval=None)
 server = uvicorn.Server(config)

@@ -69,7 +69,7 @@ def test_serve_has_the_flag_and_the_setting_defaults_off():
     assert Settings().busy_poll is False
     import argparse
 
-    from app.teleop.commands import register
+    from app.commands import register
 
     parser = argparse.ArgumentParser()
     register(parser.add_subparsers())

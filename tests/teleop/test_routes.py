@@ -16,7 +16,7 @@ from tests.live import DEFAULT_BUNDLE, server_settings
 
 @pytest.fixture
 def client(tmp_path):
-    from app.teleop.app import create_app
+    from app.main import create_app
 
     with TestClient(create_app(server_settings(tmp_path))) as c:
         yield c
@@ -118,7 +118,7 @@ def test_upload_of_a_foreign_robot_bundle_is_refused(client, tmp_path):
 
 
 def test_oversized_upload_is_refused_with_413(tmp_path):
-    from app.teleop.app import create_app
+    from app.main import create_app
 
     with TestClient(create_app(server_settings(tmp_path, max_upload_bytes=4096))) as c:
         r = _upload(c, b"\0" * 100_000)
@@ -170,7 +170,7 @@ def test_binding_beyond_loopback_without_token_refuses_to_start(tmp_path):
 
 
 def test_with_a_token_every_mutating_route_requires_it(tmp_path):
-    from app.teleop.app import create_app
+    from app.main import create_app
 
     settings = server_settings(tmp_path, host="0.0.0.0", api_token="s3cret")
     with TestClient(create_app(settings)) as c:

@@ -12,9 +12,9 @@ import pytest
 import websockets
 from pydantic import ValidationError
 
+from app.main import create_app
 from app.recording import topics
 from app.recording.schemas import SCHEMAS, model_schema
-from app.teleop.app import create_app
 from app.teleop.service import TeleopService
 from app.wire.messages import (
     MESSAGES,

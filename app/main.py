@@ -15,13 +15,15 @@ from fastapi.staticfiles import StaticFiles
 from app import __version__
 from app.api import ws
 from app.api.openapi import document_messages
-from app.api.routes import health, models, robot, scene_proxy, training
+from app.api.routes import health, models, recordings, robot, scene_proxy, training
 from app.api.token_gate import TokenGate
+from app.console.scene import start_console
 from app.console.targets import TARGETS
 from app.core.config import Settings
 from app.core.paths import static_dir
 from app.recording.foxglove import target_boxes
 from app.robots.driver import RobotDriver
+from app.teleop.demo_feed import run_demo_operator
 from app.teleop.realtime import raise_priority
 from app.teleop.service import TeleopService
 
@@ -42,15 +44,11 @@ def create_app(settings: Settings | None = None, driver: RobotDriver | None = No
         console = None
         if settings.viser:
             try:
-                from app.console.scene import start_console
-
                 console = start_console(service, settings.viser_port)
             except ModuleNotFoundError as exc:
                 log.warning("console not available: %s", exc)
         demo_task = None
         if settings.demo:
-            from app.teleop.demo_feed import run_demo_operator
-
             url = f"ws://127.0.0.1:{settings.port}/ws/operator"
             demo_task = asyncio.create_task(run_demo_operator(url, settings.api_token), name="embody-demo")
         app.state.console = console
@@ -72,14 +70,8 @@ def create_app(settings: Settings | None = None, driver: RobotDriver | None = No
     document_messages(app)
     app.state.service = service
     app.state.shutdown_hooks = []
-    for module in (health, robot, models, training):
+    for module in (health, robot, models, training, recordings):
         app.include_router(module.router)
-    try:  # the console's recording routes (app/api/routes/recordings.py) when present
-        from app.api.routes import recordings
-
-        app.include_router(recordings.router)
-    except ModuleNotFoundError:
-        pass
     app.include_router(ws.router)
     app.include_router(scene_proxy.router)
     app.add_middleware(TokenGate, expected=lambda: service.settings.api_token)

@@ -16,6 +16,7 @@ from typing import Any
 import uvicorn
 
 from app.core.config import Settings
+from app.main import create_app
 
 
 @dataclass
@@ -43,8 +44,6 @@ class EmbeddedServer:
 @contextlib.contextmanager
 def run_server(settings: Settings, driver: Any = None, timeout: float = 30.0) -> Iterator[EmbeddedServer]:
     """Start `create_app(settings)` under uvicorn on 127.0.0.1 (port 0: a free one); stop it on exit."""
-    from app.teleop.app import create_app
-
     app = create_app(settings, driver=driver)
     config = uvicorn.Config(app, host="127.0.0.1", port=settings.port, log_level="warning", lifespan="on",
                             ws_max_size=1 << 20, ws_ping_interval=None,

@@ -25,8 +25,14 @@ from typing import Any
 
 import numpy as np
 
+from app.learning.bundle import load_bundle
+from app.learning.features import robot_features
+from app.learning.operator_dataset import estimate_lag, pair_action
+from app.learning.vae import encode_means
+from app.operator.actions import get_action, plan_through
 from app.recording import topics
-from app.recording.recorder import add_tap, remove_tap
+from app.recording.recorder import add_tap, recordings_for, remove_tap
+from app.robots.planning import plan_joint_trajectory, resample
 
 log = logging.getLogger("embody.demonstration")
 
@@ -65,9 +71,6 @@ class Take:
 
     def pairs(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(t (K,) s from the take's start, angles (K, 12) deg, windows (K, 2, 14)) at 40 Hz; see the module."""
-        from app.learning.features import robot_features
-        from app.learning.operator_dataset import estimate_lag, pair_action
-
         t_r, q_r = _strictly_increasing(np.asarray(self.robot_t), np.asarray(self.robot_q, dtype=float))
         t_h, a_h = _strictly_increasing(self.human_t, self.human_angles)
         if len(t_r) < 10:
@@ -94,9 +97,6 @@ def _strictly_increasing(t: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.n
 
 def encode_windows(bundle_path: Any, windows: np.ndarray) -> np.ndarray:
     """(K, 2, 14) -> (K, latent): the VAE encoder's mean (torch, off the event loop)."""
-    from app.learning.bundle import load_bundle
-    from app.learning.train import encode_means
-
     return np.asarray(encode_means(load_bundle(bundle_path).vae, windows.astype(np.float32)))
 
 
@@ -131,8 +131,6 @@ class DemonstrationSession:
     async def play(self, action: str | None = None, via_deg: list[list[float]] | None = None) -> Take:
         """Play one take (on the service's event loop): a named action, or the poses in `via_deg` (robot deg,
         start, end[, ...]; played there and back). Raises ValueError for a bad request."""
-        from app.operator.actions import get_action, plan_through
-
         if self.state == "playing":
             raise ValueError("a take is playing: wait for it to finish")
         if self.service.safety.estopped:
@@ -199,8 +197,6 @@ class DemonstrationSession:
 
     async def _approach(self, q_start: np.ndarray) -> None:
         """Bring the robot to the take's start pose first (through the filter) and settle there."""
-        from app.robots.planning import plan_joint_trajectory, resample
-
         q_now = np.asarray(self.service.safety.last_command, dtype=float)
         if np.max(np.abs(q_now - q_start)) < 1e-3:
             return
@@ -228,7 +224,6 @@ class DemonstrationSession:
         if active is None:
             raise ValueError("no active model: its VAE encodes the robot windows")
         latent = encode_windows(active.path, windows)
-        from app.recording.recorder import recordings_for
 
         manager = recordings_for(self.service)
         rec_name = name or manager.unused_name(f"demo-{take.action}")

@@ -17,8 +17,9 @@ import logging
 from dataclasses import dataclass, field
 from typing import Any, Final
 
-from app.recording.demonstration import DemonstrationSession, session_for
-from app.recording.recorder import safe_name
+from app.operator.actions import ACTION_NAMES, ACTIONS
+from app.recording.recorder import recordings_for, safe_name
+from app.session.demonstration import DemonstrationSession, session_for
 
 log = logging.getLogger("embody.calibration")
 
@@ -31,8 +32,6 @@ CALIBRATION_MULTI: Final[tuple[str, ...]] = ("multi-joint-01", "multi-joint-02")
 def calibration_actions() -> tuple[str, ...]:
     """One action per motion in `CALIBRATION_MOTIONS` from the 'forward' pose (the second of its amplitudes: a
     clear but comfortable motion), then the multi-joint pairs: eight takes, about a minute."""
-    from app.operator.actions import ACTION_NAMES, ACTIONS
-
     chosen = []
     for motion in CALIBRATION_MOTIONS:
         names = [a.name for a in ACTIONS if a.motion == motion and a.name.endswith("@forward")]
@@ -83,8 +82,6 @@ class Calibration:
             raise
 
     def _unused(self, base: str) -> str:
-        from app.recording.recorder import recordings_for
-
         return recordings_for(self.service).unused_name(base)
 
 
@@ -96,7 +93,6 @@ def start_retrain(service: Any, recordings: list[str], *, kind: str = "mapper", 
         raise ValueError("no active model to start from")
     if kind not in ("mapper", "full"):
         raise ValueError(f"unknown training kind {kind!r}; kinds: mapper, full")
-    from app.recording.recorder import recordings_for
 
     store = recordings_for(service).store
     paths = [str(store.path_of(r)) for r in recordings]  # RecordingNotFound names the stored ones

@@ -1,8 +1,11 @@
-"""`embody serve`: FastAPI (REST + WebSockets, the scene proxied at `/scene/`) and the Viser scene's process."""
+"""`embody serve`'s arguments (the handler is app.serve): FastAPI (REST + WebSockets, the scene proxied at
+`/scene/`) and the Viser scene's process."""
 
 from __future__ import annotations
 
 import argparse
+
+from app.core.lazy import lazy
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -30,40 +33,4 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                        help="run the control path at real-time priority (SCHED_FIFO, else nice -10) where "
                        "permitted (or EMBODY_REALTIME=true; app/teleop/realtime.py)")
     serve.add_argument("--log-level", default="info")
-    serve.set_defaults(func=_serve)
-
-
-def _serve(args: argparse.Namespace) -> int:
-    import logging
-    import sys
-
-    import uvicorn
-    from pydantic import ValidationError
-
-    from app.core.config import Settings
-    from app.core.errors import EmbodyError
-    from app.teleop.app import create_app
-
-    overrides = {"host": args.host, "port": args.port, "viser_port": args.viser_port, "model": args.model,
-                 "robot": args.robot, "driver": args.driver, "demo": args.demo, "api_token": args.token,
-                 "smoothing": args.smoothing, "busy_poll": args.busy_poll, "cpu": args.cpu, "realtime": args.realtime}
-    if args.no_viser:
-        overrides["viser"] = False
-    try:
-        settings = Settings(**{k: v for k, v in overrides.items() if v is not None})
-    except ValidationError as exc:
-        for err in exc.errors():
-            print(f"embody serve: {err['msg'].removeprefix('Value error, ')}", file=sys.stderr)
-        return 2
-    logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    try:
-        app = create_app(settings)
-    except EmbodyError as exc:  # an unknown driver or robot, a driver that cannot drive that robot
-        print(f"embody serve: {exc}", file=sys.stderr)
-        return 2
-    print(f"embody: console http://{settings.host}:{settings.port}  scene http://{settings.host}:{settings.port}"
-          f"/scene/  docs http://{settings.host}:{settings.port}/docs", flush=True)
-    uvicorn.run(app, host=settings.host, port=settings.port, log_level=args.log_level,
-                ws_max_size=1 << 20, ws_ping_interval=20, ws_ping_timeout=20,
-                ws_per_message_deflate=settings.ws_compression)
-    return 0
+    serve.set_defaults(func=lazy("app.serve:cli_main"))
