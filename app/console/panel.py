@@ -18,6 +18,7 @@ from typing import Any
 from app.console.plots import LatencyPlot, LossPlot
 from app.operator.actions import ACTION_NAMES
 from app.operator.angles import MOTION_NAMES
+from app.recording.lerobot_export import EPISODE_KINDS, export_archive
 from app.recording.recorder import recordings_for
 from app.session.calibration import Calibration, start_retrain
 from app.session.demonstration import session_for
@@ -221,8 +222,6 @@ class Panel:
             self._error("recording", exc)
 
     def _export(self, client: Any) -> None:
-        from app.recording.lerobot_export import EPISODE_KINDS, export_archive
-
         try:
             newest = next((r for r in self.recordings.store.list()
                            if r["kind"] in EPISODE_KINDS and r["id"] not in self.recordings.active), None)

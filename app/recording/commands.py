@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import argparse
 
-from app.cli import lazy as _lazy
+from app.core.lazy import lazy as _lazy
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

@@ -34,6 +34,7 @@ from typing import Any, Final
 import numpy as np
 
 from app.operator.angles import index
+from app.robots.kinematics import Kinematics
 
 SCHEMA_DIR: Final = Path(__file__).with_name("foxglove_schemas")
 FRAME_TRANSFORMS: Final = "foxglove.FrameTransforms"
@@ -221,8 +222,6 @@ class FoxgloveScene:
     recording, used by that recording's writer thread."""
 
     def __init__(self, description: Any, targets: Sequence[Box] = ()) -> None:
-        from app.robots.kinematics import Kinematics
-
         self.kin = Kinematics(description)
         self.base = description.base_frame
         self.links = tuple(name for name in self.kin.link_frames if name != self.base)

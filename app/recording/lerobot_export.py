@@ -42,10 +42,13 @@ from typing import Any, Final
 
 import numpy as np
 
-from app.core.errors import EmbodyError
+from app import __version__
+from app.core.errors import EmbodyError, UnknownRobotError
+from app.core.paths import recordings_dir
 from app.operator.angles import ANGLE_NAMES, N_ANGLES
 from app.recording import topics
-from app.recording.store import MAGIC, is_complete, read_messages
+from app.recording.store import MAGIC, RecordingNotFound, RecordingStore, is_complete, read_messages
+from app.robots.description import get_robot
 
 CODEBASE_VERSION: Final = "v3.0"
 DEFAULT_FPS: Final = 30
@@ -108,9 +111,6 @@ def _vector(value: Any, n: int, where: str, name: str) -> list[float]:
 def load_episode(path: str | Path, fps: int = DEFAULT_FPS, task: str | None = None, robot: str | None = None,
                  allow_partial: bool = False) -> Episode:
     """Read one recording and resample it at `fps`; ExportError says why a recording cannot be an episode."""
-    from app.core.errors import UnknownRobotError
-    from app.robots.description import get_robot
-
     path = Path(path)
     name = path.stem
     if fps < 1 or fps > 1000:
@@ -294,9 +294,6 @@ def export_lerobot(recordings: Sequence[str | Path], out: str | Path, fps: int =
     """Write the recordings (MCAP paths) as one LeRobot v3.0 dataset at `out`; returns its summary."""
     import pyarrow.parquet as pq
 
-    from app import __version__
-    from app.robots.description import get_robot
-
     out = Path(out)
     if not recordings:
         raise ExportError("no recordings to export")
@@ -375,8 +372,6 @@ def export_lerobot(recordings: Sequence[str | Path], out: str | Path, fps: int =
 
 def resolve_recording(ref: str, directory: Path) -> Path:
     """A recording's id (a file stem in `directory`, `.mcap` optional) or an MCAP file's path."""
-    from app.recording.store import RecordingNotFound, RecordingStore
-
     path = Path(ref)
     if path.suffix == ".mcap" and path.is_file():
         return path
@@ -389,8 +384,6 @@ def resolve_recording(ref: str, directory: Path) -> Path:
 def cli_main(args: Any) -> int:
     """Handler of `embody export lerobot` (argparse declared in app/recording/commands.py)."""
     import sys
-
-    from app.core.paths import recordings_dir
 
     directory = Path(args.recordings_dir) if args.recordings_dir else recordings_dir()
     try:
