@@ -44,6 +44,7 @@ def test_a_busy_polling_server_serves_frames_holds_on_the_watchdog_and_reports_i
                 await recv_json(op)
                 for seq in range(20):
                     await op.send(frame(seq, wave(seq)))
+                    last_sent = time.time()  # the event's `t` is the server's time.time() at the hold
                     await asyncio.sleep(0.005)
                 targets = []
                 while len(targets) < 20:
@@ -51,13 +52,12 @@ def test_a_busy_polling_server_serves_frames_holds_on_the_watchdog_and_reports_i
                     if msg["type"] == "target":
                         targets.append(msg["seq"])
                 spinning = (await asyncio.to_thread(httpx.get, f"{live.http_url}/api/health")).json()["busy_poll"]
-                last_sent = time.perf_counter()
-                await recv_until(robot, lambda m: m["type"] == "event" and m["kind"] == "watchdog_hold")
-                return targets, spinning, time.perf_counter() - last_sent
+                hold = await recv_until(robot, lambda m: m["type"] == "event" and m["kind"] == "watchdog_hold")
+                return targets, spinning, hold["t"] - last_sent
 
         targets, spinning, hold_after = asyncio.run(asyncio.wait_for(scenario(), 60))
         assert targets == list(range(20)) and spinning == {"spinning": True}
-        assert 0.1 <= hold_after <= 0.35  # the watchdog task still runs on a spinning loop
+        assert 0.1 <= hold_after <= 0.35  # the watchdog task still runs on a spinning loop (0.2 s after the last frame)
         time.sleep(1.3)  # past the one-second hold: the loop blocks again
         assert httpx.get(f"{live.http_url}/api/health").json()["busy_poll"] == {"spinning": False}
         assert live.service.busy_poller.spins > 0
