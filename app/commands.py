@@ -16,6 +16,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     serve.add_argument("--viser-port", type=int, default=None, help="3D scene port (default 8080)")
     serve.add_argument("--model", default=None, help="bundle to activate (default models/default.safetensors)")
     serve.add_argument("--robot", default=None, help="robot description (default gen3)")
+    serve.add_argument("--robot-visual", choices=("mesh", "primitive"), default=None,
+                       help="draw the arm with Kinova's meshes (default) or primitive shapes")
     serve.add_argument("--driver", default=None, help="the arm: sim (kinematic, default) or mujoco (physics: mass, "
                        "gravity, servos, contact); or EMBODY_DRIVER")
     serve.add_argument("--demo", action="store_true", default=None,

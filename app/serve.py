@@ -16,7 +16,8 @@ from app.main import create_app
 
 def cli_main(args: argparse.Namespace) -> int:
     overrides = {"host": args.host, "port": args.port, "viser_port": args.viser_port, "model": args.model,
-                 "robot": args.robot, "driver": args.driver, "demo": args.demo, "api_token": args.token,
+                 "robot": args.robot, "driver": args.driver, "robot_visual": args.robot_visual, "demo": args.demo,
+                 "api_token": args.token,
                  "smoothing": args.smoothing, "busy_poll": args.busy_poll, "cpu": args.cpu, "realtime": args.realtime}
     if args.no_viser:
         overrides["viser"] = False

@@ -1,8 +1,10 @@
 """The operator console: a Viser scene and its GUI panel, rendered at a steady rate from the latest state.
 
-Shows the Gen3 following the sent joint targets, a translucent orange ghost of the model's raw output whenever
-the safety filter changed it, the operator (example-robot-data's human, right arm driven by the incoming
-angles) beside the robot, the tool's recent trail and the experiment's three targets with their areas.
+Shows the Gen3 as the driver measures it (Kinova's meshes, or primitives with `--robot-visual primitive`), a
+translucent blue ghost of the sent command whenever the measured arm differs from it, a translucent orange ghost
+of the model's raw output whenever the safety filter changed it, the operator (example-robot-data's human, right
+arm driven by the incoming angles) beside the robot, the tool's recent trail and the experiment's three targets
+with their areas.
 
 `start_console(service, port)` starts the Viser server (on the service's host) and one render thread. The
 thread reads `service.live.snapshot` - one immutable reference the hot path replaces per frame - at
@@ -32,6 +34,10 @@ PANEL_HZ = 4.0
 #: The ghost shows when the raw output and the sent target differ by more than this (rad) on some joint.
 GHOST_THRESHOLD = 0.01
 GHOST_COLOR = (1.0, 0.55, 0.1, 0.35)
+#: The arm is drawn as measured; a translucent blue ghost shows the sent command when they differ by more than
+#: this (rad) on some joint (servo lag, sag under gravity, a table in the way: the physics driver).
+COMMAND_THRESHOLD = 0.01
+COMMAND_COLOR = (0.25, 0.55, 1.0, 0.3)
 #: Height of the table the arm stands on (m): its base at a standing person's hip.
 TABLE_HEIGHT = 0.75
 CAMERA_POSITION = (2.4, -0.9, 1.8)
@@ -49,6 +55,9 @@ class Console:
         self.server = viser.ViserServer(host=host, port=port, label="embody console", verbose=False)
         self.port = self.server.get_port()
         service.console_port = self.port  # /api/health reports it; the page at / embeds the scene from it
+        # The panel first: a new browser gets the scene's messages in creation order, so the E-STOP and the
+        # controls arrive before the meshes and the page is usable while they load.
+        self.panel = Panel(self.server, service)
         scene = self.server.scene
         scene.set_up_direction("+z")
         scene.add_grid("/floor", width=3.0, height=3.0, cell_size=0.1, section_size=0.5, position=(0.2, 0.3, 0.0))
@@ -60,10 +69,13 @@ class Console:
                       position=(0.05, 0.0, TABLE_HEIGHT / 2))
         self.base_frame = scene.add_frame("/base", position=(0.0, 0.0, TABLE_HEIGHT), show_axes=False)
         self.robot_frame = scene.add_frame("/base/robot", show_axes=False)
-        self.robot = UrdfView(self.server, load_urdf(desc.urdf_path), "/base/robot", joints)
+        urdf_path = desc.visual_urdf(service.settings.robot_visual)
+        self.robot = UrdfView(self.server, load_urdf(urdf_path), "/base/robot", joints)
         self.ghost_frame = scene.add_frame("/base/ghost", show_axes=False, visible=False)
-        self.ghost = UrdfView(self.server, load_urdf(desc.urdf_path), "/base/ghost", joints, color=GHOST_COLOR)
-        scene.add_label("/base/robot/label", f"{desc.name} (sent targets)", position=(0.0, 0.0, 1.05))
+        self.ghost = UrdfView(self.server, load_urdf(urdf_path), "/base/ghost", joints, color=GHOST_COLOR)
+        self.command_frame = scene.add_frame("/base/command", show_axes=False, visible=False)
+        self.command = UrdfView(self.server, load_urdf(urdf_path), "/base/command", joints, color=COMMAND_COLOR)
+        scene.add_label("/base/robot/label", f"{desc.name} (measured)", position=(0.0, 0.0, 1.05))
         self.human: Any = None
         try:
             self.human = HumanView(self.server)
@@ -71,7 +83,6 @@ class Console:
             log.warning("no operator figure: %s", exc)
         self.trail = Trail(self.server, "/base/trail")
         add_targets(self.server, "/base/targets")
-        self.panel = Panel(self.server, service)
         # From the front right: the robot in front, the operator beside it, both at a glance.
         self.server.initial_camera.position = CAMERA_POSITION
         self.server.initial_camera.look_at = CAMERA_LOOK_AT
@@ -92,7 +103,14 @@ class Console:
         """Write the latest snapshot into the scene (what the render thread does every tick)."""
         snap = self.service.live.snapshot
         if snap.q is not None:
-            self.robot.set(snap.q)
+            measured = snap.q if snap.q_measured is None else snap.q_measured
+            self.robot.set(measured)
+            show_command = (measured.shape == snap.q.shape
+                            and float(np.max(np.abs(snap.q - measured))) > COMMAND_THRESHOLD)
+            if show_command:
+                self.command.set(snap.q)
+            if self.command_frame.visible != show_command:
+                self.command_frame.visible = show_command
             show_ghost = (snap.q_raw is not None and snap.q_raw.shape == snap.q.shape
                           and float(np.max(np.abs(snap.q_raw - snap.q))) > GHOST_THRESHOLD)
             if show_ghost:

@@ -37,6 +37,8 @@ class Settings(BaseSettings):
     robot: str = "gen3"
     driver: str = Field("sim", description="the arm: sim (kinematic, SimGen3) or mujoco (physics, MujocoGen3); "
                         "app.robots.factory lists the kinds")
+    robot_visual: Literal["mesh", "primitive"] = Field(
+        "mesh", description="how the console draws the arm: mesh (Kinova's meshes) or primitive (cylinders)")
     pipeline: Literal["vae", "baseline"] = Field(
         "vae", description="vae: mapper + VAE decoder (the paper's method); baseline: the direct network")
     demo: bool = Field(False, description="start the looping synthetic operator (profile 1) on /ws/operator")

@@ -40,6 +40,14 @@ class RobotDescription:
     #: Joints in the URDF that are not driven (fingers) and are locked at this value (rad or m).
     locked_joints: dict[str, float] = field(default_factory=dict)
     continuous: tuple[bool, ...] = ()  # True where the hardware joint turns without limit
+    #: The same arm drawn with primitive shapes (None: only `urdf_path`); `--robot-visual primitive` uses it.
+    primitive_urdf_path: Path | None = None
+
+    def visual_urdf(self, visual: str = "mesh") -> Path:
+        """The URDF to draw: "mesh" is `urdf_path`; "primitive" is `primitive_urdf_path` where there is one."""
+        if visual == "primitive" and self.primitive_urdf_path is not None:
+            return self.primitive_urdf_path
+        return self.urdf_path
 
     @property
     def dof(self) -> int:
@@ -74,6 +82,7 @@ def _gen3() -> RobotDescription:
         tool_frame=gen3.TOOL_FRAME,
         base_frame="base_link",
         continuous=tuple(continuous),
+        primitive_urdf_path=shipped_urdf_dir() / "gen3_primitive.urdf",
     )
 
 

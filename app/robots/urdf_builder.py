@@ -1,12 +1,18 @@
-"""Write a URDF with primitive visual geometry from a joint table (so the arm renders without meshes).
+"""Write the Gen3's URDF from the joint table (`app.robots.gen3`) and Kinova's inertials (`app.robots.gen3_dynamics`).
 
-Run `python -m app.robots.urdf_builder` to regenerate `models/gen3.urdf` from `app/robots/gen3.py`.
+Two descriptions with the same kinematics and inertials, different drawings:
+- `models/gen3.urdf`: Kinova's meshes (`app.robots.mesh_assets`, referenced by a path relative to the URDF, so
+  Pinocchio, yourdfpy/viser and MuJoCo all load the same file);
+- `models/gen3_primitive.urdf`: one cylinder per link and a sphere per joint (the fallback drawing).
+
+Run `python -m app.robots.urdf_builder` (or `embody robot urdf`) to regenerate both.
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 from pathlib import Path
 from xml.sax.saxutils import escape
@@ -14,7 +20,12 @@ from xml.sax.saxutils import escape
 import numpy as np
 
 from app.core.paths import shipped_urdf_dir
-from app.robots import gen3
+from app.robots import gen3, gen3_dynamics
+from app.robots.mesh_assets import mesh_path
+
+VISUALS = ("mesh", "primitive")
+#: File names under models/ per visual kind.
+URDF_NAMES = {"mesh": "gen3.urdf", "primitive": "gen3_primitive.urdf"}
 
 
 def _fmt(values: tuple[float, ...] | np.ndarray) -> str:
@@ -30,79 +41,86 @@ def _rpy_aligning_z_to(direction: np.ndarray) -> tuple[float, float, float]:
     return (roll, pitch, 0.0)
 
 
-def _cylinder_inertia(mass: float, radius: float, length: float) -> tuple[float, float, float]:
-    ixx = mass * (3 * radius**2 + length**2) / 12.0
-    return (ixx, ixx, 0.5 * mass * radius**2)
+def _inertial_xml(i: int) -> list[str]:
+    """Kinova's inertial of link i (base = 0)."""
+    inertial = gen3_dynamics.INERTIALS[i]
+    ixx, iyy, izz, ixy, ixz, iyz = inertial.inertia
+    return [
+        "    <inertial>",
+        f'      <origin xyz="{_fmt(inertial.com)}" rpy="0 0 0"/>',
+        f'      <mass value="{inertial.mass:.6g}"/>',
+        f'      <inertia ixx="{ixx:.6g}" ixy="{ixy:.6g}" ixz="{ixz:.6g}" iyy="{iyy:.6g}" iyz="{iyz:.6g}" '
+        f'izz="{izz:.6g}"/>',
+        "    </inertial>",
+    ]
 
 
-def _link_xml(name: str, mass: float, segment: np.ndarray | None, radius: float, color: str) -> str:
-    parts = [f'  <link name="{escape(name)}">']
-    if segment is not None and np.linalg.norm(segment) > 1e-6:
-        length = float(np.linalg.norm(segment))
-        centre = segment / 2.0
-        rpy = _rpy_aligning_z_to(segment)
-        ixx, iyy, izz = _cylinder_inertia(mass, radius, length)
-        parts += [
-            "    <inertial>",
-            f'      <origin xyz="{_fmt(centre)}" rpy="0 0 0"/>',
-            f'      <mass value="{mass:.6g}"/>',
-            f'      <inertia ixx="{ixx:.6g}" ixy="0" ixz="0" iyy="{iyy:.6g}" iyz="0" izz="{izz:.6g}"/>',
-            "    </inertial>",
-            "    <visual>",
-            f'      <origin xyz="{_fmt(centre)}" rpy="{_fmt(rpy)}"/>',
-            f'      <geometry><cylinder radius="{radius:.4g}" length="{length:.6g}"/></geometry>',
-            f'      <material name="{color}"/>',
-            "    </visual>",
-            "    <visual>",
-            '      <origin xyz="0 0 0" rpy="0 0 0"/>',
-            f'      <geometry><sphere radius="{radius * 1.15:.4g}"/></geometry>',
-            '      <material name="joint"/>',
-            "    </visual>",
-        ]
-    else:
-        parts += [
-            "    <inertial>",
-            '      <origin xyz="0 0 0" rpy="0 0 0"/>',
-            f'      <mass value="{max(mass, 1e-3):.6g}"/>',
-            '      <inertia ixx="1e-5" ixy="0" ixz="0" iyy="1e-5" iyz="0" izz="1e-5"/>',
-            "    </inertial>",
-        ]
-    parts.append("  </link>")
-    return "\n".join(parts)
+def _primitive_visuals(segment: np.ndarray, radius: float, color: str) -> list[str]:
+    """A cylinder along the segment to the next joint and a sphere at the joint."""
+    length = float(np.linalg.norm(segment))
+    return [
+        "    <visual>",
+        f'      <origin xyz="{_fmt(segment / 2.0)}" rpy="{_fmt(_rpy_aligning_z_to(segment))}"/>',
+        f'      <geometry><cylinder radius="{radius:.4g}" length="{length:.6g}"/></geometry>',
+        f'      <material name="{color}"/>',
+        "    </visual>",
+        "    <visual>",
+        '      <origin xyz="0 0 0" rpy="0 0 0"/>',
+        f'      <geometry><sphere radius="{radius * 1.15:.4g}"/></geometry>',
+        '      <material name="joint"/>',
+        "    </visual>",
+    ]
 
 
-def build_gen3_urdf() -> str:
-    """The Gen3 URDF as text, from `app.robots.gen3`."""
+def _mesh_visual(link: str, color: str, urdf_dir: Path) -> list[str]:
+    relative = Path(os.path.relpath(mesh_path(link), urdf_dir)).as_posix()
+    return [
+        "    <visual>",
+        '      <origin xyz="0 0 0" rpy="0 0 0"/>',
+        f'      <geometry><mesh filename="{escape(relative)}"/></geometry>',
+        f'      <material name="{color}"/>',
+        "    </visual>",
+    ]
+
+
+def build_gen3_urdf(visual: str = "mesh", urdf_dir: Path | None = None) -> str:
+    """The Gen3 URDF as text; `visual` "mesh" (Kinova's meshes, paths relative to `urdf_dir`, default models/)
+    or "primitive"."""
+    if visual not in VISUALS:
+        raise ValueError(f"unknown visual {visual!r}; one of: {', '.join(VISUALS)}")
+    urdf_dir = shipped_urdf_dir() if urdf_dir is None else urdf_dir
     out = [
         '<?xml version="1.0"?>',
-        "<!-- Generated by app/robots/urdf_builder.py from app/robots/gen3.py; do not edit by hand. -->",
+        "<!-- Generated by app/robots/urdf_builder.py from app/robots/gen3.py and gen3_dynamics.py; do not edit. -->",
         '<robot name="gen3">',
+        "  <!-- MuJoCo's URDF import: keep the meshes (it drops visuals by default) and their relative paths. -->",
+        '  <mujoco><compiler discardvisual="false" strippath="false" fusestatic="false"/></mujoco>',
         '  <material name="link"><color rgba="0.72 0.74 0.78 1"/></material>',
         '  <material name="wrist"><color rgba="0.55 0.58 0.63 1"/></material>',
         '  <material name="joint"><color rgba="0.2 0.22 0.25 1"/></material>',
         '  <material name="tool"><color rgba="0.95 0.55 0.1 1"/></material>',
-    ]
-    # base: a short cylinder standing on the floor
-    h = gen3.BASE_HEIGHT
-    ixx, iyy, izz = _cylinder_inertia(gen3.LINK_MASSES[0], gen3.BASE_RADIUS, h)
-    out += [
         '  <link name="base_link">',
-        "    <inertial>",
-        f'      <origin xyz="0 0 {h / 2:.6g}" rpy="0 0 0"/>',
-        f'      <mass value="{gen3.LINK_MASSES[0]}"/>',
-        f'      <inertia ixx="{ixx:.6g}" ixy="0" ixz="0" iyy="{iyy:.6g}" iyz="0" izz="{izz:.6g}"/>',
-        "    </inertial>",
-        "    <visual>",
-        f'      <origin xyz="0 0 {h / 2:.6g}" rpy="0 0 0"/>',
-        f'      <geometry><cylinder radius="{gen3.BASE_RADIUS}" length="{h:.6g}"/></geometry>',
-        '      <material name="joint"/>',
-        "    </visual>",
-        "  </link>",
+        *_inertial_xml(0),
     ]
+    if visual == "mesh":
+        out += _mesh_visual("base_link", "link", urdf_dir)
+    else:  # a short cylinder standing on the floor
+        h = gen3.BASE_HEIGHT
+        out += [
+            "    <visual>",
+            f'      <origin xyz="0 0 {h / 2:.6g}" rpy="0 0 0"/>',
+            f'      <geometry><cylinder radius="{gen3.BASE_RADIUS}" length="{h:.6g}"/></geometry>',
+            '      <material name="joint"/>',
+            "    </visual>",
+        ]
+    out.append("  </link>")
     for i, joint in enumerate(gen3.JOINTS):
         nxt = gen3.JOINTS[i + 1].xyz if i + 1 < len(gen3.JOINTS) else gen3.TOOL_XYZ
         color = "link" if i < 4 else "wrist"
-        out.append(_link_xml(joint.child, gen3.LINK_MASSES[i + 1], np.array(nxt), joint.link_radius, color))
+        out += [f'  <link name="{escape(joint.child)}">', *_inertial_xml(i + 1)]
+        out += (_mesh_visual(joint.child, color, urdf_dir) if visual == "mesh"
+                else _primitive_visuals(np.array(nxt), joint.link_radius, color))
+        out.append("  </link>")
         lo, hi = joint.limit if joint.limit else (-gen3.CONTINUOUS_SOFT_LIMIT, gen3.CONTINUOUS_SOFT_LIMIT)
         out += [
             f'  <joint name="{joint.name}" type="revolute">',
@@ -133,9 +151,12 @@ def build_gen3_urdf() -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    target = Path(argv[0]) if argv else shipped_urdf_dir() / "gen3.urdf"
-    target.write_text(build_gen3_urdf())
-    print(f"wrote {target}")
+    """Write both descriptions into models/ (or the folder given)."""
+    target_dir = Path(argv[0]) if argv else shipped_urdf_dir()
+    for visual, name in URDF_NAMES.items():
+        target = target_dir / name
+        target.write_text(build_gen3_urdf(visual, target_dir))
+        print(f"wrote {target}")
     return 0
 
 
