@@ -57,4 +57,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     evaluate.add_argument("--out", default="reports/evaluation", help="folder for report.md and figures")
     evaluate.add_argument("--trials", type=int, default=10000, help="latent interpolation trials")
     evaluate.add_argument("--seed", type=int, default=0)
+    evaluate.add_argument("--sweep-poses", type=int, default=200,
+                          help="base poses per angle and set of the correspondence sweeps (0: none)")
+    evaluate.add_argument("--seeds", type=int, default=0,
+                          help="also retrain the mapper and baseline with this many seeds and report the spread")
+    evaluate.add_argument("--bundles", nargs="+", default=None, metavar="BUNDLE",
+                          help="also report the spread of the mapping's figures over these bundles")
+    evaluate.add_argument("--data-efficiency", nargs="*", type=float, default=None, metavar="MINUTES",
+                          help="also report the figures against demonstration minutes (default 2 5 10 20 40)")
+    evaluate.add_argument("--no-build", action="store_true",
+                          help="exit with the command to run instead of building a missing robot dataset")
     evaluate.set_defaults(func=_lazy("app.learning.evaluate:cli_main"))

@@ -18,6 +18,9 @@ What it measures (each section of report.md says how, on what data, with which s
 7. Correspondence sweeps (app.learning.sweeps) of the VAE pipeline and the baseline: does each mapped operator
    angle move its paired robot joint most, monotonically, without null-space wrist spin, inside the operator's
    comfortable ranges and at or beyond their edges; with issue 11's targets.
+8. On request (app.learning.studies): the mapping's figures (sections 4-7 in brief) with mean and range over
+   training seeds of the mapper and baseline (`--seeds N`, over the bundle's VAE) or over given bundles
+   (`--bundles a b c`), and 9. as a function of demonstration time (`--data-efficiency [MINUTES ...]`).
 
 The targets of issue 3 are stated with PASS/MISS and the margin. Runtime on the shared 2-core machine: about
 two minutes with the default 10,000 trials, plus about 80 s the first time (the two comparison VAEs).
@@ -42,13 +45,34 @@ from typing import Any
 import numpy as np
 import torch
 
+from app.core.errors import DatasetError, EmbodyError
 from app.core.paths import data_dir, models_dir
 from app.learning.bundle import load_bundle, new_bundle, save_bundle
 from app.learning.dataset_io import content_hash
 from app.learning.fast_inference import FastPipeline
 from app.learning.features import human_features
+from app.learning.measures import STRAIGHT_WRIST_DEG, pipeline_errors, wrapped_deg
 from app.learning.operator_dataset import build_operator_dataset
-from app.learning.robot_dataset import load_robot_dataset
+from app.learning.robot_dataset import (
+    default_path,
+    generate_robot_dataset,
+    load_robot_dataset,
+    save_robot_dataset,
+)
+from app.learning.studies import (
+    DEMO_MINUTES,
+    DEMO_STEPS,
+    StudyData,
+    bundle_pipelines,
+    current_method,
+    data_efficiency,
+    efficiency_figure,
+    efficiency_table,
+    mapping_figures,
+    seed_spread,
+    spread,
+    spread_table,
+)
 from app.learning.sweeps import N_POSES, SweepReport, correspondence_sweeps, sweep_table
 from app.learning.train import VAETraining, train_vae, vae_joint_mae_deg
 from app.learning.vae import encode_means, features_to_angles
@@ -61,8 +85,6 @@ INTERPOLATION_STEPS = 100  # the paper's
 COMPARE_STEPS = 2000  # optimiser steps of each comparison VAE (about 40 s on one thread)
 NOVEL_ACTIONS = 20
 DECODE_BATCH = 100_000
-#: |J6| below this (deg) is a straight wrist, where J5/J7 cannot be told apart (see pipeline_errors).
-STRAIGHT_WRIST_DEG = 5.0
 
 
 @dataclass(frozen=True)
@@ -86,12 +108,6 @@ class Target:
 
 
 # -- measurements ---------------------------------------------------------------------------------------------
-def wrapped_deg(a_rad: np.ndarray, b_rad: np.ndarray) -> np.ndarray:
-    """|a - b| in degrees, wrapped into [0, 180]."""
-    d = np.rad2deg(np.asarray(a_rad, dtype=float) - np.asarray(b_rad, dtype=float))
-    return np.abs((d + 180.0) % 360.0 - 180.0)
-
-
 @torch.no_grad()
 def decode_joints(vae: Any, z: np.ndarray, step: int = 0) -> np.ndarray:
     """(M, latent) -> (M, 7) radians of decoded time step `step`, batched."""
@@ -135,35 +151,6 @@ def interpolation_study(vae: Any, trials: int, seed: int, steps: int = INTERPOLA
         "spread": float(np.mean(np.abs(corr))),
         "example": (q_deg[0], q_deg[0, 0] + s[:, None] * ((q_deg[0, -1] - q_deg[0, 0] + 180.0) % 360.0 - 180.0)),
     }
-
-
-def tool_errors(kin: Any, q_true: np.ndarray, q_pred: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(position error cm (N,), cosine similarity of the tool approach axes (N,))."""
-    pos = np.empty(len(q_true))
-    cos = np.empty(len(q_true))
-    for i, (a, b) in enumerate(zip(q_true, q_pred, strict=True)):
-        pa, pb = kin.tool_pose(a), kin.tool_pose(b)
-        pos[i] = 100.0 * np.linalg.norm(pa.translation - pb.translation)
-        cos[i] = float(pa.rotation[:, 2] @ pb.rotation[:, 2])
-    return pos, cos
-
-
-def pipeline_errors(kin: Any, q_true: np.ndarray, q_pred: np.ndarray) -> dict[str, Any]:
-    """Joint, tool-position and orientation errors of predicted against true configurations.
-
-    Also the joint MAE on frames with a bent wrist (|J6| >= 5 deg): with a straight wrist J5 and J7 are coaxial
-    and the operator's angles cannot tell how the robot splits their sum (docs/operator_model.md), so there a
-    large J5/J7 error that keeps the sum costs no tool error.
-    """
-    joint = wrapped_deg(q_pred, q_true)
-    pos, cos = tool_errors(kin, q_true, q_pred)
-    bent = np.abs(np.rad2deg(q_true[:, 5])) >= STRAIGHT_WRIST_DEG
-    roll = wrapped_deg(q_pred[:, 4] + q_pred[:, 6], q_true[:, 4] + q_true[:, 6])  # J5 + J7: the forearm roll
-    return {"roll_mae_deg": float(roll.mean()),"frames": len(q_true), "joint_mae_deg": joint.mean(0).tolist(), "joint_mae_mean_deg": float(joint.mean()),
-            "joint_mae_mean_bent_wrist_deg": float(joint[bent].mean()) if bent.any() else float("nan"),
-            "straight_wrist_fraction": float(1.0 - bent.mean()),
-            "tool_cm_median": float(np.median(pos)), "tool_cm_mean": float(pos.mean()),
-            "tool_cm_p95": float(np.percentile(pos, 95)), "cos_mean": float(cos.mean()), "cos_min": float(cos.min())}
 
 
 def _moved(ds: Any, tolerance_deg: float = 2.0) -> np.ndarray:
@@ -476,6 +463,20 @@ def _report(m: dict[str, Any], targets: list[Target], figures: list[str]) -> str
               for label, r in sw["reports"].items()],
             "",
         ]
+    for sp in m.get("spread", []):
+        lines += [f"## 8. Spread over {sp['what']}", "", sp["note"], "", spread_table(sp["aggregate"], sp["runs"]), ""]
+    de = m.get("data_efficiency")
+    if de:
+        lines += [
+            "## 9. Data efficiency: the figures against demonstration time",
+            "",
+            f"{de['note']} Seed {de['seed']}, one run per length.",
+            "",
+            efficiency_table(de["rows"]),
+            "",
+            "![data efficiency](data_efficiency.png)",
+            "",
+        ]
     lines += ["## Figures", "", *[f"- [{f}]({f})" for f in figures], ""]
     return "\n".join(lines)
 
@@ -499,7 +500,9 @@ def _strip(x: Any) -> Any:
 def evaluate(bundle_path: Path | str, out_dir: Path | str, *, trials: int = 10000, seed: int = 0,
              robot_dataset: Any = None, compare_vae: Any = None, compare_steps: int = COMPARE_STEPS,
              profiles: Sequence[int] = (1, 2, 3, 4), actions: Sequence[Any] | None = None,
-             novel: int = NOVEL_ACTIONS, sweep_poses: int = N_POSES, progress: bool = True,
+             novel: int = NOVEL_ACTIONS, sweep_poses: int = N_POSES, seeds: int = 0, seed_steps: int | None = None,
+             bundles: Sequence[Path | str] = (), demo_minutes: Sequence[float] = (), demo_steps: int = DEMO_STEPS,
+             progress: bool = True,
              command: str = "embody evaluate") -> dict[str, Any]:
     """Measure everything in the module docstring, write report.md, metrics.json and the PNGs to `out_dir`.
 
@@ -507,7 +510,12 @@ def evaluate(bundle_path: Path | str, out_dir: Path | str, *, trials: int = 1000
     `{label: (vae, annealed)}` of further VAEs for sections 2-3 (default: one with and one without annealing,
     trained for `compare_steps` steps each and cached). `actions`: the
     operator actions to play (default all 86; tests pass a few). `sweep_poses`: base poses per angle and set of
-    the correspondence sweeps (0: no sweeps). Returns the metrics (also in metrics.json).
+    the correspondence sweeps (0: no sweeps). `seeds`: retrain the mapper and baseline over the bundle's VAE with
+    seeds 0..seeds-1 (`seed_steps` optimiser steps each; None: the method's default schedule) and report the
+    spread (section 8); `bundles`: the spread over these bundles (section 8);
+    `demo_minutes`: the data-efficiency study at these demonstration lengths, each run trained for `demo_steps`
+    optimiser steps (section 9). Returns the metrics
+    (also in metrics.json).
     """
     if trials < 2:
         raise ValueError(f"trials must be at least 2, got {trials}")
@@ -562,10 +570,13 @@ def evaluate(bundle_path: Path | str, out_dir: Path | str, *, trials: int = 1000
     m["end_to_end"] = {}
     p1_train_q = None
     p1_test_q = None
+    built: dict[int, Any] = {}
+    novel_ds = None
     for profile in profiles:
         ds = build_operator_dataset(profile=profile, seed=seed, progress=progress,
                                     actions=None if actions is None else tuple(actions),
                                     vae=bundle if profile == 1 else None)
+        built[profile] = ds
         test_mask = ds.split == 2
         if profile == 1:
             trained_on = str((bundle.metadata.get("dataset_hashes") or {}).get("operator_profile1", ""))
@@ -597,6 +608,7 @@ def evaluate(bundle_path: Path | str, out_dir: Path | str, *, trials: int = 1000
         novel_seed = seed + 1000 if seed + 1000 != MULTI_SEED else seed + 1001
         acts = random_actions(novel, novel_seed)
         ds = build_operator_dataset(profile=1, seed=seed, progress=progress, actions=acts)
+        novel_ds = ds
         q_true = ds.q.astype(np.float64)
         nv: dict[str, Any] = {"actions": novel, "seed": novel_seed}
         from scipy.spatial import cKDTree
@@ -629,6 +641,42 @@ def evaluate(bundle_path: Path | str, out_dir: Path | str, *, trials: int = 1000
             m["sweeps"] = {"seed": seed, "n_poses": sweep_poses, "span_deg": first.span_deg, "steps": first.steps,
                            "reports": reports}
 
+    # 8./9. studies over seeds, bundles and demonstration time
+    if seeds > 0 or bundles or demo_minutes:
+        if 1 in built and novel_ds is not None:
+            data = StudyData(p1=built[1], others={p: d for p, d in built.items() if p != 1}, novel=novel_ds,
+                             seed=seed)
+        else:
+            data = StudyData.build(seed=seed, actions=actions, novel=max(novel, 1), progress=progress)
+        m["spread"] = []
+        say = (lambda text: print(text, file=sys.stderr)) if progress else None
+        if seeds > 0:
+            runs = seed_spread(current_method(bundle.vae, steps=seed_steps), range(seeds), data, sweep_poses=sweep_poses,
+                               progress=say)
+            m["spread"].append({
+                "what": f"{seeds} training seeds of the mapper and baseline", "runs": seeds,
+                "note": f"The mapper and the baseline retrained with seeds 0..{seeds - 1} (the current method, "
+                        f"{'its default schedule' if seed_steps is None else f'{seed_steps} optimiser steps'}) on "
+                        "profile 1's pairs over this bundle's VAE: the VAE (10 min to train) "
+                        "is the same in every run, so sections 1-3 have no spread here.",
+                "aggregate": spread(runs), "runs_figures": runs})
+        if bundles:
+            runs = [mapping_figures(bundle_pipelines(load_bundle(b)), data, sweep_poses=sweep_poses) for b in bundles]
+            m["spread"].append({
+                "what": f"{len(bundles)} bundles", "runs": len(bundles),
+                "note": "Bundles " + ", ".join(f"`{b}`" for b in bundles) + " measured on the same data.",
+                "aggregate": spread(runs), "runs_figures": runs})
+        if demo_minutes:
+            rows = data_efficiency(current_method(bundle.vae, steps=demo_steps), data, demo_minutes, seed=seed,
+                                   sweep_poses=sweep_poses, progress=say)
+            m["data_efficiency"] = {
+                "seed": seed, "rows": rows,
+                "note": f"The current method's mapper and baseline trained over this bundle's VAE on the first M "
+                        f"minutes of one seeded demonstration order (profile 1's training actions of the 86, then "
+                        f"further random mimicable multi-joint actions; app/learning/studies.py), each for "
+                        f"{demo_steps} optimiser steps; held-out: profile 1's test actions, novel: section 6's."}
+            efficiency_figure(rows, out / "data_efficiency.png")
+
     # The VAE targets on the whole window (what the VAE reconstructs) and on its command step (what drives the
     # robot); both are stated so neither hides the other.
     targets = [
@@ -646,21 +694,52 @@ def evaluate(bundle_path: Path | str, out_dir: Path | str, *, trials: int = 1000
     m["targets"] = [{"name": t.name, "measured": t.measured, "limit": t.limit, "unit": t.unit, "passed": t.passed}
                     for t in targets]
     m["seconds"] = time.perf_counter() - start
-    figures = _figures(out, m, studies, novel_paths)
+    figures = _figures(out, m, studies, novel_paths) + (["data_efficiency.png"] if m.get("data_efficiency") else [])
     (out / "report.md").write_text(_report(m, targets, figures))
     (out / "metrics.json").write_text(json.dumps(_strip(m), indent=1))
     m["figures"] = figures
     return m
 
 
+def robot_dataset_for_cli(build: bool) -> Any:
+    """The default robot dataset; when it is missing, built here with one line saying so (`build`) or an
+    `EmbodyError` naming the command that builds it."""
+
+    path = default_path()
+    if not path.exists():
+        if not build:
+            raise DatasetError(f"the robot dataset {path} is missing: build it with `embody dataset robot` "
+                               "(or run without --no-build to build it here)")
+        print(f"the robot dataset {path} is missing: building it now (embody dataset robot)", file=sys.stderr)
+        arrays, meta = generate_robot_dataset(progress=False)
+        save_robot_dataset(arrays, meta, path)
+    try:
+        return load_robot_dataset(path)
+    except DatasetError as exc:
+        raise DatasetError(f"{exc}; rebuild it with `embody dataset robot`") from None
+
+
 def cli_main(args: argparse.Namespace) -> int:
-    """`embody evaluate`: write the report, print where and the target verdicts."""
+    """`embody evaluate`: write the report, print where and the target verdicts. A missing or unreadable bundle
+    or dataset is one line on stderr and exit status 2."""
+
     # One thread: these networks are tiny, and on a shared 2-core machine two threads ran the comparison VAEs'
     # training 2.5x slower (2000 steps: 39 s on one thread, 98 s on two, measured side by side under load).
     torch.set_num_threads(1)
-    bundle = Path(args.bundle) if args.bundle else models_dir() / "default.safetensors"
+    bundles = [Path(b) for b in (getattr(args, "bundles", None) or [])]
+    bundle = Path(args.bundle) if args.bundle else (bundles[0] if bundles else models_dir() / "default.safetensors")
+    minutes = getattr(args, "data_efficiency", None)
     command = " ".join(["embody evaluate", *sys.argv[2:]]) if len(sys.argv) > 1 else "embody evaluate"
-    m = evaluate(bundle, args.out, trials=args.trials, seed=args.seed, command=command)
+    try:
+        for b in [bundle, *bundles]:
+            load_bundle(b)  # refuse a bad bundle before any work
+        robot_ds = robot_dataset_for_cli(build=not getattr(args, "no_build", False))
+        m = evaluate(bundle, args.out, trials=args.trials, seed=args.seed, robot_dataset=robot_ds, command=command,
+                     sweep_poses=getattr(args, "sweep_poses", N_POSES), seeds=getattr(args, "seeds", 0),
+                     bundles=bundles, demo_minutes=(tuple(minutes) or DEMO_MINUTES) if minutes is not None else ())
+    except (EmbodyError, ValueError, OSError) as exc:
+        print(f"embody evaluate: {exc}", file=sys.stderr)
+        return 2
     print(f"wrote {Path(args.out) / 'report.md'} ({len(m['figures'])} figures) in {m['seconds']:.0f} s")
     for t in m["targets"]:
         print(f"  {'PASS' if t['passed'] else 'MISS'}  {t['name']}: {t['measured']:.2f} {t['unit']} "

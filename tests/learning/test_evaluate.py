@@ -129,3 +129,23 @@ def test_the_comparison_vae_is_trained_once_and_cached(robot_ds, tmp_path, monke
     assert where2.startswith("cached")
     for a, b in zip(vae.state_dict().values(), again.state_dict().values(), strict=True):
         torch.testing.assert_close(a, b)
+
+
+def test_the_studies_add_their_sections(robot_ds, bundle_path, tmp_path):
+    out = tmp_path / "eval"
+    m = evaluate(bundle_path, out, trials=10, seed=0, robot_dataset=robot_ds,
+                 compare_vae={"untrained": (GRUVAE(VAEConfig()), False)}, profiles=(1,), actions=few_actions(),
+                 novel=1, sweep_poses=4, seeds=2, seed_steps=10, bundles=[bundle_path, bundle_path], demo_minutes=(0.05, 0.1),
+                 demo_steps=10, progress=False)
+    report = (out / "report.md").read_text()
+    assert "## 8. Spread over 2 training seeds of the mapper and baseline" in report
+    assert "## 8. Spread over 2 bundles" in report and "## 9. Data efficiency" in report
+    assert (out / "data_efficiency.png").stat().st_size > 5000 and "(data_efficiency.png)" in report
+    seeds, bundles = m["spread"]
+    lo, hi = seeds["aggregate"]["VAE pipeline"]["heldout_tool_median"][1:]
+    assert lo < hi  # two seeds train two different mappers
+    same = bundles["aggregate"]["baseline"]["novel_tool_median"]
+    assert same[1] == same[2]  # the same bundle twice: no spread
+    assert [r["minutes"] for r in m["data_efficiency"]["rows"]] == [0.05, 0.1]
+    saved = json.loads((out / "metrics.json").read_text())
+    assert len(saved["spread"][0]["runs_figures"]) == 2
