@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from app.learning.operator_dataset import split_actions
 from app.learning.studies import (
     FIGURES,
     PAIR_RATE_HZ,
@@ -25,8 +26,6 @@ from app.operator.model import human_to_robot
 
 
 def few_actions() -> list:
-    from app.learning.operator_dataset import split_actions
-
     codes = split_actions(0)
     return [a for c in (0, 1, 2) for a in [x for x in ACTIONS if codes[x.id] == c][:3]]
 
