@@ -15,7 +15,7 @@ from fastapi.staticfiles import StaticFiles
 from app import __version__
 from app.api import ws
 from app.api.openapi import document_messages
-from app.api.routes import health, models, recordings, robot, scene_proxy, training
+from app.api.routes import health, models, recordings, robot, scene, scene_proxy, training
 from app.api.token_gate import TokenGate
 from app.console.scene import start_console
 from app.console.targets import TARGETS
@@ -70,7 +70,7 @@ def create_app(settings: Settings | None = None, driver: RobotDriver | None = No
     document_messages(app)
     app.state.service = service
     app.state.shutdown_hooks = []
-    for module in (health, robot, models, training, recordings):
+    for module in (health, robot, models, training, recordings, scene):
         app.include_router(module.router)
     app.include_router(ws.router)
     app.include_router(scene_proxy.router)

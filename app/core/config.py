@@ -50,6 +50,14 @@ class Settings(BaseSettings):
     velocity_scale: float = Field(1.0, gt=0, le=1.0, description="fraction of the arm's velocity limits")
     control_rate_hz: float = Field(250.0, gt=0, le=2000, description="simulated arm's control loop (mujoco: how "
                                    "often its physics thread wakes; the physics itself steps at 1 kHz)")
+    collision: bool = Field(True, description="check self-collision, the workcell and singularities on every "
+                            "command (app/robots/collision_guard.py)")
+    collision_self_threshold: float = Field(0.01, gt=0, le=0.05, description="m: self pairs slow down below this")
+    collision_scene_threshold: float = Field(0.02, gt=0, le=0.05, description="m: arm against the workcell")
+    singularity_slowdown: float = Field(17.0, ge=1.0, description="tool Jacobian condition number: slow down")
+    singularity_stop: float = Field(30.0, ge=1.0, description="condition number the arm holds before")
+    scene: Path | None = Field(None, description="workcell file (JSON, app/robots/workcell.py): loaded at start "
+                               "when it exists, written atomically by PUT /api/scene; default: built-in scene")
 
     # input limits
     max_message_bytes: int = Field(4096, ge=256, description="larger operator messages are refused")

@@ -79,3 +79,33 @@ START_DEG: Final = (0.0, 90.0, 0.0, -60.0, 0.0, -30.0, 0.0)
 #: Drawing radii (our approximation, not Kinova figures).
 BASE_RADIUS: Final = 0.05
 BASE_HEIGHT: Final = 0.156
+
+#: Collision capsules fitted to Kinova's meshes (`shared/assets/gen3/meshes`, the bracelet without the vision
+#: module): (link, segment start, segment end (m, in the link's frame), radius (m)). Every mesh vertex lies
+#: inside its link's capsules. Regenerate with `python -m app.robots.collision <mesh folder>`.
+COLLISION_CAPSULES: Final = (
+    ('base_link', (0.0, 0.0, 0.0), (0.0, 0.0, 0.14148), 0.0544),
+    ('shoulder_link', (0.0, 0.0, -0.0933), (0.0, 0.0, -0.03646), 0.0557),
+    ('shoulder_link', (0.0, -0.0091, -0.12838), (0.0, -0.03243, -0.12838), 0.0541),
+    ('half_arm_1_link', (0.0, -0.19509, -0.00637), (0.0, 0.00591, -0.00637), 0.0545),
+    ('half_arm_2_link', (0.0, 0.0, -0.16951), (0.0, 0.0, -0.03033), 0.0522),
+    ('half_arm_2_link', (0.0, -0.0038, -0.21038), (0.0, -0.03868, -0.21038), 0.0519),
+    ('forearm_link', (0.0, -0.17697, -0.00637), (0.0, 0.00384, -0.00637), 0.0559),
+    ('spherical_wrist_1_link', (0.0, 0.0, -0.07284), (0.0, 0.0, -0.03496), 0.0465),
+    ('spherical_wrist_1_link', (0.0, -0.01629, -0.10593), (0.0, -0.03461, -0.10593), 0.0451),
+    ('spherical_wrist_2_link', (0.0, 0.0, -0.04426), (0.0, 0.0, -0.04426), 0.0289),
+    ('spherical_wrist_2_link', (0.0, -0.07945, -0.00018), (0.0, 0.00094, -0.00018), 0.052),
+    ('bracelet_link', (0.0, 0.0, -0.05514), (0.0, 0.0, -0.0222), 0.0387),
+)
+
+
+
+#: The link pairs checked for self-collision: the 7 of the 28 that Kinova's MoveIt configuration
+#: (`shared/assets/gen3/gen3.srdf`) leaves enabled for the bare arm (the others are adjacent or never meet
+#: inside the joint limits).
+COLLISION_PAIRS: Final = (
+    ("base_link", "spherical_wrist_2_link"), ("base_link", "bracelet_link"),
+    ("shoulder_link", "spherical_wrist_2_link"), ("shoulder_link", "bracelet_link"),
+    ("half_arm_1_link", "spherical_wrist_2_link"), ("half_arm_1_link", "bracelet_link"),
+    ("base_link", "spherical_wrist_1_link"),
+)

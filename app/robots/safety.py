@@ -15,6 +15,14 @@ Every source of targets (the learned mapping, a demonstration, a console slider)
 - after `arm`, `reset` or any hold the arm is treated as at rest, so the first target is approached by the
   velocity and acceleration clamps from the current pose (a soft start), never jumped to.
 
+With a `CollisionGuard` (`app.robots.collision_guard`; the service always passes one), also:
+
+- no command puts the arm's collision model in contact with itself (the checked pairs) or the workcell, and no
+  step between two consecutive commands crosses a contact (the straight joint-space segment is checked);
+- near contact (1 cm self, 2 cm scene) a step that comes closer is slowed by MoveIt Servo's exponential law,
+  a step that would reach contact is held; near a singularity a step that makes it worse is slowed, then held.
+  Such a step may brake harder than `amax` (as any hold does); moving away is never slowed.
+
 A hold stops the command where it is (zero commanded velocity); the driver brakes within its own limits.
 Joints marked continuous in the description are unwrapped to the turn nearest the last command before
 clamping, so a target crossing +-180 deg moves the short way.
@@ -32,6 +40,11 @@ Every decision is reported in `SafetyResult.actions` (empty: the target was sent
     refused_shape                 the target is not a (dof,) vector of numbers
     refused_nonfinite             the target has NaN or inf
     watchdog_hold                 (from `watchdog`) no target within the timeout
+    collision_slowdown:<a>/<b>:<m>  the step was slowed: `a` and `b` (links, or a link and a workcell object)
+                                  are `m` metres apart and closing (the nearest entry)
+    collision_stop:<a>/<b>:<m>    the step would reach or cross contact: held (not sent)
+    singularity_slowdown:<cond>   the step was slowed: the tool Jacobian's condition number is rising past 17
+    singularity_stop:<cond>       the step would take it past 30: held (not sent)
 
 Not thread-safe: one owner calls it (the service calls it from its event loop only).
 """
@@ -45,6 +58,7 @@ from typing import NamedTuple
 import numpy as np
 
 from app.robots import safety_kernel
+from app.robots.collision_guard import STOP_ANY, CollisionGuard
 from app.robots.description import RobotDescription
 
 #: s; a shorter step between targets counts as no time at all (nothing moves), which also keeps the braking law
@@ -83,9 +97,11 @@ class SafetyResult(NamedTuple):
 class SafetyFilter:
     """Clamps, refusals, watchdog, e-stop latch and soft start between target sources and a driver."""
 
-    def __init__(self, description: RobotDescription, config: SafetyConfig = SafetyConfig()) -> None:
+    def __init__(self, description: RobotDescription, config: SafetyConfig = SafetyConfig(),
+                 collision: CollisionGuard | None = None) -> None:
         self.description = description
         self.config = config
+        self.collision = collision
         lower, upper = description.limits()
         self.lower = lower + config.position_margin  # (dof,) rad, the band every command stays in
         self.upper = upper - config.position_margin
@@ -141,6 +157,8 @@ class SafetyFilter:
             raise ValueError(f"arm() needs a finite ({self.description.dof},) measured pose, got {q!r}")
         self._state[safety_kernel.LAST] = np.clip(q, self.lower, self.upper)
         self._state[safety_kernel.VELOCITY] = 0.0
+        if self.collision is not None:
+            self.collision.reset(self._state[safety_kernel.LAST])
         self._has_prev_goal = False
         self._clock[:] = float(now)
         self._armed = True
@@ -183,6 +201,10 @@ class SafetyFilter:
         if status >= safety_kernel.REFUSED:
             return self._refuse("refused_unarmed" if not self._armed else "refused_estop" if self._estopped
                                 else "refused_shape" if status & safety_kernel.WRONG_SHAPE else "refused_nonfinite")
+        if self.collision is not None:
+            checked = self.collision.check(q)  # q becomes what may be sent (scaled, or the last command)
+            if checked:
+                return self._collision(q, checked, flags, status)
         self._has_prev_goal = True
         actions: tuple[str, ...] = ()
         if self._soft_start:
@@ -215,6 +237,23 @@ class SafetyFilter:
         words += [f"clamped_velocity:{names[j]}" for j, f in enumerate(flags) if f & k.CLAMPED_VELOCITY]
         words += [f"clamped_acceleration:{names[j]}" for j, f in enumerate(flags) if f & k.CLAMPED_ACCELERATION]
         return tuple(words)
+
+    def _collision(self, q: np.ndarray, checked: int, flags: np.ndarray, status: int) -> SafetyResult:
+        """A step the collision guard slowed (`q`: the scaled command) or held (`q`: the last command);
+        `checked`: the guard's status, `flags`, `status`: the joint law's."""
+        words = self.collision.words(checked) if self.collision is not None else ()
+        if checked & STOP_ANY:
+            self._state[safety_kernel.LAST] = q
+            self._hold()
+            return SafetyResult(q=q, actions=words, accepted=False)
+        state = self._state
+        state[safety_kernel.LAST] = q
+        state[safety_kernel.VELOCITY] *= self.collision.scale if self.collision is not None else 1.0
+        self._has_prev_goal = False  # the goal was not followed at its own speed
+        self._holding = False
+        self._streaming = True
+        clamps = self._words(flags.tolist()) if status & safety_kernel.ANY_FLAG else ()
+        return SafetyResult(q, (("soft_start",) if self._soft_start else ()) + clamps + words, True)
 
     def _refuse(self, reason: str) -> SafetyResult:
         self._hold()

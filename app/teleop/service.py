@@ -19,12 +19,14 @@ import numpy as np
 import orjson
 
 from app.core.config import Settings
+from app.robots.collision_guard import CollisionConfig, make_guard
 from app.robots.description import get_robot
 from app.robots.driver import RobotDriver, RobotState
 from app.robots.factory import make_driver
 from app.robots.fast_kinematics import ToolPoseKernel
 from app.robots.kinematics import Kinematics
 from app.robots.safety import SafetyConfig, SafetyFilter
+from app.robots.workcell import Scene, default_scene, load_scene, save_scene
 from app.teleop.busy_poll import BusyPoller
 from app.teleop.cpu_pin import pin_loop_thread
 from app.teleop.hub import Hub
@@ -38,6 +40,9 @@ from app.wire.messages import OperatorFrame, event
 log = logging.getLogger("embody.service")
 
 Tap = Callable[[str, dict[str, Any]], None]  # (topic, message) -> None; must not block
+
+#: s between two events of the same collision/singularity kind
+GUARD_EVENT_INTERVAL = 0.5
 
 
 def _frame_record(seq: int, t: float | None, angles_deg: list[float], recv_t: float) -> dict[str, Any]:
@@ -64,9 +69,17 @@ class TeleopService:
         if driver is None:
             driver = make_driver(settings.driver, robot=settings.robot, control_rate_hz=settings.control_rate_hz)
         self.driver = driver
+        scene_file = settings.scene
+        self.scene: Scene = load_scene(scene_file) if scene_file is not None and scene_file.exists() \
+            else default_scene()
+        self.collision = make_guard(self.description, self.scene, CollisionConfig(
+            self_threshold=settings.collision_self_threshold, scene_threshold=settings.collision_scene_threshold,
+            singularity_slowdown=settings.singularity_slowdown, singularity_stop=settings.singularity_stop,
+        )) if settings.collision else None
         self.safety = SafetyFilter(self.description, SafetyConfig(
             position_margin=settings.position_margin, velocity_scale=settings.velocity_scale,
-            watchdog_timeout=settings.watchdog_timeout))
+            watchdog_timeout=settings.watchdog_timeout), collision=self.collision)
+        self._reported: dict[str, float] = {}  # collision/singularity event kind -> when last published
         self.kin = Kinematics(self.description)
         self.tool = ToolPoseKernel(self.kin)  # the tool pose of every target, one compiled call
         self.models = ModelStore(settings.models_dir, self.description.name, settings.max_upload_bytes)
@@ -210,6 +223,8 @@ class TeleopService:
         self.counters["targets"] += 1
         if not result.accepted:
             self.counters["held"] += 1
+        if result.actions:
+            self._report_guard(result.actions, now)
         live = self.live
         xyz = pose[:3]
         live.snapshot = Snapshot(now, seq, angles, sent, q_raw, xyz, result.actions, msg["out_of_range"],
@@ -217,6 +232,34 @@ class TeleopService:
         live.latency_us.append(msg["latency_us"])
         live.trail.append(xyz)
         return msg
+
+    def _report_guard(self, actions: tuple[str, ...], now: float) -> None:
+        """Publish the collision guard's slow-downs and stops as events, at most one per kind per
+        `GUARD_EVENT_INTERVAL` (the target's `safety` list carries every one)."""
+        for action in actions:
+            kind, _, detail = action.partition(":")
+            if not kind.startswith(("collision_", "singularity_")):
+                continue
+            if now - self._reported.get(kind, -1e9) < GUARD_EVENT_INTERVAL:
+                continue
+            self._reported[kind] = now
+            extra: dict[str, Any] = {}
+            if kind.startswith("collision_"):
+                pair, _, distance = detail.rpartition(":")
+                extra = {"pair": pair.split("/"), "distance_m": float(distance)}
+            else:
+                extra = {"condition_number": float(detail)}
+            self.emit(kind, action, **extra)
+
+    def set_scene(self, scene: Scene) -> None:
+        """Swap in a validated workcell (event-loop thread: between two commands), persisted atomically to
+        `settings.scene` when set, before the swap (a failed write changes nothing)."""
+        if self.settings.scene is not None:
+            save_scene(scene, self.settings.scene)
+        if self.collision is not None:
+            self.collision.set_scene(scene)
+        self.scene = scene
+        self.emit("scene", f"workcell: {len(scene.objects)} objects", objects=[o.name for o in scene.objects])
 
     async def _watchdog_loop(self) -> None:
         period = min(0.02, self.settings.watchdog_timeout / 4)
