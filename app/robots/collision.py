@@ -273,10 +273,20 @@ def _gen3_model(desc: RobotDescription, kin: Kinematics) -> CollisionModel:
                           tuple(i for i, c in enumerate(caps) if c.joint > 0), parents, placements)
 
 
+def _geometry_points(geometry: object) -> np.ndarray:
+    """Points whose convex hull contains a coal geometry (in its own frame): a mesh's vertices (as loaded,
+    scaled), a primitive's bounding-box corners (a capsule containing them contains the primitive)."""
+    if hasattr(geometry, "vertices") and hasattr(geometry, "num_vertices") and geometry.num_vertices > 0:
+        return np.asarray(geometry.vertices(), dtype=float).reshape(-1, 3)
+    geometry.computeLocalAABB()
+    lo, hi = np.asarray(geometry.aabb_local.min_), np.asarray(geometry.aabb_local.max_)
+    return np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+
+
 def _urdf_model(desc: RobotDescription, kin: Kinematics) -> CollisionModel:
     """Capsules fitted to the meshes of the URDF's collision elements; pairs: the SRDF's enabled ones."""
     model = kin.model
-    dirs = [str(desc.package_root)] if desc.package_root else []
+    dirs = [str(desc.package_root), str(desc.package_root.parent)] if desc.package_root else []
     geom = pin.buildGeomFromUrdf(model, str(desc.urdf_path), pin.GeometryType.COLLISION, package_dirs=dirs)
     caps: list[Capsule] = []
     children: dict[int, list[tuple[np.ndarray, np.ndarray]]] = {}
@@ -286,7 +296,7 @@ def _urdf_model(desc: RobotDescription, kin: Kinematics) -> CollisionModel:
     for obj in geom.geometryObjects:
         link = model.frames[obj.parentFrame].name
         joint = int(obj.parentJoint)
-        vertices = load_stl(Path(obj.meshPath)) * np.asarray(obj.meshScale)
+        vertices = _geometry_points(obj.geometry)
         placed = vertices @ obj.placement.rotation.T + obj.placement.translation  # in the joint's frame
         axes = _candidate_axes(children.get(joint, []))
         for a, b, r in fit_capsules(placed, axes):

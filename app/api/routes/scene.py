@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from fastapi import APIRouter, HTTPException, Request, status
+from fastapi import APIRouter, HTTPException, Request
 from pydantic import ValidationError
 
 from app.api.deps import ServiceDep, TokenDep
@@ -39,14 +39,14 @@ async def put_scene(request: Request, service: ServiceDep) -> dict[str, Any]:
     """Replace the workcell: validated in full, then swapped in whole; on any error nothing changes."""
     body = await request.body()
     if len(body) > MAX_SCENE_BYTES:
-        raise HTTPException(status.HTTP_413_REQUEST_ENTITY_TOO_LARGE,
+        raise HTTPException(413,
                             f"scene larger than {MAX_SCENE_BYTES} bytes (at most {MAX_OBJECTS} objects)")
     try:
         scene = SCENE_ADAPTER.validate_json(body)
     except ValidationError as err:
-        raise HTTPException(status.HTTP_422_UNPROCESSABLE_ENTITY, _problems(err)) from None
+        raise HTTPException(422, _problems(err)) from None
     try:
         service.set_scene(scene)
     except OSError as err:
-        raise HTTPException(status.HTTP_500_INTERNAL_SERVER_ERROR, f"could not store the scene: {err}") from None
+        raise HTTPException(500, f"could not store the scene: {err}") from None
     return scene.model_dump(mode="json")

@@ -1,0 +1,144 @@
+"""The collision model: capsules that contain Kinova's meshes, the SRDF's pairs, and the compiled distances
+against coal's on the same shapes (an independent forward kinematics and distance code)."""
+
+from __future__ import annotations
+
+from itertools import combinations
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from app.robots import collision_kernel as ck
+from app.robots import gen3
+from app.robots.collision import collision_model, fit_gen3, load_stl, srdf_disabled
+from app.robots.collision_guard import make_guard
+from app.robots.description import get_robot
+from app.robots.kinematics import Kinematics
+from app.robots.workcell import Box, Cylinder, Plane, Pose, Scene, Sphere, default_scene
+from tests.robots.collision_oracle import CoalOracle, gen3_assets
+
+GEN3 = get_robot("gen3")
+MODEL = collision_model("gen3")
+KIN = Kinematics(GEN3)
+LOWER, UPPER = GEN3.limits()
+ASSETS = gen3_assets()
+needs_assets = pytest.mark.skipif(ASSETS is None, reason="Kinova's meshes (shared/assets/gen3) are not here")
+
+#: a scene with one object of every shape, placed where the arm passes
+EVERY_SHAPE = Scene(objects=[
+    Box(name="table", shape="box", size=(1.4, 1.4, 0.04), pose=Pose(xyz=(0.0, 0.0, -0.02))),
+    Box(name="tilted", shape="box", size=(0.2, 0.1, 0.3), pose=Pose(xyz=(0.4, 0.2, 0.4), rpy=(0.3, -0.5, 1.0))),
+    Sphere(name="ball", shape="sphere", radius=0.08, pose=Pose(xyz=(0.3, -0.3, 0.5))),
+    Cylinder(name="post", shape="cylinder", radius=0.05, length=0.6, pose=Pose(xyz=(-0.3, 0.4, 0.3),
+                                                                               rpy=(0.2, 0.1, 0.0))),
+    Plane(name="wall", shape="plane", pose=Pose(xyz=(-0.6, 0.0, 0.0), rpy=(0.0, -1.5707963, 0.0))),
+])
+
+
+@needs_assets
+def test_every_mesh_vertex_lies_inside_its_links_capsules():
+    for link in gen3.LINKS[:-1]:
+        stem = "bracelet_no_vision_link" if link == "bracelet_link" else link
+        v = load_stl(ASSETS / "meshes" / f"{stem}.stl")
+        inside = np.zeros(len(v), dtype=bool)
+        for c in MODEL.capsules:
+            if c.link != link:
+                continue
+            a, b = np.array(c.a), np.array(c.b)
+            ab = b - a
+            t = np.clip((v - a) @ ab / max(ab @ ab, 1e-18), 0.0, 1.0)
+            inside |= np.linalg.norm(v - (a + np.outer(t, ab)), axis=1) <= c.radius
+        assert inside.all(), f"{link}: {np.count_nonzero(~inside)} vertices outside"
+
+
+@needs_assets
+def test_the_table_is_what_the_fit_gives():
+    fitted = fit_gen3(ASSETS / "meshes")
+    assert [(r[0], r[1], r[2], r[3]) for r in fitted] == [tuple(r) for r in gen3.COLLISION_CAPSULES]
+
+
+@needs_assets
+def test_checked_pairs_are_the_srdfs_enabled_ones():
+    disabled = srdf_disabled(ASSETS / "gen3.srdf")
+    enabled = {frozenset(p) for p in combinations(gen3.LINKS[:-1], 2)} - disabled
+    assert enabled == {frozenset(p) for p in gen3.COLLISION_PAIRS}
+    assert len(gen3.COLLISION_PAIRS) == 7
+
+
+def test_capsule_pairs_cover_exactly_the_link_pairs():
+    wanted = {frozenset(p) for p in gen3.COLLISION_PAIRS}
+    for i, j in MODEL.pairs:
+        assert frozenset((MODEL.capsules[i].link, MODEL.capsules[j].link)) in wanted
+    covered = {frozenset((MODEL.capsules[i].link, MODEL.capsules[j].link)) for i, j in MODEL.pairs}
+    assert covered == wanted
+    assert all(MODEL.capsules[c].link != "base_link" for c in MODEL.scene_capsules)
+
+
+@pytest.mark.parametrize("name", ["panda", "xarm7"])
+def test_other_arms_get_capsules_from_their_urdf_collision_meshes(name):
+    model = collision_model(name)
+    assert len(model.capsules) >= 7 and model.pairs and model.scene_capsules
+    links = {c.link for c in model.capsules}
+    for a, b in model.link_pairs:
+        assert a in links and b in links
+    guard = make_guard(get_robot(name))
+    d = guard.distances(np.array(get_robot(name).home))
+    assert np.all(np.isfinite(d))
+
+
+def _random_q(rng: np.random.Generator) -> np.ndarray:
+    return rng.uniform(LOWER, UPPER)
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 2**32 - 1))
+def test_compiled_distances_equal_coals_on_the_same_shapes(seed):
+    rng = np.random.default_rng(seed)
+    guard = make_guard(GEN3, EVERY_SHAPE)
+    oracle = CoalOracle(MODEL, KIN, EVERY_SHAPE)
+    for _ in range(5):
+        q = _random_q(rng)
+        ours, theirs = guard.distances(q), oracle.distances(q)
+        assert ours.shape == theirs.shape
+        apart = theirs > 0.0
+        near = apart & (theirs < ck.FAR)
+        # apart: exact (or within the search tolerance, always from below) where it matters, a lower bound when
+        # far; overlapping (coal's penetration depth): ours says contact too
+        assert np.all(ours[apart] <= theirs[apart] + 1e-7)
+        assert np.all(ours[near] >= theirs[near] - 2e-5 - 1e-7), np.abs(ours - theirs)[near].max()
+        assert np.all(ours[apart & ~near] >= ck.FAR - 2e-5 - 1e-7)
+        assert np.all(ours[~apart] <= 1e-7)
+
+
+def test_condition_number_is_the_translational_jacobians():
+    import pinocchio as pin
+
+    guard = make_guard(GEN3)
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        q = _random_q(rng)
+        jac = pin.computeFrameJacobian(KIN.model, KIN.data, q, KIN.tool_id, pin.LOCAL_WORLD_ALIGNED)
+        assert guard.condition_number(q) == pytest.approx(np.linalg.cond(jac[:3]), rel=1e-8)
+    assert guard.condition_number(np.zeros(7)) == np.inf  # straight up: the tool cannot move vertically
+
+
+@given(st.lists(st.floats(-1.0, 1.0), min_size=12, max_size=12))
+def test_segment_distance_is_the_minimum_over_both_segments(xs):
+    s, t = np.array(xs[:6]), np.array(xs[6:])
+    u = np.linspace(0.0, 1.0, 201)
+    ps = s[:3] + np.outer(u, s[3:] - s[:3])
+    pt = t[:3] + np.outer(u, t[3:] - t[:3])
+    brute = np.min(np.linalg.norm(ps[:, None, :] - pt[None, :, :], axis=2))
+    d = ck.segment_distance(s, t)
+    assert d <= brute + 1e-9
+    assert d >= brute - 0.02  # the grid's own resolution
+
+
+def test_default_scene_table_top_is_the_mounting_plane_and_reaches_0_6_m():
+    table = default_scene().objects[0]
+    assert isinstance(table, Box)
+    assert table.pose.xyz[2] + table.size[2] / 2 == pytest.approx(0.0)
+    assert table.size[0] / 2 >= 0.6 and table.size[1] / 2 >= 0.6
+    assert {o.name for o in default_scene().objects} == {"table", "operator"}

@@ -1,0 +1,155 @@
+"""`GET`/`PUT /api/scene` (validated in full, swapped whole, persisted atomically, token-guarded) and the live
+service: random and edge-of-range operator motion never yields a target in contact."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import math
+
+import numpy as np
+import pytest
+import websockets
+from fastapi.testclient import TestClient
+
+from app.operator.angles import PLAUSIBLE_HIGH_DEG, PLAUSIBLE_LOW_DEG
+from app.robots.collision import collision_model
+from app.robots.kinematics import Kinematics
+from app.robots.workcell import MAX_OBJECTS, default_scene, load_scene
+from tests.live import DEFAULT_BUNDLE, server_settings
+from tests.robots.collision_oracle import CoalOracle
+from tests.teleop.helpers import recv_json
+
+pytestmark = pytest.mark.skipif(not DEFAULT_BUNDLE.exists(), reason="no shipped bundle yet")
+
+BALL = {"name": "ball", "shape": "sphere", "radius": 0.1, "pose": {"xyz": [0.5, 0.3, 0.4], "rpy": [0, 0, 0]}}
+
+
+@pytest.fixture
+def client(tmp_path):
+    from app.teleop.app import create_app
+
+    with TestClient(create_app(server_settings(tmp_path, scene=tmp_path / "scene.json"))) as c:
+        yield c
+
+
+def _objects(client: TestClient) -> list[dict]:
+    r = client.get("/api/scene")
+    assert r.status_code == 200
+    return r.json()["objects"]
+
+
+def test_the_default_scene_is_served_and_checked(client):
+    names = [o["name"] for o in _objects(client)]
+    assert names == [o.name for o in default_scene().objects]
+    assert client.app.state.service.safety.collision is not None  # on by default
+
+
+def test_a_valid_scene_is_swapped_in_whole_and_persisted(client, tmp_path):
+    scene = {"objects": [*_objects(client), BALL]}
+    r = client.put("/api/scene", json=scene)
+    assert r.status_code == 200, r.text
+    assert [o["name"] for o in _objects(client)] == ["table", "operator", "ball"]
+    service = client.app.state.service
+    assert service.collision.scene.objects[-1].name == "ball"
+    assert any(e[1] == "ball" for e in service.collision.entries)
+    assert [o.name for o in load_scene(tmp_path / "scene.json").objects] == ["table", "operator", "ball"]
+
+
+def _bad_scenes() -> list[tuple[str, object]]:
+    box = {"name": "b", "shape": "box", "size": [0.1, 0.1, 0.1]}
+    return [
+        ("unknown shape", {"objects": [{"name": "c", "shape": "cone", "radius": 0.1}]}),
+        ("negative size", {"objects": [{**box, "size": [0.1, -0.1, 0.1]}]}),
+        ("zero radius", {"objects": [{"name": "s", "shape": "sphere", "radius": 0}]}),
+        ("NaN", '{"objects": [{"name": "s", "shape": "sphere", "radius": NaN}]}'),
+        ("infinite pose", '{"objects": [{"name": "b", "shape": "box", "size": [1, 1, 1], '
+                          '"pose": {"xyz": [Infinity, 0, 0]}}]}'),
+        ("10,000 objects", {"objects": [{**box, "name": f"b{i}"} for i in range(10_000)]}),
+        (f"{MAX_OBJECTS + 1} objects", {"objects": [{**box, "name": f"b{i}"} for i in range(MAX_OBJECTS + 1)]}),
+        ("wrong types", {"objects": [{**box, "size": "big"}]}),
+        ("string number", {"objects": [{"name": "s", "shape": "sphere", "radius": "0.1"}]}),
+        ("objects not a list", {"objects": {"name": "s"}}),
+        ("unknown field", {"objects": [{**box, "colour": "red"}]}),
+        ("duplicate names", {"objects": [box, box]}),
+        ("bad name", {"objects": [{**box, "name": "a/b:c"}]}),
+        ("huge size", {"objects": [{**box, "size": [1e9, 1, 1]}]}),
+        ("not JSON", "{objects"),
+        ("a list", [1, 2]),
+    ]
+
+
+@pytest.mark.parametrize(("case", "body"), _bad_scenes(), ids=[c for c, _ in _bad_scenes()])
+def test_bad_scenes_are_refused_with_a_clear_4xx_and_nothing_changes(client, tmp_path, case, body):
+    before = _objects(client)
+    service = client.app.state.service
+    entries = service.collision.entries
+    kwargs = {"content": body} if isinstance(body, str) else {"json": body}
+    r = client.put("/api/scene", headers={"content-type": "application/json"}, **kwargs)
+    assert r.status_code in (413, 422), (case, r.status_code, r.text)
+    detail = r.json()["detail"]
+    assert isinstance(detail, str) and (detail.startswith("invalid scene") or "larger than" in detail)
+    assert _objects(client) == before
+    assert service.collision.entries == entries
+    assert not (tmp_path / "scene.json").exists()
+    assert client.get("/api/health").status_code == 200
+
+
+def test_put_scene_needs_the_token_when_there_is_one(tmp_path):
+    from app.teleop.app import create_app
+
+    with TestClient(create_app(server_settings(tmp_path, api_token="s3cret"))) as c:
+        body = {"objects": [BALL]}
+        assert c.put("/api/scene", json=body).status_code == 401
+        assert c.get("/api/scene").status_code == 200
+        assert [o["name"] for o in c.get("/api/scene").json()["objects"]] == ["table", "operator"]
+        ok = c.put("/api/scene", json=body, headers={"Authorization": "Bearer s3cret"})
+        assert ok.status_code == 200
+        assert [o["name"] for o in c.get("/api/scene").json()["objects"]] == ["ball"]
+
+
+def _operator_angles(rng: np.random.Generator, n: int) -> list[list[float]]:
+    """Smooth random motion across the operator's plausible ranges, and poses at their edges."""
+    lo, hi = PLAUSIBLE_LOW_DEG, PLAUSIBLE_HIGH_DEG
+    mid, half = (lo + hi) / 2, (hi - lo) / 2
+    phase, freq = rng.uniform(0, 2 * math.pi, 12), rng.uniform(0.5, 3.0, 12)
+    out = []
+    corner = rng.integers(0, 2, 12)
+    for i in range(n):
+        t = i / 100.0
+        if (i // 50) % 2:  # edges: every angle at one end of its range, switching every half second
+            if i % 50 == 0:
+                corner = rng.integers(0, 2, 12)
+            out.append((np.where(corner, hi, lo)).tolist())
+        else:
+            out.append((mid + half * np.sin(freq * t + phase)).tolist())
+    return out
+
+
+def test_random_and_edge_of_range_operator_motion_never_yields_a_target_in_contact(make_server):
+    rng = np.random.default_rng(12)
+    frames = _operator_angles(rng, 1500)
+    with make_server(max_frame_rate_hz=1_000_000, watchdog_timeout=5.0) as live:
+        service = live.service
+        targets: list[np.ndarray] = []
+        service.taps.append(lambda topic, msg: targets.append(np.array(msg["q"])) if topic == "/robot/target"
+                            else None)
+
+        async def scenario():
+            async with websockets.connect(live.operator_url) as op:
+                await recv_json(op)  # welcome
+                for i, angles in enumerate(frames):
+                    await op.send(json.dumps({"type": "frame", "seq": i, "angles": angles}))
+                    if i % 20 == 0:
+                        await asyncio.sleep(0.01)
+                await asyncio.sleep(0.3)
+
+        asyncio.run(scenario())
+        assert len(targets) > 1000
+        oracle = CoalOracle(collision_model("gen3"), Kinematics(service.description), service.scene)
+        worst = min(oracle.min_distance(q) for q in targets)
+        assert worst > 0.0
+        steps = [(a, b) for a, b in zip(targets, targets[1:], strict=False) if not np.array_equal(a, b)]
+        for a, b in steps[:: max(1, len(steps) // 200)]:
+            for s in np.linspace(0.0, 1.0, 9)[1:-1]:
+                assert oracle.min_distance(a + s * (b - a)) > 0.0
