@@ -25,6 +25,7 @@ from app.console.human import HumanView
 from app.console.markers import Trail, add_targets
 from app.console.panel import Panel
 from app.console.urdf_view import UrdfView, load_urdf
+from app.console.workcell_view import WorkcellView
 
 log = logging.getLogger("embody.console")
 
@@ -83,6 +84,7 @@ class Console:
             log.warning("no operator figure: %s", exc)
         self.trail = Trail(self.server, "/base/trail")
         add_targets(self.server, "/base/targets")
+        self.workcell = WorkcellView(self.server, service, self.panel) if hasattr(service, "scene") else None
         # From the front right: the robot in front, the operator beside it, both at a glance.
         self.server.initial_camera.position = CAMERA_POSITION
         self.server.initial_camera.look_at = CAMERA_LOOK_AT
@@ -134,6 +136,8 @@ class Console:
                 if now >= next_panel:
                     next_panel = now + 1.0 / PANEL_HZ
                     self.panel.refresh()
+                    if self.workcell is not None:
+                        self.workcell.refresh()
             except Exception:  # noqa: BLE001 - a render error must not end the console
                 log.exception("console render failed")
             self.frames_rendered += 1

@@ -21,7 +21,9 @@ Q_THROUGH_TABLE = np.deg2rad([0.0, 110.0, 0.0, 105.0, 0.0, 80.0, 0.0])
 
 def _session(tmp_path, driver, script) -> tuple[TeleopService, list[dict]]:
     """Run `script(service, driver)` on a started in-process service; return the targets subscribers got."""
-    service = TeleopService(server_settings(tmp_path, subscriber_queue=5000), driver=driver)
+    # collision checking off: these sessions command the arm into the simulated table on purpose, to measure
+    # the contact (the guard would hold it before, tests/robots/test_collision_guard.py)
+    service = TeleopService(server_settings(tmp_path, subscriber_queue=5000, collision=False), driver=driver)
     got: list[dict] = []
 
     async def run() -> None:

@@ -100,12 +100,13 @@ def test_put_scene_needs_the_token_when_there_is_one(tmp_path):
 
     with TestClient(create_app(server_settings(tmp_path, api_token="s3cret"))) as c:
         body = {"objects": [BALL]}
+        auth = {"Authorization": "Bearer s3cret"}
         assert c.put("/api/scene", json=body).status_code == 401
-        assert c.get("/api/scene").status_code == 200
-        assert [o["name"] for o in c.get("/api/scene").json()["objects"]] == ["table", "operator"]
-        ok = c.put("/api/scene", json=body, headers={"Authorization": "Bearer s3cret"})
+        assert c.put("/api/scene", json=body, headers={"Authorization": "Bearer wrong"}).status_code == 401
+        assert [o["name"] for o in c.get("/api/scene", headers=auth).json()["objects"]] == ["table", "operator"]
+        ok = c.put("/api/scene", json=body, headers=auth)
         assert ok.status_code == 200
-        assert [o["name"] for o in c.get("/api/scene").json()["objects"]] == ["ball"]
+        assert [o["name"] for o in c.get("/api/scene", headers=auth).json()["objects"]] == ["ball"]
 
 
 def _operator_angles(rng: np.random.Generator, n: int) -> list[list[float]]:
