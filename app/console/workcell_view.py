@@ -12,6 +12,7 @@ client, as the panel's other controls do.
 from __future__ import annotations
 
 import logging
+import math
 from pathlib import Path
 from typing import Any
 
@@ -28,8 +29,6 @@ PLANE_EXTENT = 3.0  # m, the side of the square a plane is drawn as
 
 
 def _wxyz(rpy: tuple[float, float, float]) -> tuple[float, float, float, float]:
-    import math
-
     r, p, y = (v / 2.0 for v in rpy)
     cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
     return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,

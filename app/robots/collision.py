@@ -28,6 +28,7 @@ from functools import cache
 from itertools import combinations
 from pathlib import Path
 
+import coal
 import numpy as np
 import pinocchio as pin
 
@@ -99,8 +100,6 @@ class CollisionModel:
     def geometry_model(self, model: pin.Model) -> pin.GeometryModel:
         """The capsules as a coal `GeometryModel` on `model` (the description's reduced Pinocchio model), with
         the checked pairs registered (object names: `<link>#<k>`)."""
-        import coal
-
         geom = pin.GeometryModel()
         for k, cap in enumerate(self.capsules):
             a, b = np.array(cap.a), np.array(cap.b)

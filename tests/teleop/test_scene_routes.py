@@ -27,7 +27,7 @@ BALL = {"name": "ball", "shape": "sphere", "radius": 0.1, "pose": {"xyz": [0.5, 
 
 @pytest.fixture
 def client(tmp_path):
-    from app.teleop.app import create_app
+    from app.main import create_app
 
     with TestClient(create_app(server_settings(tmp_path, scene=tmp_path / "scene.json"))) as c:
         yield c
@@ -96,7 +96,7 @@ def test_bad_scenes_are_refused_with_a_clear_4xx_and_nothing_changes(client, tmp
 
 
 def test_put_scene_needs_the_token_when_there_is_one(tmp_path):
-    from app.teleop.app import create_app
+    from app.main import create_app
 
     with TestClient(create_app(server_settings(tmp_path, api_token="s3cret"))) as c:
         body = {"objects": [BALL]}
