@@ -16,38 +16,48 @@ work through `app.core.lazy.lazy`, so `embody --help` imports no torch, pinocchi
 from __future__ import annotations
 
 import argparse
-import importlib
 import sys
 
 from app import __version__
+from app import commands as serve_commands
+from app.core.errors import EmbodyError
+from app.experiment import commands as experiment_commands
+from app.learning import commands as learning_commands
+from app.recording import commands as recording_commands
+from app.robots import commands as robot_commands
+from app.sources import commands as source_commands
 
-COMMAND_MODULES = (
-    "app.robots.commands",
-    "app.learning.commands",
-    "app.commands",
-    "app.sources.commands",
-    "app.experiment.commands",
-    "app.recording.commands",
-)
+COMMAND_MODULES = (robot_commands, learning_commands, serve_commands, source_commands, experiment_commands,
+                   recording_commands)
+
+
+class Parser(argparse.ArgumentParser):
+    """Every parser of `embody`: a usage mistake is one line on stderr (exit 2), and each subcommand's handler
+    knows its own name (`args.command_prog`) for the one line its errors become."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(2, f"{self.prog}: {message} (see {self.prog} --help)\n")
+
+    def set_defaults(self, **kwargs: object) -> None:
+        if "func" in kwargs:
+            kwargs.setdefault("command_prog", self.prog)
+        super().set_defaults(**kwargs)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="embody", description=__doc__.splitlines()[0].strip(),
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = Parser(prog="embody", description=__doc__.splitlines()[0].strip(),
+                    formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--version", action="version", version=f"embody {__version__}")
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name in COMMAND_MODULES:
-        try:
-            module = importlib.import_module(name)
-        except ModuleNotFoundError as exc:
-            if exc.name and name.startswith(exc.name):  # that area is not built yet
-                continue
-            raise
+    for module in COMMAND_MODULES:
         module.register(subparsers)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run one subcommand. The project's own errors (a bundle, dataset, motion file or robot that cannot be
+    used) and the operating system's (a missing file, a folder that cannot be written) end as one line on
+    stderr and exit status 2; anything else is a bug and keeps its traceback."""
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
@@ -57,6 +67,9 @@ def main(argv: list[str] | None = None) -> int:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:
         return 130
+    except (EmbodyError, OSError) as exc:
+        print(f"{args.command_prog}: {exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -11,21 +11,15 @@ from pydantic import ValidationError
 
 from app.core.config import Settings
 from app.core.errors import EmbodyError
+from app.core.settings_args import overrides, validation_message
 from app.main import create_app
 
 
 def cli_main(args: argparse.Namespace) -> int:
-    overrides = {"host": args.host, "port": args.port, "viser_port": args.viser_port, "model": args.model,
-                 "robot": args.robot, "driver": args.driver, "robot_visual": args.robot_visual, "demo": args.demo,
-                 "api_token": args.token,
-                 "smoothing": args.smoothing, "busy_poll": args.busy_poll, "cpu": args.cpu, "realtime": args.realtime}
-    if args.no_viser:
-        overrides["viser"] = False
     try:
-        settings = Settings(**{k: v for k, v in overrides.items() if v is not None})
+        settings = Settings(**overrides(args, Settings))
     except ValidationError as exc:
-        for err in exc.errors():
-            print(f"embody serve: {err['msg'].removeprefix('Value error, ')}", file=sys.stderr)
+        print(f"embody serve: {validation_message(exc)}", file=sys.stderr)
         return 2
     logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s")
     try:

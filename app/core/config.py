@@ -28,13 +28,13 @@ def is_loopback(host: str) -> bool:
 class Settings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="EMBODY_", extra="ignore")
 
-    host: str = "127.0.0.1"
-    port: int = Field(8000, ge=0, le=65535)
-    viser_port: int = Field(8080, ge=0, le=65535)
-    #: Start the Viser scene (the console). Tests of the service alone switch it off.
-    viser: bool = True
-    model: Path | None = Field(None, description="bundle to activate at start (default: models/default.safetensors)")
-    robot: str = "gen3"
+    host: str = Field("127.0.0.1", description="bind address; beyond loopback an API token is required")
+    port: int = Field(8000, ge=0, le=65535, description="HTTP/WebSocket port")
+    viser_port: int = Field(8080, ge=0, le=65535, description="the 3D scene's port")
+    #: Tests of the service alone switch it off.
+    viser: bool = Field(True, description="start the Viser scene (the console); --no-viser: headless service")
+    model: Path | None = Field(None, description="bundle to activate at start (unset: models/default.safetensors)")
+    robot: str = Field("gen3", description="robot description (app.robots.description lists them)")
     driver: str = Field("sim", description="the arm: sim (kinematic, SimGen3) or mujoco (physics, MujocoGen3); "
                         "app.robots.factory lists the kinds")
     robot_visual: Literal["mesh", "primitive"] = Field(
@@ -77,14 +77,14 @@ class Settings(BaseSettings):
     subscriber_queue: int = Field(256, ge=1, description="messages a slow /ws/robot subscriber may fall behind")
 
     # smoothing of jittery IMU input (off by default): the One Euro filter
-    smoothing: Literal["none", "one_euro"] = "none"
+    smoothing: Literal["none", "one_euro"] = Field("none", description="filter jittery IMU input")
     one_euro_min_cutoff: float = Field(1.5, gt=0, description="Hz; lower: smoother when still")
     one_euro_beta: float = Field(0.05, ge=0, description="speed coefficient; higher: less lag when moving")
 
     # storage
-    models_dir: Path = Field(default_factory=paths.models_dir)
-    recordings_dir: Path = Field(default_factory=paths.recordings_dir)
-    max_upload_bytes: int = Field(20_000_000, ge=1024)
+    models_dir: Path = Field(default_factory=paths.models_dir, description="where bundles are stored")
+    recordings_dir: Path = Field(default_factory=paths.recordings_dir, description="where recordings are stored")
+    max_upload_bytes: int = Field(20_000_000, ge=1024, description="largest bundle upload accepted")
 
     @model_validator(mode="after")
     def _token_beyond_loopback(self) -> Settings:

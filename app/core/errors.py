@@ -16,6 +16,13 @@ class UnknownRobotError(EmbodyError, KeyError):
         return str(self.args[0]) if self.args else ""
 
 
+class UnknownProfileError(EmbodyError, KeyError):
+    """An operator profile number that does not exist; the message lists the ones that do."""
+
+    def __str__(self) -> str:
+        return str(self.args[0]) if self.args else ""
+
+
 class BundleError(EmbodyError, ValueError):
     """A model bundle that cannot be loaded: the message names what does not match."""
 

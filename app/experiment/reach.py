@@ -231,7 +231,10 @@ def report(results: dict[str, list[TrialLog]], settings: dict[str, Any]) -> str:
 
 
 def cli_main(args: Any) -> int:
-    profiles = [int(p) for p in args.participants.split(",")]
+    numbers = args.participants.split(",")
+    for number in numbers:  # an unknown one is refused before any server starts
+        get_profile(number)
+    profiles = [int(p) for p in numbers]
     pipelines = ["vae", "baseline"] if args.pipeline == "both" else [args.pipeline]
     results = {}
     for pipeline in pipelines:

@@ -520,12 +520,12 @@ def evaluate(bundle_path: Path | str, out_dir: Path | str, *, trials: int = 1000
     if trials < 2:
         raise ValueError(f"trials must be at least 2, got {trials}")
     start = time.perf_counter()
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     bundle = load_bundle(bundle_path)
     kin = Kinematics(get_robot(bundle.robot or "gen3"))
     if robot_dataset is None or isinstance(robot_dataset, str | Path):
         robot_dataset = load_robot_dataset(robot_dataset)
+    out = Path(out_dir)  # made once the inputs loaded: a refused bundle or dataset leaves nothing behind
+    out.mkdir(parents=True, exist_ok=True)
     m: dict[str, Any] = {"bundle": {"id": bundle.id, "path": str(bundle_path)}, "seed": seed, "command": command,
                          "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
                                     f"{torch.get_num_threads()} torch threads"}

@@ -19,6 +19,7 @@ from typing import Final
 import numpy as np
 from scipy.signal import lfilter
 
+from app.core.errors import UnknownProfileError
 from app.operator.angles import ANGLE_NAMES, N_ANGLES, PLAUSIBLE_HIGH_DEG, PLAUSIBLE_LOW_DEG
 from app.operator.model import NEUTRAL_ROBOT_DEG, Correspondence, robot_to_human
 
@@ -193,4 +194,4 @@ def get_profile(number: int) -> OperatorProfile:
     try:
         return PROFILES[int(number)]
     except (KeyError, ValueError):
-        raise KeyError(f"unknown operator profile {number!r}; profiles: {', '.join(map(str, PROFILES))}") from None
+        raise UnknownProfileError(f"unknown operator profile {number!r}; profiles: {', '.join(map(str, PROFILES))}") from None
