@@ -160,14 +160,17 @@ def seed_spread(train: Trainer, seeds: Sequence[int], data: StudyData, *, sweep_
 
 
 # -- trainers -------------------------------------------------------------------------------------------------
-def current_method(vae: Any, *, steps: int | None = None) -> Trainer:
+def current_method(vae: Any, *, steps: int | None = None, baseline: bool = True) -> Trainer:
     """The shipped method: `train_mapper` and `train_baseline` with their defaults (or `steps` optimiser steps)
-    over the fixed `vae`; pipelines "VAE pipeline" and "baseline" (FastPipeline)."""
+    over the fixed `vae`; pipelines "VAE pipeline" and "baseline" (FastPipeline; `baseline=False`: the VAE
+    pipeline alone)."""
 
     def train(pairs: Any, seed: int) -> dict[str, Pipeline]:
         mapper, _ = train_mapper(pairs, vae, seed=seed, steps=steps, progress=False)
-        baseline, _ = train_baseline(pairs, seed=seed, steps=steps, progress=False)
-        bundle = new_bundle(vae, mapper, baseline)
+        if not baseline:
+            return {"VAE pipeline": FastPipeline(new_bundle(vae, mapper)).batch}
+        base, _ = train_baseline(pairs, seed=seed, steps=steps, progress=False)
+        bundle = new_bundle(vae, mapper, base)
         return {"VAE pipeline": FastPipeline(bundle).batch, "baseline": FastPipeline(bundle, use_baseline=True).batch}
 
     return train
