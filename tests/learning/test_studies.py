@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import torch
 
 from app.learning.operator_dataset import split_actions
 from app.learning.studies import (
     FIGURES,
     PAIR_RATE_HZ,
     StudyData,
+    current_method,
     data_efficiency,
     demonstration,
     demonstration_pool,
@@ -21,6 +23,8 @@ from app.learning.studies import (
     spread_table,
 )
 from app.learning.sweeps import nominal_pipeline
+from app.learning.train import as_pairs
+from app.learning.vae import GRUVAE, VAEConfig
 from app.operator.actions import ACTIONS
 from app.operator.model import human_to_robot
 
@@ -101,3 +105,15 @@ def test_data_efficiency_reports_each_length(data, tmp_path):
     assert table.count("\n") == 3 and "| 0.05 |" in table and "nominal: profile 1 held-out tool median" in table
     efficiency_figure(rows, tmp_path / "eff.png")
     assert (tmp_path / "eff.png").stat().st_size > 5000
+
+
+def test_the_current_method_trains_the_pipelines_it_names(data):
+    torch.manual_seed(0)
+    vae = GRUVAE(VAEConfig())
+    pairs = as_pairs(data.p1)
+    both = current_method(vae, steps=3)(pairs, 0)
+    alone = current_method(vae, steps=3, baseline=False)(pairs, 0)
+    assert set(both) == {"VAE pipeline", "baseline"} and set(alone) == {"VAE pipeline"}
+    q = alone["VAE pipeline"](data.p1.angles[:5])
+    assert q.shape == (5, 7) and np.all(np.isfinite(q))
+    np.testing.assert_allclose(q, both["VAE pipeline"](data.p1.angles[:5]), atol=1e-9)  # same seed, same mapper
