@@ -2,7 +2,8 @@
 
 `run_training_job` runs in a separate process (the service starts it with multiprocessing spawn), reports
 progress through `report`, polls `should_stop` and returns the path of the new bundle. Importing this module
-has no side effects: a spawned child imports it safely.
+does nothing but define functions, so a spawned child starts quickly and without side effects: the modules
+that load torch are imported inside the functions that use them (tests/learning/test_train.py checks this).
 
 spec = {
     "kind": "mapper" | "full",
@@ -30,25 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from app.core.paths import data_dir
-from app.learning.bundle import load_bundle, new_bundle, save_bundle
-from app.learning.features import human_features
 from app.learning.input_ranges import of_metadata as ranges_of_metadata
-from app.learning.operator_dataset import build_operator_dataset, load_operator_dataset, save_operator_dataset
-from app.learning.pairs import load_pairs_from_recordings
-from app.learning.robot_dataset import load_robot_dataset
-from app.learning.train import (
-    Cancelled,
-    MapperTraining,
-    PairArrays,
-    as_pairs,
-    encode_means,
-    pipeline_joint_mae_deg,
-    train_baseline,
-    train_mapper,
-    train_vae,
-    trained_ranges,
-)
 
 Report = Callable[[dict[str, Any]], None]
 
@@ -67,6 +50,9 @@ def _file_hash(path: Path) -> str:
 
 def load_operator_pairs(path: Path) -> Any:
     """Operator pairs file -> PairArrays (angles, windows, split), via the operator dataset's own loader."""
+    from app.learning.operator_dataset import load_operator_dataset
+    from app.learning.train import as_pairs
+
     ds = load_operator_dataset(path)
     p = as_pairs(ds)
     p.hashes = [str(getattr(ds, "content_hash", ""))]
@@ -87,6 +73,10 @@ def _holdout(n: int, seed: int) -> np.ndarray:
 
 def _gather_pairs(spec: dict[str, Any]) -> tuple[Any, dict[str, Any]]:
     """All training pairs with a split (0 train, 1 held out) and the hashes of where they came from."""
+    from app.core.paths import data_dir
+    from app.learning.pairs import load_pairs_from_recordings
+    from app.learning.train import PairArrays
+
     seed = int(spec.get("seed", 0))
     angles, windows, split, hashes = [], [], [], {}
     recordings = [Path(p) for p in spec.get("recordings") or []]
@@ -100,6 +90,7 @@ def _gather_pairs(spec: dict[str, Any]) -> tuple[Any, dict[str, Any]]:
     if spec.get("include_base_pairs", True) and not base_path.exists():
         # A fresh install has no generated data: build the base pairs (about 10 s; only the robot windows are
         # used here, the latents are recomputed with the base encoder).
+        from app.learning.operator_dataset import build_operator_dataset, save_operator_dataset
 
         save_operator_dataset(build_operator_dataset(profile=1, vae=None, seed=0, progress=False), base_path)
     if spec.get("include_base_pairs", True) and base_path.exists():
@@ -121,6 +112,9 @@ def _gather_pairs(spec: dict[str, Any]) -> tuple[Any, dict[str, Any]]:
 def _evaluate(vae: Any, mapper: Any, pairs: Any) -> dict[str, float]:
     import torch
 
+    from app.learning.features import human_features
+    from app.learning.train import encode_means, pipeline_joint_mae_deg
+
     held = pairs.split == 1
     a, w = pairs.angles[held], pairs.windows[held]
     with torch.no_grad():
@@ -134,6 +128,16 @@ def _evaluate(vae: Any, mapper: Any, pairs: Any) -> dict[str, float]:
 def run_training_job(spec: dict[str, Any], report: Report, should_stop: Callable[[], bool]) -> str:
     """Run one job (see the module docstring); returns the new bundle's path. Raises `Cancelled` when stopped."""
     import torch
+
+    from app.learning.bundle import load_bundle, new_bundle, save_bundle
+    from app.learning.train import (
+        Cancelled,
+        MapperTraining,
+        train_baseline,
+        train_mapper,
+        train_vae,
+        trained_ranges,
+    )
 
     kind = spec.get("kind", "mapper")
     if kind not in ("mapper", "full"):
@@ -164,6 +168,8 @@ def run_training_job(spec: dict[str, Any], report: Report, should_stop: Callable
                                     should_stop=should_stop, progress_span=(0.0, 0.95))
         training["mapper"] = _brief(info)
     else:
+        from app.learning.robot_dataset import load_robot_dataset
+
         robot_ds = load_robot_dataset()
         vae_steps = spec.get("vae_steps")
         vae, vinfo = train_vae(robot_ds, base.vae.config, steps=int(vae_steps) if vae_steps else None, seed=seed,
