@@ -96,6 +96,13 @@ class Settings(BaseSettings):
         return self
 
     @model_validator(mode="after")
+    def _singularity_thresholds_in_order(self) -> Settings:
+        if not self.singularity_slowdown < self.singularity_stop:
+            raise ValueError(f"singularity_slowdown ({self.singularity_slowdown}) must be below singularity_stop "
+                             f"({self.singularity_stop})")
+        return self
+
+    @model_validator(mode="after")
     def _cpu_is_ours(self) -> Settings:
         if self.cpu is not None:
             if not hasattr(os, "sched_getaffinity"):

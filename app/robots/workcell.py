@@ -23,9 +23,10 @@ from pathlib import Path
 from typing import Annotated, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, field_validator
+from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, field_validator
 
 from app.core.atomic import write_bytes_atomic
+from app.core.errors import FormatError
 from app.robots import collision_kernel as ck
 
 MAX_OBJECTS = 64
@@ -148,9 +149,19 @@ def default_scene() -> Scene:
     ])
 
 
+class SceneFileError(FormatError):
+    """A scene file that is not a valid scene (the message names the file and the first problems)."""
+
+
 def load_scene(path: Path) -> Scene:
-    """A scene file; raises `ValueError` (pydantic's, with every problem listed) when it is not valid."""
-    return SCENE_ADAPTER.validate_json(Path(path).read_bytes())
+    """A scene file; raises `SceneFileError` (the file and its problems in one line) when it is not valid, and
+    `OSError` when it cannot be read."""
+    data = Path(path).read_bytes()
+    try:
+        return SCENE_ADAPTER.validate_json(data)
+    except ValidationError as err:
+        problems = "; ".join(f"{'.'.join(str(p) for p in e['loc']) or 'file'}: {e['msg']}" for e in err.errors()[:5])
+        raise SceneFileError(f"{path}: not a valid scene: {problems}") from None
 
 
 def save_scene(scene: Scene, path: Path) -> None:

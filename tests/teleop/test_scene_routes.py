@@ -154,3 +154,18 @@ def test_random_and_edge_of_range_operator_motion_never_yields_a_target_in_conta
         for a, b in steps[:: max(1, len(steps) // 200)]:
             for s in np.linspace(0.0, 1.0, 9)[1:-1]:
                 assert oracle.min_distance(a + s * (b - a)) > 0.0
+
+
+def test_a_bad_scene_file_or_threshold_order_is_one_clear_error(tmp_path):
+    from pydantic import ValidationError
+
+    from app.core.config import Settings
+    from app.robots.workcell import SceneFileError
+    from app.teleop.service import TeleopService
+
+    bad = tmp_path / "cell.json"
+    bad.write_text('{"objects": [{"name": "x", "shape": "cone"}]}')
+    with pytest.raises(SceneFileError, match="cell.json: not a valid scene: objects.0"):
+        TeleopService(server_settings(tmp_path, scene=bad))
+    with pytest.raises(ValidationError, match="must be below singularity_stop"):
+        Settings(singularity_slowdown=40.0)
