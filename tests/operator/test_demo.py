@@ -39,11 +39,16 @@ def test_the_loop_wraps_smoothly_and_time_keeps_counting(demo):
 
 
 def test_a_frame_costs_microseconds(demo):
-    it = demo.frames()
-    start = time.perf_counter()
-    for _ in itertools.islice(it, 20000):
-        pass
-    assert (time.perf_counter() - start) / 20000 < 50e-6
+    # A frame is a list lookup: measured 0.49-0.77 us per frame at load average 8 on 2 cores. The best of five
+    # runs of 20,000 frames (preemption only lengthens a run) must stay under 3 us, 4x the slowest seen.
+    runs = []
+    for _ in range(5):
+        it = demo.frames()
+        start = time.perf_counter()
+        for _ in itertools.islice(it, 20000):
+            pass
+        runs.append((time.perf_counter() - start) / 20000)
+    assert min(runs) < 3e-6, runs
 
 
 def test_seed_action_subset_and_rate_are_honoured():

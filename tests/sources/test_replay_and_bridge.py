@@ -40,10 +40,13 @@ def test_replay_sends_every_frame_on_the_file_timestamps(operator_server):
     np.testing.assert_allclose([f["t"] for _, f in frames], t, atol=1e-9)  # the file's clock, rate 1
     arrival = np.array([a for a, _ in frames])
     gap_error = np.abs(np.diff(arrival) - np.diff(t))
+    # A functional bound: the benchmark holds the real figures (bench/RESULTS.md, motion sources, replay: send
+    # median 0.22-0.26 ms, arrival median 0.25-0.50 ms). Here, on a machine loaded beyond its 2 cores (load
+    # average 11), this median reached 4.98 ms and a 2 ms bound failed one run in three.
     assert np.median(gap_error) < 0.005, f"median step error {np.median(gap_error) * 1e3:.2f} ms"
     span_error = (arrival[-1] - arrival[0]) - (t[-1] - t[0])
     assert abs(span_error) < 0.03  # drift-free: the last frame is due at its own timestamp
-    assert summary.timing()[0] < 0.004
+    assert summary.timing()[0] < 0.004  # functional, as above (send median 1.3 ms seen at load average 11)
     assert operator_server.hellos[0]["name"] == "test replay"
 
 
@@ -177,7 +180,9 @@ def test_bridge_forwards_udp_joint_angles_as_frames(operator_server):
     c = bridge.assembler.counters
     assert (c.other_types, c.other_characters, c.truncated) == (1, 1, 1)
     assert bridge.stats.frames_sent == 20
-    med, _p99 = bridge.stats.latency()  # the tail is the benchmark's business (bench/bench_sources.py)
+    med, _p99 = bridge.stats.latency()
+    # functional: bench/bench_sources.py holds the real figure (bench/RESULTS.md, Xsens bridge: median
+    # 0.19-0.26 ms, p99 2.2-3.6 ms); this bound only says the bridge forwards within milliseconds
     assert 0 < med < 0.005
 
 
