@@ -611,8 +611,8 @@ def cli_main(args: argparse.Namespace) -> int:
         ds, digest = _operator_pairs(None, vae, args.seed, rebuild=True, save=d.main)
         pairs = as_pairs(ds)
         mt = _mapper_schedule(args)
-        mapper, minfo = train_mapper(pairs, vae, seed=args.seed, training=mt, device=args.device)
-        baseline, binfo = train_baseline(pairs, seed=args.seed, training=mt, device=args.device)
+        mapper, minfo = train_mapper(pairs, vae, seed=args.seed, steps=args.steps, training=mt, device=args.device)
+        baseline, binfo = train_baseline(pairs, seed=args.seed, steps=args.steps, training=mt, device=args.device)
         metrics = {**_vae_metrics(vinfo), **_pair_metrics(vae, mapper, baseline, pairs)}
         bundle = new_bundle(vae, mapper, baseline, dataset_hashes={**hashes, "operator_profile1": digest},
                             training={"vae": _brief(vinfo), "mapper": _brief(minfo), "baseline": _brief(binfo),
