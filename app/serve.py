@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import socket
 import sys
 
 import uvicorn
@@ -22,14 +23,25 @@ def cli_main(args: argparse.Namespace) -> int:
         print(f"embody serve: {validation_message(exc)}", file=sys.stderr)
         return 2
     logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    # Bound here, before the app exists: `--port 0` becomes a free port that the app (the demo operator's URL)
+    # and the line below report, and a port in use is one clear error.
+    try:
+        sock = socket.create_server((settings.host, settings.port),
+                                    family=socket.AF_INET6 if ":" in settings.host else socket.AF_INET)
+    except OSError as exc:
+        print(f"embody serve: cannot listen on {settings.host}:{settings.port}: {exc.strerror}", file=sys.stderr)
+        return 2
+    settings = settings.model_copy(update={"port": sock.getsockname()[1]})
     try:
         app = create_app(settings)
     except EmbodyError as exc:  # an unknown driver or robot, a driver that cannot drive that robot
+        sock.close()
         print(f"embody serve: {exc}", file=sys.stderr)
         return 2
     print(f"embody: console http://{settings.host}:{settings.port}  scene http://{settings.host}:{settings.port}"
           f"/scene/  docs http://{settings.host}:{settings.port}/docs", flush=True)
-    uvicorn.run(app, host=settings.host, port=settings.port, log_level=args.log_level,
-                ws_max_size=1 << 20, ws_ping_interval=20, ws_ping_timeout=20,
-                ws_per_message_deflate=settings.ws_compression)
+    config = uvicorn.Config(app, host=settings.host, port=settings.port, log_level=args.log_level,
+                            ws_max_size=1 << 20, ws_ping_interval=20, ws_ping_timeout=20,
+                            ws_per_message_deflate=settings.ws_compression)
+    uvicorn.Server(config).run(sockets=[sock])
     return 0

@@ -43,7 +43,7 @@ def test_frames_become_safe_targets_for_subscribers(live_server):
     for t in targets:
         assert len(t["q"]) == 7 and len(t["q_raw"]) == 7
         assert len(t["tool"]["xyz"]) == 3 and len(t["tool"]["quat_wxyz"]) == 4
-        assert isinstance(t["latency_us"], int) and 0 <= t["latency_us"]
+        assert isinstance(t["latency_us"], int) and t["latency_us"] >= 0
         assert isinstance(t["safety"], list)
         assert _within_limits(live_server.service, t["q"])
     assert any("soft_start" in a for a in targets[0]["safety"])  # the first target ramps, it does not jump
