@@ -22,48 +22,59 @@ def run(coro):
     return asyncio.run(asyncio.wait_for(coro, 60))
 
 
-def test_a_flood_beyond_2000_frames_per_second_is_refused_and_the_socket_stays_open(live_server):
-    """The default limit (a token bucket of 2,000 frames/s with 0.1 s of burst): of frames sent back to back,
-    each is either served (a target on /ws/robot) or refused with a flood error naming its seq, never both;
-    the served ones are at least the burst and at most the burst plus what the rate refilled meanwhile."""
-    n = 1500
+async def _flood(live, n: int) -> tuple[set[int], set[int], float, dict]:
+    """Send n frames back to back: (seqs served as targets, seqs refused as a flood, seconds until each frame
+    was answered one way or the other, the target of one paced frame sent after a pause)."""
+    async with websockets.connect(live.robot_url) as robot, websockets.connect(live.operator_url) as op:
+        await recv_json(op)
+        t0 = time.perf_counter()
+        for seq in range(n):
+            await op.send(frame(seq, wave(seq)))
+        served, refused = set(), set()
 
-    async def scenario():
-        async with websockets.connect(live_server.robot_url) as robot, \
-                websockets.connect(live_server.operator_url) as op:
-            await recv_json(op)
-            t0 = time.perf_counter()
-            for seq in range(n):
-                await op.send(frame(seq, wave(seq)))
-            served, refused = set(), set()
+        async def targets():
+            while len(served) + len(refused) < n:
+                msg = await recv_json(robot, 10)
+                if msg["type"] == "target":
+                    served.add(msg["seq"])
 
-            async def targets():
-                while len(served) + len(refused) < n:
-                    msg = await recv_json(robot, 10)
-                    if msg["type"] == "target":
-                        served.add(msg["seq"])
+        async def errors():
+            while len(served) + len(refused) < n:
+                try:
+                    msg = await recv_json(op, 0.5)
+                except TimeoutError:
+                    continue
+                assert msg["type"] == "error" and "flood" in msg["detail"], msg
+                assert f"{live.service.settings.max_frame_rate_hz:.0f} frames/s" in msg["detail"], msg
+                refused.add(msg["seq"])
 
-            async def errors():
-                while len(served) + len(refused) < n:
-                    try:
-                        msg = await recv_json(op, 0.5)
-                    except TimeoutError:
-                        continue
-                    assert msg["type"] == "error" and "flood" in msg["detail"], msg
-                    assert "2000 frames/s" in msg["detail"], msg
-                    refused.add(msg["seq"])
+        await asyncio.gather(targets(), errors())
+        elapsed = time.perf_counter() - t0
+        await asyncio.sleep(0.3)  # the bucket refills: the same socket serves again
+        await op.send(frame(n, wave(n)))
+        after = await recv_until(robot, lambda m: m["type"] == "target")
+        return served, refused, elapsed, after
 
-            await asyncio.gather(targets(), errors())
-            elapsed = time.perf_counter() - t0
-            await asyncio.sleep(0.2)  # the bucket refills: the same socket serves again
-            await op.send(frame(n, wave(n)))
-            after = await recv_until(robot, lambda m: m["type"] == "target")
-            return served, refused, elapsed, after
 
-    served, refused, elapsed, after = run(scenario())
+def test_frames_beyond_the_rate_limit_are_refused_and_the_socket_stays_open(make_server):
+    """The limiter (a token bucket, a tenth of a second of burst) at 200 frames/s, far below what the service
+    handles even on a loaded machine: each frame is served or refused with a flood error naming its seq, never
+    both, and the served ones are the burst plus what the rate refilled meanwhile, at most."""
+    with make_server(max_frame_rate_hz=200.0) as live:
+        served, refused, elapsed, after = run(_flood(live, 600))
+    assert served | refused == set(range(600)) and not served & refused
+    assert 20 <= len(served) <= 20 + 200 * elapsed + 1, (len(served), elapsed)
+    assert after["seq"] == 600
+
+
+def test_the_default_flood_limit_is_2000_frames_per_second(live_server):
+    """At the default limit a back-to-back client is served at most the 200-frame burst plus 2,000 frames/s of
+    the time its frames took (on a machine slower than that limit, as this one at load average 15, all are)."""
+    assert live_server.service.settings.max_frame_rate_hz == 2000.0
+    n = 3000
+    served, refused, elapsed, after = run(_flood(live_server, n))
     assert served | refused == set(range(n)) and not served & refused
-    assert refused, "nothing was refused"
-    assert 200 <= len(served) <= 200 + 2000 * elapsed + 1, (len(served), elapsed)
+    assert min(n, 200) <= len(served) <= 200 + 2000 * elapsed + 1, (len(served), elapsed)
     assert after["seq"] == n
 
 
