@@ -7,15 +7,23 @@ table and the operator's box, the swept check from the previous command, MoveIt 
 condition number: one compiled call) timed alone; then the whole `SafetyFilter.filter` with and without the
 guard, alternating command by command so load hits both alike. Warm: back to back; cold: each call after a
 5 ms sleep (the idle between frames at 200 Hz). For scale, Pinocchio + coal's `computeDistances` on the same
-capsules plus the two boxes (one configuration, no swept check). `python -m bench --only collision`.
+capsules plus the two boxes (one configuration, no swept check). Last, the service's own entry point
+(`TeleopService.handle_values`: networks, filter, driver, tool pose) with collision checking on and off, two
+services side by side with the shipped bundle, frame by frame alternating, each after 5 ms idle.
+`python -m bench --only collision`.
 """
 
 from __future__ import annotations
 
+import asyncio
 import os
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
 
 COLD_GAP_S = 0.005
 TARGET_P99_US = 30.0
@@ -46,6 +54,36 @@ def _stats(us: list[float]) -> str:
 
 def _p99(us: list[float]) -> float:
     return float(np.percentile(np.asarray(us), 99))
+
+
+def _service_frames(n: int) -> dict[bool, list[float]]:
+    """Cold `handle_values` per frame (us) for a service with and without collision checking."""
+    from app.core.config import Settings
+    from app.teleop.service import TeleopService
+    from bench.bench_latency import _angles
+
+    frames = [_angles(i, 200.0) for i in range(n)]
+
+    async def measure(tmp: str) -> dict[bool, list[float]]:
+        services = {on: TeleopService(Settings(models_dir=ROOT / "models", recordings_dir=Path(tmp), viser=False,
+                                               collision=on)) for on in (True, False)}
+        for svc in services.values():
+            await svc.start()
+        try:
+            out: dict[bool, list[float]] = {True: [], False: []}
+            for i, angles in enumerate(frames):
+                for on, svc in services.items():
+                    time.sleep(COLD_GAP_S)
+                    t0 = time.perf_counter_ns()
+                    svc.handle_values(i, None, angles, t0)
+                    out[on].append((time.perf_counter_ns() - t0) / 1000)
+            return out
+        finally:
+            for svc in services.values():
+                await svc.stop()
+
+    with tempfile.TemporaryDirectory(prefix="embody-bench-") as tmp:
+        return asyncio.run(measure(tmp))
 
 
 def run(quick: bool = False) -> str:
@@ -129,6 +167,7 @@ def run(quick: bool = False) -> str:
         t0 = time.perf_counter_ns()
         pin.computeDistances(kin.model, data, geom, gdata, q)
         coal_us.append((time.perf_counter_ns() - t0) / 1000)
+    service_us = _service_frames(n_cold)
     load_end = os.getloadavg()
 
     p99 = _p99(warm_check)
@@ -151,6 +190,10 @@ def run(quick: bool = False) -> str:
         f"| `SafetyFilter.filter` without it | {_stats(f_warm['without'])} | {_stats(f_cold['without'])} |",
         f"| Pinocchio + coal `computeDistances`, same capsules and boxes (one configuration) | "
         f"{_stats(coal_us)} | - |",
+        f"| `TeleopService.handle_values` (a whole frame), collision checking on | - | "
+        f"{_stats(service_us[True])} |",
+        f"| `TeleopService.handle_values`, collision checking off (`EMBODY_COLLISION=false`) | - | "
+        f"{_stats(service_us[False])} |",
         "",
         f"Target <= {TARGET_P99_US:.0f} us p99 warm for the guard's per-command work: {verdict} it "
         f"({p99:.1f} us).",

@@ -241,7 +241,8 @@ MESSAGES: Final[dict[str, type[Message]]] = {
 TARGET_KEYS: Final = tuple(TargetMessage.model_fields)
 
 
-EVENT_KINDS = ("estop", "reset", "watchdog_hold", "model_switch", "operator", "training", "recording", "source")
+EVENT_KINDS = ("estop", "reset", "watchdog_hold", "model_switch", "operator", "training", "recording", "source",
+               "collision_slowdown", "collision_stop", "singularity_slowdown", "singularity_stop", "scene")
 
 
 def event(kind: str, detail: str | None = None, **extra: Any) -> dict[str, Any]:
