@@ -6,6 +6,7 @@ from __future__ import annotations
 import asyncio
 import json
 import math
+import time
 
 import numpy as np
 import pytest
@@ -169,3 +170,32 @@ def test_a_bad_scene_file_or_threshold_order_is_one_clear_error(tmp_path):
         TeleopService(server_settings(tmp_path, scene=bad))
     with pytest.raises(ValidationError, match="must be below singularity_stop"):
         Settings(singularity_slowdown=40.0)
+
+
+def test_collision_reports_reach_the_target_and_are_events_at_most_twice_a_second(tmp_path):
+    from app.teleop.service import GUARD_EVENT_INTERVAL, TeleopService
+
+    service = TeleopService(server_settings(tmp_path))
+    into_table = np.radians([0.0, 130.0, 0.0, -20.0, 0.0, 0.0, 0.0])
+    messages: list[dict] = []
+
+    async def run() -> float:
+        await service.start()
+        try:
+            start = time.perf_counter()
+            for _ in range(400):  # 1.6 s of a demonstration-like stream into the table
+                messages.append(service.command_direct(into_table))
+                await asyncio.sleep(0.004)
+            return time.perf_counter() - start
+        finally:
+            await service.stop()
+
+    elapsed = asyncio.run(asyncio.wait_for(run(), 60))
+    reported = [w for m in messages for w in m["safety"] if w.startswith("collision_")]
+    assert reported and all(w.split(":")[1].endswith("/table") for w in reported)
+    events = [e for e in service.live.events if e["kind"].startswith("collision_")]
+    assert events and all(e["distance_m"] < 0.02 and e["pair"][1] == "table" for e in events)
+    for kind in {e["kind"] for e in events}:
+        assert sum(e["kind"] == kind for e in events) <= elapsed / GUARD_EVENT_INTERVAL + 1
+    oracle = CoalOracle(collision_model("gen3"), Kinematics(service.description), service.scene)
+    assert min(oracle.min_distance(np.array(m["q"])) for m in messages) > 0.0
