@@ -32,8 +32,7 @@ log = logging.getLogger("embody")
 
 def create_app(settings: Settings | None = None, driver: RobotDriver | None = None) -> FastAPI:
     settings = settings or Settings()
-    service = TeleopService(settings, driver=driver)
-    service.scene_targets = target_boxes(TARGETS)  # what recordings show in Foxglove's 3D panel
+    service = TeleopService(settings, driver=driver, scene_targets=target_boxes(TARGETS))
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:

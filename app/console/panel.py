@@ -16,12 +16,14 @@ import time
 from typing import Any
 
 from app.console.plots import LatencyPlot, LossPlot
+from app.learning.jobs import TRAINING_KINDS
 from app.operator.actions import ACTION_NAMES
 from app.operator.angles import MOTION_NAMES
 from app.recording.lerobot_export import EPISODE_KINDS, export_archive
-from app.recording.recorder import recordings_for
-from app.session.calibration import Calibration, start_retrain
+from app.recording.topics import RECORDING_KINDS
+from app.session.calibration import Calibration
 from app.session.demonstration import session_for
+from app.session.retrain import start_retrain
 
 log = logging.getLogger("embody.console")
 
@@ -38,7 +40,7 @@ class Panel:
     def __init__(self, server: Any, service: Any) -> None:
         self.server = server
         self.service = service
-        self.recordings = recordings_for(service)
+        self.recordings = service.recordings
         self.demos = session_for(service)
         self.calibration: Any = None
         self.recording_id: str | None = None
@@ -71,7 +73,7 @@ class Panel:
             self.rollback_btn.on_click(self._guard(lambda: self._rollback()))
         with gui.add_folder("Recording"):
             self.rec_name = gui.add_text("Name", "session")
-            self.rec_kind = gui.add_dropdown("Kind", ("teleop", "demonstration", "calibration"))
+            self.rec_kind = gui.add_dropdown("Kind", RECORDING_KINDS)
             self.rec_btn = gui.add_button("Start recording", color="red")
             self.rec_md = gui.add_markdown("not recording")
             self.rec_btn.on_click(self._guard(lambda: self._toggle_recording()))
@@ -97,7 +99,7 @@ class Panel:
             self.discard_btn.on_click(self._guard(lambda: self._discard()))
             self.calib_btn.on_click(self._guard(lambda: self._calibrate()))
         with gui.add_folder("Retraining", expand_by_default=False):
-            self.train_kind = gui.add_dropdown("Kind", ("mapper", "full"))
+            self.train_kind = gui.add_dropdown("Kind", TRAINING_KINDS)
             self.train_recs = gui.add_text("Recordings", "", hint="comma-separated ids; empty: every demonstration "
                                            "and calibration recording")
             self.train_steps = gui.add_number("Steps", 0, min=0, max=200_000, step=100,
@@ -303,7 +305,8 @@ class Panel:
             if not recs:
                 raise ValueError("no demonstration recordings yet: keep a few takes first")
             steps = int(self.train_steps.value) or None
-            self.job_id = start_retrain(self.service, recs, kind=self.train_kind.value, steps=steps)
+            self.job_id = start_retrain(self.service, self.recordings.store, recs, kind=self.train_kind.value,
+                                        steps=steps).id
             self.notify("retraining", f"job {self.job_id} on {len(recs)} recording(s)")
         except Exception as exc:  # noqa: BLE001
             self._error("retrain not started", exc)

@@ -5,14 +5,7 @@ progress through `report`, polls `should_stop` and returns the path of the new b
 does nothing but define functions, so a spawned child starts quickly and without side effects: the modules
 that load torch are imported inside the functions that use them (tests/learning/test_train.py checks this).
 
-spec = {
-    "kind": "mapper" | "full",
-    "base_bundle": path,            # the bundle to start from (its VAE encodes the recordings' windows)
-    "recordings": [paths],          # MCAP demonstrations (app.learning.pairs)
-    "include_base_pairs": bool,     # add data/operator_profile1.safetensors when it exists (default True)
-    "seed": int, "steps": int | None (mapper steps), "vae_steps": int | None ("full" only),
-    "out_dir": path,
-}
+A job is a `TrainingSpec` (its kinds, `TRAINING_KINDS`, checked there and nowhere else).
 
 "mapper": the base VAE is kept; the base mapper is fine-tuned (Adam 3e-4) on the pairs, latents recomputed with
 the base encoder. "full": the VAE is retrained on the robot dataset, then a new mapper and baseline are trained
@@ -27,13 +20,39 @@ import copy
 import hashlib
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, Final, Literal, get_args
 
 import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from app.learning.input_ranges import of_metadata as ranges_of_metadata
 
 Report = Callable[[dict[str, Any]], None]
+TrainingKind = Literal["mapper", "full"]
+TRAINING_KINDS: Final[tuple[str, ...]] = get_args(TrainingKind)
+
+
+class TrainingSpec(BaseModel):
+    """One retraining job: what it starts from, what it learns from, how long, where the new bundle goes."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    kind: TrainingKind = Field("mapper", description="mapper: fine-tune the base mapper; full: VAE + mapper + "
+                               "baseline retrained")
+    base_bundle: Path = Field(description="the bundle to start from (its VAE encodes the recordings' windows)")
+    recordings: list[Path] = Field(default_factory=list, description="MCAP demonstrations (app.learning.pairs)")
+    include_base_pairs: bool = Field(True, description="add data/operator_profile1.safetensors (built if missing)")
+    seed: int = 0
+    steps: int | None = Field(None, ge=1, description="mapper steps (default: the fast schedule)")
+    vae_steps: int | None = Field(None, ge=1, description='VAE steps ("full" only)')
+    out_dir: Path = Field(Path("."), description="where the new bundle is written")
+
+    @field_validator("kind", mode="before")
+    @classmethod
+    def _known_kind(cls, value: Any) -> Any:
+        if value not in TRAINING_KINDS:
+            raise ValueError(f"unknown training kind {value!r}; kinds: {', '.join(TRAINING_KINDS)}")
+        return value
 
 HOLDOUT_FRACTION = 0.15
 FINE_TUNE_LR = 3e-4
@@ -71,15 +90,15 @@ def _holdout(n: int, seed: int) -> np.ndarray:
     return mask
 
 
-def _gather_pairs(spec: dict[str, Any]) -> tuple[Any, dict[str, Any]]:
+def _gather_pairs(spec: TrainingSpec) -> tuple[Any, dict[str, Any]]:
     """All training pairs with a split (0 train, 1 held out) and the hashes of where they came from."""
     from app.core.paths import data_dir
     from app.learning.pairs import load_pairs_from_recordings
     from app.learning.train import PairArrays
 
-    seed = int(spec.get("seed", 0))
+    seed = spec.seed
     angles, windows, split, hashes = [], [], [], {}
-    recordings = [Path(p) for p in spec.get("recordings") or []]
+    recordings = spec.recordings
     if recordings:
         a, w = load_pairs_from_recordings(recordings)
         angles.append(a)
@@ -87,13 +106,13 @@ def _gather_pairs(spec: dict[str, Any]) -> tuple[Any, dict[str, Any]]:
         split.append(np.where(_holdout(len(a), seed), 1, 0).astype(np.uint8))
         hashes["recordings"] = {p.name: _file_hash(p)[:16] for p in recordings}
     base_path = data_dir() / "operator_profile1.safetensors"
-    if spec.get("include_base_pairs", True) and not base_path.exists():
+    if spec.include_base_pairs and not base_path.exists():
         # A fresh install has no generated data: build the base pairs (about 10 s; only the robot windows are
         # used here, the latents are recomputed with the base encoder).
         from app.learning.operator_dataset import build_operator_dataset, save_operator_dataset
 
         save_operator_dataset(build_operator_dataset(profile=1, vae=None, seed=0, progress=False), base_path)
-    if spec.get("include_base_pairs", True) and base_path.exists():
+    if spec.include_base_pairs and base_path.exists():
         base = load_operator_pairs(base_path)
         s = base.split if base.split is not None else np.where(_holdout(len(base.angles), seed), 1, 0)
         angles.append(base.angles)
@@ -125,8 +144,9 @@ def _evaluate(vae: Any, mapper: Any, pairs: Any) -> dict[str, float]:
             "joint_mae_deg_per_joint": [round(float(v), 4) for v in joint], "pairs": int(held.sum())}
 
 
-def run_training_job(spec: dict[str, Any], report: Report, should_stop: Callable[[], bool]) -> str:
-    """Run one job (see the module docstring); returns the new bundle's path. Raises `Cancelled` when stopped."""
+def run_training_job(spec: TrainingSpec | dict[str, Any], report: Report, should_stop: Callable[[], bool]) -> str:
+    """Run one job (see the module docstring); returns the new bundle's path. Raises `Cancelled` when stopped,
+    a `ValueError` (pydantic's ValidationError) for a spec that is not a `TrainingSpec`."""
     import torch
 
     from app.learning.bundle import load_bundle, new_bundle, save_bundle
@@ -139,24 +159,18 @@ def run_training_job(spec: dict[str, Any], report: Report, should_stop: Callable
         trained_ranges,
     )
 
-    kind = spec.get("kind", "mapper")
-    if kind not in ("mapper", "full"):
-        raise ValueError(f"unknown training kind {kind!r}; kinds: mapper, full")
-    if not spec.get("base_bundle"):
-        raise ValueError("spec lacks base_bundle")
-    out_dir = Path(spec.get("out_dir") or ".")
-    seed = int(spec.get("seed", 0))
-    steps = spec.get("steps")
+    spec = TrainingSpec.model_validate(spec)
+    kind, out_dir, seed, steps = spec.kind, spec.out_dir, spec.seed, spec.steps
     torch.manual_seed(seed)
     report({"progress": 0.0, "step": 0, "loss": None, "val_loss": None, "phase": "loading"})
-    base = load_bundle(spec["base_bundle"])
+    base = load_bundle(spec.base_bundle)
     if base.mapper is None and kind == "mapper":
         raise ValueError(f"base bundle {base.id} has no mapper to fine-tune; use kind 'full'")
     pairs, hashes = _gather_pairs(spec)
     if should_stop():
         raise Cancelled("stopped before training")
     before = _evaluate(base.vae, base.mapper, pairs) if base.mapper is not None else None
-    training: dict[str, Any] = {"job": {k: v for k, v in spec.items() if k != "out_dir"}, "kind": kind}
+    training: dict[str, Any] = {"job": spec.model_dump(mode="json", exclude={"out_dir"}), "kind": kind}
     dataset_hashes = dict(base.metadata.get("dataset_hashes") or {})
     dataset_hashes.update(hashes)
 
@@ -171,7 +185,7 @@ def run_training_job(spec: dict[str, Any], report: Report, should_stop: Callable
         from app.learning.robot_dataset import load_robot_dataset
 
         robot_ds = load_robot_dataset()
-        vae_steps = spec.get("vae_steps")
+        vae_steps = spec.vae_steps
         vae, vinfo = train_vae(robot_ds, base.vae.config, steps=int(vae_steps) if vae_steps else None, seed=seed,
                                progress=False, report=report, should_stop=should_stop, progress_span=(0.0, 0.7))
         dataset_hashes["robot"] = robot_ds.content_hash

@@ -268,7 +268,7 @@ class Recorder:
 
 
 class RecordingManager:
-    """The recordings of one service: start, stop, the taps. One per service (`recordings_for`)."""
+    """The recordings of one service: start, stop, the taps. The service builds its one (`service.recordings`)."""
 
     def __init__(self, service: Any, directory: Path) -> None:
         self.service = service
@@ -314,7 +314,7 @@ class RecordingManager:
     def _foxglove(self) -> FoxgloveScene | None:
         """A scene builder for a new recording (its own kinematics: each recording's writer thread owns one)."""
         try:
-            return FoxgloveScene(self.service.description, getattr(self.service, "scene_targets", ()))
+            return FoxgloveScene(self.service.description, self.service.scene_targets)
         except Exception:  # noqa: BLE001 - without it the recording still holds everything but /tf and /scene
             log.exception("no Foxglove scene for the recording")
             return None
@@ -344,14 +344,3 @@ class RecordingManager:
                 self.stop(rec_id)
             except KeyError:
                 pass
-
-
-def recordings_for(service: Any) -> RecordingManager:
-    """The service's recording manager, created on first use (the routes and the console share it)."""
-    manager = getattr(service, "recordings", None)
-    if manager is None:
-        manager = RecordingManager(service, service.settings.recordings_dir)
-        # Recordings cut short by an earlier crash become valid MCAP files again (nothing is in progress yet).
-        manager.store.repair_all()
-        service.recordings = manager
-    return manager

@@ -23,7 +23,7 @@ is in app.recording.schemas; app.recording.recorder writes, app.recording.store 
 Foxglove's 3D panel shows the arm and the operator moving.
 """
 
-from typing import Final
+from typing import Final, Literal, get_args
 
 OPERATOR_FRAME: Final = "/operator/frame"
 ROBOT_TARGET: Final = "/robot/target"
@@ -34,4 +34,5 @@ META: Final = "/meta"
 TF: Final = "/tf"
 SCENE: Final = "/scene"
 ALL_TOPICS: Final = (META, OPERATOR_FRAME, ROBOT_TARGET, ROBOT_STATE, EVENTS, DEMO_PAIR, TF, SCENE)
-RECORDING_KINDS: Final = ("teleop", "demonstration", "calibration")
+RecordingKind = Literal["teleop", "demonstration", "calibration"]
+RECORDING_KINDS: Final[tuple[str, ...]] = get_args(RecordingKind)

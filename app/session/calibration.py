@@ -5,7 +5,7 @@ The paper trains on one participant and names that as its main limitation; a new
 gains, offsets and how the shoulder girdle and trunk share a motion (app.operator.profiles). Calibration plays
 `CALIBRATION_ACTIONS` - one action for each human motion the mapping uses plus two multi-joint poses, about a
 minute in all - as demonstration takes, keeps each one as a recording named after the operator, and starts a
-mapper fine-tune (`service.training.start`) from the active bundle on those recordings plus the base pairs.
+mapper fine-tune (app.session.retrain) from the active bundle on those recordings plus the base pairs.
 The new bundle is stored, not activated: the console offers it (or activates it when it is better and the
 operator asked for that).
 """
@@ -18,8 +18,9 @@ from dataclasses import dataclass, field
 from typing import Any, Final
 
 from app.operator.actions import ACTION_NAMES, ACTIONS
-from app.recording.recorder import recordings_for, safe_name
+from app.recording.recorder import safe_name
 from app.session.demonstration import DemonstrationSession, session_for
+from app.session.retrain import start_retrain
 
 log = logging.getLogger("embody.calibration")
 
@@ -72,7 +73,8 @@ class Calibration:
                 self.recordings.append(kept["file"])
             self.state = "training"
             self.message = f"calibration takes recorded ({len(self.recordings)}); fine-tuning the mapper"
-            self.job_id = start_retrain(self.service, self.recordings, kind="mapper", steps=self.steps)
+            self.job_id = start_retrain(self.service, self.service.recordings.store, self.recordings, kind="mapper",
+                                        steps=self.steps).id
             self.service.emit("calibration", f"calibration of {self.operator}: fine-tune job {self.job_id} started",
                               job=self.job_id, recordings=self.recordings)
             return self.job_id
@@ -82,21 +84,4 @@ class Calibration:
             raise
 
     def _unused(self, base: str) -> str:
-        return recordings_for(self.service).unused_name(base)
-
-
-def start_retrain(service: Any, recordings: list[str], *, kind: str = "mapper", steps: int | None = None,
-                  include_base_pairs: bool = True, seed: int = 0) -> str:
-    """Start a retrain from the active bundle on `recordings` (ids or file names in the recordings folder);
-    returns the job id. The job validates on held-out pairs and leaves a new bundle, not an active one."""
-    if service.active is None:
-        raise ValueError("no active model to start from")
-    if kind not in ("mapper", "full"):
-        raise ValueError(f"unknown training kind {kind!r}; kinds: mapper, full")
-
-    store = recordings_for(service).store
-    paths = [str(store.path_of(r)) for r in recordings]  # RecordingNotFound names the stored ones
-    spec = {"kind": kind, "base_bundle": str(service.active.path), "recordings": paths,
-            "include_base_pairs": include_base_pairs, "steps": steps, "seed": seed}
-    job = service.training.start(spec)
-    return job.id
+        return self.service.recordings.unused_name(base)

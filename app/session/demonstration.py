@@ -31,7 +31,7 @@ from app.learning.operator_dataset import estimate_lag, pair_action
 from app.learning.vae import encode_means
 from app.operator.actions import get_action, plan_through
 from app.recording import topics
-from app.recording.recorder import add_tap, recordings_for, remove_tap
+from app.recording.recorder import add_tap, remove_tap
 from app.robots.planning import plan_joint_trajectory, resample
 
 log = logging.getLogger("embody.demonstration")
@@ -225,7 +225,7 @@ class DemonstrationSession:
             raise ValueError("no active model: its VAE encodes the robot windows")
         latent = encode_windows(active.path, windows)
 
-        manager = recordings_for(self.service)
+        manager = self.service.recordings
         rec_name = name or manager.unused_name(f"demo-{take.action}")
         rec = manager.start(rec_name, kind, taps=False, robot_state=False,
                             extra_meta={"action": take.action, "via_deg": take.via_deg, "lag_s": take.lag_s,

@@ -19,6 +19,8 @@ import numpy as np
 import orjson
 
 from app.core.config import Settings
+from app.recording.foxglove import Box
+from app.recording.recorder import RecordingManager
 from app.robots.collision_guard import CollisionConfig, make_guard
 from app.robots.description import get_robot
 from app.robots.driver import RobotDriver, RobotState
@@ -33,6 +35,7 @@ from app.teleop.hub import Hub
 from app.teleop.live_state import LiveState, Snapshot
 from app.teleop.models_store import ActiveModel, ModelStore
 from app.teleop.operator_slot import OperatorSlot
+from app.teleop.realtime import Priority
 from app.teleop.smoothing import OneEuroFilter
 from app.teleop.training import TrainingManager
 from app.wire.messages import OperatorFrame, event
@@ -63,7 +66,8 @@ def _measured(state: RobotState) -> dict[str, Any]:
 
 
 class TeleopService:
-    def __init__(self, settings: Settings, driver: RobotDriver | None = None) -> None:
+    def __init__(self, settings: Settings, driver: RobotDriver | None = None,
+                 scene_targets: tuple[Box, ...] = ()) -> None:
         self.settings = settings
         self.description = get_robot(settings.robot)
         if driver is None:
@@ -90,6 +94,12 @@ class TeleopService:
         self.live = LiveState()
         self.taps: list[Tap] = []
         self.training = TrainingManager(settings.models_dir, on_event=self.emit_threadsafe)
+        #: Every recording of this session (the routes and the console share it); `scene_targets`: the boxes
+        #: recordings show in Foxglove's 3D panel.
+        self.recordings = RecordingManager(self, settings.recordings_dir)
+        self.scene_targets = scene_targets
+        self.console_port: int | None = None  # the Viser scene's port while the console runs
+        self.priority: Priority | None = None  # the control path's scheduling, when `realtime` raised it
         self.smoother = (OneEuroFilter(settings.one_euro_min_cutoff, settings.one_euro_beta)
                          if settings.smoothing == "one_euro" else None)
         self.counters = {"frames": 0, "targets": 0, "errors": 0, "held": 0}
@@ -110,6 +120,7 @@ class TeleopService:
         if self.settings.cpu is not None:  # first: the threads started below inherit the pin
             self.other_cpus = pin_loop_thread(self.settings.cpu)
             self.training.cpus = self.other_cpus
+        self.recordings.store.repair_all()  # recordings cut short by an earlier crash become valid MCAP files
         self.driver.connect()
         self.safety.arm(self.driver.read_state().q, time.perf_counter())
         path = self.settings.model_path()
@@ -127,6 +138,7 @@ class TeleopService:
         for task in (self._watchdog_task, self._busy_task):
             if task:
                 task.cancel()
+        self.recordings.stop_all()
         self.training.shutdown()
         self.driver.disconnect()
 

@@ -17,7 +17,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-from app.learning.jobs import run_training_job
+from app.learning.jobs import TrainingKind, TrainingSpec, run_training_job
 from app.teleop.cpu_pin import move_to
 
 JobState = Literal["queued", "running", "succeeded", "failed", "cancelled"]
@@ -26,8 +26,8 @@ JobState = Literal["queued", "running", "succeeded", "failed", "cancelled"]
 @dataclass
 class TrainingJob:
     id: str
-    kind: str
-    spec: dict[str, Any]
+    kind: TrainingKind
+    spec: TrainingSpec
     state: JobState = "queued"
     progress: float = 0.0
     step: int = 0
@@ -42,12 +42,12 @@ class TrainingJob:
     def public(self) -> dict[str, Any]:
         d = asdict(self)
         d.pop("spec")
-        d["recordings"] = self.spec.get("recordings", [])
+        d["recordings"] = [str(p) for p in self.spec.recordings]
         d["losses"] = self.losses[-200:]
         return d
 
 
-def _child(spec: dict[str, Any], queue: Any, cancel: Any, cpus: set[int] | None = None) -> None:  # spawned
+def _child(spec: TrainingSpec, queue: Any, cancel: Any, cpus: set[int] | None = None) -> None:  # spawned
 
     move_to(cpus)  # off the pinned service's CPU (`--cpu`), if it has one
     try:
@@ -75,10 +75,11 @@ class TrainingManager:
         self._lock = threading.Lock()
         self.cpus: set[int] | None = None  # where training processes run (set when the service is pinned: --cpu)
 
-    def start(self, spec: dict[str, Any]) -> TrainingJob:
+    def start(self, spec: TrainingSpec | dict[str, Any]) -> TrainingJob:
+        """Start `spec` (a `TrainingSpec`, or its fields) with this manager's folder as `out_dir`."""
         job_id = uuid.uuid4().hex[:10]
-        spec = {**spec, "out_dir": str(self.out_dir)}
-        job = TrainingJob(id=job_id, kind=spec.get("kind", "mapper"), spec=spec)
+        spec = TrainingSpec.model_validate(spec).model_copy(update={"out_dir": self.out_dir})
+        job = TrainingJob(id=job_id, kind=spec.kind, spec=spec)
         queue, cancel = self._ctx.Queue(), self._ctx.Event()
         proc = self._ctx.Process(target=_child, args=(spec, queue, cancel, self.cpus), name=f"embody-train-{job_id}",
                                  daemon=True)

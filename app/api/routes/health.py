@@ -24,11 +24,11 @@ def health(service: ServiceDep) -> dict:
         "holding": service.safety.holding,
         "counters": dict(service.counters),
         "uptime_s": round(time.time() - service.started, 1),
-        "viser_port": getattr(service, "console_port", None),  # the console's scene (None: not running)
-        "scene_path": "/scene/" if getattr(service, "console_port", None) else None,  # the scene on this port
+        "viser_port": service.console_port,  # the console's scene (None: not running)
+        "scene_path": "/scene/" if service.console_port else None,  # the scene on this port
         "token_required": service.settings.api_token is not None,  # every route but this one needs it then
         # --realtime: the control path's scheduling policy ({"policy": "fifo" | "nice" | "normal", ...})
-        "realtime": None if getattr(service, "priority", None) is None else service.priority.public(),
+        "realtime": None if service.priority is None else service.priority.public(),
         # --busy-poll: None when off; else whether the loop spins now (frames within the last second)
         "busy_poll": None if service.busy_poller is None else {"spinning": service.busy_poller.spinning},
     }

@@ -4,22 +4,24 @@ from __future__ import annotations
 
 from typing import Literal
 
-from fastapi import APIRouter, HTTPException, Request, status
+from fastapi import APIRouter, HTTPException, status
 from fastapi.responses import FileResponse, Response
 from pydantic import BaseModel, Field
 
 from app.api.deps import ServiceDep, TokenDep
 from app.api.errors import responses
 from app.recording.lerobot_export import ARCHIVE_FORMATS, ExportError, export_archive
-from app.recording.recorder import RecordingConflict, RecordingError, RecordingManager, recordings_for
+from app.recording.recorder import RecordingConflict, RecordingError, RecordingManager
 from app.recording.store import RecordingNotFound, RecordingStore
+from app.recording.topics import RecordingKind
+from app.teleop.service import TeleopService
 
 router = APIRouter(prefix="/api/recordings", tags=["recordings"])
 
 
 class StartRecording(BaseModel):
     name: str = Field(description="1-64 letters, digits, '_', '-', '.'; the file is <name>-<UTC timestamp>.mcap")
-    kind: Literal["teleop", "demonstration", "calibration"] = "teleop"
+    kind: RecordingKind = "teleop"
 
 
 class ExportRecording(BaseModel):
@@ -30,24 +32,20 @@ class ExportRecording(BaseModel):
     allow_partial: bool = Field(False, description="also export a recording cut short by a crash")
 
 
-def _manager(request: Request, service) -> RecordingManager:
-    manager = recordings_for(service)
-    hooks = getattr(request.app.state, "shutdown_hooks", None)
-    if hooks is not None and manager.stop_all not in hooks:
-        hooks.append(manager.stop_all)  # a server shutting down closes its recordings properly
-    return manager
+def _manager(service: TeleopService) -> RecordingManager:
+    return service.recordings
 
 
-def _store(service) -> RecordingStore:
-    return recordings_for(service).store
+def _store(service: TeleopService) -> RecordingStore:
+    return service.recordings.store
 
 
 @router.post("", status_code=status.HTTP_201_CREATED, dependencies=[TokenDep], responses=responses(400, 401, 409))
-def start_recording(body: StartRecording, request: Request, service: ServiceDep) -> dict:
+def start_recording(body: StartRecording, service: ServiceDep) -> dict:
     """Record every operator frame, raw and sent target, tool pose (in the targets), robot state (50 Hz) and
     event until stopped. A name already used is refused: recordings are never overwritten."""
     try:
-        return _manager(request, service).start(body.name, body.kind).info()
+        return _manager(service).start(body.name, body.kind).info()
     except RecordingConflict as exc:
         raise HTTPException(status.HTTP_409_CONFLICT, str(exc)) from exc
     except RecordingError as exc:
@@ -55,8 +53,8 @@ def start_recording(body: StartRecording, request: Request, service: ServiceDep)
 
 
 @router.post("/{rec_id}/stop", dependencies=[TokenDep], responses=responses(401, 404, 409))
-def stop_recording(rec_id: str, request: Request, service: ServiceDep) -> dict:
-    manager = _manager(request, service)
+def stop_recording(rec_id: str, service: ServiceDep) -> dict:
+    manager = _manager(service)
     try:
         info = manager.stop(rec_id)
     except KeyError as exc:
@@ -69,9 +67,9 @@ def stop_recording(rec_id: str, request: Request, service: ServiceDep) -> dict:
 
 
 @router.get("")
-def list_recordings(request: Request, service: ServiceDep) -> list[dict]:
+def list_recordings(service: ServiceDep) -> list[dict]:
     """Stored recordings, newest first; `recording` marks those in progress."""
-    active = _manager(request, service).active
+    active = _manager(service).active
     out = []
     for summary in _store(service).list():
         rec = active.get(summary["id"])
@@ -100,8 +98,8 @@ def download_recording(rec_id: str, service: ServiceDep) -> FileResponse:
 
 
 @router.delete("/{rec_id}", dependencies=[TokenDep], responses=responses(401, 404, 409))
-def delete_recording(rec_id: str, request: Request, service: ServiceDep) -> dict:
-    if rec_id in _manager(request, service).active:
+def delete_recording(rec_id: str, service: ServiceDep) -> dict:
+    if rec_id in _manager(service).active:
         raise HTTPException(status.HTTP_409_CONFLICT, f"recording {rec_id!r} is in progress: stop it first")
     try:
         _store(service).delete(rec_id)
@@ -114,7 +112,7 @@ def delete_recording(rec_id: str, request: Request, service: ServiceDep) -> dict
     **responses(400, 401, 404, 409),
     200: {"content": {m: {} for m in ARCHIVE_FORMATS.values()}, "description": "the dataset, as an archive"}},
     response_class=Response)
-def export_recording(rec_id: str, request: Request, service: ServiceDep, body: ExportRecording | None = None
+def export_recording(rec_id: str, service: ServiceDep, body: ExportRecording | None = None
                      ) -> Response:
     """The recording as a LeRobot v3.0 dataset (one episode), answered as an archive holding the dataset's
     folder. A recording in progress, empty, cut short by a crash or of another robot is refused."""
@@ -123,7 +121,7 @@ def export_recording(rec_id: str, request: Request, service: ServiceDep, body: E
         path = _store(service).path_of(rec_id)
     except RecordingNotFound as exc:
         raise HTTPException(status.HTTP_404_NOT_FOUND, str(exc)) from exc
-    if path.stem in _manager(request, service).active:
+    if path.stem in _manager(service).active:
         raise HTTPException(status.HTTP_409_CONFLICT, f"recording {rec_id!r} is in progress: stop it first")
     try:
         data, filename = export_archive([path], f"{path.stem}-lerobot", body.archive, fps=body.fps,

@@ -32,7 +32,7 @@ _PASS_HEADERS = ("content-type", "content-encoding", "cache-control", "last-modi
 
 
 def scene_port(app: Any) -> int | None:
-    return getattr(app.state.service, "console_port", None)
+    return app.state.service.console_port
 
 
 @router.get("/scene")
