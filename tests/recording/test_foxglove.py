@@ -188,3 +188,30 @@ def test_a_recording_carries_tf_and_scene_with_foxgloves_schemas(rec_server):
             assert len([e for e in msg["entities"] if e["id"].startswith("target/")]) == 3
     assert n_tf == info["messages"][topics.TF]
     assert np.ptp(angles_seen) > 0.01  # the operator's upper arm moved with the streamed frames
+
+
+def test_a_recording_without_robot_states_takes_tf_from_its_targets(tmp_path, gen3):
+    """Demonstration takes are recorded without a state sampler: /tf follows the targets (their measured joints
+    when they carry them), at most every 20 ms of log time."""
+    from app.recording.recorder import Recorder
+
+    path = tmp_path / "take-20260101T000000Z.mcap"
+    rec = Recorder(path, name="take", kind="demonstration", meta={"robot": "gen3"}, foxglove=FoxgloveScene(gen3))
+    t0 = 1_760_000_000_000_000_000
+    q = np.array(gen3.start, dtype=float)
+    for i in range(200):  # 1 s at 200 Hz
+        rec.add(topics.OPERATOR_FRAME, {"type": "frame", "seq": i, "angles": [float(i % 30)] * 12}, t0 + i * 5_000_000)
+        measured = (q + 0.001 * i).tolist()
+        rec.add(topics.ROBOT_TARGET, {"type": "target", "seq": i, "q": q.tolist(), "q_measured": measured,
+                                      "tool": {"xyz": [0, 0, 0], "quat_wxyz": [1, 0, 0, 0]}},
+                t0 + i * 5_000_000 + 1000)
+    info = rec.stop()
+    assert 45 <= info["messages"][topics.TF] <= 51
+    kin = FoxgloveScene(gen3).kin
+    v = validator(FRAME_TRANSFORMS)
+    targets = {log_ns: m for t, log_ns, m in read_messages(path, [topics.ROBOT_TARGET])}
+    for _, log_ns, msg in read_messages(path, [topics.TF]):
+        v.validate(msg)
+        wrist = next(t for t in msg["transforms"] if t["child_frame_id"] == "bracelet_link")
+        expected = kin.link_poses(np.array(targets[log_ns]["q_measured"]))["bracelet_link"].translation
+        np.testing.assert_allclose([wrist["translation"][a] for a in "xyz"], expected, atol=1e-9)
