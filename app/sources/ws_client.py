@@ -26,7 +26,7 @@ from typing import Any
 
 from pydantic import ValidationError
 
-from app.wire.messages import CLOSE_TAKEN_OVER, ErrorMessage, Hello, OperatorFrame
+from app.wire.messages import CLOSE_TAKEN_OVER, ErrorMessage, Hello, OperatorFrame, validation_detail
 
 MAX_KEPT_ERRORS = 200
 
@@ -47,10 +47,6 @@ class ClientStats:
     refusals: deque[tuple[int, str]] = field(default_factory=lambda: deque(maxlen=MAX_KEPT_ERRORS))
     events: deque[dict[str, Any]] = field(default_factory=lambda: deque(maxlen=50))
     welcome: dict[str, Any] | None = None
-
-
-def _frame_refusal(exc: ValidationError) -> str:
-    return "; ".join(f"{'.'.join(map(str, e['loc'])) or 'frame'}: {e['msg']}" for e in exc.errors()[:3])
 
 
 class OperatorClient:
@@ -140,7 +136,7 @@ class OperatorClient:
             frame = OperatorFrame(seq=seq, t=t, angles=[float(a) for a in angles])
         except (ValidationError, TypeError, ValueError) as exc:
             self.stats.refused_locally += 1
-            detail = _frame_refusal(exc) if isinstance(exc, ValidationError) else str(exc)
+            detail = validation_detail(exc, "frame") if isinstance(exc, ValidationError) else str(exc)
             self.stats.refusals.append((seq, detail))
             return None
         return frame.model_dump_json()

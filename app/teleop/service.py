@@ -34,6 +34,7 @@ from app.teleop.cpu_pin import pin_loop_thread
 from app.teleop.hub import Hub
 from app.teleop.live_state import LiveState, Snapshot
 from app.teleop.models_store import ActiveModel, ModelStore
+from app.teleop.operator_session import OperatorSession
 from app.teleop.operator_slot import OperatorSlot
 from app.teleop.realtime import Priority
 from app.teleop.smoothing import OneEuroFilter
@@ -103,6 +104,9 @@ class TeleopService:
         self.smoother = (OneEuroFilter(settings.one_euro_min_cutoff, settings.one_euro_beta)
                          if settings.smoothing == "one_euro" else None)
         self.counters = {"frames": 0, "targets": 0, "errors": 0, "held": 0}
+        #: The operator socket's rules: who drives, takeover, each connection's rate limit, refusals counted.
+        self.operator_session = OperatorSession(self.operator, self.live, self.counters, self.emit,
+                                                settings.max_frame_rate_hz)
         #: "teleop": operator frames drive the robot. "demonstration": the robot plays a demonstration action
         #: (through `command_direct`) and operator frames are only recorded, as in the paper's data collection.
         self.mode = "teleop"

@@ -23,7 +23,7 @@ import math
 from typing import Any, Final, Literal
 
 import orjson
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from app.operator.angles import ANGLE_NAMES, N_ANGLES, PLAUSIBLE_RANGES_DEG, out_of_range
 
@@ -34,6 +34,16 @@ SEQ_MAX: Final = 2**63 - 1
 CLOSE_TAKEN_OVER: Final = 4001
 #: The close code of both sockets for a missing or wrong API token.
 CLOSE_POLICY: Final = 1008
+
+
+def validation_detail(exc: ValidationError, what: str = "message") -> str:
+    """Why a message was refused, in one line: `field: reason` for the first three problems (`what` names a
+    problem of the whole message)."""
+    parts = []
+    for err in exc.errors()[:3]:
+        where = ".".join(str(p) for p in err.get("loc", ())) or what
+        parts.append(f"{where}: {err.get('msg', 'invalid')}")
+    return "; ".join(parts)
 
 
 class Message(BaseModel):
