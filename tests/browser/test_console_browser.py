@@ -18,7 +18,6 @@ import numpy as np
 import pytest
 import websockets
 
-from app.core.paths import ROOT
 from tests.recording.bundles import ensure_bundle
 from tests.teleop.helpers import NEUTRAL, frame
 
@@ -86,10 +85,10 @@ def test_console_scene_shows_the_robot_moving_when_frames_arrive(tmp_path):
     from tests.live import run_server, server_settings
 
     ensure_bundle(tmp_path / "models")
-    viser_port = _free_port()
-    with run_server(server_settings(tmp_path, viser=True, viser_port=viser_port)) as live:
+    with run_server(server_settings(tmp_path, viser=True, viser_port=0)) as live:  # the scene's port from the OS
         console = live.app.state.console
-        assert console is not None and console.port == viser_port
+        assert console is not None and console.port != 0
+        viser_port = console.port
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
             try:
@@ -115,9 +114,6 @@ def test_console_scene_shows_the_robot_moving_when_frames_arrive(tmp_path):
                 time.sleep(1.0)
                 moved = _scene_pixels(page)
                 page.screenshot(path=str(tmp_path / "console.png"))
-                reports = ROOT / "reports"
-                reports.mkdir(exist_ok=True)
-                page.screenshot(path=str(reports / "console.png"))
 
                 # The plain page: the scene embedded, the model and the recording lists filled.
                 page2 = browser.new_page(viewport={"width": 1400, "height": 1000})
@@ -125,7 +121,6 @@ def test_console_scene_shows_the_robot_moving_when_frames_arrive(tmp_path):
                 page2.wait_for_selector("#models tbody tr", timeout=15_000)
                 iframe_src = page2.get_attribute("#scene", "src")
                 page2.screenshot(path=str(tmp_path / "page.png"))
-                page2.screenshot(path=str(reports / "page.png"))
                 requests_outside: list[str] = []
                 page2.on("request", lambda r: requests_outside.append(r.url)
                          if not r.url.startswith(("http://127.0.0.1", "ws://127.0.0.1", "data:", "blob:")) else None)

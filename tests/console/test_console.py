@@ -4,7 +4,6 @@ steady render rate, and the GUI actions that reach the service."""
 from __future__ import annotations
 
 import asyncio
-import json
 import socket
 import time
 
@@ -83,18 +82,30 @@ def test_the_mapping_table_drives_each_model_joint_from_the_documented_angles():
 
 
 def _free_port() -> int:
+    """A port the OS had free a moment ago (other console tests import it); servers here bind 0 instead."""
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
 
 
-@pytest.fixture(scope="module")
-def console_server(tmp_path_factory):
+def _console(tmp):
     from tests.live import run_server, server_settings
 
-    tmp = tmp_path_factory.mktemp("console")
     ensure_bundle(tmp / "models")
-    with run_server(server_settings(tmp, viser=True, viser_port=_free_port())) as live:
+    return run_server(server_settings(tmp, viser=True, viser_port=0))  # the scene's port from the OS
+
+
+@pytest.fixture(scope="module")
+def console_server(tmp_path_factory):
+    """One console for the tests that only read it or put back what they change."""
+    with _console(tmp_path_factory.mktemp("console")) as live:
+        yield live
+
+
+@pytest.fixture
+def own_console(tmp_path):
+    """A console of its own, for a test that latches the e-stop, records or switches the model."""
+    with _console(tmp_path) as live:
         yield live
 
 
@@ -158,9 +169,9 @@ def test_render_runs_at_a_steady_30_hz_whatever_the_frame_rate(console_server):
     assert console.stats()["mean_ms"] < 15.0
 
 
-def test_console_estop_and_reset_reach_the_service_through_its_loop(console_server):
-    console = console_server.app.state.console
-    service = console_server.service
+def test_console_estop_and_reset_reach_the_service_through_its_loop(own_console):
+    console = own_console.app.state.console
+    service = own_console.service
     console.panel._on_loop(service.estop, "test")
     deadline = time.monotonic() + 3
     while not service.safety.estopped and time.monotonic() < deadline:
@@ -179,18 +190,17 @@ def test_health_reports_the_console_port_for_the_page(console_server):
     import httpx
 
     health = httpx.get(console_server.http_url + "/api/health").json()
-    assert health["viser_port"] == console_server.app.state.console.port
+    assert health["viser_port"] == console_server.app.state.console.port != 0
     assert health["scene_path"] == "/scene/"
     page = httpx.get(console_server.http_url + "/")
     assert page.status_code == 200 and "/static/app.js" in page.text
     for asset in ("/static/app.js", "/static/style.css"):
         text = httpx.get(console_server.http_url + asset).text
         assert "http://" not in text.replace("location.protocol", "") and "https://" not in text
-    assert json.dumps(health)  # serialisable
 
 
-def test_console_records_a_session_with_a_name_and_stops_it(console_server):
-    console = console_server.app.state.console
+def test_console_records_a_session_with_a_name_and_stops_it(own_console):
+    console = own_console.app.state.console
     panel = console.panel
     panel.rec_name.value = "from-console"
     panel._toggle_recording()
@@ -208,15 +218,15 @@ def test_console_records_a_session_with_a_name_and_stops_it(console_server):
 
 
 @pytest.mark.timeout(240)
-def test_console_retrain_auto_activates_a_better_model_and_rolls_back(console_server):
+def test_console_retrain_auto_activates_a_better_model_and_rolls_back(own_console):
     """Demonstration pairs of a different operator (profile 3), a retrain from the panel with auto-activation:
     the new bundle becomes active only because its held-out error is lower; one click rolls back."""
     from app.learning.features import robot_features
     from app.learning.pairs import write_demo_pairs
     from app.operator.profiles import get_profile
 
-    console = console_server.app.state.console
-    panel, service = console.panel, console_server.service
+    console = own_console.app.state.console
+    panel, service = console.panel, own_console.service
     base_id = service.active.id
     rng = np.random.default_rng(7)
     lo, hi = service.description.training_bounds()

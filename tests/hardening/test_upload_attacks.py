@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import pickle
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -47,30 +48,34 @@ def _wrong_shapes() -> bytes:
 
 
 class _Exploit:
+    """Unpickling it would create `marker`."""
+
+    def __init__(self, marker: Path) -> None:
+        self.marker = marker
+
     def __reduce__(self):
-        return (eval, ("__import__('os').system('touch /tmp/embody-pwned')",))
+        return (eval, (f"open({str(self.marker)!r}, 'w').close()",))
 
 
 ATTACKS = {
-    "pickle": lambda: pickle.dumps({"state_dict": _Exploit()}),
-    "torch checkpoint": lambda: b"PK\x03\x04" + b"\0" * 2000,
-    "wrong shapes": _wrong_shapes,
-    "truncated": _truncated,
-    "empty": lambda: b"",
-    "header lies about its length": lambda: (10**12).to_bytes(8, "little") + b"{}",
+    "pickle": lambda marker: pickle.dumps({"state_dict": _Exploit(marker)}),
+    "torch checkpoint": lambda marker: b"PK\x03\x04" + b"\0" * 2000,
+    "wrong shapes": lambda marker: _wrong_shapes(),
+    "truncated": lambda marker: _truncated(),
+    "empty": lambda marker: b"",
+    "header lies about its length": lambda marker: (10**12).to_bytes(8, "little") + b"{}",
 }
 
 
 @pytest.mark.parametrize("name", list(ATTACKS))
-def test_attack_is_refused_and_nothing_changes(client, name):
+def test_attack_is_refused_and_nothing_changes(client, name, tmp_path):
+    marker = tmp_path / "pwned"
     before = _state(client)
-    r = _upload(client, ATTACKS[name]())
+    r = _upload(client, ATTACKS[name](marker))
     assert 400 <= r.status_code < 500, (name, r.status_code, r.text)
     assert r.json()["detail"]
     assert _state(client) == before
-    import os
-
-    assert not os.path.exists("/tmp/embody-pwned")
+    assert not marker.exists()
 
 
 def test_a_100_mb_upload_is_refused_before_it_is_stored(client):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -47,15 +48,15 @@ def test_replay_command_reports_a_bad_file_and_an_unreachable_server(tmp_path, c
 
 
 def test_bridge_command_forwards_datagrams_until_interrupted(operator_server):
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-        probe.bind(("127.0.0.1", 0))
-        udp_port = probe.getsockname()[1]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    proc = subprocess.Popen([sys.executable, "-m", "app.cli", "bridge", "xsens", "--udp-port", str(udp_port),
+    proc = subprocess.Popen([sys.executable, "-m", "app.cli", "bridge", "xsens", "--udp-port", "0",
                              "--url", operator_server.url, "--status-every", "0.2"],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
     try:
-        assert "listening for MVN joint angles" in proc.stdout.readline()
+        line = proc.stdout.readline()
+        assert "listening for MVN joint angles" in line, line
+        udp_port = int(re.search(r"on udp 127\.0\.0\.1:(\d+)", line).group(1))  # the port the OS gave it
+        assert udp_port != 0
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
             s.sendto(b"MXTP02" + bytes(30), ("127.0.0.1", udp_port))  # first, so it is read before the stop
             for k in range(10):
