@@ -62,7 +62,8 @@ Reconstruction target (mean <= 1.0 deg, worst <= 2.0 deg): command step 0 **{'me
 both steps of the window **{'met' if ok else 'MISSED'}**{_by(info) if not ok else ''}. Why both steps stay near
 1 deg: a window holds 14 degrees of freedom (7 positions, 7 velocities) and the latent has 10, so step 1 (the
 robot 100 ms later, never sent as a command) carries the error; the loss weights step 0 by 1.5 and step 1 by
-0.5 (equal weights: both steps 1.06 / 2.16 deg, step 0 0.99 / 1.91 deg; docs/learning.md).
+0.5 (with equal weights an earlier run measured both steps 1.06 / 2.16 deg, step 0 0.99 / 1.91 deg: not
+measured here; docs/learning.md, the loss-variant table, names how).
 """
     return text, vae
 

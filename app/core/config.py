@@ -63,7 +63,7 @@ class Settings(BaseSettings):
     max_message_bytes: int = Field(4096, ge=256, description="larger operator messages are refused")
     ws_compression: bool = Field(
         False, description="offer permessage-deflate on the WebSockets; off: for messages of a few hundred bytes it "
-        "saves little bandwidth and costs ~0.1-0.2 ms per frame round trip (bench/RESULTS.md, latency)")
+        "saves little bandwidth; its latency cost is measured in bench/RESULTS.md, latency")
     busy_poll: bool = Field(
         False, description="keep the event loop spinning while an operator streams (one core at 100 %): a frame "
         "is handled by a CPU that never slept (app/teleop/busy_poll.py; bench/RESULTS.md, latency)")
