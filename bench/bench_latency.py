@@ -1,7 +1,8 @@
 """End-to-end loopback latency: frame sent on /ws/operator -> target received on /ws/robot.
 
 One client sends at 200 Hz for 30 s and at 1 kHz for 10 s, against the service (`embody serve --no-viser` in
-its own process: as it ships, with `--busy-poll`, and with `--busy-poll --cpu N`) and, side by side in the same
+its own process: as it ships, with `--busy-poll`, with `--busy-poll --cpu N`, and on the physics arm,
+`--driver mujoco`) and, side by side in the same
 run, against a bare websockets relay (bench/relay.py: receive, forward, nothing else), the floor of this machine
 and stack. Then again at 200 Hz while a mapper retrain runs (each service arm),
 the server-side `latency_us`, the One Euro smoothing cost, and the throughput (frames per second, sent as
@@ -218,29 +219,31 @@ def run(quick: bool = False) -> str:
     rows = []
     results = {}
     load_start = os.getloadavg()[0]
-    arms = ("svc", "busy", "pin")  # the default service, --busy-poll, --busy-poll --cpu N
+    arms = ("svc", "busy", "pin", "phys")  # the default service, --busy-poll, --busy-poll --cpu N, --driver mujoco
     runs: dict[str, list[dict]] = {f"{k}{rate}": [] for k in ("relay", *arms) for rate in ("200", "1k")}
     busy_env = {"EMBODY_BUSY_POLL": "true"}
     pin_cpu = max(os.sched_getaffinity(0))  # the last CPU: the scheduler puts the client on the others
     pin_env = {**busy_env, "EMBODY_CPU": str(pin_cpu)}
+    phys_env = {"EMBODY_DRIVER": "mujoco"}  # the physics arm's 1 kHz thread beside the control path
 
     def after_busy() -> None:
         time.sleep(HOLD_S + 0.3)  # the busy-polling server spins for HOLD_S after its last frame: let it stop
 
-    with relay() as rport, service() as sport, service(env=busy_env) as bport, service(env=pin_env) as pport:
-        ports = {"svc": sport, "busy": bport, "pin": pport}
+    with relay() as rport, service() as sport, service(env=busy_env) as bport, service(env=pin_env) as pport, \
+            service(env=phys_env) as mport:
+        ports = {"svc": sport, "busy": bport, "pin": pport, "phys": mport}
         for _ in range(ROUNDS):
             for rate, seconds, tag in ((200, s200, "200"), (1000, s1k, "1k")):
                 runs["relay" + tag].append(asyncio.run(measure(rport, rate, seconds / ROUNDS)))
                 for arm in arms:
                     runs[arm + tag].append(asyncio.run(measure(ports[arm], rate, seconds / ROUNDS)))
-                    if arm != "svc":
+                    if arm in ("busy", "pin"):
                         after_busy()
         results.update({k: _pool(v) for k, v in runs.items()})
         results["fps"] = asyncio.run(throughput(sport, 2000 if quick else 5000))
         import httpx
 
-        for arm in arms:
+        for arm in ("svc", "busy", "pin"):
             job = _start_retrain(ports[arm])
             time.sleep(3.0)  # let the training process get going
             results[arm + "200_train"] = asyncio.run(measure(ports[arm], 200, s200 / 2))
@@ -268,6 +271,8 @@ def run(quick: bool = False) -> str:
     rows.append(_row("service --busy-poll, 1 kHz", results["busy1k"]))
     rows.append(_row(f"service --busy-poll --cpu {pin_cpu}, 200 Hz", results["pin200"]))
     rows.append(_row(f"service --busy-poll --cpu {pin_cpu}, 1 kHz", results["pin1k"]))
+    rows.append(_row("service --driver mujoco (physics arm), 200 Hz", results["phys200"]))
+    rows.append(_row("service --driver mujoco (physics arm), 1 kHz", results["phys1k"]))
     rows.append(_row("service, 200 Hz, retrain running", results["svc200_train"]))
     rows.append(_row("service --busy-poll, 200 Hz, retrain running", results["busy200_train"]))
     rows.append(_row(f"service --busy-poll --cpu {pin_cpu}, 200 Hz, retrain running", results["pin200_train"]))
@@ -286,18 +291,19 @@ def run(quick: bool = False) -> str:
 
     def verdicts(name: str, key: str) -> list[str]:
         """The issue's targets for one configuration of the service (key: its rows' prefix)."""
-        r200, r1k, train = results[key + "200"], results[key + "1k"], results[key + "200_train"]
+        r200, r1k = results[key + "200"], results[key + "1k"]
         d200 = r200["p50"] - results["relay200"]["p50"]
         d1k = r1k["p50"] - results["relay1k"]["p50"]
-        ratio = train["p99"] / r200["p99"]
+        train = results.get(key + "200_train")  # no retrain run for the physics arm
+        ratio = train["p99"] / r200["p99"] if train else float("nan")
         return [
             f"- {name}: 200 Hz p99 {r200['p99']:.3f} ms (target <= 2 ms): {verdict(r200['p99'] <= 2.0)}; 1 kHz "
             f"p99 {r1k['p99']:.3f} ms (<= 5 ms): {verdict(r1k['p99'] <= 5.0)}; frames lost: "
             f"{r200['lost'] + r1k['lost']} (target 0).",
             f"- {name}: p50 above the relay's {d200:.3f} ms at 200 Hz, {d1k:.3f} ms at 1 kHz (target <= 0.3 ms): "
             f"{verdict(d200 <= 0.3 and d1k <= 0.3)}.",
-            f"- {name}: 200 Hz p99 while a retrain runs ({results[key + '200_train_state']}): {ratio:.2f}x idle "
-            f"(target <= 2x): {verdict(ratio <= 2.0)}.",
+            *([f"- {name}: 200 Hz p99 while a retrain runs ({results[key + '200_train_state']}): {ratio:.2f}x "
+               f"idle (target <= 2x): {verdict(ratio <= 2.0)}."] if train else []),
             f"- {name}: server-side latency_us p50 {r200['server_p50_us']:.0f} us at 200 Hz, "
             f"{r1k['server_p50_us']:.0f} us at 1 kHz (target <= 150 us): {verdict(r200['server_p50_us'] <= 150)}.",
         ]
@@ -308,9 +314,9 @@ def run(quick: bool = False) -> str:
         "Command: `python -m bench --only latency`. Each client sends at a fixed rate and timestamps the target "
         "with the same seq on `/ws/robot`; the relay rows are a bare websockets relay (bench/relay.py). The "
         "service runs as `embody serve --no-viser` in its own process unless the row says the scene is on. "
-        "Relay and service run side by side: the relay, the default service, the service with `--busy-poll` and "
-        f"with `--busy-poll --cpu {pin_cpu}` all up, the client taking turns between them in {ROUNDS} rounds "
-        "(200 Hz, then 1 kHz, each round a third of the 30 s / 10 s; after a busy-poll run a pause until it stops spinning); the first eight rows pool the "
+        "Relay and service run side by side: the relay, the default service, the service with `--busy-poll`, "
+        f"with `--busy-poll --cpu {pin_cpu}` and with `--driver mujoco` (MujocoGen3 instead of SimGen3) all up, the client taking turns between them in {ROUNDS} rounds "
+        "(200 Hz, then 1 kHz, each round a third of the 30 s / 10 s; after a busy-poll run a pause until it stops spinning); the first ten rows pool the "
         "rounds, and \"run p50s\" gives each round's own median. `latency_us` is the server's time from "
         "receipt of the frame to the target's hand-over to the subscribers' queues. Neither offers permessage-deflate "
         "unless a row says so (the service's default, `EMBODY_WS_COMPRESSION`).",
@@ -326,6 +332,7 @@ def run(quick: bool = False) -> str:
         *verdicts("default", "svc"),
         *verdicts("--busy-poll", "busy"),
         *verdicts(f"--busy-poll --cpu {pin_cpu}", "pin"),
+        *verdicts("--driver mujoco (the physics arm's 1 kHz thread running)", "phys"),
         f"- One Euro smoothing adds {euro:.1f} us server-side at p50 (plus its filter lag on the motion).",
         f"- permessage-deflate (off by default in both) adds {deflate[0]:.3f} ms at p50 to the service and "
         f"{deflate[1]:.3f} ms to the relay (its own rounds, beside each other): the service's messages are larger.",

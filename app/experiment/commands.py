@@ -17,6 +17,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     reach.add_argument("--timeout", type=float, default=30.0, help="s allowed per target")
     reach.add_argument("--settle", type=float, default=5.0, help="s holding the start pose before each trial")
     reach.add_argument("--seed", type=int, default=0)
+    reach.add_argument("--driver", default="sim", help="the arm: sim (kinematic) or mujoco (physics)")
     reach.add_argument("--model", default=None, help="bundle (default models/default.safetensors)")
     reach.add_argument("--out", default="reports/experiment")
     reach.set_defaults(func=lazy("app.experiment.reach:cli_main"))

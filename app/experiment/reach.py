@@ -4,8 +4,9 @@ For each model pipeline (the VAE pipeline, then the direct baseline), a real ser
 port with the shipped bundle and the simulated Gen3. Each simulated participant (the four operator profiles)
 starts from the fixed start configuration (their arm stretched forward), then reaches the three targets in
 order, five trials each, streaming their 12 angles to `/ws/operator` at their sensor's rate and watching the
-tool on `/ws/robot` (app.experiment.participant). A contact is the tool tip passing through the target surface from
-the front, inside its area (the simulated person first brings the tip to a point in front of the centre, then
+tool on `/ws/robot` (app.experiment.participant): the measured tool (`tool_measured`), the arm as it is, which on
+the physics driver (`--driver mujoco`) lags its command and sags under gravity. A contact is the tool tip passing
+through the target surface from the front, inside its area (the simulated person first brings the tip to a point in front of the centre, then
 moves in along the normal); at contact we score the Euclidean distance from the target centre (cm) and the cosine similarity of
 the tool's approach axis with the surface's inward normal. A target not touched within `timeout_s` counts as a
 miss, scored at the closest approach. The table is written beside the paper's figures.
@@ -16,6 +17,7 @@ from __future__ import annotations
 import asyncio
 import json
 import math
+import sys
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -30,6 +32,7 @@ from app.core.paths import models_dir
 from app.embedded import run_server
 from app.experiment.participant import SimulatedParticipant
 from app.operator.profiles import get_profile
+from app.robots.factory import driver_kinds
 
 PAPER = {"all_distance_cm": (2.73, 0.95), "all_cosine": (0.98, 0.00),
          "participants": {1: 57.39, 2: 55.96, 3: 186.66, 4: 138.58}}
@@ -127,12 +130,13 @@ async def _run_participants(server: Any, profiles: list[int], trials: int, timeo
             async for text in robot:
                 msg = json.loads(text)
                 if msg.get("type") == "target":
-                    xyz = np.array(msg["tool"]["xyz"])
-                    w, x, y, z = msg["tool"]["quat_wxyz"]
+                    tool = msg.get("tool_measured") or msg["tool"]  # the arm as it is, not as commanded
+                    xyz = np.array(tool["xyz"])
+                    w, x, y, z = tool["quat_wxyz"]
                     rot = pin.Quaternion(w, x, y, z).toRotationMatrix()
                     latest["pose"] = (xyz, rot)
                     if "participant" in latest:
-                        latest["participant"].observe(time.perf_counter(), xyz, msg["tool"]["quat_wxyz"])
+                        latest["participant"].observe(time.perf_counter(), xyz, tool["quat_wxyz"])
 
         async def drain() -> None:
             async for _ in op:
@@ -159,13 +163,14 @@ async def _run_participants(server: Any, profiles: list[int], trials: int, timeo
 
 def run_experiment(pipeline: str = "vae", profiles: list[int] | None = None, trials: int = 5,
                    timeout_s: float = 30.0, settle_s: float = 5.0, seed: int = 0,
-                   model: Path | None = None) -> list[TrialLog]:
-    """Start a server with the given pipeline and run every participant's trials through it."""
+                   model: Path | None = None, driver: str = "sim") -> list[TrialLog]:
+    """Start a server with the given pipeline and driver (sim: kinematic, mujoco: physics) and run every
+    participant's trials through it."""
     import tempfile
 
     profiles = profiles or [1, 2, 3, 4]
     with tempfile.TemporaryDirectory(prefix="embody-reach-") as tmp:
-        settings = Settings(port=0, viser=False, pipeline=pipeline, model=model,
+        settings = Settings(port=0, viser=False, pipeline=pipeline, model=model, driver=driver,
                             models_dir=models_dir(), recordings_dir=Path(tmp), watchdog_timeout=1.0)
         with run_server(settings) as server:
             logs = asyncio.run(_run_participants(server, profiles, trials, timeout_s, settle_s, seed))
@@ -237,14 +242,18 @@ def cli_main(args: Any) -> int:
     profiles = [int(p) for p in numbers]
     pipelines = ["vae", "baseline"] if args.pipeline == "both" else [args.pipeline]
     results = {}
+    if args.driver not in driver_kinds():
+        print(f"embody experiment reach: unknown driver {args.driver!r}; kinds: {', '.join(driver_kinds())}",
+              file=sys.stderr)
+        return 2
     for pipeline in pipelines:
-        print(f"== {pipeline} pipeline", flush=True)
+        print(f"== {pipeline} pipeline, {args.driver} driver", flush=True)
         results[pipeline] = run_experiment(pipeline, profiles, args.trials, args.timeout, args.settle, args.seed,
-                                           Path(args.model) if args.model else None)
+                                           Path(args.model) if args.model else None, args.driver)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     settings = {"participants": args.participants, "trials": args.trials, "pipeline": args.pipeline,
-                "timeout": args.timeout, "seed": args.seed}
+                "timeout": args.timeout, "seed": args.seed, "driver": args.driver}
     text = report(results, settings)
     (out / "reach.md").write_text(text)
     (out / "reach.json").write_text(json.dumps({k: [asdict(c) for log in v for c in log.contacts]

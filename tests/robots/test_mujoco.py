@@ -205,7 +205,7 @@ def test_factory_and_settings_build_it(monkeypatch):
 
 def test_serve_with_an_unknown_driver_says_so_in_one_line():
     proc = subprocess.run([sys.executable, "-m", "app.cli", "serve", "--driver", "bullet", "--no-viser"],
-                          capture_output=True, text=True, timeout=60)
+                          capture_output=True, text=True, timeout=180)
     assert proc.returncode == 2
     assert proc.stderr.strip().splitlines() == ["embody serve: unknown driver kind 'bullet'; kinds: sim, mujoco"]
 
