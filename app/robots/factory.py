@@ -23,14 +23,14 @@ class UnknownDriverError(EmbodyError, ValueError):
     """A driver kind that is not registered; the message lists the ones that are."""
 
 
-def _sim(robot: str, **kw: Any) -> RobotDriver:
+def _sim(robot: str, scene: Any = None, **kw: Any) -> RobotDriver:  # kinematic: it touches nothing
     return SimGen3(get_robot(robot), **kw)
 
 
-def _mujoco(robot: str, **kw: Any) -> RobotDriver:
+def _mujoco(robot: str, scene: Any = None, **kw: Any) -> RobotDriver:
     from app.robots.mujoco_sim import MujocoGen3
 
-    return MujocoGen3(get_robot(robot), **kw)
+    return MujocoGen3(get_robot(robot), scene=scene, **kw)
 
 
 DRIVERS: dict[str, Callable[..., RobotDriver]] = {"sim": _sim, "mujoco": _mujoco}
@@ -40,10 +40,11 @@ def driver_kinds() -> tuple[str, ...]:
     return tuple(DRIVERS)
 
 
-def make_driver(kind: str = "sim", robot: str = "gen3", **kw: Any) -> RobotDriver:
-    """A new, not yet connected driver of `kind` for the described `robot`; `kw` go to its constructor."""
+def make_driver(kind: str = "sim", robot: str = "gen3", scene: Any = None, **kw: Any) -> RobotDriver:
+    """A new, not yet connected driver of `kind` for the described `robot`; `scene` (an `app.robots.workcell.Scene`)
+    is what a physical driver touches; `kw` go to its constructor."""
     try:
         factory = DRIVERS[kind]
     except KeyError:
         raise UnknownDriverError(f"unknown driver kind {kind!r}; kinds: {', '.join(DRIVERS)}") from None
-    return factory(robot, **kw)
+    return factory(robot, scene=scene, **kw)

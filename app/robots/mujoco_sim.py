@@ -31,7 +31,8 @@ from app.core.errors import DeviceNotConnectedError, EmbodyError
 from app.robots import gen3
 from app.robots.description import RobotDescription, get_robot
 from app.robots.driver import Contact, RobotDriver, RobotState, ToolPose
-from app.robots.mjcf_builder import CELL_PREFIX, DEFAULT_CELL, Box, build_gen3_mjcf
+from app.robots.mjcf_builder import CELL_PREFIX, build_gen3_mjcf, cell_from_scene
+from app.robots.workcell import Scene, default_scene
 
 #: Physics steps the real-time loop may fall behind and still catch up (beyond that it skips them, as SimGen3).
 MAX_CATCH_UP_STEPS = 50
@@ -60,7 +61,7 @@ class MujocoGen3(RobotDriver):
         physics_rate_hz: float = 1000.0,
         initial_q: np.ndarray | None = None,
         realtime: bool = True,
-        cell: tuple[Box, ...] = DEFAULT_CELL,
+        scene: Scene | None = None,
     ) -> None:
         self.description = description if description is not None else get_robot("gen3")
         if self.description.name != "gen3":
@@ -75,7 +76,9 @@ class MujocoGen3(RobotDriver):
         self.dt = 1.0 / self.physics_rate_hz  # s per physics step
         self.control_rate_hz = min(float(control_rate_hz), self.physics_rate_hz)  # thread wakes per second
         self.realtime = realtime
-        self.model = mujoco.MjModel.from_xml_string(build_gen3_mjcf(cell, timestep=self.dt))
+        #: The workcell the arm touches (its enabled objects, fixed at construction; default: the default scene).
+        self.scene = default_scene() if scene is None else scene
+        self.model = mujoco.MjModel.from_xml_string(build_gen3_mjcf(cell_from_scene(self.scene), timestep=self.dt))
         self._data = mujoco.MjData(self.model)
         self._site = self.model.site(gen3.TOOL_FRAME).id
         self._cell_geoms = {g: self.model.geom(g).name.removeprefix(CELL_PREFIX)

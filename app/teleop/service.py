@@ -71,12 +71,13 @@ class TeleopService:
                  scene_targets: tuple[Box, ...] = ()) -> None:
         self.settings = settings
         self.description = get_robot(settings.robot)
-        if driver is None:
-            driver = make_driver(settings.driver, robot=settings.robot, control_rate_hz=settings.control_rate_hz)
-        self.driver = driver
         scene_file = settings.scene
         self.scene: Scene = load_scene(scene_file) if scene_file is not None and scene_file.exists() \
             else default_scene()
+        if driver is None:  # the physics arm's contact geometry is the workcell at start
+            driver = make_driver(settings.driver, robot=settings.robot, scene=self.scene,
+                                 control_rate_hz=settings.control_rate_hz)
+        self.driver = driver
         self.collision = make_guard(self.description, self.scene, CollisionConfig(
             self_threshold=settings.collision_self_threshold, scene_threshold=settings.collision_scene_threshold,
             singularity_slowdown=settings.singularity_slowdown, singularity_stop=settings.singularity_stop,

@@ -18,8 +18,9 @@ from app.robots import gen3 as table
 from app.robots import gen3_dynamics
 from app.robots.description import get_robot
 from app.robots.factory import make_driver
-from app.robots.mjcf_builder import DEFAULT_CELL, Box, build_gen3_mjcf, quat_from_rpy
+from app.robots.mjcf_builder import build_gen3_mjcf, cell_from_scene, quat_from_rpy
 from app.robots.mujoco_sim import MujocoGen3
+from app.robots.workcell import Box, Cylinder, Plane, Pose, Scene, Sphere, default_scene
 
 
 @pytest.fixture
@@ -147,7 +148,8 @@ def test_the_table_stops_the_arm_and_the_contact_is_reported(arm, gen3, kin):
 
 
 def test_a_cell_without_the_table_lets_the_arm_through():
-    with MujocoGen3(realtime=False, cell=(Box("shelf", (2.0, 0.0, 0.0), (0.1, 0.1, 0.1)),)) as robot:
+    shelf = Box(name="shelf", shape="box", size=(0.2, 0.2, 0.2), pose=Pose(xyz=(2.0, 0.0, 0.0)))
+    with MujocoGen3(realtime=False, scene=Scene(objects=[shelf])) as robot:
         robot.reset(np.deg2rad([0.0, 95.0, 0.0, 130.0, 0.0, 80.0, 0.0]))
         robot.send_target(np.deg2rad([0.0, 110.0, 0.0, 105.0, 0.0, 80.0, 0.0]))
         state = robot.step(3000)
@@ -192,7 +194,7 @@ def test_other_arms_and_slow_physics_are_refused_with_a_clear_error():
     with pytest.raises(ValueError, match="500 Hz"):
         MujocoGen3(physics_rate_hz=200.0)
     with pytest.raises(ValueError, match="timestep"):
-        build_gen3_mjcf(DEFAULT_CELL, timestep=0.0)
+        build_gen3_mjcf(timestep=0.0)
 
 
 def test_factory_and_settings_build_it(monkeypatch):
@@ -215,3 +217,24 @@ def test_quat_from_rpy_matches_pinocchio(rng):
         rpy = rng.uniform(-np.pi, np.pi, 3)
         w, x, y, z = quat_from_rpy(tuple(rpy))
         assert np.allclose(pin.Quaternion(w, x, y, z).toRotationMatrix(), pin.rpy.rpyToMatrix(rpy), atol=1e-12)
+
+
+def test_the_workcell_objects_become_contact_geometry():
+    """Each enabled workcell object is a solid the arm stops on; a disabled one is not there."""
+    q_above = np.deg2rad([0.0, 95.0, 0.0, 130.0, 0.0, 80.0, 0.0])
+    q_low = np.deg2rad([0.0, 110.0, 0.0, 105.0, 0.0, 80.0, 0.0])
+    raised_floor = Plane(name="raised_floor", shape="plane", pose=Pose(xyz=(0.0, 0.0, 0.03)))
+    ball = Sphere(name="ball", shape="sphere", radius=0.05, pose=Pose(xyz=(1.5, 0.0, 0.5)))
+    post = Cylinder(name="post", shape="cylinder", radius=0.05, length=0.4, pose=Pose(xyz=(-1.5, 0.0, 0.2)),
+                    enabled=False)
+    scene = Scene(objects=[raised_floor, ball, post])
+    assert [g.name for g in cell_from_scene(scene)] == ["raised_floor", "ball"]
+    with MujocoGen3(realtime=False, scene=scene) as robot:
+        robot.reset(q_above)
+        robot.send_target(q_low)
+        state = robot.step(3000)
+        names = {robot.model.geom(g).name for g in range(robot.model.ngeom)}
+    assert {"cell/raised_floor", "cell/ball"} <= names and "cell/post" not in names
+    assert {c.other for c in state.contacts} == {"raised_floor"}
+    assert state.tool.xyz[2] > 0.025  # stopped on the raised floor, above where the table top would be
+    assert [g.name for g in cell_from_scene(default_scene())] == [o.name for o in default_scene().objects]

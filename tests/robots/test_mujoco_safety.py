@@ -160,5 +160,6 @@ def test_the_driver_setting_starts_the_physics_arm(tmp_path):
 
     with run_server(server_settings(tmp_path, driver="mujoco")) as live:
         assert isinstance(live.service.driver, MujocoGen3)
+        assert live.service.driver.scene == live.service.scene  # it touches the service's workcell
         state = httpx.get(f"{live.http_url}/api/robot/state").json()
     assert len(state["q"]) == 7
