@@ -153,7 +153,6 @@ def build_gen3_urdf(visual: str = "mesh", urdf_dir: Path | None = None) -> str:
 def main(argv: list[str] | None = None) -> int:
     """Write both descriptions into models/ (or the folder given)."""
     target_dir = Path(argv[0]) if argv else shipped_urdf_dir()
-    target_dir.mkdir(parents=True, exist_ok=True)
     for visual, name in URDF_NAMES.items():
         target = target_dir / name
         target.write_text(build_gen3_urdf(visual, target_dir))
