@@ -153,6 +153,7 @@ def run_training_job(spec: TrainingSpec | dict[str, Any], report: Report, should
     from app.learning.train import (
         Cancelled,
         MapperTraining,
+        brief,
         train_baseline,
         train_mapper,
         train_vae,
@@ -180,7 +181,7 @@ def run_training_job(spec: TrainingSpec | dict[str, Any], report: Report, should
         mapper, info = train_mapper(pairs, vae, seed=seed, steps=int(steps or DEFAULT_FINE_TUNE_STEPS),
                                     training=t, init=copy.deepcopy(base.mapper), progress=False, report=report,
                                     should_stop=should_stop, progress_span=(0.0, 0.95))
-        training["mapper"] = _brief(info)
+        training["mapper"] = brief(info)
     else:
         from app.learning.robot_dataset import load_robot_dataset
 
@@ -195,7 +196,7 @@ def run_training_job(spec: TrainingSpec | dict[str, Any], report: Report, should
         baseline, binfo = train_baseline(pairs, seed=seed, steps=int(steps) if steps else None, progress=False,
                                          report=report, should_stop=should_stop, progress_span=(0.9, 0.97),
                                          training=MapperTraining(eval_every=200))
-        training.update(vae=_brief(vinfo), mapper=_brief(info), baseline=_brief(binfo))
+        training.update(vae=brief(vinfo), mapper=brief(info), baseline=brief(binfo))
     if should_stop():
         raise Cancelled("stopped after training; nothing written")
     after = _evaluate(vae, mapper, pairs)
@@ -216,8 +217,3 @@ def run_training_job(spec: TrainingSpec | dict[str, Any], report: Report, should
     return str(path)
 
 
-def _brief(info: dict[str, Any]) -> dict[str, Any]:
-    """Training info without the full history (kept small in the bundle's metadata)."""
-    out = {k: v for k, v in info.items() if k != "history"}
-    out["final"] = info["history"][-1] if info.get("history") else {}
-    return out

@@ -14,9 +14,11 @@ from collections.abc import Iterable
 from pathlib import Path
 
 import numpy as np
+from mcap.records import Channel, Message
 
 from app.core.errors import FormatError
 from app.operator.angles import N_ANGLES
+from app.recording.store import is_mcap, iter_records
 from app.recording.topics import DEMO_PAIR
 
 
@@ -33,33 +35,33 @@ def _numbers(value: object, n: int, what: str) -> list[float]:
 
 
 def _read_file(path: Path) -> tuple[list[list[float]], list[list[list[float]]]]:
-    from mcap.reader import make_reader
-
     if not path.is_file():
         raise FormatError(f"{path}: no such recording")
+    if not is_mcap(path):
+        raise FormatError(f"{path}: not a readable MCAP recording (no MCAP magic bytes)")
     angles, windows = [], []
-    try:
-        with open(path, "rb") as fh:
-            reader = make_reader(fh)
-            for k, (_, _, message) in enumerate(reader.iter_messages(topics=[DEMO_PAIR])):
-                where = f"{path}: {DEMO_PAIR} message {k} (log time {message.log_time} ns)"
-                try:
-                    obj = json.loads(message.data)
-                    if not isinstance(obj, dict):
-                        raise ValueError("not a JSON object")
-                    a = _numbers(obj.get("angles"), N_ANGLES, "angles")
-                    w = obj.get("window")
-                    if not isinstance(w, list) or len(w) != 2:
-                        raise ValueError("window must be 2 rows of 14 numbers")
-                    rows = [_numbers(row, 14, f"window[{i}]") for i, row in enumerate(w)]
-                except (ValueError, json.JSONDecodeError, UnicodeDecodeError) as exc:
-                    raise FormatError(f"{where}: {exc}") from None
-                angles.append(a)
-                windows.append(rows)
-    except FormatError:
-        raise
-    except Exception as exc:  # the mcap reader raises several types for a damaged or foreign file
-        raise FormatError(f"{path}: not a readable MCAP recording ({type(exc).__name__}: {exc})") from None
+    channels: dict[int, str] = {}
+    k = 0
+    for record in iter_records(path):  # a crash-truncated recording: its pairs up to the last complete record
+        if isinstance(record, Channel):
+            channels[record.id] = record.topic
+        if not isinstance(record, Message) or channels.get(record.channel_id) != DEMO_PAIR:
+            continue
+        where = f"{path}: {DEMO_PAIR} message {k} (log time {record.log_time} ns)"
+        k += 1
+        try:
+            obj = json.loads(record.data)
+            if not isinstance(obj, dict):
+                raise ValueError("not a JSON object")
+            a = _numbers(obj.get("angles"), N_ANGLES, "angles")
+            w = obj.get("window")
+            if not isinstance(w, list) or len(w) != 2:
+                raise ValueError("window must be 2 rows of 14 numbers")
+            rows = [_numbers(row, 14, f"window[{i}]") for i, row in enumerate(w)]
+        except (ValueError, json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise FormatError(f"{where}: {exc}") from None
+        angles.append(a)
+        windows.append(rows)
     if not angles:
         raise FormatError(f"{path}: no {DEMO_PAIR} messages (record a demonstration to get training pairs)")
     return angles, windows

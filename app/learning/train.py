@@ -567,7 +567,8 @@ def _pair_metrics(vae: GRUVAE, mapper: LatentMapper | None, baseline: DirectBase
     return out
 
 
-def _brief(info: dict[str, Any]) -> dict[str, Any]:
+def brief(info: dict[str, Any]) -> dict[str, Any]:
+    """Training info without the full history (kept small in the bundle's metadata)."""
     out = {k: v for k, v in info.items() if k != "history"}
     out["final"] = info["history"][-1] if info.get("history") else {}
     return out
@@ -604,7 +605,7 @@ def cli_main(args: argparse.Namespace) -> int:
             _print_vae(vinfo)
         hashes = {"robot": robot_ds.content_hash}
         if cmd == "vae":
-            bundle = new_bundle(vae, dataset_hashes=hashes, training={"vae": _brief(vinfo)},
+            bundle = new_bundle(vae, dataset_hashes=hashes, training={"vae": brief(vinfo)},
                                 metrics=_vae_metrics(vinfo))
             _save(bundle, Path(args.out) if args.out else data_dir() / "vae.safetensors", d)
             return 0
@@ -615,7 +616,7 @@ def cli_main(args: argparse.Namespace) -> int:
         baseline, binfo = train_baseline(pairs, seed=args.seed, steps=args.steps, training=mt, device=args.device)
         metrics = {**_vae_metrics(vinfo), **_pair_metrics(vae, mapper, baseline, pairs)}
         bundle = new_bundle(vae, mapper, baseline, dataset_hashes={**hashes, "operator_profile1": digest},
-                            training={"vae": _brief(vinfo), "mapper": _brief(minfo), "baseline": _brief(binfo),
+                            training={"vae": brief(vinfo), "mapper": brief(minfo), "baseline": brief(binfo),
                                       "command": "embody train default", "seed": args.seed}, metrics=metrics,
                             input_ranges=trained_ranges(pairs, args.seed))
         if d.main:
@@ -639,7 +640,7 @@ def cli_main(args: argparse.Namespace) -> int:
     if d.main:
         print(f"{cmd}: trained in {info['seconds']:.1f} s; held-out joint MAE (deg): {info.get('val_joint_mae_deg')}")
     metrics = {**(base.metadata.get("metrics") or {}), **_pair_metrics(base.vae, mapper, baseline, pairs)}
-    training = {**(base.metadata.get("training") or {}), cmd: _brief(info)}
+    training = {**(base.metadata.get("training") or {}), cmd: brief(info)}
     hashes = {**(base.metadata.get("dataset_hashes") or {}), "operator_pairs": digest}
     ranges = trained_ranges(pairs, args.seed) if cmd == "mapper" else (
         ranges_of_metadata(base.metadata) if base.metadata.get("input_ranges") else None)

@@ -47,7 +47,7 @@ from app.core.errors import EmbodyError, UnknownRobotError
 from app.core.paths import recordings_dir
 from app.operator.angles import ANGLE_NAMES, N_ANGLES
 from app.recording import topics
-from app.recording.store import MAGIC, RecordingNotFound, RecordingStore, is_complete, read_messages
+from app.recording.store import RecordingNotFound, RecordingStore, is_complete, is_mcap, read_messages
 from app.robots.description import get_robot
 
 CODEBASE_VERSION: Final = "v3.0"
@@ -117,9 +117,8 @@ def load_episode(path: str | Path, fps: int = DEFAULT_FPS, task: str | None = No
         raise ExportError(f"fps must be 1..1000, got {fps}")
     if not path.is_file():
         raise ExportError(f"{path}: no such recording")
-    with open(path, "rb") as fh:
-        if fh.read(len(MAGIC)) != MAGIC:
-            raise ExportError(f"{name}: not an MCAP recording (no MCAP magic bytes)")
+    if not is_mcap(path):
+        raise ExportError(f"{name}: not an MCAP recording (no MCAP magic bytes)")
     partial = False
     if not is_complete(path):
         raise ExportError(f"{name}: the recording is incomplete (no MCAP footer): it is still being written, or the "

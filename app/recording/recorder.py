@@ -279,9 +279,7 @@ class RecordingManager:
         self.store = RecordingStore(self.directory)
 
     def _state(self) -> dict[str, Any]:
-        state = self.service.driver.read_state()
-        return {"t": state.t, "q": state.q.tolist(), "dq": state.dq.tolist(),
-                "tool": {"xyz": list(state.tool.xyz), "quat_wxyz": list(state.tool.quat_wxyz)}}
+        return self.service.driver.read_state().record()
 
     def start(self, name: str, kind: str = "teleop", *, taps: bool = True, robot_state: bool = True,
               extra_meta: dict[str, Any] | None = None) -> Recorder:

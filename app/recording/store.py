@@ -1,8 +1,8 @@
 """The recordings folder: list, read, download, delete, and the repair of a recording cut short by a crash.
 
 A recording whose server was killed ends after its last flushed chunk, without the MCAP summary and footer
-(and perhaps with a half-written record). `read_messages` reads such a file with a streaming reader up to the
-last complete record; `repair` truncates the half record and appends an empty summary (DataEnd + Footer +
+(and perhaps with a half-written record). `iter_records` (the one MCAP reader: `read_messages`, replay and the
+training pairs read through it) reads such a file with a streaming reader up to the last complete record; `repair` truncates the half record and appends an empty summary (DataEnd + Footer +
 magic), which makes the file a valid MCAP that every tool, `embody replay` included, opens. Repair only ever cuts
 a partial record at the tail: no complete message is touched, and files in progress are never repaired.
 """
@@ -12,9 +12,13 @@ from __future__ import annotations
 import json
 import struct
 import threading
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import Any
+
+from mcap.exceptions import McapError
+from mcap.records import Channel, Message
+from mcap.stream_reader import StreamReader
 
 from app.core.paths import is_stored_file
 from app.recording import topics
@@ -72,34 +76,43 @@ def repair(path: Path) -> bool:
     return True
 
 
-def read_messages(path: str | Path, topic_filter: Iterable[str] | None = None
-                  ) -> Iterator[tuple[str, int, dict[str, Any]]]:
-    """(topic, log time ns, decoded JSON message) in file order; reads complete and crash-truncated files alike.
-
-    A truncated file is read with mcap's streaming reader up to its last complete record.
-    """
-    from mcap.exceptions import McapError
-    from mcap.records import Channel, Message
-    from mcap.stream_reader import StreamReader
-
-    wanted = set(topic_filter) if topic_filter is not None else None
-    channels: dict[int, str] = {}
+def is_mcap(path: str | Path) -> bool:
+    """Whether the file starts with the MCAP magic bytes."""
     with open(path, "rb") as fh:
-        reader = StreamReader(fh, skip_magic=False)
-        records = reader.records
+        return fh.read(len(MAGIC)) == MAGIC
+
+
+def iter_records(path: str | Path, on_truncated: Callable[[Exception], None] | None = None) -> Iterator[Any]:
+    """Every record of an MCAP file in file order (`mcap.records.Channel`, `Message`, ...), complete and
+    crash-truncated files alike: the project's one MCAP reader. A damaged or half-written record (the end of a
+    crashed recording) ends the iteration; `on_truncated` is told why."""
+    with open(path, "rb") as fh:
+        records = StreamReader(fh, skip_magic=False).records
         while True:
             try:
                 record = next(records)
             except StopIteration:
                 return
-            except (McapError, struct.error, EOFError, ValueError):
-                return  # the half-written record at the end of a crashed recording
-            if isinstance(record, Channel):
-                channels[record.id] = record.topic
-            elif isinstance(record, Message):
-                topic = channels.get(record.channel_id, "?")
-                if wanted is None or topic in wanted:
-                    yield topic, record.log_time, json.loads(record.data)
+            except (McapError, struct.error, EOFError, ValueError) as exc:
+                if on_truncated is not None:
+                    on_truncated(exc)
+                return
+            yield record
+
+
+def read_messages(path: str | Path, topic_filter: Iterable[str] | None = None
+                  ) -> Iterator[tuple[str, int, dict[str, Any]]]:
+    """(topic, log time ns, decoded JSON message) in file order; reads complete and crash-truncated files alike
+    (`iter_records`)."""
+    wanted = set(topic_filter) if topic_filter is not None else None
+    channels: dict[int, str] = {}
+    for record in iter_records(path):
+        if isinstance(record, Channel):
+            channels[record.id] = record.topic
+        elif isinstance(record, Message):
+            topic = channels.get(record.channel_id, "?")
+            if wanted is None or topic in wanted:
+                yield topic, record.log_time, json.loads(record.data)
 
 
 class RecordingStore:

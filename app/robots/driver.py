@@ -10,6 +10,7 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from types import TracebackType
+from typing import Any
 
 import numpy as np
 
@@ -44,6 +45,12 @@ class RobotState:
     tool: ToolPose  # the tool pose of the measured joints
     tau: np.ndarray | None = None  # (dof,) N m, the applied joint torques (None: the driver has no dynamics)
     contacts: tuple[Contact, ...] = ()  # the arm's contacts with its surroundings (drivers that sense them)
+
+    def record(self) -> dict[str, Any]:
+        """The measured part as JSON-ready lists: {t, q, dq, tool: {xyz, quat_wxyz}} (the /robot/state channel
+        of recordings and the start of `GET /api/robot/state`)."""
+        return {"t": self.t, "q": self.q.tolist(), "dq": self.dq.tolist(),
+                "tool": {"xyz": list(self.tool.xyz), "quat_wxyz": list(self.tool.quat_wxyz)}}
 
 
 class RobotDriver(ABC):

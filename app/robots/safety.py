@@ -57,6 +57,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from app.core.config import Settings
 from app.robots import safety_kernel
 from app.robots.collision_guard import STOP_ANY, CollisionGuard
 from app.robots.description import RobotDescription
@@ -67,14 +68,17 @@ MIN_DT = 1e-9
 #: rad; the soft start is over once the command is this close to the target on every joint (a jittery source
 #: may never be followed exactly, and "soft_start" on every frame would hide the clamps that matter).
 SOFT_START_DONE = 0.02
+_SETTINGS = Settings.model_fields
 
 
 @dataclass(frozen=True)
 class SafetyConfig:
-    position_margin: float = 0.035  # rad kept inside each position limit
-    velocity_scale: float = 1.0  # fraction of description.velocity_limits used as the per-step clamp
+    """The filter's parameters; the three a service sets take their defaults from `Settings`, defined once."""
+
+    position_margin: float = _SETTINGS["position_margin"].default  # rad kept inside each position limit
+    velocity_scale: float = _SETTINGS["velocity_scale"].default  # fraction of velocity_limits: the per-step clamp
     acceleration_scale: float = 1.0  # fraction of description.acceleration_limits
-    watchdog_timeout: float = 0.2  # s without a target -> hold the last safe pose
+    watchdog_timeout: float = _SETTINGS["watchdog_timeout"].default  # s without a target -> hold the last pose
     max_dt: float = 0.05  # s; the dt used for the clamps is min(real dt, max_dt)
 
     def __post_init__(self) -> None:

@@ -15,9 +15,10 @@ from collections.abc import Callable
 from pathlib import Path
 
 from app.core.errors import FormatError
+from app.recording.store import MAGIC as MCAP_MAGIC
 from app.sources.bvh import read_bvh
 from app.sources.csv_source import TIME_COLUMNS, read_csv
-from app.sources.mcap_source import MCAP_MAGIC, read_mcap
+from app.sources.mcap_source import read_mcap
 from app.sources.mvnx import read_mvnx
 from app.sources.track import MotionTrack
 

@@ -13,13 +13,13 @@ import json
 from pathlib import Path
 
 import numpy as np
+from mcap.records import Channel, Message
 
 from app.core.errors import FormatError
 from app.operator.angles import N_ANGLES
+from app.recording.store import is_mcap, iter_records
 from app.recording.topics import OPERATOR_FRAME
 from app.sources.track import MotionTrack, nominal_rate
-
-MCAP_MAGIC = b"\x89MCAP0\r\n"
 
 
 def read_mcap(path: str | Path) -> MotionTrack:
@@ -28,12 +28,6 @@ def read_mcap(path: str | Path) -> MotionTrack:
     Read as a stream, record by record, so a recording cut short by a crash (no summary, no footer, a
     half-written last record; see app/recording/recorder.py) replays up to its last complete message.
     """
-    import struct
-
-    from mcap.exceptions import McapError
-    from mcap.records import Channel, Message
-    from mcap.stream_reader import StreamReader
-
     path = Path(path)
     sender_t: list[float | None] = []
     recv_t: list[float | None] = []
@@ -41,47 +35,41 @@ def read_mcap(path: str | Path) -> MotionTrack:
     angles: list[list[float]] = []
     channels: dict[int, Channel] = {}
     notes: list[str] = []
-    with open(path, "rb") as f:
-        if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
-            raise FormatError(f"{path}: not an MCAP file (no MCAP magic bytes)")
-        f.seek(0)
-        records = StreamReader(f, skip_magic=False).records
-        k = 0
-        while True:
-            try:
-                record = next(records)
-            except StopIteration:
-                break
-            except (McapError, struct.error, EOFError, ValueError) as exc:
-                notes.append(f"the file ends in a damaged or half-written record ({type(exc).__name__}; a crashed "
-                             f"recording?): read the {len(angles)} operator frames before it")
-                break
-            if isinstance(record, Channel):
-                channels[record.id] = record
-                continue
-            if not isinstance(record, Message):
-                continue
-            channel = channels.get(record.channel_id)
-            if channel is None or channel.topic != OPERATOR_FRAME:
-                continue
-            where = f"{path}: {OPERATOR_FRAME} message {k}"
-            k += 1
-            if channel.message_encoding != "json":
-                raise FormatError(f"{where}: encoding {channel.message_encoding!r}, expected 'json'")
-            try:
-                msg = json.loads(record.data)
-            except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-                raise FormatError(f"{where}: not JSON ({exc})") from None
-            if not isinstance(msg, dict):
-                raise FormatError(f"{where}: a JSON {type(msg).__name__}, expected an object")
-            a = msg.get("angles")
-            if not (isinstance(a, list) and len(a) == N_ANGLES
-                    and all(isinstance(v, int | float) and not isinstance(v, bool) for v in a)):
-                raise FormatError(f"{where}: field 'angles' must be {N_ANGLES} numbers, got {a!r:.80}")
-            angles.append([float(v) for v in a])
-            sender_t.append(_number(msg.get("t"), where, "t"))
-            recv_t.append(_number(msg.get("recv_t"), where, "recv_t"))
-            log_t.append(record.log_time / 1e9)
+
+    def truncated(exc: Exception) -> None:
+        notes.append(f"the file ends in a damaged or half-written record ({type(exc).__name__}; a crashed "
+                     f"recording?): read the {len(angles)} operator frames before it")
+
+    if not is_mcap(path):
+        raise FormatError(f"{path}: not an MCAP file (no MCAP magic bytes)")
+    k = 0
+    for record in iter_records(path, truncated):
+        if isinstance(record, Channel):
+            channels[record.id] = record
+            continue
+        if not isinstance(record, Message):
+            continue
+        channel = channels.get(record.channel_id)
+        if channel is None or channel.topic != OPERATOR_FRAME:
+            continue
+        where = f"{path}: {OPERATOR_FRAME} message {k}"
+        k += 1
+        if channel.message_encoding != "json":
+            raise FormatError(f"{where}: encoding {channel.message_encoding!r}, expected 'json'")
+        try:
+            msg = json.loads(record.data)
+        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise FormatError(f"{where}: not JSON ({exc})") from None
+        if not isinstance(msg, dict):
+            raise FormatError(f"{where}: a JSON {type(msg).__name__}, expected an object")
+        a = msg.get("angles")
+        if not (isinstance(a, list) and len(a) == N_ANGLES
+                and all(isinstance(v, int | float) and not isinstance(v, bool) for v in a)):
+            raise FormatError(f"{where}: field 'angles' must be {N_ANGLES} numbers, got {a!r:.80}")
+        angles.append([float(v) for v in a])
+        sender_t.append(_number(msg.get("t"), where, "t"))
+        recv_t.append(_number(msg.get("recv_t"), where, "recv_t"))
+        log_t.append(record.log_time / 1e9)
     if not angles:
         topics = sorted({c.topic for c in channels.values()})
         raise FormatError(f"{path}: no {OPERATOR_FRAME} messages (topics in the file: "

@@ -322,8 +322,7 @@ class TeleopService:
     def robot_state(self) -> dict[str, Any]:
         state = self.driver.read_state()
         return {
-            "t": state.t, "q": state.q.tolist(), "dq": state.dq.tolist(), "q_target": state.q_target.tolist(),
-            "tool": {"xyz": list(state.tool.xyz), "quat_wxyz": list(state.tool.quat_wxyz)},
+            **state.record(), "q_target": state.q_target.tolist(),
             "joint_names": list(self.description.joint_names),
             "estopped": self.safety.estopped, "holding": self.safety.holding, "armed": self.safety.armed,
             **_measured(state),
