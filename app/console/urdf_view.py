@@ -1,7 +1,7 @@
 """A URDF in the Viser scene whose driven joints update in microseconds, not milliseconds.
 
 `viser.extras.ViserUrdf` builds the frames and meshes; its `update_cfg` recomputes every link transform through
-yourdfpy (about 3.5 ms for the Gen3 and 17 ms for the 36-joint human on this machine), too slow to call for both
+yourdfpy (milliseconds per call, the 36-joint human several times the Gen3; bench/RESULTS.md), too slow to call for both
 figures at 30 Hz on a shared CPU. `UrdfView.set` instead writes only the driven revolute joints' frames, each
 `origin * rotation(axis, q)` as one quaternion product, and only when a value changed by more than `epsilon`.
 

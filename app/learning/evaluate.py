@@ -22,8 +22,8 @@ What it measures (each section of report.md says how, on what data, with which s
    training seeds of the mapper and baseline (`--seeds N`, over the bundle's VAE) or over given bundles
    (`--bundles a b c`), and 9. as a function of demonstration time (`--data-efficiency [MINUTES ...]`).
 
-The targets of issue 3 are stated with PASS/MISS and the margin. Runtime on the shared 2-core machine: about
-two minutes with the default 10,000 trials, plus about 80 s the first time (the two comparison VAEs).
+The targets are stated with PASS/MISS and the margin; the runtime is in bench/RESULTS.md (evaluation). The two
+comparison VAEs are trained the first time and cached.
 
     embody evaluate                                   # models/default.safetensors -> reports/evaluation/
     embody evaluate --bundle models/x.safetensors --out /tmp/eval --trials 2000
@@ -82,7 +82,7 @@ from app.robots.description import get_robot
 from app.robots.kinematics import Kinematics
 
 INTERPOLATION_STEPS = 100  # the paper's
-COMPARE_STEPS = 2000  # optimiser steps of each comparison VAE (about 40 s on one thread)
+COMPARE_STEPS = 2000  # optimiser steps of each comparison VAE
 NOVEL_ACTIONS = 20
 DECODE_BATCH = 100_000
 

@@ -1,7 +1,7 @@
 """Single-frame inference for the hot path: operator angles (deg) -> robot joint command (rad).
 
 `TorchPipeline` is the reference: the bundle's eager modules, mapper -> decoder -> step 0 -> atan2. Each call
-pays PyTorch's per-op dispatch (about 235 us median measured on this machine for these two tiny networks).
+pays PyTorch's per-op dispatch, which dominates for these two tiny networks (bench/RESULTS.md, inference).
 
 Both clamp each operator angle into the range the bundle was trained on before the mapper
 (`app.learning.input_ranges`: past the edge the command saturates), and `out_of_range(angles)` names the angles

@@ -79,7 +79,7 @@ N_POSES: Final = 200
 #: Fraction of the edge set's other motions put at or beyond an edge too.
 EDGE_OTHERS_P: Final = 1.0 / 3.0
 
-#: Targets of issue 11 (per set): minimum fractions and maximum spin figures (deg per sweep).
+#: The targets per set: minimum fractions and maximum spin figures (deg per sweep).
 TARGETS: Final[dict[str, dict[str, float]]] = {
     "inside": {"dominant": 0.95, "monotonic": 0.95, "spin_median": 2.0, "spin_p95": 5.0},
     "edge": {"monotonic": 0.95, "spin_p95": 5.0},

@@ -9,8 +9,8 @@ warm call right after it, both slower after sleeping. On the live socket (`pytho
 What: while frames arrived within `hold_s`, the event loop runs with a zero select timeout (a task that yields
 with `asyncio.sleep(0)`), so its thread never blocks: a frame is read within one loop iteration (a few us) by a
 CPU that stayed awake. Each iteration also calls `sched_yield()`, so whatever else wants this CPU (a client on the
-same machine, the training process, the Viser thread waiting for the GIL) runs first; without it the 1 kHz tail
-latency on a 2-core machine grew threefold. It costs one core at 100 % while an operator streams; `hold_s` after
+same machine, the training process, the Viser thread waiting for the GIL) runs first; without it the tail
+latency grows (bench/RESULTS.md, latency). It costs one core at 100 % while an operator streams; `hold_s` after
 the last frame the loop blocks normally again.
 
 Off by default: a laptop running the demo should not keep a core busy. Real-time deployments do the same at the

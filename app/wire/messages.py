@@ -95,8 +95,8 @@ _isfinite: Final = math.isfinite
 def parse_frame_fast(text: str) -> tuple[int, float | None, list[float]] | None:
     """(seq, t, angles) of a frame message that is provably one `OperatorFrame` accepts; None when not proven.
 
-    Why: `json.loads` + `OperatorFrame.model_validate` costs ~130 us per frame when the caches are cold (frames
-    arrive every 5 ms), most of it pydantic and its numpy range check. This does the same checks in a handful of
+    Why: `json.loads` + `OperatorFrame.model_validate` is the slowest stage of a cold frame (frames arrive every
+    5 ms; bench/RESULTS.md, hot path), most of it pydantic and its numpy range check. This does the same checks in a handful of
     plain Python comparisons on orjson's output. It only ever says "valid" or "don't know": on None the caller runs
     the normal `json.loads` + pydantic path, which accepts the frame or words the error, so the fast path never
     has to explain a rejection and cannot change which messages are accepted. Every check is at least as strict
