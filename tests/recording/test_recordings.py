@@ -240,12 +240,15 @@ def test_embody_replay_plays_a_recording_back_into_the_service(rec_server):
         run(stream(live.operator_url, 120))
         http.post(f"/api/recordings/{rec['id']}/stop")
         replayed = http.post("/api/recordings", json={"name": "replayed"}).json()
+        targets_before = live.service.counters["targets"]
         path = live.service.settings.recordings_dir / rec["file"]
         proc = subprocess.run([sys.executable, "-m", "app.cli", "replay", str(path), "--url", live.operator_url,
                                "--no-progress"], cwd=ROOT, capture_output=True, text=True, timeout=60,
                               env={**os.environ, "OMP_NUM_THREADS": "1"})
         assert proc.returncode == 0, proc.stdout + proc.stderr
-        time.sleep(0.2)
+        deadline = time.monotonic() + 10  # the service may still be answering the last frames the CLI sent
+        while live.service.counters["targets"] < targets_before + 120 and time.monotonic() < deadline:
+            time.sleep(0.02)
         http.post(f"/api/recordings/{replayed['id']}/stop")
     original = [m for _, _, m in read_messages(path, [topics.ROBOT_TARGET])]
     again = [m for _, _, m in read_messages(live.service.settings.recordings_dir / replayed["file"],
