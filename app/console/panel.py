@@ -16,7 +16,7 @@ import time
 from typing import Any
 
 from app.console.plots import LatencyPlot, LossPlot
-from app.learning.jobs import TRAINING_KINDS
+from app.learning.jobs import DEFAULT_FINE_TUNE_STEPS, TRAINING_KINDS
 from app.operator.actions import ACTION_NAMES
 from app.operator.angles import MOTION_NAMES
 from app.recording.lerobot_export import EPISODE_KINDS, export_archive
@@ -102,8 +102,13 @@ class Panel:
             self.train_kind = gui.add_dropdown("Kind", TRAINING_KINDS)
             self.train_recs = gui.add_text("Recordings", "", hint="comma-separated ids; empty: every demonstration "
                                            "and calibration recording")
-            self.train_steps = gui.add_number("Steps", 0, min=0, max=200_000, step=100,
-                                              hint="optimiser steps; 0: the job's default")
+            self.train_steps = gui.add_number("Steps", DEFAULT_FINE_TUNE_STEPS, min=0, max=200_000, step=100,
+                                              hint=f"optimiser steps: a mapper fine-tune's default is "
+                                              f"{DEFAULT_FINE_TUNE_STEPS}; full: 0 = 500 epochs over the pairs")
+
+            @self.train_kind.on_update
+            def _(_: Any) -> None:  # show the default the chosen kind will use
+                self.train_steps.value = DEFAULT_FINE_TUNE_STEPS if self.train_kind.value == "mapper" else 0
             self.auto = gui.add_checkbox("Activate automatically if better", False)
             self.train_btn = gui.add_button("Start retrain", color="blue")
             self.progress = gui.add_progress_bar(0.0, animated=False)
