@@ -20,7 +20,6 @@ from tests.browser.test_console_browser import (
     ARGS,
     CHROMIUM,
     _changed,
-    _free_port,
     _require_browser,
     _scene_pixels,
     _stream,
@@ -72,7 +71,6 @@ def test_mesh_arm_renders_fast_and_follows_frames(tmp_path):
     from tests.live import run_server, server_settings
 
     ensure_bundle(tmp_path / "models")
-    viser_port = _free_port()
     received = {"primitive": 0, "mesh": 0}
 
     def counting(kind: str):
@@ -84,17 +82,18 @@ def test_mesh_arm_renders_fast_and_follows_frames(tmp_path):
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
         try:
-            primitive_port = _free_port()
-            with run_server(server_settings(tmp_path, viser=True, viser_port=primitive_port,
-                                            robot_visual="primitive")):
+            with run_server(server_settings(tmp_path, viser=True, viser_port=0,  # the scene's port from the OS
+                                            robot_visual="primitive")) as primitive:
+                primitive_port = primitive.app.state.console.port
                 primitive_s, primitive_page = _time_to_interactive(browser, f"http://127.0.0.1:{primitive_port}/",
                                                                    counting("primitive"))
                 _wait_steady(primitive_page)
                 primitive_page.close()
         finally:
             browser.close()
-    with run_server(server_settings(tmp_path, viser=True, viser_port=viser_port), driver=MujocoGen3()) as live:
+    with run_server(server_settings(tmp_path, viser=True, viser_port=0), driver=MujocoGen3()) as live:
         console = live.app.state.console
+        viser_port = console.port
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
             try:

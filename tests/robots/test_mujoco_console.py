@@ -2,20 +2,12 @@
 
 from __future__ import annotations
 
-import socket
-
 import numpy as np
 
 from app.robots.mujoco_sim import MujocoGen3
 from app.teleop.live_state import Snapshot
 from tests.live import run_server, server_settings
 from tests.recording.bundles import ensure_bundle
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _mesh_files(view) -> list[str]:
@@ -25,7 +17,7 @@ def _mesh_files(view) -> list[str]:
 
 def test_measured_arm_with_the_command_as_a_ghost_when_they_differ(tmp_path, gen3):
     ensure_bundle(tmp_path / "models")
-    settings = server_settings(tmp_path, viser=True, viser_port=_free_port())
+    settings = server_settings(tmp_path, viser=True, viser_port=0)
     with run_server(settings, driver=MujocoGen3()) as live:
         console = live.app.state.console
         snap_live = live.service.live
@@ -54,7 +46,7 @@ def test_measured_arm_with_the_command_as_a_ghost_when_they_differ(tmp_path, gen
 
 def test_robot_visual_primitive_draws_cylinders(tmp_path):
     ensure_bundle(tmp_path / "models")
-    settings = server_settings(tmp_path, viser=True, viser_port=_free_port(), robot_visual="primitive")
+    settings = server_settings(tmp_path, viser=True, viser_port=0, robot_visual="primitive")
     with run_server(settings) as live:
         console = live.app.state.console
         meshes = _mesh_files(console.robot)
