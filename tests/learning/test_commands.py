@@ -52,8 +52,9 @@ def test_dataset_robot_then_train_default_then_evaluate_through_the_cli(tmp_path
 
     def small(bundle_path, out_dir, **kwargs):
         seen.update(kwargs, bundle_path=bundle_path, out_dir=out_dir)
-        return real(bundle_path, out_dir, **kwargs, robot_dataset=ds, compare_vae={}, profiles=(1,),
-                    actions=_few_actions(), novel=2, sweep_poses=0, progress=False)
+        kwargs.update(robot_dataset=ds, compare_vae={}, profiles=(1,), actions=_few_actions(), novel=2,
+                      sweep_poses=0, progress=False)
+        return real(bundle_path, out_dir, **kwargs)
 
     monkeypatch.setattr(evaluate_module, "evaluate", small)
     report_dir = tmp_path / "eval"
