@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import os
 import time
+from dataclasses import replace
 
 import numpy as np
 import torch
@@ -74,16 +75,19 @@ def _by(info: dict) -> str:
 
 
 def _mapper_section(vae: object, quick: bool) -> str:
+    from app.learning.mapper import MapperConfig
     from app.learning.operator_dataset import build_operator_dataset, default_path, load_operator_dataset
-    from app.learning.train import MapperTraining, as_pairs, train_mapper
+    from app.learning.train import METHODS, MapperTraining, as_pairs, train_mapper
 
     torch.set_num_threads(1)
     path = default_path(1)
     ds = load_operator_dataset(path) if path.exists() else build_operator_dataset(profile=1, seed=0, progress=False)
     pairs = as_pairs(ds)
-    t = MapperTraining(epochs=6 if quick else MapperTraining().epochs, eval_every=10_000)
+    method = METHODS["default"]  # what `embody train default` trains
+    t = replace(method.training, epochs=2 if quick else method.training.epochs, eval_every=10_000)
     start = time.perf_counter()
-    mapper, info = train_mapper(pairs, vae, training=t, seed=0, progress=False)
+    mapper, info = train_mapper(pairs, vae, MapperConfig(outputs=vae.config.latent, dropout=method.dropout),
+                                training=t, loss=method.loss, seed=0, progress=False)
     wall = time.perf_counter() - start
     ft = MapperTraining(lr=3e-4, lr_min=3e-5, eval_every=10_000)
     start = time.perf_counter()
@@ -93,8 +97,8 @@ def _mapper_section(vae: object, quick: bool) -> str:
     n_steps = info["history"][-1]["step"]
     return f"""### Mapper retrain (1 thread)
 
-{len(pairs.angles)} profile-1 pairs ({info['train_pairs']} train): {t.epochs} epochs = {n_steps} steps at batch
-{t.batch} in **{wall:.1f} s** (budget 60 s: {'met' if wall <= 60 else 'MISSED'}); held-out joint MAE through the
+{len(pairs.angles)} profile-1 pairs ({info['train_pairs']} train), the default method ({method.loss}):
+{t.epochs} epochs = {n_steps} steps at batch {t.batch} in **{wall:.1f} s** (budget 60 s: {'met' if wall <= 60 else 'MISSED'}); held-out joint MAE through the
 decoder {np.mean(info['val_joint_mae_deg']):.2f} deg, latent MAE {info['val_latent_mae']:.3f}.
 A retraining job's fine-tune ({steps} steps from the trained mapper): {ft_wall:.1f} s.
 """

@@ -29,6 +29,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     operator.add_argument("--bundle", default=None, help="bundle whose VAE encodes the robot windows "
                           "(default: models/default.safetensors)")
     operator.add_argument("--vae", default=None, help="a VAE-only bundle to encode with instead of --bundle")
+    operator.add_argument("--actions", choices=("extended", "paper"), default=None,
+                          help="demonstrations: 'extended' (default: the 86 and 48 extra multi-joint actions) or "
+                               "'paper' (the 86)")
     operator.add_argument("--out", default=None, help="default: data/operator_profile<N>.safetensors")
     operator.set_defaults(func=_lazy("app.learning.operator_dataset:cli_main"))
 
@@ -47,6 +50,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         p.add_argument("--batch-size", type=int, default=None)
         p.add_argument("--paper-schedule", action="store_true",
                        help="the paper's schedule (1,500 VAE epochs at batch 1,024,000; 500 mapper epochs at 256)")
+        p.add_argument("--paper", action="store_true",
+                       help="the paper's configuration: dropout 0.5, latent MAE alone, the 86 actions, 500 epochs "
+                            "(default: the shipped method, docs/learning.md)")
+        p.add_argument("--vae", default=None, help="default: a VAE bundle from `embody train vae` to use instead "
+                       "of training one (trained on the current robot dataset)")
         p.add_argument("--dataset", default=None, help="robot dataset (vae) or operator pairs (mapper, baseline)")
         p.add_argument("--bundle", default=None, help="bundle to start from / add to")
         p.add_argument("--no-anneal", action="store_true", help="vae: constant beta instead of the cyclical schedule")

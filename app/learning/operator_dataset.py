@@ -42,7 +42,7 @@ from app.learning.bundle import load_bundle
 from app.learning.dataset_io import load_dataset, save_dataset
 from app.learning.features import robot_features
 from app.learning.vae import encode_means
-from app.operator.actions import ACTIONS, Action, action_trajectory
+from app.operator.actions import ACTION_SETS, ACTIONS, DEFAULT_ACTION_SET, Action, action_trajectory, is_extra
 from app.operator.angles import ANGLE_NAMES, PLAUSIBLE_HIGH_DEG, PLAUSIBLE_LOW_DEG
 from app.operator.profiles import get_profile
 from app.robots.sim import SimGen3
@@ -233,13 +233,14 @@ def build_operator_dataset(profile: int = 1, vae: Any = None, seed: int = 0, pro
                            actions: tuple[Action, ...] | None = None) -> OperatorDataset:
     """Play the actions, mimic them with `profile`, estimate the lag, pair at 40 Hz, encode (if `vae`).
 
-    `actions` (default: all 86) lets tests build a small set; the split is always the one of the 86, and
-    actions outside them (evaluation's novel configurations) are all test.
+    `actions` (default: the `DEFAULT_ACTION_SET` demonstrations, the 86 and the extra multi-joint ones) lets
+    tests build a small set; the split is always the one of the 86, the extra demonstrations all train, and
+    other actions (evaluation's novel configurations) are all test.
     """
     from tqdm import tqdm
 
     prof = get_profile(profile)
-    chosen = ACTIONS if actions is None else tuple(actions)
+    chosen = ACTION_SETS[DEFAULT_ACTION_SET] if actions is None else tuple(actions)
     start = time.perf_counter()
     robot_recs, human_recs, true_lags = [], [], []
     for action in tqdm(chosen, desc=f"profile {profile}: actions", unit="action", disable=not progress,
@@ -262,8 +263,10 @@ def build_operator_dataset(profile: int = 1, vae: Any = None, seed: int = 0, pro
             parts[name].append(value)
     cat = {name: np.concatenate(values) for name, values in parts.items()}
     action_id = cat["action_id"].astype(np.int16)
-    known = action_id < len(ACTIONS)  # actions outside the 86 (app.operator.actions.random_actions): test
-    split = np.where(known, codes[np.where(known, action_id, 0)], 2).astype(np.uint8)
+    known = action_id < len(ACTIONS)  # actions outside the 86 (app.operator.actions.random_actions): test,
+    # except the extra demonstrations (EXTRA_ACTIONS), which train
+    split = np.where(known, codes[np.where(known, action_id, 0)], np.where(is_extra(action_id), 0, 2)
+                     ).astype(np.uint8)
     windows = np.stack([robot_features(cat["q"]), robot_features(cat["q_next"])], axis=1).astype(np.float32)
     n = len(action_id)
 
@@ -354,7 +357,8 @@ def cli_main(args: argparse.Namespace) -> int:
     """`embody dataset operator`: build, save, print the counts, the lag estimate, the hash and the time."""
     start = time.perf_counter()
     vae, source = _vae_from_args(args)
-    ds = build_operator_dataset(profile=args.profile, vae=vae, seed=args.seed, progress=True)
+    ds = build_operator_dataset(profile=args.profile, vae=vae, seed=args.seed, progress=True,
+                                actions=ACTION_SETS[getattr(args, "actions", None) or DEFAULT_ACTION_SET])
     out = Path(args.out) if args.out else default_path(args.profile)
     digest = save_operator_dataset(ds, out)
     meta = ds.metadata

@@ -22,6 +22,7 @@ on the command step 0 first (a window has 14 degrees of freedom).
 from __future__ import annotations
 
 import argparse
+import copy
 import math
 import os
 import time
@@ -50,7 +51,11 @@ from app.learning.robot_dataset import (
     load_robot_dataset,
     save_robot_dataset,
 )
+from app.learning.torch_kinematics import TorchToolPose
 from app.learning.vae import GRUVAE, VAEConfig, angular_error, encode_means, features_to_angles, kl_per_dim
+from app.operator.actions import ACTION_SETS, DEFAULT_ACTION_SET
+from app.robots.description import get_robot
+from app.robots.kinematics import Kinematics
 
 Report = Callable[[dict[str, Any]], None]
 ShouldStop = Callable[[], bool]
@@ -94,6 +99,29 @@ MAPPER_DROPOUT = 0.1
 
 
 @dataclass(frozen=True)
+class MapperLoss:
+    """What the mapper minimises. `latent`: MAE against the encoder's latent means (the paper's loss). The other
+    terms are measured through the frozen VAE decoder on the command step, where the robot is judged:
+    `joint`, the mean |joint angle error| (rad) against the window's step 0; `tool`, the mean tool position
+    error (units of 10 cm, so 1 cm weighs 0.1) through the torch forward kinematics; `null_space`, the mean
+    |error| of J5 - J7 (rad), the wrist spin the sum J5 + J7 does not show (inside `joint` it counts once among
+    seven joints)."""
+
+    latent: float = 1.0
+    joint: float = 0.0
+    tool: float = 0.0
+    null_space: float = 0.0
+
+    @property
+    def through_decoder(self) -> bool:
+        return bool(self.joint or self.tool or self.null_space)
+
+
+#: The paper's mapper loss: latent MAE alone.
+PAPER_LOSS = MapperLoss()
+
+
+@dataclass(frozen=True)
 class MapperTraining:
     """Mapper / baseline schedule. Paper: 500 epochs at batch 256, Adam 1e-3 (`paper()`)."""
 
@@ -107,6 +135,27 @@ class MapperTraining:
     @classmethod
     def paper(cls) -> MapperTraining:
         return cls(epochs=500, batch=256, lr=1e-3, lr_min=1e-3)
+
+
+@dataclass(frozen=True)
+class MapperMethod:
+    """A named configuration of the mapper and the baseline: dropout, loss, schedule and the demonstrations
+    (an `app.operator.actions.ACTION_SETS` name) they are trained on."""
+
+    name: str
+    dropout: float
+    loss: MapperLoss
+    actions: str
+    training: MapperTraining
+
+
+#: "paper": the paper's architecture (dropout 0.5), loss (latent MAE), data (the 86 actions) and schedule (500
+#: epochs, Adam 1e-3). "default": what `embody train default` ships (why: docs/learning.md).
+METHODS: dict[str, MapperMethod] = {
+    "paper": MapperMethod("paper", 0.5, PAPER_LOSS, "paper", MapperTraining.paper()),
+    "default": MapperMethod("default", MAPPER_DROPOUT, MapperLoss(joint=1.0, tool=1.0), "extended",
+                            MapperTraining(epochs=150)),
+}
 
 
 # ----------------------------------------------------------------------------------------------- distributed
@@ -433,36 +482,93 @@ def _fit_feedforward(model: LatentMapper, x: torch.Tensor, y: torch.Tensor, val:
     return history
 
 
+def _mapper_loss(vae: GRUVAE, loss: MapperLoss, robot: str) -> tuple[
+        Callable[[np.ndarray], np.ndarray], Callable[[torch.Tensor, torch.Tensor], torch.Tensor]]:
+    """(targets_of(windows) -> (N, k) float32 targets, loss(predicted latent, targets)) for `loss`: the targets
+    are the latent means, then (terms through the decoder only) the command step's joints and tool position."""
+    n_lat = vae.config.latent
+    if not loss.through_decoder:
+        def latent_only(windows: np.ndarray) -> np.ndarray:
+            return encode_means(vae, windows)
+        return latent_only, lambda z, y: loss.latent * F.l1_loss(z, y)
+
+    fk = TorchToolPose(Kinematics(get_robot(robot)))
+    decoder = _FrozenDecoder(vae)
+
+    def targets_of(windows: np.ndarray) -> np.ndarray:
+        q = features_to_angles(torch.from_numpy(np.asarray(windows[:, 0], np.float32)))
+        with torch.no_grad():
+            xyz = fk(q)[0]
+        return np.concatenate([encode_means(vae, windows), q.numpy(), xyz.numpy()], axis=1).astype(np.float32)
+
+    def fn(z: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        total = loss.latent * F.l1_loss(z, y[:, :n_lat]) if loss.latent else z.new_zeros(())
+        q_hat = features_to_angles(decoder(z))
+        q = y[:, n_lat:n_lat + 7]
+        d = q_hat - q
+        err = torch.atan2(torch.sin(d), torch.cos(d))
+        if loss.joint:
+            total = total + loss.joint * err.abs().mean()
+        if loss.null_space:
+            spin = err[:, 4] - err[:, 6]
+            total = total + loss.null_space * torch.atan2(torch.sin(spin), torch.cos(spin)).abs().mean()
+        if loss.tool:
+            total = total + loss.tool * 10.0 * (fk(q_hat)[0] - y[:, n_lat + 7:n_lat + 10]).norm(dim=1).mean()
+        return total
+
+    return targets_of, fn
+
+
+class _FrozenDecoder:
+    """The VAE's decoded command step (B, latent) -> (B, 14), with its weights out of the optimiser's reach
+    (no gradient is kept for them; the mapper's flows through)."""
+
+    def __init__(self, vae: GRUVAE) -> None:
+        self.vae = copy.deepcopy(vae).eval()
+        for prm in self.vae.parameters():
+            prm.requires_grad_(False)
+
+    def __call__(self, z: torch.Tensor) -> torch.Tensor:
+        """Step 0 alone: the decoder is causal from h0 = 0, so one GRU step gives exactly `decode(z)[:, 0]`."""
+        vae = self.vae
+        if vae.feature_mean.device != z.device:
+            vae.to(z.device)
+        out, _ = vae.decoder(z.unsqueeze(1))  # (B, 1, hidden)
+        return vae.to_features(out[:, 0]) * vae.feature_std + vae.feature_mean
+
+
 def train_mapper(pairs: Any, vae: GRUVAE, config: MapperConfig | None = None, *, seed: int = 0,
                  steps: int | None = None, training: MapperTraining | None = None, init: LatentMapper | None = None,
                  progress: bool = True, report: Report | None = None, should_stop: ShouldStop | None = None,
-                 progress_span: tuple[float, float] = (0.0, 1.0),
-                 device: str = "cpu") -> tuple[LatentMapper, dict[str, Any]]:
-    """Operator features -> latent means, MAE (the paper's loss), Adam 1e-3. Targets are always recomputed
-    with `vae`'s encoder so the mapper matches the decoder it will drive."""
+                 progress_span: tuple[float, float] = (0.0, 1.0), loss: MapperLoss = PAPER_LOSS,
+                 robot: str = "gen3", device: str = "cpu") -> tuple[LatentMapper, dict[str, Any]]:
+    """Operator features -> latent means, Adam 1e-3; `loss` says what is minimised (default: the paper's latent
+    MAE). Targets are always recomputed with `vae`'s encoder so the mapper matches the decoder it will drive."""
     torch.manual_seed(seed)
     p = as_pairs(pairs)
     t = training or MapperTraining()
-    latent = encode_means(vae, p.windows)
+    targets_of, loss_fn = _mapper_loss(vae, loss, robot)
+    target = targets_of(p.windows)
+    n_lat = vae.config.latent
     feats = human_features(p.angles).astype(np.float32)
     tr, va = _split_masks(p, seed)
-    x, y = torch.from_numpy(feats[tr]), torch.from_numpy(latent[tr])
-    vx, vy = torch.from_numpy(feats[va]), torch.from_numpy(latent[va])
+    x, y = torch.from_numpy(feats[tr]), torch.from_numpy(target[tr])
+    vx, vy = torch.from_numpy(feats[va]), torch.from_numpy(target[va])
     mapper = init if init is not None else LatentMapper(
         config or MapperConfig(outputs=vae.config.latent, dropout=MAPPER_DROPOUT))
     if init is None:
-        mapper.set_stats(x, y)
+        mapper.set_stats(x, y[:, :n_lat])
     start = time.perf_counter()
     history = _fit_feedforward(
-        mapper, x, y, (vx, vy), F.l1_loss, t=t, steps=steps, seed=seed, desc="mapper", progress=progress,
+        mapper, x, y, (vx, vy), loss_fn, t=t, steps=steps, seed=seed, desc="mapper", progress=progress,
         report=report, should_stop=should_stop, progress_span=progress_span, device=device,
         extra_eval=lambda: {"val_mae_deg": float(pipeline_joint_mae_deg(vae, mapper, p.angles[va],
                                                                         p.windows[va]).mean())} if va.any() else {})
     info = {"seconds": time.perf_counter() - start, "history": history, "schedule": asdict(t), "seed": seed,
-            "train_pairs": int(tr.sum()), "val_pairs": int(va.sum())}
+            "loss": asdict(loss), "train_pairs": int(tr.sum()), "val_pairs": int(va.sum())}
     if va.any():
         with torch.no_grad():
-            info["val_latent_mae"] = float(F.l1_loss(mapper(vx), vy))
+            info["val_latent_mae"] = float(F.l1_loss(mapper(vx), vy[:, :n_lat]))
         info["val_joint_mae_deg"] = [round(float(v), 4) for v in pipeline_joint_mae_deg(vae, mapper, p.angles[va],
                                                                                         p.windows[va])]
     return mapper, info
@@ -521,24 +627,31 @@ def _vae_schedule(args: argparse.Namespace, n_windows: int) -> VAETraining:
     return t
 
 
+def _method(args: argparse.Namespace) -> MapperMethod:
+    return METHODS["paper" if getattr(args, "paper", False) else "default"]
+
+
 def _mapper_schedule(args: argparse.Namespace) -> MapperTraining:
-    t = MapperTraining.paper() if args.paper_schedule else MapperTraining()
+    t = MapperTraining.paper() if args.paper_schedule else _method(args).training
     return replace(t, batch=args.batch_size) if args.batch_size else t
 
 
 def _operator_pairs(path: str | None, vae: GRUVAE, seed: int, *, rebuild: bool = False,
-                    save: bool = True) -> tuple[Any, str]:
-    """(pairs, content hash): the given operator pairs file, else data/operator_profile1.safetensors; built
-    from profile 1 and saved there when missing or when `rebuild` (the default chain: its latents must come
-    from the VAE just trained). Trainers recompute latents with their own VAE either way."""
-    file = Path(path) if path else od.default_path(1)
+                    save: bool = True, actions: str = "extended") -> tuple[Any, str]:
+    """(pairs, content hash): the given operator pairs file, else the profile-1 pairs of the demonstration set
+    `actions` (data/operator_profile1.safetensors for the default set, ..._<set>.safetensors otherwise); built
+    and saved there when missing or when `rebuild` (the default chain: its latents must come from the VAE just
+    trained). Trainers recompute latents with their own VAE either way."""
+    default = od.default_path(1)
+    file = Path(path) if path else (default if actions == DEFAULT_ACTION_SET
+                                    else default.with_name(f"{default.stem}_{actions}{default.suffix}"))
     if file.exists() and not rebuild:
         ds = od.load_operator_dataset(file)
     else:
         if path and not file.exists():
             raise FileNotFoundError(f"{file}: no such operator pairs file")
-        print("building the profile-1 operator pairs (embody dataset operator --profile 1)")
-        ds = od.build_operator_dataset(profile=1, vae=vae, seed=seed)
+        print(f"building the profile-1 operator pairs of the {actions!r} demonstrations")
+        ds = od.build_operator_dataset(profile=1, vae=vae, seed=seed, actions=ACTION_SETS[actions])
         if save:
             od.save_operator_dataset(ds, file)
             print(f"wrote {file}")
@@ -592,15 +705,42 @@ def _print_vae(info: dict[str, Any]) -> None:
               f"worst {info['test_worst_deg']:.3f}; trained in {info['seconds']:.0f} s")
 
 
+def _mapper_config(vae: GRUVAE, method: MapperMethod) -> MapperConfig:
+    return MapperConfig(outputs=vae.config.latent, dropout=method.dropout)
+
+
+def _baseline_config(method: MapperMethod) -> MapperConfig:
+    return replace(baseline_config(), dropout=method.dropout)
+
+
+def _given_vae(path: str, robot_hash: str) -> tuple[GRUVAE, dict[str, Any]]:
+    """The VAE of a bundle written by `embody train vae` (its training record as the info), refused when it was
+    trained on another robot dataset than the current one."""
+    b = load_bundle(path)
+    trained_on = (b.metadata.get("dataset_hashes") or {}).get("robot")
+    if trained_on != robot_hash:
+        raise ValueError(f"--vae {path}: trained on robot dataset {trained_on}, the current one is {robot_hash}")
+    info = dict((b.metadata.get("training") or {}).get("vae") or {})
+    info.update((k[len("vae_"):], v) for k, v in (b.metadata.get("metrics") or {}).items() if k.startswith("vae_"))
+    info.setdefault("seconds", 0.0)
+    info["history"] = [info["final"]] if info.get("final") else []
+    info["from"] = f"{path} (bundle {b.id})"
+    return b.vae, info
+
+
 def cli_main(args: argparse.Namespace) -> int:
     """`embody train vae|mapper|baseline|default` (arguments in app.learning.commands)."""
     _threads(args)
     d = distributed()
     cmd = args.train_command
+    method = _method(args)
     if cmd in ("vae", "default"):
         robot_ds = _robot_dataset(args.dataset if cmd == "vae" else None)
-        t = _vae_schedule(args, int((robot_ds.split == 0).sum()))
-        vae, vinfo = train_vae(robot_ds, seed=args.seed, training=t, device=args.device)
+        if cmd == "default" and getattr(args, "vae", None):
+            vae, vinfo = _given_vae(args.vae, robot_ds.content_hash)
+        else:
+            t = _vae_schedule(args, int((robot_ds.split == 0).sum()))
+            vae, vinfo = train_vae(robot_ds, seed=args.seed, training=t, device=args.device)
         if d.main:
             _print_vae(vinfo)
         hashes = {"robot": robot_ds.content_hash}
@@ -609,32 +749,35 @@ def cli_main(args: argparse.Namespace) -> int:
                                 metrics=_vae_metrics(vinfo))
             _save(bundle, Path(args.out) if args.out else data_dir() / "vae.safetensors", d)
             return 0
-        ds, digest = _operator_pairs(None, vae, args.seed, rebuild=True, save=d.main)
+        ds, digest = _operator_pairs(None, vae, args.seed, rebuild=True, save=d.main, actions=method.actions)
         pairs = as_pairs(ds)
         mt = _mapper_schedule(args)
-        mapper, minfo = train_mapper(pairs, vae, seed=args.seed, steps=args.steps, training=mt, device=args.device)
-        baseline, binfo = train_baseline(pairs, seed=args.seed, steps=args.steps, training=mt, device=args.device)
+        mapper, minfo = train_mapper(pairs, vae, _mapper_config(vae, method), seed=args.seed, steps=args.steps,
+                                     training=mt, loss=method.loss, device=args.device)
+        baseline, binfo = train_baseline(pairs, _baseline_config(method), seed=args.seed, steps=args.steps,
+                                         training=mt, device=args.device)
         metrics = {**_vae_metrics(vinfo), **_pair_metrics(vae, mapper, baseline, pairs)}
+        command = "embody train default" + (" --paper" if method.name == "paper" else "")
         bundle = new_bundle(vae, mapper, baseline, dataset_hashes={**hashes, "operator_profile1": digest},
                             training={"vae": brief(vinfo), "mapper": brief(minfo), "baseline": brief(binfo),
-                                      "command": "embody train default", "seed": args.seed}, metrics=metrics,
-                            input_ranges=trained_ranges(pairs, args.seed))
+                                      "method": asdict(method), "command": command, "seed": args.seed},
+                            metrics=metrics, input_ranges=trained_ranges(pairs, args.seed))
         if d.main:
             print("pairs:", {k: v for k, v in metrics.items() if not k.startswith("vae_")})
         _save(bundle, Path(args.out) if args.out else models_dir() / "default.safetensors", d)
         return 0
     base_path = Path(args.bundle) if args.bundle else models_dir() / "default.safetensors"
     base = load_bundle(base_path)
-    ds, digest = _operator_pairs(args.dataset, base.vae, args.seed)
+    ds, digest = _operator_pairs(args.dataset, base.vae, args.seed, actions=method.actions)
     pairs = as_pairs(ds)
     mt = _mapper_schedule(args)
     mapper, baseline = base.mapper, base.baseline
     if cmd == "mapper":
-        mapper, info = train_mapper(pairs, base.vae, seed=args.seed, steps=args.steps, training=mt,
-                                    device=args.device)
+        mapper, info = train_mapper(pairs, base.vae, _mapper_config(base.vae, method), seed=args.seed,
+                                    steps=args.steps, training=mt, loss=method.loss, device=args.device)
     elif cmd == "baseline":
-        baseline, info = train_baseline(pairs, seed=args.seed, steps=args.steps, training=mt,
-                                        device=args.device)
+        baseline, info = train_baseline(pairs, _baseline_config(method), seed=args.seed, steps=args.steps,
+                                        training=mt, device=args.device)
     else:
         raise SystemExit(f"unknown model {cmd!r}; models: vae, mapper, baseline, default")
     if d.main:

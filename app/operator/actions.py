@@ -200,6 +200,27 @@ ACTIONS: Final[tuple[Action, ...]] = _build()
 ACTION_NAMES: Final[tuple[str, ...]] = tuple(a.name for a in ACTIONS)
 SINGLE_COUNT: Final = sum(a.kind == "single" for a in ACTIONS)
 
+#: Further multi-joint demonstrations beyond the paper's 86 (`EXTRA_ACTIONS`): drawn like the 12 (mimicable
+#: random start/end poses) with their own seed, ids from `EXTRA_FIRST_ID`. The paper's configuration trains on
+#: the 86 alone; the default adds these (docs/learning.md: they cover multi-joint configurations the 74
+#: single-joint actions never reach). All of them train: the held-out actions stay the 86's, so both
+#: configurations are judged on the same frames.
+EXTRA_SEED: Final = 7
+EXTRA_COUNT: Final = 48
+EXTRA_FIRST_ID: Final = 100
+EXTRA_ACTIONS: Final[tuple[Action, ...]] = random_actions(EXTRA_COUNT, EXTRA_SEED, first_id=EXTRA_FIRST_ID,
+                                                          prefix="multi-joint-extra")
+#: The demonstration sets a mapper can be trained on, by name.
+ACTION_SETS: Final[dict[str, tuple[Action, ...]]] = {"paper": ACTIONS, "extended": ACTIONS + EXTRA_ACTIONS}
+#: What a dataset is built from unless told otherwise (`embody dataset operator`, `embody train default`).
+DEFAULT_ACTION_SET: Final = "extended"
+
+
+def is_extra(action_id: np.ndarray) -> np.ndarray:
+    """(N,) bool: the ids of `EXTRA_ACTIONS`."""
+    a = np.asarray(action_id)
+    return (a >= EXTRA_FIRST_ID) & (a < EXTRA_FIRST_ID + EXTRA_COUNT)
+
 
 def get_action(name: str) -> Action:
     """An action by name; an unknown name lists the valid ones."""

@@ -151,9 +151,9 @@ def test_file_round_trip_and_clear_errors(small, tmp_path):
         load_operator_dataset(tmp_path / "missing.safetensors")
 
 
-def test_the_command_builds_about_15000_pairs_from_86_actions(tmp_path, capsys):
+def test_the_command_builds_about_15000_pairs_from_the_papers_86_actions(tmp_path, capsys):
     out = tmp_path / "operator_profile2.safetensors"
-    args = argparse.Namespace(profile=2, seed=0, bundle="none", vae=None, out=str(out))
+    args = argparse.Namespace(profile=2, seed=0, bundle="none", vae=None, out=str(out), actions="paper")
     assert cli_main(args) == 0
     ds = load_operator_dataset(out)
     assert 14500 <= len(ds) <= 15500  # the paper: 15,043
