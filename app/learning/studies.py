@@ -24,7 +24,7 @@ measured by passing its own trainer.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Final
 
@@ -32,10 +32,11 @@ import numpy as np
 
 from app.learning.bundle import new_bundle
 from app.learning.fast_inference import FastPipeline
+from app.learning.mapper import MapperConfig, baseline_config
 from app.learning.measures import pipeline_errors
 from app.learning.operator_dataset import build_operator_dataset
 from app.learning.sweeps import N_POSES, Pipeline, correspondence_sweeps
-from app.learning.train import PairArrays, as_pairs, train_baseline, train_mapper
+from app.learning.train import METHODS, PairArrays, as_pairs, train_baseline, train_mapper, trained_ranges
 from app.operator.actions import MULTI_SEED, random_actions
 from app.robots.description import get_robot
 from app.robots.kinematics import Kinematics
@@ -160,17 +161,21 @@ def seed_spread(train: Trainer, seeds: Sequence[int], data: StudyData, *, sweep_
 
 
 # -- trainers -------------------------------------------------------------------------------------------------
-def current_method(vae: Any, *, steps: int | None = None, baseline: bool = True) -> Trainer:
-    """The shipped method: `train_mapper` and `train_baseline` with their defaults (or `steps` optimiser steps)
-    over the fixed `vae`; pipelines "VAE pipeline" and "baseline" (FastPipeline; `baseline=False`: the VAE
-    pipeline alone)."""
+def current_method(vae: Any, *, steps: int | None = None, baseline: bool = True, method: str = "default") -> Trainer:
+    """A named method of `app.learning.train.METHODS` (default: the shipped one): its mapper and direct baseline
+    (dropout, loss, schedule, or `steps` optimiser steps) over the fixed `vae`, with the pairs' input ranges;
+    pipelines "VAE pipeline" and "baseline" (FastPipeline; `baseline=False`: the VAE pipeline alone)."""
+    m = METHODS[method]
 
     def train(pairs: Any, seed: int) -> dict[str, Pipeline]:
-        mapper, _ = train_mapper(pairs, vae, seed=seed, steps=steps, progress=False)
+        mapper, _ = train_mapper(pairs, vae, MapperConfig(outputs=vae.config.latent, dropout=m.dropout), seed=seed,
+                                 steps=steps, training=m.training, loss=m.loss, progress=False)
+        ranges = trained_ranges(pairs, seed)
         if not baseline:
-            return {"VAE pipeline": FastPipeline(new_bundle(vae, mapper)).batch}
-        base, _ = train_baseline(pairs, seed=seed, steps=steps, progress=False)
-        bundle = new_bundle(vae, mapper, base)
+            return {"VAE pipeline": FastPipeline(new_bundle(vae, mapper, input_ranges=ranges)).batch}
+        base, _ = train_baseline(pairs, replace(baseline_config(), dropout=m.dropout), seed=seed, steps=steps,
+                                 training=m.training, progress=False)
+        bundle = new_bundle(vae, mapper, base, input_ranges=ranges)
         return {"VAE pipeline": FastPipeline(bundle).batch, "baseline": FastPipeline(bundle, use_baseline=True).batch}
 
     return train
