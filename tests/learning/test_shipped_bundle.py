@@ -23,6 +23,36 @@ SEED, N_POSES = 0, 200
 #: flexion. Measured with seed 0, 200 base poses per angle and set, through the pipelines as served (operator
 #: angles clamped into the bundle's input ranges; 8e76c492a286 has none stored: the comfortable ranges +- 5 deg).
 RECORDED: dict[str, dict[str, dict[tuple[str, str], tuple[float, float, float | None, float | None]]]] = {
+    "d5c809ccf87b": {
+        "VAE pipeline": {
+            ("inside", "abduction"): (1, 1, 1.70, 7.11),
+            ("inside", "flexion"): (1, 1, 3.21, 8.82),
+            ("inside", "rotation"): (1, 1, 1.55, 7.30),
+            ("inside", "elbow"): (1, 1, 2.55, 8.19),
+            ("inside", "pronation"): (0.995, 1, 1.66, 8.22),
+            ("inside", "wrist flexion"): (0.915, 1, None, None),
+            ("edge", "abduction"): (0.935, 1, 0.06, 4.38),
+            ("edge", "flexion"): (0.59, 1, 0.28, 5.04),
+            ("edge", "rotation"): (0.71, 1, 0.31, 4.54),
+            ("edge", "elbow"): (0.665, 1, 0.05, 4.21),
+            ("edge", "pronation"): (0.675, 1, 0.00, 3.08),
+            ("edge", "wrist flexion"): (0.31, 1, None, None),
+        },
+        "baseline": {
+            ("inside", "abduction"): (1, 1, 2.36, 8.63),
+            ("inside", "flexion"): (0.97, 1, 4.61, 14.71),
+            ("inside", "rotation"): (0.975, 1, 3.25, 15.43),
+            ("inside", "elbow"): (0.985, 1, 4.15, 11.81),
+            ("inside", "pronation"): (1, 1, 1.10, 11.60),
+            ("inside", "wrist flexion"): (0.895, 1, None, None),
+            ("edge", "abduction"): (0.96, 1, 0.01, 4.38),
+            ("edge", "flexion"): (0.475, 1, 0.65, 10.62),
+            ("edge", "rotation"): (0.64, 1, 0.67, 9.00),
+            ("edge", "elbow"): (0.625, 1, 0.60, 5.33),
+            ("edge", "pronation"): (0.665, 1, 0.00, 5.14),
+            ("edge", "wrist flexion"): (0.19, 0.99, None, None),
+        },
+    },
     "8e76c492a286": {
         "VAE pipeline": {
             ("inside", "abduction"): (1, 1, 1.82, 9.11),
