@@ -1,9 +1,14 @@
 """Training jobs in a separate process, so a retrain never stalls the control loop.
 
 Each job is a `multiprocessing` spawn child running `app.learning.jobs.run_training_job` at a lower CPU
-priority with one torch thread; progress comes back over a queue. A finished job leaves a new bundle in
+priority with one torch thread; progress comes back over a one-way pipe. A finished job leaves a new bundle in
 `models/` (not an active one); a cancelled or killed job leaves nothing (the job writes atomically) and is
 marked `cancelled` or `failed`.
+
+What this process holds of a job's child (the pipe's read end, the process's sentinel and its launch pipe) is
+closed when the child has ended and before the job's final state is published, so a job that reads as finished
+holds no file descriptor, however many jobs ran or overlapped. The pipe's write end belongs to the child alone:
+the parent closes its copy as soon as the child is started.
 """
 
 from __future__ import annotations
@@ -14,13 +19,18 @@ import threading
 import time
 import uuid
 from dataclasses import asdict, dataclass, field
+from multiprocessing.connection import Connection, wait
+from multiprocessing.process import BaseProcess
 from pathlib import Path
 from typing import Any, Literal
 
-from app.learning.jobs import TrainingKind, TrainingSpec, run_training_job
+from app.learning.jobs import Report, TrainingKind, TrainingSpec, run_training_job
 from app.teleop.cpu_pin import move_to
 
 JobState = Literal["queued", "running", "succeeded", "failed", "cancelled"]
+
+#: How long a child may take to exit after its last message before it is terminated.
+EXIT_GRACE_S = 10.0
 
 
 @dataclass
@@ -47,29 +57,82 @@ class TrainingJob:
         return d
 
 
-def _child(spec: TrainingSpec, queue: Any, cancel: Any, cpus: set[int] | None = None) -> None:  # spawned
+def _reporter(conn: Connection) -> Report:
+    """`report` for the child: one message at a time down the pipe, from whichever thread reports."""
+    lock = threading.Lock()
 
+    def report(msg: dict[str, Any]) -> None:
+        with lock:
+            conn.send(msg)
+
+    return report
+
+
+def _child(spec: TrainingSpec, conn: Connection, cancel: Any, cpus: set[int] | None = None) -> None:  # spawned
     move_to(cpus)  # off the pinned service's CPU (`--cpu`), if it has one
     try:
         os.nice(10)
     except OSError:
         pass
+    report = _reporter(conn)
     try:
         import torch
 
         torch.set_num_threads(1)
 
-        path = run_training_job(spec, report=queue.put, should_stop=cancel.is_set)
-        queue.put({"result": str(path)})
+        path = run_training_job(spec, report=report, should_stop=cancel.is_set)
+        report({"result": str(path)})
     except BaseException as exc:  # report everything; the parent marks the job
-        queue.put({"error": f"{type(exc).__name__}: {exc}", "cancelled": cancel.is_set()})
+        try:
+            report({"error": f"{type(exc).__name__}: {exc}", "cancelled": cancel.is_set()})
+        except OSError:  # the parent is gone: nobody to tell
+            pass
+    finally:
+        conn.close()
+
+
+@dataclass
+class _Run:
+    """A job's child process and this process's handles on it (the pipe's read end, the cancel flag). Only the
+    job's watcher thread releases them; `done` is set once they are closed and the job's final state is set."""
+
+    proc: BaseProcess
+    reader: Connection
+    cancel: Any  # the spawn context's Event, polled by the child
+    exitcode: int | None = None
+    done: threading.Event = field(default_factory=threading.Event)
+    _closed: bool = False
+    _lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def signal(self, kill: bool = False) -> None:
+        """SIGTERM (or SIGKILL) the child if it still runs; a no-op once released."""
+        with self._lock:
+            if not self._closed and self.proc.is_alive():
+                (self.proc.kill if kill else self.proc.terminate)()
+
+    def release(self) -> None:
+        """Reap the child (terminating, then killing, one that does not exit after its last message) and close
+        every descriptor this process holds for it."""
+        self.proc.join(EXIT_GRACE_S)
+        if self.proc.is_alive():
+            self.signal()
+            self.proc.join(2.0)
+        if self.proc.is_alive():
+            self.signal(kill=True)
+            self.proc.join()
+        with self._lock:
+            self.exitcode = self.proc.exitcode
+            self.reader.close()
+            self.proc.close()  # the sentinel and the launch pipe
+            self._closed = True
 
 
 class TrainingManager:
     def __init__(self, out_dir: Path, on_event: Any = None) -> None:
         self.out_dir = Path(out_dir)
         self.jobs: dict[str, TrainingJob] = {}
-        self._procs: dict[str, tuple[Any, Any, Any]] = {}
+        self._runs: dict[str, _Run] = {}  # jobs whose child has not been released yet
+        self._pids: dict[str, int | None] = {}
         self._ctx = mp.get_context("spawn")
         self._on_event = on_event  # callable(kind, detail, **extra), thread-safe
         self._lock = threading.Lock()
@@ -80,51 +143,68 @@ class TrainingManager:
         job_id = uuid.uuid4().hex[:10]
         spec = TrainingSpec.model_validate(spec).model_copy(update={"out_dir": self.out_dir})
         job = TrainingJob(id=job_id, kind=spec.kind, spec=spec)
-        queue, cancel = self._ctx.Queue(), self._ctx.Event()
-        proc = self._ctx.Process(target=_child, args=(spec, queue, cancel, self.cpus), name=f"embody-train-{job_id}",
+        reader, writer = self._ctx.Pipe(duplex=False)
+        cancel = self._ctx.Event()
+        proc = self._ctx.Process(target=_child, args=(spec, writer, cancel, self.cpus), name=f"embody-train-{job_id}",
                                  daemon=True)
+        try:
+            proc.start()
+        except BaseException:
+            reader.close()
+            raise
+        finally:
+            writer.close()  # the child has its own copy; ours would keep the pipe from ever reaching EOF
+        run = _Run(proc, reader, cancel)
         with self._lock:
             self.jobs[job_id] = job
-            self._procs[job_id] = (proc, queue, cancel)
-        proc.start()
+            self._runs[job_id] = run
+            self._pids[job_id] = proc.pid
         job.state = "running"
-        threading.Thread(target=self._watch, args=(job_id,), daemon=True, name=f"train-watch-{job_id}").start()
+        threading.Thread(target=self._watch, args=(job_id, run), daemon=True, name=f"train-watch-{job_id}").start()
         return job
 
-    def _watch(self, job_id: str) -> None:
-        job = self.jobs[job_id]
-        proc, queue, cancel = self._procs[job_id]
+    def _follow(self, job: TrainingJob, run: _Run) -> dict[str, Any]:
+        """Progress messages into `job` until the child's last word (a result or an error), or `{}` when it ended
+        without one (killed, crashed)."""
         while True:
+            ready = wait([run.reader, run.proc.sentinel])
+            if run.reader not in ready and not run.reader.poll():
+                return {}  # the child ended; a process it left behind may still hold the pipe
             try:
-                msg = queue.get(timeout=0.2)
-            except Exception:
-                if not proc.is_alive():
-                    # drain what is left, then decide
-                    try:
-                        msg = queue.get(timeout=0.2)
-                    except Exception:
-                        break
-                else:
-                    continue
-            if "result" in msg:
-                self._finish(job, "succeeded", bundle_path=msg["result"])
-                break
-            if "error" in msg:
-                self._finish(job, "cancelled" if msg.get("cancelled") else "failed", error=msg["error"])
-                break
+                msg = run.reader.recv()
+            except EOFError:
+                return {}
+            if "result" in msg or "error" in msg:
+                return msg
             job.progress = float(msg.get("progress", job.progress))
             job.step = int(msg.get("step", job.step))
             if isinstance(msg.get("loss"), (int, float)):
                 job.losses.append({k: float(v) for k, v in msg.items()
                                    if k in ("step", "loss", "val_loss") and v is not None})
-        proc.join(timeout=5)
-        if job.state == "running":
-            state = "cancelled" if cancel.is_set() else "failed"
-            self._finish(job, state, error=f"training process ended with exit code {proc.exitcode}")
+
+    def _watch(self, job_id: str, run: _Run) -> None:
+        job = self.jobs[job_id]
+        try:
+            last = self._follow(job, run)
+        except Exception as exc:  # a message that does not unpickle: the job cannot be followed
+            last = {"error": f"training job unreadable: {type(exc).__name__}: {exc}"}
+        run.release()
+        with self._lock:
+            self._runs.pop(job_id, None)
+        try:
+            if "result" in last:
+                self._finish(job, "succeeded", bundle_path=last["result"])
+            elif "error" in last:
+                self._finish(job, "cancelled" if last.get("cancelled") or run.cancel.is_set() else "failed",
+                             error=last["error"])
+            else:
+                self._finish(job, "cancelled" if run.cancel.is_set() else "failed",
+                             error=f"training process ended with exit code {run.exitcode}")
+        finally:
+            run.done.set()
 
     def _finish(self, job: TrainingJob, state: JobState, *, bundle_path: str | None = None,
                 error: str | None = None) -> None:
-        job.state, job.error, job.finished = state, error, time.time()
         if bundle_path:
             job.bundle_path = bundle_path
             job.progress = 1.0
@@ -138,7 +218,8 @@ class TrainingManager:
                 job.bundle_id = meta.get("id")
                 job.metrics = json.loads(meta.get("metrics", "null"))
             except Exception as exc:  # the bundle is there but unreadable: say so
-                job.state, job.error = "failed", f"new bundle unreadable: {exc}"
+                state, error = "failed", f"new bundle unreadable: {exc}"
+        job.state, job.error, job.finished = state, error, time.time()
         if self._on_event:
             self._on_event("training", f"job {job.id} {job.state}", job=job.id, state=job.state,
                            bundle=job.bundle_id)
@@ -150,22 +231,26 @@ class TrainingManager:
             raise KeyError(f"no training job {job_id!r}") from None
 
     def cancel(self, job_id: str) -> TrainingJob:
+        """Ask a running job to stop; terminate its process if it has not ended within 3 s."""
         job = self.get(job_id)
-        proc, _, cancel = self._procs[job_id]
-        if job.state == "running":
-            cancel.set()
-            proc.join(timeout=3)
-            if proc.is_alive():
-                proc.terminate()
+        run = self._runs.get(job_id)
+        if run is not None:
+            run.cancel.set()
+            if not run.done.wait(3.0):
+                run.signal()
         return job
 
     def pid(self, job_id: str) -> int | None:
-        return self._procs[job_id][0].pid
+        return self._pids[job_id]
 
     def shutdown(self) -> None:
-        for job_id, (proc, _, cancel) in list(self._procs.items()):
-            if proc.is_alive():
-                cancel.set()
-                proc.terminate()
-                proc.join(timeout=2)
-            self.jobs[job_id].state = self.jobs[job_id].state if self.jobs[job_id].finished else "cancelled"
+        """Stop every running job; each one's watcher reaps its process and closes its descriptors."""
+        with self._lock:
+            runs = list(self._runs.values())
+        for run in runs:
+            run.cancel.set()
+            run.signal()
+        for run in runs:
+            if not run.done.wait(5.0):
+                run.signal(kill=True)
+                run.done.wait(5.0)
