@@ -18,14 +18,19 @@ Frames (all in metres, the robot's base frame as the root):
   app/console/human.py).
 
 The scene: one entity per arm link (a cylinder from the link's origin to the next link's, locked to the link's
-frame, so it moves with `/tf`), one per operator segment, the work table (`work_table()`: top at z = 0, 0.6 m
-either side of the base) and the targets the caller passes (boxes in the base frame).
+frame, so it moves with `/tf`), one per operator segment, one per enabled object of the workcell
+(`app.robots.workcell`, the one definition of the table and the keep-out volumes: `workcell/<name>`, a box, sphere
+or cylinder as itself, a plane as a thin slab under its surface; opaque when it lies wholly below the mounting
+plane, as the table does, translucent otherwise, as the operator's keep-out box) and the targets the caller passes
+(boxes in the base frame). The workcell is read at every scene message, so a change to it (`PUT /api/scene`) shows
+within a second; an object that left it is deleted from the panel.
 """
 
 from __future__ import annotations
 
 import json
-from collections.abc import Iterable, Sequence
+import math
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
@@ -34,6 +39,7 @@ from typing import Any, Final
 import numpy as np
 
 from app.operator.angles import index
+from app.robots import workcell
 from app.robots.kinematics import Kinematics
 
 SCHEMA_DIR: Final = Path(__file__).with_name("foxglove_schemas")
@@ -50,7 +56,11 @@ ARM_RADIUS: Final = 0.04
 LIMB_RADIUS: Final = 0.035
 ARM_COLOR: Final = (0.55, 0.6, 0.68, 1.0)
 OPERATOR_COLOR: Final = (0.93, 0.72, 0.58, 1.0)
-TABLE_COLOR: Final = (0.73, 0.69, 0.63, 1.0)
+TABLE_COLOR: Final = (0.73, 0.69, 0.63, 1.0)  # workcell objects below the mounting plane (the table, a floor)
+KEEP_OUT_COLOR: Final = (0.85, 0.35, 0.3, 0.25)  # the others: volumes the arm is kept out of, seen through
+#: A workcell plane (a solid half-space) is drawn as a slab this wide and this thick under its surface.
+PLANE_EXTENT: Final = 4.0
+PLANE_THICKNESS: Final = 0.01
 TARGET_COLOR: Final = (0.2, 0.6, 0.3, 0.6)
 
 
@@ -88,13 +98,6 @@ class Box:
     quat_wxyz: tuple[float, float, float, float]
     size: tuple[float, float, float]
     color: tuple[float, float, float, float]
-
-
-def work_table() -> Box:
-    """The table the arm stands on: its top at z = 0 (the base), 0.6 m either side of the base, down to the floor
-    (the console's table height)."""
-    height = 0.75
-    return Box("work table", (0.0, 0.0, -height / 2), (1.0, 0.0, 0.0, 0.0), (1.2, 1.2, height), TABLE_COLOR)
 
 
 def target_boxes(targets: Iterable[Any]) -> tuple[Box, ...]:
@@ -195,10 +198,10 @@ def _transform(log_ns: int, parent: str, child: str, xyz: Sequence[float], wxyz:
             "translation": _vec(xyz), "rotation": _quat(wxyz)}
 
 
-def _entity(log_ns: int, frame: str, entity_id: str, *, cubes: list | None = None,
+def _entity(log_ns: int, frame: str, entity_id: str, *, cubes: list | None = None, spheres: list | None = None,
             cylinders: list | None = None, texts: list | None = None) -> dict[str, Any]:
     return {"timestamp": stamp(log_ns), "frame_id": frame, "id": entity_id, "lifetime": {"sec": 0, "nsec": 0},
-            "frame_locked": True, "metadata": [], "arrows": [], "cubes": cubes or [], "spheres": [],
+            "frame_locked": True, "metadata": [], "arrows": [], "cubes": cubes or [], "spheres": spheres or [],
             "cylinders": cylinders or [], "lines": [], "triangles": [], "texts": texts or [], "models": []}
 
 
@@ -217,15 +220,55 @@ def _cube(box: Box) -> dict[str, Any]:
             "color": _color(box.color)}
 
 
+def top_z(obj: workcell.SceneObject) -> float:
+    """The highest point of a workcell object (m, base frame); a plane's is its surface when level (a floor),
+    +inf when tilted (a wall's half-space reaches up without end)."""
+    r, z = obj.pose.rotation(), obj.pose.xyz[2]
+    if isinstance(obj, workcell.Box):
+        return z + float(np.abs(r[2]) @ (np.asarray(obj.size) / 2.0))
+    if isinstance(obj, workcell.Sphere):
+        return z + obj.radius
+    if isinstance(obj, workcell.Cylinder):
+        c = min(1.0, abs(float(r[2, 2])))
+        return z + c * obj.length / 2.0 + obj.radius * math.sqrt(1.0 - c * c)
+    return z if r[2, 2] > 1.0 - 1e-9 else math.inf
+
+
+def workcell_entity(log_ns: int, frame: str, obj: workcell.SceneObject) -> dict[str, Any]:
+    """One workcell object as a scene entity in `frame` (the base frame) with its own shape."""
+    rot = obj.pose.rotation()
+    color = _color(TABLE_COLOR if top_z(obj) <= 1e-6 else KEEP_OUT_COLOR)
+    pose = {"position": _vec(obj.pose.xyz), "orientation": _quat(matrix_to_wxyz(rot))}
+    entity_id = f"workcell/{obj.name}"
+    if isinstance(obj, workcell.Box):
+        return _entity(log_ns, frame, entity_id, cubes=[{"pose": pose, "size": _vec(obj.size), "color": color}])
+    if isinstance(obj, workcell.Sphere):
+        d = 2.0 * obj.radius
+        return _entity(log_ns, frame, entity_id, spheres=[{"pose": pose, "size": _vec((d, d, d)), "color": color}])
+    if isinstance(obj, workcell.Cylinder):
+        d = 2.0 * obj.radius
+        return _entity(log_ns, frame, entity_id, cylinders=[{"pose": pose, "size": _vec((d, d, obj.length)),
+                                                             "bottom_scale": 1.0, "top_scale": 1.0,
+                                                             "color": color}])
+    centre = np.asarray(obj.pose.xyz) - rot[:, 2] * PLANE_THICKNESS / 2.0  # the slab lies under the surface
+    return _entity(log_ns, frame, entity_id, cubes=[{
+        "pose": {"position": _vec(centre), "orientation": pose["orientation"]},
+        "size": _vec((PLANE_EXTENT, PLANE_EXTENT, PLANE_THICKNESS)), "color": color}])
+
+
 class FoxgloveScene:
     """Builds the `/tf` and `/scene` messages of one robot. Not thread-safe (its own kinematics): one per
     recording, used by that recording's writer thread."""
 
-    def __init__(self, description: Any, targets: Sequence[Box] = ()) -> None:
+    def __init__(self, description: Any, targets: Sequence[Box] = (),
+                 cell: Callable[[], workcell.Scene] = workcell.default_scene) -> None:
+        """`cell`: the workcell in use now (the service's `scene`), asked at every scene message."""
         self.kin = Kinematics(description)
         self.base = description.base_frame
         self.links = tuple(name for name in self.kin.link_frames if name != self.base)
         self.targets = tuple(targets)
+        self.cell = cell
+        self._drawn: set[str] = set()  # the workcell entities of the last scene message
         # Each link's rod: from its origin to the next link's origin, in its own frame (fixed by the URDF: the
         # next joint turns about its own origin).
         poses = self.kin.link_poses(np.asarray(description.start, dtype=float))
@@ -253,7 +296,8 @@ class FoxgloveScene:
         return {"transforms": out}
 
     def scene(self, log_ns: int) -> dict[str, Any]:
-        """foxglove.SceneUpdate: the arm's links, the operator, the work table and the targets."""
+        """foxglove.SceneUpdate: the arm's links, the operator, the workcell's enabled objects and the targets; the
+        workcell objects drawn before and gone since are deleted."""
         entities = [_entity(log_ns, link, f"robot/{link}", cylinders=[_rod((0, 0, 0), end, ARM_RADIUS, ARM_COLOR)])
                     for link, end in self.rods.items() if np.linalg.norm(end) > 1e-6]
         entities.append(_entity(log_ns, OPERATOR_FRAME, "operator/trunk",
@@ -261,7 +305,11 @@ class FoxgloveScene:
         entities += [_entity(log_ns, seg.frame, seg.frame, cylinders=[_rod((0, 0, 0), seg.end, LIMB_RADIUS,
                                                                            OPERATOR_COLOR)])
                      for seg in SEGMENTS]
-        entities.append(_entity(log_ns, self.base, "work_table", cubes=[_cube(work_table())]))
+        cell = [workcell_entity(log_ns, self.base, obj) for obj in self.cell().enabled()]
+        drawn = {e["id"] for e in cell}
+        deletions = [{"timestamp": stamp(log_ns), "type": 0, "id": gone} for gone in sorted(self._drawn - drawn)]
+        self._drawn = drawn
+        entities += cell
         entities += [_entity(log_ns, self.base, f"target/{i + 1}", cubes=[_cube(box)])
                      for i, box in enumerate(self.targets)]
-        return {"deletions": [], "entities": entities}
+        return {"deletions": deletions, "entities": entities}

@@ -312,7 +312,8 @@ class RecordingManager:
     def _foxglove(self) -> FoxgloveScene | None:
         """A scene builder for a new recording (its own kinematics: each recording's writer thread owns one)."""
         try:
-            return FoxgloveScene(self.service.description, self.service.scene_targets)
+            service = self.service
+            return FoxgloveScene(service.description, service.scene_targets, lambda: service.scene)
         except Exception:  # noqa: BLE001 - without it the recording still holds everything but /tf and /scene
             log.exception("no Foxglove scene for the recording")
             return None

@@ -16,14 +16,17 @@ from app.recording import topics
 from app.recording.foxglove import (
     CHEST,
     FRAME_TRANSFORMS,
+    KEEP_OUT_COLOR,
+    PLANE_THICKNESS,
     SCENE_UPDATE,
     SCHEMA_DIR,
+    TABLE_COLOR,
     FoxgloveScene,
     foxglove_schema,
     target_boxes,
-    work_table,
 )
 from app.recording.store import read_messages
+from app.robots.workcell import OPERATOR_MAX, OPERATOR_MIN, SCENE_ADAPTER, TABLE_SIZE, default_scene
 from tests.recording.test_recordings import run, stream
 
 
@@ -125,10 +128,18 @@ def test_scene_follows_the_schema_and_holds_links_operator_table_and_targets(sce
         assert ids[f"robot/{link}"]["frame_id"] == link and ids[f"robot/{link}"]["frame_locked"] is True
         offset = (scene.kin.link_poses(gen3.start)[link].inverse() * scene.kin.link_poses(gen3.start)[child])
         assert rod["size"]["z"] == pytest.approx(np.linalg.norm(offset.translation), abs=1e-9)
-    table = ids["work_table"]["cubes"][0]
+    # the workcell's own objects (the default: the table and the operator's keep-out box), from its definition
+    assert sorted(i for i in ids if i.startswith("workcell/")) == ["workcell/operator", "workcell/table"]
+    table = ids["workcell/table"]["cubes"][0]
     top = table["pose"]["position"]["z"] + table["size"]["z"] / 2
-    assert top == pytest.approx(0.0) and table["size"]["x"] >= 1.2 and table["size"]["y"] >= 1.2
-    assert work_table().size[0] / 2 >= 0.6
+    assert top == pytest.approx(0.0) and [table["size"][a] for a in "xyz"] == list(TABLE_SIZE)
+    assert table["color"]["a"] == TABLE_COLOR[3] == 1.0
+    keep_out = ids["workcell/operator"]["cubes"][0]
+    centre = np.array([keep_out["pose"]["position"][a] for a in "xyz"])
+    size = np.array([keep_out["size"][a] for a in "xyz"])
+    np.testing.assert_allclose(centre - size / 2, OPERATOR_MIN, atol=1e-12)
+    np.testing.assert_allclose(centre + size / 2, OPERATOR_MAX, atol=1e-12)
+    assert keep_out["color"]["a"] == KEEP_OUT_COLOR[3] < 1.0
     targets = [e for i, e in ids.items() if i.startswith("target/")]
     assert len(targets) == len(TARGETS) == 3
     for entity, target in zip(targets, TARGETS, strict=True):
@@ -138,6 +149,47 @@ def test_scene_follows_the_schema_and_holds_links_operator_table_and_targets(sce
         np.testing.assert_allclose(centre + target.normal * target.depth / 2, target.centre, atol=1e-9)
     for seg in ("operator/trunk", "operator/upper_arm", "operator/forearm", "operator/hand"):
         assert ids[seg]["cylinders"]
+
+
+def test_every_workcell_shape_is_drawn_and_an_object_that_leaves_is_deleted(gen3):
+    cell = {"scene": SCENE_ADAPTER.validate_python({"objects": [
+        {"name": "floor", "shape": "plane", "pose": {"xyz": [0, 0, -0.8]}},
+        {"name": "wall", "shape": "plane", "pose": {"xyz": [0, 0.9, 0], "rpy": [1.5707963267948966, 0, 0]}},
+        {"name": "ball", "shape": "sphere", "radius": 0.1, "pose": {"xyz": [0.5, 0.2, 0.3]}},
+        {"name": "post", "shape": "cylinder", "radius": 0.05, "length": 0.6,
+         "pose": {"xyz": [0.4, -0.4, 0.3], "rpy": [0.3, 0.2, 0.1]}},
+        {"name": "crate", "shape": "box", "size": [0.2, 0.3, 0.4], "pose": {"xyz": [0.6, 0, 0.2]}},
+        {"name": "stored", "shape": "box", "size": [1, 1, 1], "enabled": False},
+    ]})}
+    scene = FoxgloveScene(gen3, cell=lambda: cell["scene"])
+    v = validator(SCENE_UPDATE)
+    msg = scene.scene(1)
+    v.validate(msg)
+    ids = {e["id"]: e for e in msg["entities"] if e["id"].startswith("workcell/")}
+    assert sorted(ids) == ["workcell/ball", "workcell/crate", "workcell/floor", "workcell/post", "workcell/wall"]
+    ball = ids["workcell/ball"]["spheres"][0]
+    assert [ball["size"][a] for a in "xyz"] == [0.2, 0.2, 0.2] and ball["pose"]["position"]["z"] == 0.3
+    post = ids["workcell/post"]["cylinders"][0]
+    assert [post["size"][a] for a in "xyz"] == [0.1, 0.1, 0.6]
+    np.testing.assert_allclose(_matrix(post["pose"]["orientation"]), cell["scene"].objects[3].pose.rotation(),
+                               atol=1e-9)
+    floor = ids["workcell/floor"]["cubes"][0]  # a slab whose top is the plane's surface
+    assert floor["pose"]["position"]["z"] + floor["size"]["z"] / 2 == pytest.approx(-0.8)
+    assert floor["size"]["z"] == PLANE_THICKNESS and floor["color"]["a"] == 1.0  # below the mount: opaque
+    wall = ids["workcell/wall"]["cubes"][0]  # under its surface: on the far side, +y
+    assert wall["pose"]["position"]["y"] == pytest.approx(0.9 + PLANE_THICKNESS / 2)
+    assert wall["color"]["a"] < 1.0 and ids["workcell/crate"]["cubes"][0]["color"]["a"] < 1.0
+    assert msg["deletions"] == []
+
+    # the workcell changes (PUT /api/scene): the next message draws the new one and deletes what left it
+    cell["scene"] = default_scene()
+    msg = scene.scene(2_000_000_000)
+    v.validate(msg)
+    assert sorted(e["id"] for e in msg["entities"] if e["id"].startswith("workcell/")) == [
+        "workcell/operator", "workcell/table"]
+    assert msg["deletions"] == [{"timestamp": {"sec": 2, "nsec": 0}, "type": 0, "id": f"workcell/{n}"}
+                                for n in ("ball", "crate", "floor", "post", "wall")]
+    assert scene.scene(3)["deletions"] == []
 
 
 def test_a_recording_carries_tf_and_scene_with_foxgloves_schemas(rec_server):
