@@ -14,7 +14,10 @@ this process is the operator, one subscriber that watches every target, and the 
     0.85  the subscribers vanish: readers close, the others are aborted
 
 and every `retrain_every_s` a mapper retrain runs in its separate process; its bundle is activated, and rolled
-back a few seconds later. Before the operator's socket changes hands the stream pauses until the watcher has the
+back a few seconds later. The first retrain starts in the first cycle, so the warm sample has paid what only the
+first one sets up (multiprocessing's resource tracker and its pipe); every later one starts after the warm sample,
+so what a retrain leaves behind shows in the growth from warm to end. Give the run a retrain after the first cycle
+(`retrain_every_s` < `duration_s`) for that growth to say anything about retraining. Before the operator's socket changes hands the stream pauses until the watcher has the
 last target, so every frame sent is one the service accepted: a target it never published is lost.
 
 Reported: targets lost (frames sent minus targets the watcher received), bad frames answered, the p99 and p50
@@ -365,8 +368,8 @@ class Soak:
         if not ok:
             self.result.errors.append(f"retrain {job_id}: activate {act.status_code}, rollback {rb.status_code}, "
                                       f"active {active1} (was {active0})")
-        self.result.retrains.append({"job": job_id, "bundle": job["bundle_id"], "s": round(time.perf_counter() - t, 1),
-                                     "activated_and_rolled_back": ok})
+        self.result.retrains.append({"job": job_id, "bundle": job["bundle_id"], "start_s": round(t - self.t0, 1),
+                                     "s": round(time.perf_counter() - t, 1), "activated_and_rolled_back": ok})
         self.count("retrain")
 
     async def cycle(self, http: Any, k: int) -> None:
@@ -527,13 +530,14 @@ def passed(r: SoakResult) -> dict[str, bool]:
 
 def report(r: SoakResult, command: str) -> str:
     cfg = r.config
-    retrain_s = ", ".join(f"{x['s']:.0f} s" for x in r.retrains)
+    retrain_s = ", ".join(f"{x['s']:.0f} s from {x['start_s']:.0f} s" for x in r.retrains)
     lines = [
         "## Soak: 200 Hz operator under scheduled faults",
         "",
         f"`{command}`: {r.wall_s / 60:.1f} min of streaming at {cfg['rate_hz']:.0f} Hz, a fault cycle every "
         f"{cfg['cycle_s']:.0f} s (subscribers join and vanish, bad frames, reconnect, recording, e-stop and "
-        f"reset, takeover), a retrain every {cfg['retrain_every_s']:.0f} s (activated, then rolled back). "
+        f"reset, takeover), a retrain every {cfg['retrain_every_s']:.0f} s, the first in the first cycle "
+        f"(activated, then rolled back). "
         f"Load average at the end {r.load_avg[0]:.2f} / {r.load_avg[1]:.2f} / {r.load_avg[2]:.2f} (1 / 5 / 15 min).",
         "",
         f"- targets lost: **{r.lost}** of {r.sent} frames sent ({r.sent / max(r.wall_s, 1e-9):.0f} frames/s; "

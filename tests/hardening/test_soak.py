@@ -1,5 +1,6 @@
-"""The soak in short (bench/bench_soak.py, scaled): 75 s at 200 Hz through five fault cycles and a retrain that is
-activated and rolled back; no target lost, no file descriptor leak, memory bounded, recordings complete."""
+"""The soak in short (bench/bench_soak.py, scaled): 75 s at 200 Hz through five fault cycles and two retrains, each
+activated and rolled back: one in the warm-up cycle, one after the warm sample, so a retrain that leaves
+descriptors or memory behind fails the leak checks; no target lost, memory bounded, recordings complete."""
 
 from __future__ import annotations
 
@@ -14,16 +15,18 @@ pytestmark = pytest.mark.skipif(not DEFAULT_BUNDLE.exists(), reason="no shipped 
 @pytest.mark.slow
 @pytest.mark.timeout(420)
 def test_short_soak_loses_nothing_and_leaks_nothing():
-    result = soak(SoakConfig(duration_s=75, block_s=15, cycle_s=15, retrain_every_s=600, retrain_steps=100))
+    result = soak(SoakConfig(duration_s=75, block_s=15, cycle_s=15, retrain_every_s=40, retrain_steps=100))
     print(report(result, "tests/hardening/test_soak.py"))
     met = passed(result)
     assert result.errors == []
     assert result.lost == 0, (result.lost, result.sent)
     assert result.sent >= 0.5 * 75 * 200  # it streamed (below 200 Hz only when this machine is busy)
     assert met["every bad frame answered"] and result.bad_sent == 5 * 4
-    assert result.events == {"bad_frames": 5, "estop_reset": 5, "reconnect": 5, "recording": 5, "retrain": 1,
+    assert result.events == {"bad_frames": 5, "estop_reset": 5, "reconnect": 5, "recording": 5, "retrain": 2,
                              "subscribers_join": 5, "subscribers_vanish": 5, "takeover": 5}
-    assert met["no file descriptor leak"], (result.samples["warm"], result.samples["end"])
+    warm = result.samples["warm"]
+    assert sorted(x["start_s"] > warm.t for x in result.retrains) == [False, True], (warm, result.retrains)
+    assert met["no file descriptor leak"], (warm, result.samples["end"])
     assert result.rss_growth_mb < MAX_RSS_GROWTH_MB, result.samples
     assert met["recordings complete, readable, no gap"], result.recordings
     assert all(r["tf"] > 0 and r["frames"] > 0 for r in result.recordings)
