@@ -17,7 +17,7 @@ from app.api import ws
 from app.api.openapi import document_messages
 from app.api.routes import health, models, recordings, robot, scene, scene_proxy, training
 from app.api.token_gate import TokenGate
-from app.console.scene import start_console
+from app.console.host import start_console
 from app.console.targets import TARGETS
 from app.core.config import Settings
 from app.core.paths import static_dir
@@ -43,7 +43,7 @@ def create_app(settings: Settings | None = None, driver: RobotDriver | None = No
         console = None
         if settings.viser:
             try:
-                console = start_console(service, settings.viser_port)
+                console = start_console(service, settings.viser_port)  # the scene's own process
             except ModuleNotFoundError as exc:
                 log.warning("console not available: %s", exc)
         demo_task = None

@@ -2,8 +2,8 @@
 
 - Joint updates: `UrdfView.set` (only the driven joints' rotations) against ViserUrdf's `update_cfg` (every link
   through yourdfpy), for the Gen3 (7 joints) and the human figure (8 of its 36 joints), side by side.
-- Render tick: a served console (viser on, no browser) while a client streams 200 frames/s; the render thread's
-  own rate and cost per tick.
+- Render: a served console (the scene's process, no browser) while a client streams 200 frames/s; its render
+  rate, cost per render and lag behind the target.
 - Recorder tap: what the hot path pays per message while a recording runs (stamp + non-blocking enqueue), and the
   writer thread's sustained rate.
 """
@@ -75,7 +75,8 @@ def _render_tick(seconds: float) -> dict[str, float]:
     with tempfile.TemporaryDirectory() as tmp:
         ensure_bundle(Path(tmp) / "models")
         with run_server(server_settings(Path(tmp), viser=True, viser_port=_free_port())) as live:
-            console = live.app.state.console
+            host = live.app.state.console  # the scene runs in its own process; it reports once a second
+            host.wait_ready(90)
 
             async def stream() -> None:
                 async with websockets.connect(live.operator_url) as op:
@@ -85,12 +86,15 @@ def _render_tick(seconds: float) -> dict[str, float]:
                         await asyncio.sleep(max(0.0, t0 + seq / 200 - time.perf_counter()))
                         await op.send(frame(seq, wave(seq, 200.0)))
 
-            f0, s0, t0 = console.frames_rendered, console.render_seconds, time.perf_counter()
+            time.sleep(1.2)
+            before, t0 = host.last_stats, time.perf_counter()
             asyncio.run(stream())
-            dt = time.perf_counter() - t0
-            frames = console.frames_rendered - f0
-            return {"rate": frames / dt, "ms": 1e3 * (console.render_seconds - s0) / max(1, frames),
-                    "frames_in": int(seconds * 200)}
+            time.sleep(1.2)
+            after = host.last_stats
+            dt = time.perf_counter() - t0 - 1.2
+            frames = after.frames - before.frames
+            return {"rate": frames / dt, "ms": after.mean_ms, "frames_in": int(seconds * 200),
+                    "lag_p50": after.lag_ms_p50, "lag_max": after.lag_ms_max}
 
 
 def _recorder(n: int) -> dict[str, float]:
@@ -134,9 +138,10 @@ def run(quick: bool) -> str:
         "|---|---|---|---|",
         *rows,
         "",
-        f"Render thread while a client streams {tick['frames_in']} frames at 200 Hz: {tick['rate']:.1f} ticks/s "
-        f"(target 30, independent of the input rate), {tick['ms']:.2f} ms per tick (robot, ghost, operator figure; "
-        "trail at 10 Hz and panel at 4 Hz included).",
+        f"The scene's process while a client streams {tick['frames_in']} frames at 200 Hz: {tick['rate']:.1f} "
+        f"renders/s (target 30, independent of the input rate), {tick['ms']:.2f} ms per render (robot, ghost, "
+        f"operator figure, trail and panel when theirs changed), lag behind the target p50 {tick['lag_p50']:.1f} ms, "
+        f"max {tick['lag_max']:.1f} ms (target <= 50 ms).",
         "",
         f"Recorder: the hot path's tap costs {rec['p50_us']:.1f} us median, {rec['p99_us']:.1f} us p99 per message "
         f"(stamp + non-blocking enqueue); the writer thread wrote {rec['written'] - 1} of {rec['n']} messages "

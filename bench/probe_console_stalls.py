@@ -23,8 +23,12 @@ import websockets
 from bench.bench_latency import _angles, service
 
 
-def _scene_url(port: int) -> str:
+def _scene_url(port: int, timeout: float = 90.0) -> str:
+    deadline = time.monotonic() + timeout
     health = httpx.get(f"http://127.0.0.1:{port}/api/health", timeout=10).json()
+    while not (health.get("scene_path") or health.get("viser_port")) and time.monotonic() < deadline:
+        time.sleep(0.2)  # the scene's process is starting
+        health = httpx.get(f"http://127.0.0.1:{port}/api/health", timeout=10).json()
     proxied = health.get("scene_path")
     if proxied:  # the scene served through the app's own port
         return f"ws://127.0.0.1:{port}{proxied.rstrip('/')}"

@@ -1,15 +1,17 @@
-"""The operator console: a Viser scene and its GUI panel, rendered at a steady rate from the latest state.
+"""The operator console's scene: Viser, its 3D view and its GUI panel, in a process of its own.
 
 Shows the Gen3 as the driver measures it (Kinova's meshes, or primitives with `--robot-visual primitive`), a
 translucent blue ghost of the sent command whenever the measured arm differs from it, a translucent orange ghost
 of the model's raw output whenever the safety filter changed it, the operator (example-robot-data's human, right
-arm driven by the incoming angles) beside the robot, the tool's recent trail and the experiment's three targets
-with their areas.
+arm driven by the incoming angles) beside the robot, the tool's recent trail, the experiment's three targets
+with their areas and the workcell.
 
-`start_console(service, port)` starts the Viser server (on the service's host) and one render thread. The
-thread reads `service.live.snapshot` - one immutable reference the hot path replaces per frame - at
-`RENDER_HZ`, never per incoming frame, and writes a scene node only when its value changed; the trail, the
-panel and the plots refresh at lower rates. Nothing here ever blocks the control path.
+`Console(feed, port, description)` starts the Viser server on loopback (the app proxies it at `/scene/`) and
+one render thread. `feed` (a `SceneFeed`) holds what the service's process last sent (`app/console/host.py`
+feeds it through a pipe at `FEED_HZ`, only when the target changed); the thread renders each new snapshot
+once, as soon as it arrives, and writes a scene node only when its value changed; the trail and the panel
+follow when theirs arrive. This process shares no interpreter with the control path, so nothing here can
+delay a frame (`app/console/scene_process.py` runs it).
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections import deque
 from typing import Any
 
 import numpy as np
@@ -24,14 +27,13 @@ import numpy as np
 from app.console.human import HumanView
 from app.console.markers import Trail, add_targets
 from app.console.panel import Panel
+from app.console.protocol import FEED_HZ, PanelState, SceneSnapshot, SceneStats
 from app.console.urdf_view import UrdfView, load_urdf
 from app.console.workcell_view import WorkcellView
 
 log = logging.getLogger("embody.console")
 
-RENDER_HZ = 30.0
-TRAIL_HZ = 10.0
-PANEL_HZ = 4.0
+RENDER_HZ = FEED_HZ  # at most one render per snapshot the service's process sends
 #: The ghost shows when the raw output and the sent target differ by more than this (rad) on some joint.
 GHOST_THRESHOLD = 0.01
 GHOST_COLOR = (1.0, 0.55, 0.1, 0.35)
@@ -45,24 +47,35 @@ CAMERA_POSITION = (2.4, -0.9, 1.8)
 CAMERA_LOOK_AT = (0.15, 0.5, 1.0)
 
 
-class Console:
-    """The running console; `stop()` ends the render thread and the Viser server."""
+class SceneFeed:
+    """What the service's process last sent; written by the pipe's reader, read by the render thread."""
 
-    def __init__(self, service: Any, port: int, host: str | None = None) -> None:
+    def __init__(self) -> None:
+        self.snapshot: SceneSnapshot | None = None
+        self.trail: np.ndarray | None = None
+        self.panel: PanelState | None = None
+        self.workcell: Any = None  # app.robots.workcell.Scene
+        self.changed = threading.Event()
+
+
+class Console:
+    """The running scene; `stop()` ends the render thread and the Viser server."""
+
+    def __init__(self, feed: SceneFeed, port: int, description: Any, send: Any = None,
+                 visual: str = "mesh") -> None:
         import viser
 
-        self.service = service
-        host = host or "127.0.0.1"  # loopback only: beyond it the app proxies the scene at /scene/ with the token
-        self.server = viser.ViserServer(host=host, port=port, label="embody console", verbose=False)
+        self.feed = feed
+        # loopback only: beyond it the app proxies the scene at /scene/ under the API token
+        self.server = viser.ViserServer(host="127.0.0.1", port=port, label="embody console", verbose=False)
         self.port = self.server.get_port()
-        service.console_port = self.port  # /api/health reports it; the page at / embeds the scene from it
         # The panel first: a new browser gets the scene's messages in creation order, so the E-STOP and the
         # controls arrive before the meshes and the page is usable while they load.
-        self.panel = Panel(self.server, service)
+        self.panel = Panel(self.server, send or (lambda _command: None))
         scene = self.server.scene
         scene.set_up_direction("+z")
         scene.add_grid("/floor", width=3.0, height=3.0, cell_size=0.1, section_size=0.5, position=(0.2, 0.3, 0.0))
-        desc = service.description
+        desc = description
         joints = list(desc.joint_names)
         # The arm stands on a table, as in the lab, so the person beside it and the arm are seen at one scale.
         # Everything in the robot's base frame (the arm, its ghost, the trail, the targets) hangs under /base.
@@ -70,7 +83,7 @@ class Console:
                       position=(0.05, 0.0, TABLE_HEIGHT / 2))
         self.base_frame = scene.add_frame("/base", position=(0.0, 0.0, TABLE_HEIGHT), show_axes=False)
         self.robot_frame = scene.add_frame("/base/robot", show_axes=False)
-        urdf_path = desc.visual_urdf(service.settings.robot_visual)
+        urdf_path = desc.visual_urdf(visual)
         self.robot = UrdfView(self.server, load_urdf(urdf_path), "/base/robot", joints)
         self.ghost_frame = scene.add_frame("/base/ghost", show_axes=False, visible=False)
         self.ghost = UrdfView(self.server, load_urdf(urdf_path), "/base/ghost", joints, color=GHOST_COLOR)
@@ -84,7 +97,7 @@ class Console:
             log.warning("no operator figure: %s", exc)
         self.trail = Trail(self.server, "/base/trail")
         add_targets(self.server, "/base/targets")
-        self.workcell = WorkcellView(self.server, service, self.panel) if hasattr(service, "scene") else None
+        self.workcell = WorkcellView(self.server, self.panel)
         # From the front right: the robot in front, the operator beside it, both at a glance.
         self.server.initial_camera.position = CAMERA_POSITION
         self.server.initial_camera.look_at = CAMERA_LOOK_AT
@@ -93,17 +106,25 @@ class Console:
         def _(client: Any) -> None:  # every new browser starts from the same overview
             client.camera.position = CAMERA_POSITION
             client.camera.look_at = CAMERA_LOOK_AT
-        self.robot.set(desc.start if service.live.snapshot.q is None else service.live.snapshot.q)
+        self.robot.set(desc.start)
         self.frames_rendered = 0
         self.render_seconds = 0.0
+        self._rendered_seq: int | None = None
+        self._trail_shown: Any = None
+        self._panel_shown: Any = None
+        self._lags: deque[float] = deque(maxlen=300)
+        self._times: deque[float] = deque(maxlen=int(4 * RENDER_HZ))
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True, name="console-render")
         self._thread.start()
 
     # -- the render loop --------------------------------------------------------------------------------------
-    def render_once(self) -> None:
-        """Write the latest snapshot into the scene (what the render thread does every tick)."""
-        snap = self.service.live.snapshot
+    def render_once(self) -> bool:
+        """Write the latest snapshot into the scene, once per snapshot; False when there was nothing new."""
+        snap = self.feed.snapshot
+        if snap is None or snap.seq == self._rendered_seq:
+            return False
+        self._rendered_seq = snap.seq
         if snap.q is not None:
             measured = snap.q if snap.q_measured is None else snap.q_measured
             self.robot.set(measured)
@@ -121,52 +142,53 @@ class Console:
                 self.ghost_frame.visible = show_ghost
         if self.human is not None and snap.angles is not None:
             self.human.set(snap.angles)
+        now = time.perf_counter()
+        if snap.t > 0:
+            self._lags.append(now - snap.t)
+        self._times.append(now)
+        return True
+
+    def _side_panels(self) -> None:
+        trail, panel, workcell = self.feed.trail, self.feed.panel, self.feed.workcell
+        if workcell is not None:
+            self.workcell.show(workcell)
+        if trail is not None and trail is not self._trail_shown:
+            self._trail_shown = trail
+            self.trail.set(trail)
+        if panel is not None and panel is not self._panel_shown:
+            self._panel_shown = panel
+            self.panel.apply(panel)
 
     def _run(self) -> None:
         period = 1.0 / RENDER_HZ
-        next_tick = time.perf_counter()
-        next_trail = next_panel = next_tick
         while not self._stop.is_set():
-            now = time.perf_counter()
+            self.feed.changed.wait(0.25)
+            self.feed.changed.clear()
+            t0 = time.perf_counter()
             try:
-                self.render_once()
-                if now >= next_trail:
-                    next_trail = now + 1.0 / TRAIL_HZ
-                    self.trail.set(self.service.live.trail)
-                if now >= next_panel:
-                    next_panel = now + 1.0 / PANEL_HZ
-                    self.panel.refresh()
-                    if self.workcell is not None:
-                        self.workcell.refresh()
+                rendered = self.render_once()
+                self._side_panels()
             except Exception:  # noqa: BLE001 - a render error must not end the console
                 log.exception("console render failed")
-            self.frames_rendered += 1
-            self.render_seconds += time.perf_counter() - now
-            next_tick += period
-            delay = next_tick - time.perf_counter()
-            if delay < -period:  # fell behind (a loaded CPU): skip ahead instead of bursting
-                next_tick = time.perf_counter()
-            elif delay > 0:
-                self._stop.wait(delay)
+                rendered = False
+            if rendered:
+                self.frames_rendered += 1
+                self.render_seconds += time.perf_counter() - t0
+                # a burst of snapshots (a loaded machine catching up) is rendered at most at RENDER_HZ
+                self._stop.wait(max(0.0, t0 + 0.5 * period - time.perf_counter()))
 
-    def stats(self) -> dict[str, float]:
-        """Render rate and cost so far (for tests and the benchmark)."""
+    def stats(self) -> SceneStats:
+        """Render rate, cost and lag behind the target so far (for /api/health, the tests and the benchmark)."""
         n = max(1, self.frames_rendered)
-        return {"frames": self.frames_rendered, "mean_ms": 1000.0 * self.render_seconds / n,
-                "robot_updates": self.robot.updates}
+        now = time.perf_counter()
+        recent = [t for t in self._times if now - t <= 1.0]
+        lags = np.asarray(self._lags) * 1e3 if self._lags else np.zeros(1)
+        return SceneStats(self.frames_rendered, float(len(recent)), 1000.0 * self.render_seconds / n,
+                          self.robot.updates, float(np.median(lags)), float(np.percentile(lags, 99)),
+                          float(lags.max()))
 
     def stop(self) -> None:
         self._stop.set()
+        self.feed.changed.set()
         self._thread.join(timeout=2)
-        try:
-            self.panel.recordings.stop_all()
-        except Exception:  # noqa: BLE001
-            log.exception("closing recordings failed")
         self.server.stop()
-
-
-def start_console(service: Any, port: int, host: str | None = None) -> Console:
-    """Start the Viser console for a running service (the app's lifespan calls this)."""
-    console = Console(service, port, host)
-    log.info("console at http://%s:%d (proxied at /scene/)", host or "127.0.0.1", console.port)
-    return console

@@ -1,12 +1,13 @@
 """The workcell in the Viser scene, and its editor in the GUI panel.
 
-Draws every object of `service.scene` (app/robots/workcell.py) translucent under the robot's base frame (red:
-checked, grey: disabled) and redraws when the scene changes (a `PUT /api/scene` or an edit here). The
-"Workcell" folder lists the objects; for the chosen one: enabled, position and size, applied with "Apply";
-"Load scene file" replaces the whole scene from a JSON file on the server. Every edit builds a complete new
-scene and validates it as `PUT /api/scene` does, then swaps it in on the service's event loop (the safety
-filter's owner); an invalid edit is shown as a notification and changes nothing. Edits need an authorised
-client, as the panel's other controls do.
+In the scene's process: draws every object of the service's workcell (app/robots/workcell.py; the service's
+process sends it as `Workcell` whenever it is replaced) translucent under the robot's base frame (red: checked,
+grey: disabled) and redraws when a new one arrives (a `PUT /api/scene` or an edit here). The "Workcell" folder
+lists the objects; for the chosen one: enabled, position and size, applied with "Apply"; "Load scene file"
+replaces the whole scene from a JSON file on the server. Every edit builds a complete new scene and validates
+it as `PUT /api/scene` does, then sends it as a `set_scene` command (`load_scene` for a file): the service's
+side validates it again and swaps it in on its event loop (the safety filter's owner); an invalid edit is shown
+as a notification and changes nothing.
 """
 
 from __future__ import annotations
@@ -18,7 +19,8 @@ from typing import Any
 
 from pydantic import ValidationError
 
-from app.robots.workcell import SCENE_ADAPTER, Box, Cylinder, Plane, Scene, Sphere, load_scene
+from app.console.protocol import Command
+from app.robots.workcell import SCENE_ADAPTER, Box, Cylinder, Plane, Scene, Sphere
 
 log = logging.getLogger("embody.console")
 
@@ -48,9 +50,9 @@ def _size(obj: Any) -> tuple[float, float, float]:
 class WorkcellView:
     """Scene nodes for the workcell under `root`, and the panel's "Workcell" folder."""
 
-    def __init__(self, server: Any, service: Any, panel: Any, root: str = "/base/workcell") -> None:
-        self.server, self.service, self.panel, self.root = server, service, panel, root
-        self._drawn: Scene | None = None
+    def __init__(self, server: Any, panel: Any, root: str = "/base/workcell") -> None:
+        self.server, self.panel, self.root = server, panel, root
+        self._drawn: Scene = Scene(objects=[])
         self._nodes: list[Any] = []
         gui = server.gui
         with gui.add_folder("Workcell", expand_by_default=False):
@@ -64,14 +66,12 @@ class WorkcellView:
             self.path = gui.add_text("Scene file", initial_value="")
             self.load_btn = gui.add_button("Load scene file")
         self.choice.on_update(lambda _: self._show_choice())
-        self.apply_btn.on_click(panel._guard(self._apply))
-        self.load_btn.on_click(panel._guard(self._load))
-        self.refresh()
+        self.apply_btn.on_click(lambda _: self._apply())
+        self.load_btn.on_click(lambda _: self._load())
 
     # -- drawing ----------------------------------------------------------------------------------------------
-    def refresh(self) -> None:
-        """Redraw when the service's scene is not the one drawn (the console's panel rate)."""
-        scene = self.service.scene
+    def show(self, scene: Scene) -> None:
+        """Draw `scene` unless it is the one drawn (each `Workcell` message is a new one)."""
         if scene is self._drawn:
             return
         for node in self._nodes:
@@ -100,10 +100,10 @@ class WorkcellView:
 
     # -- editing ----------------------------------------------------------------------------------------------
     def _names(self) -> list[str]:
-        return [o.name for o in self.service.scene.objects]
+        return [o.name for o in self._drawn.objects]
 
     def _chosen(self) -> Any | None:
-        return next((o for o in self.service.scene.objects if o.name == self.choice.value), None)
+        return next((o for o in self._drawn.objects if o.name == self.choice.value), None)
 
     def _show_choice(self) -> None:
         obj = self._chosen()
@@ -116,7 +116,7 @@ class WorkcellView:
     def edited(self, name: str, enabled: bool, position: tuple[float, float, float],
                size: tuple[float, float, float]) -> Scene:
         """The current scene with object `name` changed (validated in full; raises `ValidationError`)."""
-        doc = self.service.scene.model_dump(mode="json")
+        doc = self._drawn.model_dump(mode="json")
         for o in doc["objects"]:
             if o["name"] != name:
                 continue
@@ -137,15 +137,10 @@ class WorkcellView:
         except ValidationError as err:
             self._notify("invalid edit", str(err.errors()[0]["msg"]))
             return
-        self.panel._on_loop(self.service.set_scene, scene)
+        self.panel.send(Command("set_scene", {"scene": scene.model_dump(mode="json")}))
 
     def _load(self) -> None:
-        try:
-            scene = load_scene(Path(str(self.path.value)).expanduser())
-        except (OSError, ValueError) as err:
-            self._notify("scene file refused", str(err).splitlines()[0])
-            return
-        self.panel._on_loop(self.service.set_scene, scene)
+        self.panel.send(Command("load_scene", {"path": str(Path(str(self.path.value)).expanduser())}))
 
     def _notify(self, title: str, body: str) -> None:
         log.warning("workcell: %s: %s", title, body)

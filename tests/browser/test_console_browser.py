@@ -86,14 +86,13 @@ def test_console_scene_shows_the_robot_moving_when_frames_arrive(tmp_path):
 
     ensure_bundle(tmp_path / "models")
     with run_server(server_settings(tmp_path, viser=True, viser_port=0)) as live:  # the scene's port from the OS
-        console = live.app.state.console
-        assert console is not None and console.port != 0
-        viser_port = console.port
+        console = live.app.state.console  # the scene's process, as the service sees it
+        assert console is not None and console.wait_ready(90) and console.port != 0
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
             try:
                 page = browser.new_page(viewport={"width": 1400, "height": 900})
-                page.goto(f"http://127.0.0.1:{viser_port}/")
+                page.goto(live.http_url + "/scene/")  # through the app's port, as the page embeds it
                 page.wait_for_selector("canvas", timeout=30_000)
                 page.get_by_text("E-STOP").first.wait_for(timeout=30_000)  # the panel arrived: the scene is in
                 # meshes uploaded and drawn: on a loaded machine that can take longer, so wait (up to 20 s)
@@ -106,35 +105,36 @@ def test_console_scene_shows_the_robot_moving_when_frames_arrive(tmp_path):
                     if _changed(still_a, still_b) < 0.002:
                         break
                     still_a = still_b
-                updates_before = console.robot.updates
+                updates_before = console.last_stats.robot_updates
                 # playwright's sync API owns this thread's event loop: stream from another thread
                 sender = threading.Thread(target=lambda: asyncio.run(_stream(live.operator_url, 120)))
                 sender.start()
                 sender.join(timeout=30)
-                time.sleep(1.0)
+                time.sleep(1.5)  # the last frames rendered, and the scene's once-a-second report in
                 moved = _scene_pixels(page)
                 page.screenshot(path=str(tmp_path / "console.png"))
 
                 # The plain page: the scene embedded, the model and the recording lists filled.
                 page2 = browser.new_page(viewport={"width": 1400, "height": 1000})
                 page2.goto(live.http_url + "/")
-                page2.wait_for_selector("#models tbody tr", timeout=15_000)
+                page2.wait_for_selector("#models tbody tr", timeout=60_000)
                 iframe_src = page2.get_attribute("#scene", "src")
                 page2.screenshot(path=str(tmp_path / "page.png"))
                 requests_outside: list[str] = []
                 page2.on("request", lambda r: requests_outside.append(r.url)
                          if not r.url.startswith(("http://127.0.0.1", "ws://127.0.0.1", "data:", "blob:")) else None)
-                page2.reload()
-                page2.wait_for_selector("#models tbody tr", timeout=15_000)
+                page2.reload(wait_until="domcontentloaded")  # the embedded scene keeps loading meshes
+                page2.wait_for_selector("#models tbody tr", timeout=60_000)
             finally:
                 browser.close()
         stats = console.stats()
+        updates_after = console.last_stats.robot_updates
 
     still = _changed(still_a, still_b)
     motion = _changed(still_b, moved)
     assert still < 0.002, f"{still:.2%} of the view changed with no frames: the scene is not steady"
     assert motion > 0.01, f"only {motion:.2%} of the view changed while the arm moved"
-    assert console.robot.updates > updates_before + 20  # the joint nodes were written as targets came in
+    assert updates_after > updates_before + 20  # the joint nodes were written as targets came in
     assert iframe_src == "/scene/"  # the scene through the app's own port
     assert requests_outside == []  # nothing from a CDN or the internet
     assert stats["mean_ms"] < 15.0, stats

@@ -84,6 +84,7 @@ def test_mesh_arm_renders_fast_and_follows_frames(tmp_path):
         try:
             with run_server(server_settings(tmp_path, viser=True, viser_port=0,  # the scene's port from the OS
                                             robot_visual="primitive")) as primitive:
+                assert primitive.app.state.console.wait_ready(90)  # the scene's process is up
                 primitive_port = primitive.app.state.console.port
                 primitive_s, primitive_page = _time_to_interactive(browser, f"http://127.0.0.1:{primitive_port}/",
                                                                    counting("primitive"))
@@ -92,7 +93,8 @@ def test_mesh_arm_renders_fast_and_follows_frames(tmp_path):
         finally:
             browser.close()
     with run_server(server_settings(tmp_path, viser=True, viser_port=0), driver=MujocoGen3()) as live:
-        console = live.app.state.console
+        console = live.app.state.console  # the scene's process, as the service sees it
+        assert console.wait_ready(90)
         viser_port = console.port
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
@@ -101,12 +103,14 @@ def test_mesh_arm_renders_fast_and_follows_frames(tmp_path):
                                                            counting("mesh"))
                 still_a, still_b = _wait_steady(page)
                 q_before = live.service.driver.read_state().q
-                updates_before = console.robot.updates
+                time.sleep(1.2)  # the scene reports once a second
+                updates_before = console.last_stats.robot_updates
                 sender = threading.Thread(target=lambda: asyncio.run(_stream(live.operator_url, 120)))
                 sender.start()
                 sender.join(timeout=30)
-                time.sleep(1.0)
+                time.sleep(1.5)
                 moved = _scene_pixels(page)
+                updates_after = console.last_stats.robot_updates
                 page.screenshot(path=str(tmp_path / "mesh_arm.png"))
                 q_after = live.service.driver.read_state().q
             finally:
@@ -123,5 +127,5 @@ def test_mesh_arm_renders_fast_and_follows_frames(tmp_path):
     assert 0 < received["mesh"] - received["primitive"] < WIRE_BUDGET_BYTES, received
     assert still < 0.002, f"{still:.2%} of the view changed with no frames: the scene is not steady"
     assert np.max(np.abs(q_after - q_before)) > 0.1  # the physics arm moved...
-    assert console.robot.updates > updates_before + 20  # ...the mesh arm's joints were written as it did...
+    assert updates_after > updates_before + 20  # ...the mesh arm's joints were written as it did...
     assert motion > 0.01, f"only {motion:.2%} of the view changed while the arm moved"  # ...and it was drawn

@@ -1,19 +1,21 @@
 """The console's scene without a browser: the operator figure's mapping, the fast joint updates, the ghost, the
-steady render rate, and the GUI actions that reach the service."""
+scene's own process and its rate, the panel's clicks as commands, and the actions that reach the service."""
 
 from __future__ import annotations
 
 import asyncio
+import json
 import socket
 import time
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 import websockets
 
 from app.console.human import ARM_JOINTS, POSITION, WXYZ, arm_joint_values, human_urdf_path
+from app.console.protocol import Command, PanelState, SceneSnapshot
 from app.operator.angles import ANGLE_NAMES
-from app.teleop.live_state import Snapshot
 from tests.recording.bundles import ensure_bundle
 from tests.teleop.helpers import frame, wave
 
@@ -82,10 +84,22 @@ def test_the_mapping_table_drives_each_model_joint_from_the_documented_angles():
 
 
 def _free_port() -> int:
-    """A port the OS had free a moment ago (other console tests import it); servers here bind 0 instead."""
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def scene():
+    """The scene in this process (as the scene's process builds it), fed by hand."""
+    from app.console.scene import Console, SceneFeed
+    from app.robots.description import get_robot
+
+    sent: list[Command] = []
+    console = Console(SceneFeed(), _free_port(), get_robot("gen3"), send=sent.append)
+    console.sent = sent
+    yield console
+    console.stop()
 
 
 def _console(tmp):
@@ -97,8 +111,8 @@ def _console(tmp):
 
 @pytest.fixture(scope="module")
 def console_server(tmp_path_factory):
-    """One console for the tests that only read it or put back what they change."""
     with _console(tmp_path_factory.mktemp("console")) as live:
+        assert live.app.state.console.wait_ready(90), "the scene's process did not start"
         yield live
 
 
@@ -106,14 +120,14 @@ def console_server(tmp_path_factory):
 def own_console(tmp_path):
     """A console of its own, for a test that latches the e-stop, records or switches the model."""
     with _console(tmp_path) as live:
+        assert live.app.state.console.wait_ready(90), "the scene's process did not start"
         yield live
 
 
-def test_fast_joint_updates_match_the_urdf_kinematics(console_server):
+def test_fast_joint_updates_match_the_urdf_kinematics(scene):
     import viser.transforms as tf
 
-    console = console_server.app.state.console
-    view = console.robot
+    view = scene.robot
     q = np.array([0.3, 1.2, -0.4, -1.5, 0.8, -0.6, 0.2])
     view.set(q)
     urdf = view._urdf
@@ -128,28 +142,57 @@ def test_fast_joint_updates_match_the_urdf_kinematics(console_server):
         np.testing.assert_allclose(frame_handle.position, transform[:3, 3], atol=1e-9)  # placed, not at 0
 
 
-def test_the_ghost_shows_only_where_the_safety_filter_changed_the_output(console_server):
-    console = console_server.app.state.console
-    live = console_server.service.live
+def test_the_ghost_shows_only_where_the_safety_filter_changed_the_output(scene):
     q = np.deg2rad([0, 90, 0, -60, 0, -30, 0])
-    keep = live.snapshot
-    try:
-        live.snapshot = Snapshot(t=1.0, seq=1, angles=np.zeros(12), q=q, q_raw=q.copy())
-        console.render_once()
-        assert console.ghost_frame.visible is False
-        live.snapshot = Snapshot(t=1.1, seq=2, angles=np.zeros(12), q=q, q_raw=q + np.array([0.3, 0, 0, 0, 0, 0, 0]))
-        console.render_once()
-        assert console.ghost_frame.visible is True
-        np.testing.assert_allclose(console.ghost.last, q + np.array([0.3, 0, 0, 0, 0, 0, 0]))
-        before = console.robot.updates
-        console.render_once()  # nothing changed: no scene write
-        assert console.robot.updates == before
-    finally:
-        live.snapshot = keep
+    scene.feed.snapshot = SceneSnapshot(time.perf_counter(), 1, q, q.copy(), np.zeros(12))
+    assert scene.render_once()
+    assert scene.ghost_frame.visible is False
+    raw = q + np.array([0.3, 0, 0, 0, 0, 0, 0])
+    scene.feed.snapshot = SceneSnapshot(time.perf_counter(), 2, q, raw, np.zeros(12))
+    assert scene.render_once()
+    assert scene.ghost_frame.visible is True
+    np.testing.assert_allclose(scene.ghost.last, raw)
+    before = scene.robot.updates
+    assert not scene.render_once()  # the same snapshot again: no render, no scene write
+    scene.feed.snapshot = SceneSnapshot(time.perf_counter(), 3, q, raw, np.zeros(12))
+    assert scene.render_once() and scene.robot.updates == before  # a new one with the same pose: no write
 
 
-def test_render_runs_at_a_steady_30_hz_whatever_the_frame_rate(console_server):
-    console = console_server.app.state.console
+def _click(handle) -> None:
+    for callback in handle._impl.update_cb:
+        callback(SimpleNamespace(client=None, target=handle))
+
+
+def test_panel_clicks_become_commands_with_the_fields_values(scene):
+    panel = scene.panel
+    scene.sent.clear()
+    _click(panel.estop)
+    panel.rec_name.value, panel.rec_kind.value = "take-a", "demonstration"
+    _click(panel.rec_btn)
+    panel.train_recs.value, panel.train_steps.value, panel.auto.value = "r1, r2", 300, True
+    _click(panel.train_btn)
+    _click(panel.custom_btn)
+    assert scene.sent[0] == Command("estop", {})
+    assert scene.sent[1] == Command("toggle_recording", {"name": "take-a", "kind": "demonstration"})
+    assert scene.sent[2] == Command("retrain", {"kind": "mapper", "recordings": "r1, r2", "steps": 300, "auto": True})
+    assert scene.sent[3].name == "play_custom" and scene.sent[3].args["poses"] == panel.custom.value
+
+
+def test_the_panel_shows_the_state_it_is_sent(scene):
+    panel = scene.panel
+    panel.apply(PanelState(status_md="**E-STOP LATCHED**", model_ids=("a", "b"), rec_label="Stop recording",
+                           keep_disabled=False, train_md="job `x`", latency_md="p50 90 us", latency=[90, 95, 91]))
+    assert panel.status.content == "**E-STOP LATCHED**"
+    assert tuple(panel.model_choice.options) == ("a", "b")
+    assert panel.rec_btn.label == "Stop recording" and panel.keep_btn.disabled is False
+    assert panel.train_md.content == "job `x`" and panel.latency_md.content == "p50 90 us"
+
+
+def test_the_scene_runs_in_its_own_process_and_renders_at_its_own_rate(console_server):
+    import os
+
+    host = console_server.app.state.console
+    assert host.process.poll() is None and host.process.pid != os.getpid()
 
     async def stream(n: int, rate: float) -> None:
         async with websockets.connect(console_server.operator_url) as op:
@@ -159,74 +202,91 @@ def test_render_runs_at_a_steady_30_hz_whatever_the_frame_rate(console_server):
                 await asyncio.sleep(max(0.0, t0 + seq / rate - time.perf_counter()))
                 await op.send(frame(seq, wave(seq, rate)))
 
-    f0, u0, t0 = console.frames_rendered, console.robot.updates, time.perf_counter()
-    asyncio.run(stream(400, 200.0))  # 2 s at 200 Hz
-    dt = time.perf_counter() - t0
-    rate = (console.frames_rendered - f0) / dt
-    updates = console.robot.updates - u0
-    assert 24.0 <= rate <= 36.0, rate  # the render thread's own clock, not the 200 Hz input
-    assert updates <= (console.frames_rendered - f0) + 1  # at most one robot write per rendered frame
-    assert console.stats()["mean_ms"] < 15.0
+    time.sleep(1.2)
+    before = host.last_stats
+    sent0 = host.sent["snapshots"]
+    asyncio.run(stream(600, 200.0))  # 3 s at 200 Hz
+    time.sleep(1.2)  # the scene reports once a second
+    after = host.last_stats
+    assert before is not None and after is not None
+    rendered = after.frames - before.frames
+    snapshots = host.sent["snapshots"] - sent0
+    assert 60 <= snapshots <= 110, snapshots  # 30 Hz over 3 s, not the 200 Hz input
+    assert rendered >= 0.8 * snapshots, (rendered, snapshots)
+    assert after.robot_updates - before.robot_updates <= rendered + 1
+    assert after.mean_ms < 15.0, after
+    assert after.lag_ms_p50 < 50.0, after  # the issue's target for the scene's lag behind the target
 
 
-def test_console_estop_and_reset_reach_the_service_through_its_loop(own_console):
-    console = own_console.app.state.console
-    service = own_console.service
-    console.panel._on_loop(service.estop, "test")
-    deadline = time.monotonic() + 3
-    while not service.safety.estopped and time.monotonic() < deadline:
-        time.sleep(0.02)
-    assert service.safety.estopped
-    assert any(e["kind"] == "estop" for e in service.live.events)
-    console.panel._on_loop(service.reset)
-    while service.safety.estopped and time.monotonic() < deadline:
-        time.sleep(0.02)
-    assert not service.safety.estopped
-    console.panel.refresh()  # the panel renders every state without raising
-    assert "running" in console.panel.status.content or "holding" in console.panel.status.content
-
-
-def test_health_reports_the_console_port_for_the_page(console_server):
+def test_health_reports_the_scene_its_port_and_its_rate(console_server):
     import httpx
 
     health = httpx.get(console_server.http_url + "/api/health").json()
     assert health["viser_port"] == console_server.app.state.console.port != 0
     assert health["scene_path"] == "/scene/"
+    assert set(health["scene"]) >= {"rate_hz", "lag_ms_p50", "lag_ms_max", "frames"}
     page = httpx.get(console_server.http_url + "/")
     assert page.status_code == 200 and "/static/app.js" in page.text
     for asset in ("/static/app.js", "/static/style.css"):
         text = httpx.get(console_server.http_url + asset).text
         assert "http://" not in text.replace("location.protocol", "") and "https://" not in text
+    assert json.dumps(health)  # serialisable
+
+
+def test_estop_and_reset_commands_reach_the_service_through_its_loop(own_console):
+    host = own_console.app.state.console
+    service = own_console.service
+    host.actions.run(Command("estop"))
+    deadline = time.monotonic() + 3
+    while not service.safety.estopped and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert service.safety.estopped
+    assert any(e["kind"] == "estop" for e in service.live.events)
+    assert "E-STOP LATCHED" in host.actions.state().status_md
+    host.actions.run(Command("reset"))
+    while service.safety.estopped and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert not service.safety.estopped
+    st = host.actions.state()
+    assert "running" in st.status_md or "holding" in st.status_md
+
+
+def test_a_bad_command_is_a_notification_not_a_failure(console_server):
+    actions = console_server.app.state.console.actions
+    actions.notifications.clear()
+    actions.run(Command("format_disk"))
+    actions.run(Command("play_custom", {"poses": "0,90,0,-60,0,-30,0; 1,2,3"}))
+    notes = list(actions.notifications)
+    assert "unknown command" in notes[0].body and notes[0].color == "red"
+    assert "pose 2 has 3 values" in notes[1].body
 
 
 def test_console_records_a_session_with_a_name_and_stops_it(own_console):
-    console = own_console.app.state.console
-    panel = console.panel
-    panel.rec_name.value = "from-console"
-    panel._toggle_recording()
-    assert panel.recording_id and panel.recording_id.startswith("from-console-")
-    panel.refresh()
-    assert panel.rec_btn.label == "Stop recording" and "recording" in panel.rec_md.content
-    rec_id = panel.recording_id
-    panel._toggle_recording()
-    assert panel.recording_id is None and rec_id not in panel.recordings.active
-    summary = panel.recordings.store.summary(rec_id)
+    actions = own_console.app.state.console.actions
+    actions.run(Command("toggle_recording", {"name": "from-console", "kind": "teleop"}))
+    assert actions.recording_id and actions.recording_id.startswith("from-console-")
+    st = actions.state()
+    assert st.rec_label == "Stop recording" and "recording" in st.rec_md
+    rec_id = actions.recording_id
+    actions.run(Command("toggle_recording", {"name": "from-console"}))
+    assert actions.recording_id is None and rec_id not in actions.recordings.active
+    summary = actions.recordings.store.summary(rec_id)
     assert summary["complete"] and summary["kind"] == "teleop"
-    panel._toggle_recording()  # the same name again: a new, suffixed recording, the first one untouched
-    assert panel.recording_id.startswith("from-console-2-")
-    panel._toggle_recording()
+    actions.run(Command("toggle_recording", {"name": "from-console"}))  # the same name: a new, suffixed one
+    assert actions.recording_id.startswith("from-console-2-")
+    actions.run(Command("toggle_recording", {"name": "from-console"}))
 
 
 @pytest.mark.timeout(240)
 def test_console_retrain_auto_activates_a_better_model_and_rolls_back(own_console):
     """Demonstration pairs of a different operator (profile 3), a retrain from the panel with auto-activation:
     the new bundle becomes active only because its held-out error is lower; one click rolls back."""
+    from app.console.panel_actions import better
     from app.learning.features import robot_features
     from app.learning.pairs import write_demo_pairs
     from app.operator.profiles import get_profile
 
-    console = own_console.app.state.console
-    panel, service = console.panel, own_console.service
+    actions, service = own_console.app.state.console.actions, own_console.service
     base_id = service.active.id
     rng = np.random.default_rng(7)
     lo, hi = service.description.training_bounds()
@@ -235,24 +295,24 @@ def test_console_retrain_auto_activates_a_better_model_and_rolls_back(own_consol
     windows = np.stack([robot_features(q), robot_features(q)], axis=1)
     write_demo_pairs(service.settings.recordings_dir / "p3pairs-20260101T000000Z.mcap", angles, windows)
 
-    panel.train_recs.value = "p3pairs-20260101T000000Z"
-    panel.train_steps.value = 300
-    panel.auto.value = True
-    panel._retrain()
-    assert panel.job_id is not None
-    job = service.training.get(panel.job_id)
+    actions.run(Command("retrain", {"kind": "mapper", "recordings": "p3pairs-20260101T000000Z", "steps": 300,
+                                    "auto": True}))
+    assert actions.job_id is not None
+    job = service.training.get(actions.job_id)
     deadline = time.monotonic() + 200
+    st = actions.state()
     while time.monotonic() < deadline and not (job.state != "running" and service.active.id != base_id):
-        panel.refresh()
         time.sleep(0.5)
+        st = actions.state()  # the feeder thread words the state too; this call drives it here as well
         if job.state in ("failed", "cancelled"):
             break
     assert job.state == "succeeded", job.error
-    better, why = panel.better(job.metrics)
-    assert better, why
+    is_better, why = better(job.metrics)
+    assert is_better, why
     assert service.active.id == job.bundle_id, "auto-activation did not happen"
-    assert "->" in panel.train_md.content and job.bundle_id in panel.train_md.content
-    panel._rollback()
+    st = actions.state()
+    assert "->" in st.train_md and job.bundle_id in st.train_md
+    actions.run(Command("rollback"))
     deadline = time.monotonic() + 30
     while service.active.id != base_id and time.monotonic() < deadline:
         time.sleep(0.1)
@@ -260,47 +320,13 @@ def test_console_retrain_auto_activates_a_better_model_and_rolls_back(own_consol
 
 
 def test_custom_poses_are_parsed_or_refused_with_the_reason():
-    from app.console.panel import Panel
+    from app.console.panel_actions import parse_poses
 
-    assert Panel.parse_poses("0,90,0,-60,0,-30,0; 30 100 0 -80 0 -30 0") == [
+    assert parse_poses("0,90,0,-60,0,-30,0; 30 100 0 -80 0 -30 0") == [
         [0, 90, 0, -60, 0, -30, 0], [30, 100, 0, -80, 0, -30, 0]]
     with pytest.raises(ValueError, match="pose 2 has 6 values"):
-        Panel.parse_poses("0,90,0,-60,0,-30,0; 1,2,3,4,5,6")
+        parse_poses("0,90,0,-60,0,-30,0; 1,2,3,4,5,6")
     with pytest.raises(ValueError, match="start and an end"):
-        Panel.parse_poses("0,90,0,-60,0,-30,0")
+        parse_poses("0,90,0,-60,0,-30,0")
     with pytest.raises(ValueError, match="pose 1"):
-        Panel.parse_poses("a,b; 1,2,3,4,5,6,7")
-
-
-def test_with_an_api_token_only_an_unlocked_browser_may_use_the_controls(console_server):
-    """Beyond loopback the scene's controls need the token (the e-stop does not): a locked client's click does
-    nothing, an unlocked one's runs."""
-    from types import SimpleNamespace
-
-    panel = console_server.app.state.console.panel
-    ran: list[int] = []
-
-    class Client:
-        def __init__(self, cid: int) -> None:
-            self.client_id = cid
-            self.notes: list[str] = []
-
-        def add_notification(self, title: str, *args, **kwargs) -> None:
-            self.notes.append(title)
-
-    callback = panel._guard(lambda: ran.append(1))
-    locked, unlocked = Client(101), Client(102)
-    keep = panel.token
-    try:
-        panel.token = "s3cret"
-        panel._authorised.add(102)
-        callback(SimpleNamespace(client=locked))
-        assert ran == [] and locked.notes == ["locked"]
-        callback(SimpleNamespace(client=unlocked))
-        assert ran == [1]
-        panel.token = None  # loopback: no token, every client may
-        callback(SimpleNamespace(client=locked))
-        assert ran == [1, 1]
-    finally:
-        panel.token = keep
-        panel._authorised.discard(102)
+        parse_poses("a,b; 1,2,3,4,5,6,7")

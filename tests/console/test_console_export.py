@@ -5,7 +5,10 @@ from __future__ import annotations
 import io
 import json
 import zipfile
+from types import SimpleNamespace
 
+from app.console.panel import Panel
+from app.console.protocol import Command, Download
 from tests.console.test_console import _free_port
 from tests.recording.bundles import ensure_bundle
 from tests.recording.test_recordings import run, stream
@@ -22,20 +25,28 @@ class Client:
 
 
 def test_export_button_downloads_the_newest_recording_as_a_dataset(tmp_path):
+    """The click (a command with the browser's id) -> the archive built on the service's side -> a `Download` for
+    that browser, handed to it by the scene's panel."""
     from tests.live import run_server, server_settings
 
     ensure_bundle(tmp_path / "models")
     with run_server(server_settings(tmp_path, viser=True, viser_port=_free_port())) as live:
-        panel = live.app.state.console.panel
-        client = Client()
-        panel._export(client)  # nothing recorded yet: an error notice, no download
-        assert client.files == []
-        panel.rec_name.value = "to-export"
-        panel._toggle_recording()
-        rec_id = panel.recording_id
+        actions = live.app.state.console.actions
+        actions.downloads.clear()
+        actions.run(Command("export", {}, client_id=7))  # nothing recorded yet: an error notice, no download
+        assert list(actions.downloads) == [] and actions.notifications[-1].color == "red"
+        actions.run(Command("toggle_recording", {"name": "to-export"}))
+        rec_id = actions.recording_id
         run(stream(live.operator_url, 120))
-        panel._toggle_recording()
-        panel._export(client)
+        actions.run(Command("toggle_recording", {"name": "to-export"}))
+        actions.run(Command("export", {}, client_id=7))
+        downloads = list(actions.downloads)
+    [download] = downloads
+    assert isinstance(download, Download) and download.client_id == 7
+    client = Client()
+
+    server = SimpleNamespace(get_clients=lambda: {7: client, 8: Client()})  # the scene's Viser server, its browsers
+    Panel.download(SimpleNamespace(server=server), download)  # the scene's panel hands it to browser 7 alone
     [(filename, data)] = client.files
     assert filename == f"{rec_id}-lerobot.zip"
     zf = zipfile.ZipFile(io.BytesIO(data))

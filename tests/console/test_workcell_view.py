@@ -1,5 +1,6 @@
-"""The workcell in the console: drawn from the service's scene, redrawn when it changes, edited through the
-same validation as `PUT /api/scene` and swapped in on the service's loop."""
+"""The workcell in the console: the scene's view draws the workcell it is sent and redraws when a new one comes;
+an edit there is validated as `PUT /api/scene` does, sent as a command, validated again on the service's side and
+swapped in on the service's loop; the feeder sends the new workcell back to the scene's process."""
 
 from __future__ import annotations
 
@@ -26,7 +27,21 @@ def console_server(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("workcell")
     ensure_bundle(tmp / "models")
     with run_server(server_settings(tmp, viser=True, viser_port=_free_port())) as live:
+        assert live.app.state.console.wait_ready(90)
         yield live
+
+
+@pytest.fixture(scope="module")
+def scene():
+    """The scene's side in this process, its commands collected."""
+    from app.console.scene import Console, SceneFeed
+    from app.robots.description import get_robot
+
+    sent: list = []
+    console = Console(SceneFeed(), _free_port(), get_robot("gen3"), send=sent.append)
+    console.sent = sent
+    yield console
+    console.stop()
 
 
 def _wait(predicate, timeout: float = 3.0) -> bool:
@@ -36,31 +51,54 @@ def _wait(predicate, timeout: float = 3.0) -> bool:
     return predicate()
 
 
-def test_the_default_workcell_is_drawn_and_listed(console_server):
-    view = console_server.app.state.console.workcell
-    view.refresh()
+def test_the_default_workcell_is_drawn_and_listed(console_server, scene):
+    view = scene.workcell
+    view.show(console_server.service.scene)
     assert len(view._nodes) == 2
     assert list(view.choice.options) == ["table", "operator"]
     assert "2 objects, 2 checked" in view.summary.content
+    assert _wait(lambda: console_server.app.state.console.sent["workcells"] >= 1)  # fed to the scene's process
 
 
-def test_an_edit_is_validated_then_swapped_in_and_redrawn(console_server, tmp_path):
-    view = console_server.app.state.console.workcell
-    service = console_server.service
+def test_an_edit_is_validated_then_swapped_in_and_redrawn(console_server, scene, tmp_path):
+    view = scene.workcell
+    service, host = console_server.service, console_server.app.state.console
+    view.show(service.scene)
     with pytest.raises(ValidationError):
         view.edited("operator", True, (0.1, -1.0, 0.1), (-0.5, 0.5, 1.0))  # negative size
-    scene = view.edited("operator", False, (0.1, -1.2, 0.15), (1.0, 0.4, 1.9))
-    console_server.app.state.console.panel._on_loop(service.set_scene, scene)
-    assert _wait(lambda: service.scene is scene)
-    assert not service.scene.objects[1].enabled
+    view.choice.value = "operator"
+    view.enabled.value, view.position.value, view.size.value = False, (0.1, -1.2, 0.15), (1.0, 0.4, 1.9)
+    scene.sent.clear()
+    view._apply()
+    [command] = scene.sent
+    assert command.name == "set_scene"
+    sent_before = host.sent["workcells"]
+    host.actions.run(command)  # what the feeder does with it
+    assert _wait(lambda: not service.scene.objects[1].enabled)
     assert [e for e in service.collision.entries if e[1] == "operator"] == []  # a disabled object is not checked
-    view.refresh()
+    assert _wait(lambda: host.sent["workcells"] > sent_before)  # the new workcell went to the scene's process
+    view.show(service.scene)
     assert "2 objects, 1 checked" in view.summary.content
     # a whole scene from a file
     path = tmp_path / "cell.json"
-    save_scene(scene.model_copy(update={"objects": [Sphere(name="ball", shape="sphere", radius=0.1)]}), path)
+    save_scene(service.scene.model_copy(update={"objects": [Sphere(name="ball", shape="sphere", radius=0.1)]}), path)
     view.path.value = str(path)
+    scene.sent.clear()
     view._load()
+    host.actions.run(scene.sent[0])
     assert _wait(lambda: [o.name for o in service.scene.objects] == ["ball"])
-    view.refresh()
+    view.show(service.scene)
     assert list(view.choice.options) == ["ball"] and len(view._nodes) == 1
+
+
+def test_an_invalid_scene_from_the_panel_changes_nothing(console_server):
+    from app.console.protocol import Command
+
+    host, service = console_server.app.state.console, console_server.service
+    before = service.scene
+    host.actions.notifications.clear()
+    host.actions.run(Command("set_scene", {"scene": {"objects": [{"name": "x", "shape": "sphere", "radius": -1}]}}))
+    host.actions.run(Command("load_scene", {"path": "/nonexistent/cell.json"}))
+    time.sleep(0.2)
+    assert service.scene is before
+    assert [n.color for n in host.actions.notifications] == ["red", "red"]

@@ -4,19 +4,22 @@ Viser listens on loopback only (`service.console_port`); beyond loopback, this i
 the token rule of `app/api/token_gate.py` guards it like every other route. The page (one self-contained
 `index.html`, as Viser's client is built) is fetched once per port and served from memory, compressed as Viser
 compressed it. The WebSocket is relayed message by message in both directions, with the subprotocol the browser
-offered (Viser's version check) and no compression; the client derives its socket's URL from the page's
+offered (Viser's version check) and no compression; the scene's side is read as raw frames (`_Upstream`), the
+cheapest relay for the event loop it shares with the control path; the client derives its socket's URL from the page's
 (`/scene/` -> `ws://host/scene`), so both `/scene` and `/scene/` accept it.
 """
 
 from __future__ import annotations
 
 import asyncio
+import base64
 import contextlib
+import hashlib
 import logging
+import os
 from typing import Any
 
 import httpx
-import websockets
 from fastapi import APIRouter, Request, WebSocket
 from fastapi.responses import RedirectResponse, Response
 from starlette.websockets import WebSocketDisconnect
@@ -63,6 +66,92 @@ async def scene_page(path: str, request: Request) -> Response:
     return Response(body, status_code=status, headers=headers)
 
 
+class _Upstream:
+    """Viser's WebSocket as raw frames over one asyncio stream: the proxy's hot loop copies payloads and parses
+    a 2-14 byte header, nothing more (no per-message library machinery on the service's event loop)."""
+
+    def __init__(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter, subprotocol: str | None) -> None:
+        self.reader, self.writer, self.subprotocol = reader, writer, subprotocol
+
+    @classmethod
+    async def open(cls, port: int, subprotocols: list[str]) -> _Upstream:
+        reader, writer = await asyncio.wait_for(asyncio.open_connection("127.0.0.1", port, limit=1 << 22), 10)
+        key = base64.b64encode(os.urandom(16)).decode()
+        lines = ["GET / HTTP/1.1", f"Host: 127.0.0.1:{port}", "Upgrade: websocket", "Connection: Upgrade",
+                 f"Sec-WebSocket-Key: {key}", "Sec-WebSocket-Version: 13"]
+        if subprotocols:
+            lines.append(f"Sec-WebSocket-Protocol: {', '.join(subprotocols)}")
+        writer.write(("\r\n".join(lines) + "\r\n\r\n").encode())
+        head = (await asyncio.wait_for(reader.readuntil(b"\r\n\r\n"), 10)).decode("latin-1").split("\r\n")
+        if not head[0].startswith("HTTP/1.1 101"):
+            writer.close()
+            raise ConnectionError(f"the scene refused the socket: {head[0]}")
+        accept = base64.b64encode(hashlib.sha1((key + _WS_GUID).encode()).digest()).decode()
+        headers = {k.strip().lower(): v.strip() for k, _, v in (h.partition(":") for h in head[1:] if h)}
+        if headers.get("sec-websocket-accept") != accept:
+            writer.close()
+            raise ConnectionError("the scene's handshake did not match")
+        return cls(reader, writer, headers.get("sec-websocket-protocol"))
+
+    async def recv(self) -> tuple[int, bytes] | None:
+        """The next whole message (opcode 1 text / 2 binary, payload); None when the scene closed."""
+        parts: list[bytes] = []
+        opcode = 0
+        while True:
+            b0, b1 = await self.reader.readexactly(2)
+            n = b1 & 0x7F
+            if n == 126:
+                n = int.from_bytes(await self.reader.readexactly(2), "big")
+            elif n == 127:
+                n = int.from_bytes(await self.reader.readexactly(8), "big")
+            if b1 & 0x80:  # a server never masks; unmask anyway
+                mask = await self.reader.readexactly(4)
+                payload = _xor(await self.reader.readexactly(n), mask)
+            else:
+                payload = await self.reader.readexactly(n) if n else b""
+            op = b0 & 0x0F
+            if op == 8:  # close
+                return None
+            if op == 9:  # ping: answer, keep reading
+                self.send(10, payload)
+                continue
+            if op == 10:
+                continue
+            if op:
+                opcode = op
+            parts.append(payload)
+            if b0 & 0x80:
+                return opcode, parts[0] if len(parts) == 1 else b"".join(parts)
+
+    def send(self, opcode: int, payload: bytes) -> None:
+        """One client frame (masked, as a client's must be)."""
+        n = len(payload)
+        if n < 126:
+            header = bytes((0x80 | opcode, 0x80 | n))
+        elif n < 1 << 16:
+            header = bytes((0x80 | opcode, 0x80 | 126)) + n.to_bytes(2, "big")
+        else:
+            header = bytes((0x80 | opcode, 0x80 | 127)) + n.to_bytes(8, "big")
+        mask = os.urandom(4)
+        self.writer.write(header + mask + _xor(payload, mask))
+
+    def close(self) -> None:
+        with contextlib.suppress(Exception):
+            self.send(8, (1000).to_bytes(2, "big"))
+            self.writer.close()
+
+
+_WS_GUID = "258EAFA5-E914-47DA-95CA-C5AB0DC85B11"
+
+
+def _xor(data: bytes, mask: bytes) -> bytes:
+    n = len(data)
+    if not n:
+        return b""
+    key = (mask * (n // 4 + 1))[:n]
+    return (int.from_bytes(data, "little") ^ int.from_bytes(key, "little")).to_bytes(n, "little")
+
+
 @router.websocket("/scene")
 @router.websocket("/scene/")
 async def scene_socket(websocket: WebSocket) -> None:
@@ -72,20 +161,20 @@ async def scene_socket(websocket: WebSocket) -> None:
         return
     offered = list(websocket.scope.get("subprotocols") or [])
     try:
-        upstream = await websockets.connect(f"ws://127.0.0.1:{port}/", subprotocols=offered or None,
-                                            compression=None, max_size=None, ping_interval=None, open_timeout=10)
-    except (OSError, TimeoutError, websockets.InvalidHandshake) as exc:
+        upstream = await _Upstream.open(port, offered)
+    except (OSError, TimeoutError, ConnectionError, asyncio.IncompleteReadError) as exc:
         log.warning("scene proxy: the scene's socket refused: %s", exc)
         await websocket.close(code=CLOSE_NO_SCENE, reason="the scene is not reachable")
         return
     await websocket.accept(subprotocol=upstream.subprotocol)
 
     async def down() -> None:  # the scene -> the browser
-        async for message in upstream:
-            if isinstance(message, bytes):
-                await websocket.send_bytes(message)
+        while (message := await upstream.recv()) is not None:
+            opcode, payload = message
+            if opcode == 2:
+                await websocket.send_bytes(payload)
             else:
-                await websocket.send_text(message)
+                await websocket.send_text(payload.decode("utf-8"))
 
     async def up() -> None:  # the browser -> the scene
         while True:
@@ -93,9 +182,10 @@ async def scene_socket(websocket: WebSocket) -> None:
             if message["type"] == "websocket.disconnect":
                 return
             if message.get("bytes") is not None:
-                await upstream.send(message["bytes"])
+                upstream.send(2, message["bytes"])
             elif message.get("text") is not None:
-                await upstream.send(message["text"])
+                upstream.send(1, message["text"].encode("utf-8"))
+            await upstream.writer.drain()
 
     tasks = [asyncio.create_task(down()), asyncio.create_task(up())]
     try:
@@ -104,9 +194,9 @@ async def scene_socket(websocket: WebSocket) -> None:
         for task in tasks:
             task.cancel()
         for task in tasks:
-            with contextlib.suppress(asyncio.CancelledError, WebSocketDisconnect, websockets.ConnectionClosed,
-                                     RuntimeError):
+            with contextlib.suppress(asyncio.CancelledError, asyncio.IncompleteReadError, WebSocketDisconnect,
+                                     ConnectionError, RuntimeError):
                 await task
-        await upstream.close()
-        with contextlib.suppress(RuntimeError):
+        upstream.close()
+        with contextlib.suppress(RuntimeError, WebSocketDisconnect):
             await websocket.close()

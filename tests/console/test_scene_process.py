@@ -1,0 +1,114 @@
+"""Browsers connecting to the scene during a stream cost the control path no stall beyond 5 ms.
+
+`embody serve` (the scene on, in its own process) runs as its own process; this test streams 200 frames/s and
+times every target on `/ws/robot`, while three scene clients in a third process connect through `/scene` at
+once and receive the whole scene (the meshes: about 0.7 MB each, relayed by the app's proxy), in `ROUNDS`
+rounds. On a shared machine the latency is never flat, so the bound compares like with like and ignores a
+single spike of the machine's own: the median over the rounds of the worst frame while they connect may exceed
+the median worst frame of equally long quiet stretches between the rounds by at most 5 ms.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import subprocess
+import sys
+import time
+
+import httpx
+import numpy as np
+import pytest
+import websockets
+
+from bench.bench_latency import _angles, service
+from tests.live import DEFAULT_BUNDLE
+
+pytestmark = pytest.mark.skipif(not DEFAULT_BUNDLE.exists(), reason="no shipped bundle")
+
+RATE = 200.0
+CONNECT_AT = 1.5  # s into the stream
+ROUNDS = 3
+PERIOD_S = 4.0  # between rounds: a round takes 0.3-1.5 s (more on a loaded machine), a quiet stretch follows it
+SECONDS = CONNECT_AT + ROUNDS * PERIOD_S + 0.5
+STALL_BOUND_MS = 5.0
+
+
+def _wait_scene(port: int, timeout: float = 90.0) -> str:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        health = httpx.get(f"http://127.0.0.1:{port}/api/health", timeout=5).json()
+        if health.get("scene_path"):
+            return health["scene_path"]
+        time.sleep(0.2)
+    raise AssertionError("the scene's process did not start")
+
+
+async def _stream(port: int) -> tuple[np.ndarray, np.ndarray]:
+    n = int(RATE * SECONDS)
+    sent = np.zeros(n)
+    got = np.full(n, np.nan)
+    async with websockets.connect(f"ws://127.0.0.1:{port}/ws/robot", max_queue=None) as robot, \
+            websockets.connect(f"ws://127.0.0.1:{port}/ws/operator") as op:
+        await asyncio.sleep(0.3)
+
+        async def receive() -> None:
+            async for text in robot:
+                t = time.perf_counter()
+                msg = json.loads(text)
+                seq = msg.get("seq")
+                if msg.get("type") == "target" and isinstance(seq, int) and 0 <= seq < n:
+                    got[seq] = t
+
+        async def drain() -> None:
+            async for _ in op:
+                pass
+
+        tasks = [asyncio.create_task(receive()), asyncio.create_task(drain())]
+        start = time.perf_counter() + 0.05
+        for i in range(n):
+            delay = start + i / RATE - time.perf_counter()
+            if delay > 0:
+                await asyncio.sleep(delay)
+            sent[i] = time.perf_counter()
+            await op.send(json.dumps({"type": "frame", "seq": i, "angles": _angles(i, RATE)}))
+        deadline = time.monotonic() + 5.0  # the last targets on a loaded machine
+        while np.isnan(got).any() and time.monotonic() < deadline:
+            await asyncio.sleep(0.05)
+        for task in tasks:
+            task.cancel()
+    return sent, got
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_scene_clients_connecting_mid_stream_add_no_stall_over_5_ms():
+    with service(viser=True) as port:
+        path = _wait_scene(port)
+        url = f"ws://127.0.0.1:{port}{path.rstrip('/')}"
+        clients = subprocess.Popen([sys.executable, "-m", "tests.console.scene_clients", url, "3",
+                                    str(CONNECT_AT + 0.35), str(ROUNDS), str(PERIOD_S)], stdout=subprocess.PIPE,
+                                   text=True)
+        sent, got = asyncio.run(_stream(port))
+        out, _ = clients.communicate(timeout=60)
+    windows = json.loads(out.strip().splitlines()[-1])
+    assert len(windows) == ROUNDS
+    for w in windows:
+        assert min(w["bytes"]) >= 200_000, w  # each client received the scene through the proxy
+    lost = np.flatnonzero(np.isnan(got))
+    assert lost.size == 0, f"{lost.size} targets lost (seq {lost[:5].tolist()}...{lost[-3:].tolist()})"
+    latency = (got - sent) * 1e3
+    worst_during, worst_quiet = [], []
+    ends = [w["start"] for w in windows[1:]] + [sent[-1]]
+    for w, next_start in zip(windows, ends, strict=True):
+        length = w["end"] - w["start"]
+        during = (sent >= w["start"]) & (sent <= w["end"])
+        quiet_from = w["end"] + 0.3  # as long as the round, and never into the next one
+        quiet = (sent >= quiet_from) & (sent <= min(quiet_from + length, next_start - 0.1))
+        assert during.sum() >= 5 and quiet.sum() >= 5, (during.sum(), quiet.sum(), w)
+        worst_during.append(float(latency[during].max()))
+        worst_quiet.append(float(latency[quiet].max()))
+    during_ms, quiet_ms = float(np.median(worst_during)), float(np.median(worst_quiet))
+    assert during_ms <= quiet_ms + STALL_BOUND_MS, (
+        f"while 3 scene clients connected the worst frame took {during_ms:.2f} ms (median of {worst_during}), "
+        f"{during_ms - quiet_ms:.2f} ms more than in the quiet stretches ({quiet_ms:.2f} ms, {worst_quiet})")
