@@ -1,0 +1,168 @@
+"""End-to-end latency with the console in use, side by side in one run with the bare relay and the no-scene service.
+
+`python -m bench --only console_latency [--quick]`. 200 frames/s from one client (bench_latency.measure), against:
+the bare relay; `embody serve --no-viser`; `embody serve` (the scene in its own process) with no browser, with one
+and with three headless Chromium rendering `/scene/` (Debian's /usr/bin/chromium through Playwright; skipped
+rows say so), a browser that connects and reloads the scene during the stream, a recording on, a retrain running,
+and all of them at once; the same with `--realtime` (the control path at SCHED_FIFO); `--busy-poll --cpu N` with
+the console on and one browser. Each row also gives the scene's own rate and its lag behind the target, as the
+scene reports them in `/api/health`.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import os
+import shutil
+import threading
+import time
+
+import httpx
+
+from bench.bench_latency import _row, _start_retrain, measure, relay, service
+
+CHROMIUM = os.environ.get("EMBODY_CHROMIUM", "/usr/bin/chromium")
+ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+        "--disable-component-update", "--use-angle=swiftshader"]
+
+
+def _wait_scene(port: int, timeout: float = 120.0) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        with contextlib.suppress(httpx.HTTPError):
+            if httpx.get(f"http://127.0.0.1:{port}/api/health", timeout=5).json().get("scene_path"):
+                return
+        time.sleep(0.3)
+    raise TimeoutError("the scene's process did not start")
+
+
+def _scene(port: int) -> str:
+    scene = httpx.get(f"http://127.0.0.1:{port}/api/health", timeout=5).json().get("scene") or {}
+    if not scene:
+        return "-"
+    return f"{scene['rate_hz']:.0f} Hz, lag p50 {scene['lag_ms_p50']:.0f} / max {scene['lag_ms_max']:.0f} ms"
+
+
+class Browsers:
+    """`n` headless Chromium pages on `/scene/` in a thread of their own (Playwright's sync API owns its loop);
+    `reload_every` > 0: the first page reloads the scene that often (a browser reconnecting mid-stream)."""
+
+    def __init__(self, port: int, n: int, reload_every: float = 0.0) -> None:
+        self.port, self.n, self.reload_every = port, n, reload_every
+        self.ready = threading.Event()
+        self.stop = threading.Event()
+        self.error: str | None = None
+        self.reloads = 0
+        self.thread = threading.Thread(target=self._run, daemon=True)
+
+    def __enter__(self) -> Browsers:
+        self.thread.start()
+        self.ready.wait(180)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop.set()
+        self.thread.join(60)
+
+    def _run(self) -> None:
+        try:
+            from playwright.sync_api import sync_playwright
+
+            with sync_playwright() as p:
+                browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+                pages = []
+                for _ in range(self.n):
+                    page = browser.new_page(viewport={"width": 1200, "height": 800})
+                    page.goto(f"http://127.0.0.1:{self.port}/scene/")
+                    page.get_by_text("E-STOP").first.wait_for(timeout=120_000)
+                    pages.append(page)
+                time.sleep(3.0)  # the meshes drawn
+                self.ready.set()
+                next_reload = time.monotonic() + self.reload_every
+                while not self.stop.wait(0.1):
+                    if self.reload_every and time.monotonic() >= next_reload:
+                        pages[0].reload()
+                        self.reloads += 1
+                        next_reload = time.monotonic() + self.reload_every
+                browser.close()
+        except Exception as exc:  # noqa: BLE001 - reported in the row
+            self.error = f"{type(exc).__name__}: {exc}"
+            self.ready.set()
+
+
+def _measure(port: int, seconds: float) -> dict:
+    return asyncio.run(measure(port, 200, seconds))
+
+
+def run(quick: bool = False) -> str:
+    seconds = 5.0 if quick else 15.0
+    have_browser = shutil.which(CHROMIUM) is not None
+    load_start = os.getloadavg()
+    rows: list[str] = []
+    notes: list[str] = []
+
+    def row(label: str, result: dict, port: int | None = None) -> None:
+        rows.append(_row(label, result) + (f" {_scene(port)} |" if port else " - |"))
+
+    with relay() as rport:
+        row("relay (floor)", _measure(rport, seconds))
+    with service() as sport:
+        row("service --no-viser", _measure(sport, seconds))
+    for label, env in (("", None), (" --realtime", {"EMBODY_REALTIME": "true"})):
+        with service(viser=True, env=env) as port:
+            _wait_scene(port)
+            time.sleep(2.0)
+            row(f"service{label} + scene, no browser", _measure(port, seconds), port)
+            if not label:
+                job = _start_retrain(port)
+                time.sleep(3.0)
+                row("service + scene, a retrain running", _measure(port, seconds), port)
+                httpx.delete(f"http://127.0.0.1:{port}/api/training/{job}")
+                rec = httpx.post(f"http://127.0.0.1:{port}/api/recordings", json={"name": "bench"}).json()["id"]
+                row("service + scene, recording on", _measure(port, seconds), port)
+                httpx.post(f"http://127.0.0.1:{port}/api/recordings/{rec}/stop")
+            if not have_browser:
+                notes.append(f"- No browser rows: {CHROMIUM} is not installed.")
+                continue
+            for n in (1, 3):
+                with Browsers(port, n) as b:
+                    row(f"service{label} + scene, {n} headless browser(s)" + (f" ({b.error})" if b.error else ""),
+                        _measure(port, seconds), port)
+            with Browsers(port, 1, reload_every=1.5) as b:
+                result = _measure(port, seconds)
+                row(f"service{label} + scene, a browser reloading the scene every 1.5 s ({b.reloads} reloads)",
+                    result, port)
+            job = _start_retrain(port)
+            rec = httpx.post(f"http://127.0.0.1:{port}/api/recordings", json={"name": "bench-all"}).json()["id"]
+            time.sleep(3.0)
+            with Browsers(port, 3) as b:
+                row(f"service{label} + scene, all at once (3 browsers, recording, retrain)", _measure(port, seconds),
+                    port)
+            httpx.post(f"http://127.0.0.1:{port}/api/recordings/{rec}/stop")
+            httpx.delete(f"http://127.0.0.1:{port}/api/training/{job}")
+    pin_cpu = max(os.sched_getaffinity(0))
+    with service(viser=True, env={"EMBODY_BUSY_POLL": "true", "EMBODY_CPU": str(pin_cpu)}) as port:
+        _wait_scene(port)
+        time.sleep(2.0)
+        row(f"service --busy-poll --cpu {pin_cpu} + scene, no browser", _measure(port, seconds), port)
+        if have_browser:
+            with Browsers(port, 1):
+                row(f"service --busy-poll --cpu {pin_cpu} + scene, 1 headless browser", _measure(port, seconds), port)
+    load_end = os.getloadavg()
+    return "\n".join([
+        "## Latency with the console in use (frame sent -> target received, loopback, 200 Hz)",
+        "",
+        f"Command: `python -m bench --only console_latency{' --quick' if quick else ''}` ({seconds:.0f} s per row). "
+        "The scene runs in its own process (app/console/scene_process.py); the browsers render `/scene/` "
+        "(the app's proxy) with software GL, on the same machine as the service. Scene: its own render rate and "
+        "its lag behind the target, from `/api/health`.",
+        f"Load average at the start: {load_start[0]:.2f} (1 min), {load_start[1]:.2f} (5 min); at the end: "
+        f"{load_end[0]:.2f}. On a machine this loaded, the rows measure the machine as much as the service: they "
+        "are the figures of one run, to be rerun when quiet.",
+        "",
+        "| run | frames | lost | p50 ms | p99 ms | max ms | run p50s ms | server p50 us | server p99 us | scene |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+        *rows,
+        *([""] + notes if notes else []),
+    ])
