@@ -16,6 +16,24 @@ from app.core.settings_args import overrides, validation_message
 from app.main import create_app
 
 
+def listen_socket(host: str, port: int) -> socket.socket:
+    """A listening TCP socket on (`host`, `port`); port 0 picks a free one.
+
+    The socket is made with `IPPROTO_TCP` named: asyncio sets TCP_NODELAY only on accepted sockets whose
+    protocol number says TCP, and `socket.create_server` leaves it 0. Without TCP_NODELAY, Nagle's algorithm
+    holds each small target behind the previous one's delayed acknowledgement (tens of milliseconds)."""
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    sock = socket.socket(family, socket.SOCK_STREAM, socket.IPPROTO_TCP)
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        sock.bind((host, port))
+        sock.listen(2048)
+    except OSError:
+        sock.close()
+        raise
+    return sock
+
+
 def cli_main(args: argparse.Namespace) -> int:
     try:
         settings = Settings(**overrides(args, Settings))
@@ -26,8 +44,7 @@ def cli_main(args: argparse.Namespace) -> int:
     # Bound here, before the app exists: `--port 0` becomes a free port that the app (the demo operator's URL)
     # and the line below report, and a port in use is one clear error.
     try:
-        sock = socket.create_server((settings.host, settings.port),
-                                    family=socket.AF_INET6 if ":" in settings.host else socket.AF_INET)
+        sock = listen_socket(settings.host, settings.port)
     except OSError as exc:
         print(f"embody serve: cannot listen on {settings.host}:{settings.port}: {exc.strerror}", file=sys.stderr)
         return 2
