@@ -23,8 +23,9 @@ class RateLimiter:
         self.tokens, self.t = self.capacity, time.perf_counter()
 
     def allow(self, now: float) -> bool:
-        self.tokens = min(self.capacity, self.tokens + (now - self.t) * self.rate)
-        self.t = now
+        if now > self.t:  # a receipt stamped before the last one (another clock's rounding) refills nothing
+            self.tokens = min(self.capacity, self.tokens + (now - self.t) * self.rate)
+            self.t = now
         if self.tokens >= 1.0:
             self.tokens -= 1.0
             return True

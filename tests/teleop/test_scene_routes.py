@@ -182,9 +182,15 @@ def test_collision_reports_reach_the_target_and_are_events_at_most_twice_a_secon
     async def run() -> float:
         await service.start()
         try:
+            # A demonstration-like stream into the table: the soft start and the speed limits take a few seconds
+            # to bring the arm there, so stream until the guard first reports (at most 10 s), then 1.5 s more.
             start = time.perf_counter()
-            for _ in range(400):  # 1.6 s of a demonstration-like stream into the table
-                messages.append(service.command_direct(into_table))
+            first_report: float | None = None
+            while (now := time.perf_counter()) - start < 10.0 and (first_report is None or now - first_report < 1.5):
+                msg = service.command_direct(into_table)
+                messages.append(msg)
+                if first_report is None and any(w.startswith("collision_") for w in msg["safety"]):
+                    first_report = now
                 await asyncio.sleep(0.004)
             return time.perf_counter() - start
         finally:
