@@ -9,7 +9,6 @@ from __future__ import annotations
 import asyncio
 import os
 import shutil
-import socket
 import threading
 import time
 from pathlib import Path
@@ -33,11 +32,6 @@ def _require_browser() -> None:
         pytest.skip(f"{CHROMIUM} is not installed (apt-get install -y chromium)")
     pytest.importorskip("playwright.sync_api")
 
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _reach(seq: int, n: int) -> list[float]:

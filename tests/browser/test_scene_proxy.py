@@ -5,7 +5,6 @@ and Viser's own port listening on loopback only."""
 from __future__ import annotations
 
 import asyncio
-import socket
 import time
 from pathlib import Path
 
@@ -19,11 +18,6 @@ from tests.recording.bundles import ensure_bundle
 
 TOKEN = "scene-tok"
 
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _subprotocol() -> str:
@@ -63,7 +57,7 @@ def gated_scene(tmp_path_factory):
     pytest.importorskip("viser")
     tmp = tmp_path_factory.mktemp("scene")
     ensure_bundle(tmp / "models")
-    with run_server(server_settings(tmp, viser=True, viser_port=_free_port(), api_token=TOKEN)) as live:
+    with run_server(server_settings(tmp, viser=True, viser_port=0, api_token=TOKEN)) as live:
         _wait_scene(live)
         yield live
 

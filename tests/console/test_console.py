@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import asyncio
 import json
-import socket
 import time
 from types import SimpleNamespace
 
@@ -83,11 +82,6 @@ def test_the_mapping_table_drives_each_model_joint_from_the_documented_angles():
     assert got["right_clavicle_joint_X"] == pytest.approx(0.0)
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
 
 @pytest.fixture(scope="module")
 def scene():
@@ -96,7 +90,7 @@ def scene():
     from app.robots.description import get_robot
 
     sent: list[Command] = []
-    console = Console(SceneFeed(), _free_port(), get_robot("gen3"), send=sent.append)
+    console = Console(SceneFeed(), 0, get_robot("gen3"), send=sent.append)
     console.sent = sent
     yield console
     console.stop()

@@ -9,7 +9,6 @@ from types import SimpleNamespace
 
 from app.console.panel import Panel
 from app.console.protocol import Command, Download
-from tests.console.test_console import _free_port
 from tests.recording.bundles import ensure_bundle
 from tests.recording.test_recordings import run, stream
 
@@ -30,7 +29,7 @@ def test_export_button_downloads_the_newest_recording_as_a_dataset(tmp_path):
     from tests.live import run_server, server_settings
 
     ensure_bundle(tmp_path / "models")
-    with run_server(server_settings(tmp_path, viser=True, viser_port=_free_port())) as live:
+    with run_server(server_settings(tmp_path, viser=True, viser_port=0)) as live:
         actions = live.app.state.console.actions
         actions.downloads.clear()
         actions.run(Command("export", {}, client_id=7))  # nothing recorded yet: an error notice, no download

@@ -4,7 +4,6 @@ swapped in on the service's loop; the feeder sends the new workcell back to the 
 
 from __future__ import annotations
 
-import socket
 import time
 
 import pytest
@@ -14,19 +13,13 @@ from app.robots.workcell import Sphere, save_scene
 from tests.recording.bundles import ensure_bundle
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.fixture(scope="module")
 def console_server(tmp_path_factory):
     from tests.live import run_server, server_settings
 
     tmp = tmp_path_factory.mktemp("workcell")
     ensure_bundle(tmp / "models")
-    with run_server(server_settings(tmp, viser=True, viser_port=_free_port())) as live:
+    with run_server(server_settings(tmp, viser=True, viser_port=0)) as live:
         assert live.app.state.console.wait_ready(90)
         yield live
 
@@ -38,7 +31,7 @@ def scene():
     from app.robots.description import get_robot
 
     sent: list = []
-    console = Console(SceneFeed(), _free_port(), get_robot("gen3"), send=sent.append)
+    console = Console(SceneFeed(), 0, get_robot("gen3"), send=sent.append)
     console.sent = sent
     yield console
     console.stop()

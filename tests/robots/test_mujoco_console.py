@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import socket
-
 import numpy as np
 import pytest
 
@@ -12,12 +10,6 @@ from app.robots.mujoco_sim import MujocoGen3
 from app.teleop.live_state import Snapshot
 from tests.live import run_server, server_settings
 from tests.recording.bundles import ensure_bundle
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _mesh_files(view) -> list[str]:

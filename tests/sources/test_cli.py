@@ -40,10 +40,10 @@ def test_replay_command_reports_a_bad_file_and_an_unreachable_server(tmp_path, c
     bad.write_text("t,foo\n0,1\n")
     assert main(["replay", str(bad), "--no-progress"]) == 2
     assert "lacks the angle column(s) jRightT4Shoulder_x" in capsys.readouterr().err
-    with socket.socket() as s:
+    with socket.socket() as s:  # bound and never listening: the port stays ours and refuses connections
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    assert main(["replay", str(_csv(tmp_path / "ok.csv")), "--url", f"ws://127.0.0.1:{port}/ws/operator"]) == 1
+        assert main(["replay", str(_csv(tmp_path / "ok.csv")), "--url", f"ws://127.0.0.1:{port}/ws/operator"]) == 1
     assert "cannot connect" in capsys.readouterr().err
 
 

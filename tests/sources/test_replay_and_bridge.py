@@ -135,11 +135,11 @@ def test_token_goes_in_the_authorization_header(operator_server):
 
 
 def test_connection_refused_is_a_clear_error():
-    with socket.socket() as s:
+    with socket.socket() as s:  # bound and never listening: the port stays ours and refuses connections
         s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]  # closed again: nothing listens there
-    with pytest.raises(OperatorConnectError, match=f"127.0.0.1:{port}.*cannot connect"):
-        asyncio.run(OperatorClient(f"ws://127.0.0.1:{port}/ws/operator").connect())
+        port = s.getsockname()[1]
+        with pytest.raises(OperatorConnectError, match=f"127.0.0.1:{port}.*cannot connect"):
+            asyncio.run(OperatorClient(f"ws://127.0.0.1:{port}/ws/operator").connect())
 
 
 def _send_udp(port: int, datagrams: list[bytes], gap_s: float = 0.002) -> None:
