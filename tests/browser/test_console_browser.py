@@ -73,7 +73,6 @@ def _changed(a: np.ndarray, b: np.ndarray) -> float:
 @pytest.mark.slow
 def test_console_scene_shows_the_robot_moving_when_frames_arrive(tmp_path):
     _require_browser()
-    pytest.importorskip("PIL")
     from playwright.sync_api import sync_playwright
 
     from tests.live import run_server, server_settings

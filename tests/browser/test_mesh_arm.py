@@ -65,7 +65,6 @@ def _wait_steady(page) -> tuple:
 @pytest.mark.slow
 def test_mesh_arm_renders_fast_and_follows_frames(tmp_path):
     _require_browser()
-    pytest.importorskip("PIL")
     from playwright.sync_api import sync_playwright
 
     from tests.live import run_server, server_settings

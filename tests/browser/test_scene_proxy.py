@@ -54,7 +54,6 @@ def _listening_addresses(port: int) -> set[str]:
 
 @pytest.fixture(scope="module")
 def gated_scene(tmp_path_factory):
-    pytest.importorskip("viser")
     tmp = tmp_path_factory.mktemp("scene")
     ensure_bundle(tmp / "models")
     with run_server(server_settings(tmp, viser=True, viser_port=0, api_token=TOKEN)) as live:

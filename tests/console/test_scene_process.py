@@ -22,9 +22,6 @@ import pytest
 import websockets
 
 from bench.bench_latency import _angles, service
-from tests.live import DEFAULT_BUNDLE
-
-pytestmark = pytest.mark.skipif(not DEFAULT_BUNDLE.exists(), reason="no shipped bundle")
 
 RATE = 200.0
 CONNECT_AT = 1.5  # s into the stream

@@ -7,9 +7,6 @@ from __future__ import annotations
 import pytest
 
 from bench.bench_soak import MAX_RSS_GROWTH_MB, SoakConfig, passed, report, soak
-from tests.live import DEFAULT_BUNDLE
-
-pytestmark = pytest.mark.skipif(not DEFAULT_BUNDLE.exists(), reason="no shipped bundle yet")
 
 
 @pytest.mark.slow

@@ -107,7 +107,7 @@ def test_the_shipped_vae_pipeline_keeps_the_correspondence_that_holds_today(ship
 def test_the_recorded_sweep_figures_are_the_shipped_bundles(shipped):
     bundle_id, reports = shipped
     if bundle_id not in RECORDED:
-        pytest.skip(f"the shipped bundle {bundle_id} has no recorded sweep figures yet (the floors above still "
+        pytest.fail(f"the shipped bundle {bundle_id} has no recorded sweep figures (the floors above still "
                     "hold it): add them to RECORDED, see the module docstring")
     for label, rows in RECORDED[bundle_id].items():
         for (set_name, motion), (dominant, monotonic, spin_median, spin_p95) in rows.items():

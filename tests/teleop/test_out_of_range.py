@@ -6,15 +6,11 @@ from __future__ import annotations
 import asyncio
 
 import numpy as np
-import pytest
 import websockets
 
 from app.operator.angles import index
 from app.wire.messages import TargetMessage
-from tests.live import DEFAULT_BUNDLE
 from tests.teleop.helpers import frame, recv_json, recv_until
-
-pytestmark = pytest.mark.skipif(not DEFAULT_BUNDLE.exists(), reason="no shipped bundle yet")
 
 
 def test_a_frame_beyond_the_range_is_flagged_and_held_at_the_edge(live_server):

@@ -17,11 +17,9 @@ from app.operator.angles import PLAUSIBLE_HIGH_DEG, PLAUSIBLE_LOW_DEG
 from app.robots.collision import collision_model
 from app.robots.kinematics import Kinematics
 from app.robots.workcell import MAX_OBJECTS, default_scene, load_scene
-from tests.live import DEFAULT_BUNDLE, server_settings
+from tests.live import server_settings
 from tests.robots.collision_oracle import CoalOracle
 from tests.teleop.helpers import recv_json
-
-pytestmark = pytest.mark.skipif(not DEFAULT_BUNDLE.exists(), reason="no shipped bundle yet")
 
 BALL = {"name": "ball", "shape": "sphere", "radius": 0.1, "pose": {"xyz": [0.5, 0.3, 0.4], "rpy": [0, 0, 0]}}
 

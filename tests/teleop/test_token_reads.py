@@ -10,10 +10,8 @@ import httpx
 import pytest
 import websockets
 
-from tests.live import DEFAULT_BUNDLE, run_server, server_settings
+from tests.live import run_server, server_settings
 from tests.recording.bundles import ensure_bundle
-
-pytestmark = pytest.mark.skipif(not DEFAULT_BUNDLE.exists(), reason="no shipped bundle yet")
 
 TOKEN = "s3cret-tok"
 READS = ("/api/robot/state", "/api/models", "/api/models/active", "/api/recordings", "/api/training",
