@@ -47,6 +47,8 @@ from typing import Any
 
 import numpy as np
 
+from app.teleop.realtime import raise_priority
+
 ROOT = Path(__file__).resolve().parents[1]
 NEUTRAL = [0.0, 0.0, 0.0, 10.0, 0.0, 80.0, 5.0, 10.0, 70.0, 0.0, 0.0, 0.0]
 #: Sequence numbers of bad frames: apart from the stream's, so a bad frame never hides a real one.
@@ -67,6 +69,7 @@ class SoakConfig:
     readers: int = 4
     silent: int = 2  # subscribers that never read
     raw: int = 2  # sockets that complete the handshake and never read
+    realtime: bool = False  # `embody serve --realtime`, and this process (the operator) raised the same way
 
 
 @dataclass
@@ -93,6 +96,8 @@ class SoakResult:
     server_counters: dict[str, int] = field(default_factory=dict)
     errors: list[str] = field(default_factory=list)
     load_avg: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    load_samples: list[tuple[float, float]] = field(default_factory=list)  # (s from the start, 1-min load average)
+    priority: dict[str, str] = field(default_factory=dict)  # the operator process's scheduling, with `realtime`
     wall_s: float = 0.0
 
     @property
@@ -124,7 +129,7 @@ def process_sample(pid: int, t: float) -> Sample:
 
 
 @contextlib.contextmanager
-def serving(tmp: Path):
+def serving(tmp: Path, realtime: bool = False):
     """`embody serve --no-viser` on a free port with its own models and recordings folders: (proc, port)."""
     port = _free_port()
     (tmp / "models").mkdir()
@@ -133,7 +138,7 @@ def serving(tmp: Path):
     env = {**os.environ, "EMBODY_MODELS_DIR": str(tmp / "models"), "EMBODY_RECORDINGS_DIR": str(tmp / "recordings"),
            "OMP_NUM_THREADS": "1"}
     proc = subprocess.Popen([sys.executable, "-m", "app.cli", "serve", "--no-viser", "--port", str(port),
-                             "--log-level", "warning"], cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
+                             "--log-level", "warning", *(["--realtime"] if realtime else [])], cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
                             stderr=open(tmp / "server.log", "wb"))  # noqa: SIM115 - closed with the process
     try:
         deadline = time.monotonic() + 90
@@ -381,6 +386,7 @@ class Soak:
             if delay > 0:
                 await asyncio.sleep(delay)
 
+        self.result.load_samples.append((round(time.perf_counter() - self.t0, 1), os.getloadavg()[0]))
         await at(0.05)
         crowd = await self.join()
         await at(0.15)
@@ -510,8 +516,11 @@ class Soak:
 def soak(cfg: SoakConfig) -> SoakResult:
     with tempfile.TemporaryDirectory(prefix="embody-soak-") as tmp_name:
         tmp = Path(tmp_name)
-        with serving(tmp) as (proc, port):
-            return asyncio.run(Soak(cfg, port, proc.pid, tmp / "recordings").run())
+        with serving(tmp, cfg.realtime) as (proc, port):
+            priority = raise_priority().public() if cfg.realtime else {}
+            result = asyncio.run(Soak(cfg, port, proc.pid, tmp / "recordings").run())
+            result.priority = {k: str(v) for k, v in priority.items()}
+            return result
 
 
 def passed(r: SoakResult) -> dict[str, bool]:
@@ -538,7 +547,9 @@ def report(r: SoakResult, command: str) -> str:
         f"{cfg['cycle_s']:.0f} s (subscribers join and vanish, bad frames, reconnect, recording, e-stop and "
         f"reset, takeover), a retrain every {cfg['retrain_every_s']:.0f} s, the first in the first cycle "
         f"(activated, then rolled back). "
-        f"Load average at the end {r.load_avg[0]:.2f} / {r.load_avg[1]:.2f} / {r.load_avg[2]:.2f} (1 / 5 / 15 min).",
+        f"Load average at the end {r.load_avg[0]:.2f} / {r.load_avg[1]:.2f} / {r.load_avg[2]:.2f} (1 / 5 / 15 min)."
+        + (f" Service with `--realtime`; the operator process {r.priority.get('policy')} "
+           f"{r.priority.get('value')}." if cfg.get("realtime") else ""),
         "",
         f"- targets lost: **{r.lost}** of {r.sent} frames sent ({r.sent / max(r.wall_s, 1e-9):.0f} frames/s; "
         f"{r.received} targets received by the watcher); "
@@ -553,14 +564,16 @@ def report(r: SoakResult, command: str) -> str:
         f"{sum(x['readable'] for x in r.recordings)}, with a sequence gap {sum(x['gaps'] > 0 for x in r.recordings)}"
         f"; retrains {len(r.retrains)} ({retrain_s})",
         "",
-        "| block | frames | p50 ms | p99 ms | max ms | p99 / first |",
-        "|---|---|---|---|---|---|",
+        "| block | frames | p50 ms | p99 ms | max ms | p99 / first | load average (1 min) |",
+        "|---|---|---|---|---|---|---|",
     ]
     first = r.blocks[0]["p99_ms"] if r.blocks else float("nan")
     for b in r.blocks:
-        lines.append(f"| {b['block']} ({b['block'] * cfg['block_s'] / 60:.1f}-{(b['block'] + 1) * cfg['block_s'] / 60:.1f}"
-                     f" min) | {b['frames']} | {b['p50_ms']:.2f} | {b['p99_ms']:.2f} | {b['max_ms']:.1f} | "
-                     f"{b['p99_ms'] / first:.2f} |")
+        lo, hi = b["block"] * cfg["block_s"], (b["block"] + 1) * cfg["block_s"]
+        loads = [v for t, v in r.load_samples if lo <= t < hi]
+        load = f"{min(loads):.1f}-{max(loads):.1f}" if loads else "-"
+        lines.append(f"| {b['block']} ({lo / 60:.1f}-{hi / 60:.1f} min) | {b['frames']} | {b['p50_ms']:.2f} | "
+                     f"{b['p99_ms']:.2f} | {b['max_ms']:.1f} | {b['p99_ms'] / first:.2f} | {load} |")
     lines += ["", "| target | met |", "|---|---|"]
     lines += [f"| {name} | {'yes' if ok else '**no**'} |" for name, ok in passed(r).items()]
     if r.errors:
@@ -580,10 +593,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--block", type=float, default=300.0)
     p.add_argument("--cycle", type=float, default=60.0)
     p.add_argument("--retrain-every", type=float, default=600.0)
+    p.add_argument("--realtime", action="store_true",
+                   help="serve with --realtime and raise this process (the operator) the same way")
     p.add_argument("--json", default=None, help="also write the raw result here")
     args = p.parse_args(argv)
     cfg = SoakConfig(duration_s=args.duration, block_s=args.block, cycle_s=args.cycle,
-                     retrain_every_s=args.retrain_every)
+                     retrain_every_s=args.retrain_every, realtime=args.realtime)
     result = soak(cfg)
     print(report(result, "python -m bench.bench_soak " + " ".join(argv or sys.argv[1:])))
     if args.json:
