@@ -62,3 +62,14 @@ def live_server(make_server):
     `.http_url`, `.operator_url`, `.robot_url`, `.service`."""
     with make_server() as live:
         yield live
+
+
+@pytest.fixture
+def rec_server(tmp_path):
+    """A live server (no Viser) whose models folder holds a bundle; `.service`, `.http_url`, `.operator_url`."""
+    from tests.live import run_server, server_settings
+    from tests.recording.bundles import ensure_bundle
+
+    ensure_bundle(tmp_path / "models")
+    with run_server(server_settings(tmp_path)) as live:
+        yield live

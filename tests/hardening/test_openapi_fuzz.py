@@ -7,7 +7,7 @@ import schemathesis
 from hypothesis import HealthCheck, given, settings
 from schemathesis.specs.openapi import checks as openapi_checks
 
-#: Starting a training job spawns a process that imports torch; tests/teleop/test_routes.py covers that route
+#: Starting a training job spawns a process that imports torch; tests/api/routes/test_training.py covers that route
 #: with bounded jobs, so the fuzzing leaves it out and stays bounded in time.
 EXCLUDED = {("POST", "/api/training")}
 #: No 5xx; status codes, content types and bodies as documented. (Not "positive data is accepted": a
