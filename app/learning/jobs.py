@@ -7,9 +7,12 @@ that load torch are imported inside the functions that use them (tests/learning/
 
 A job is a `TrainingSpec` (its kinds, `TRAINING_KINDS`, checked there and nowhere else).
 
-"mapper": the base VAE is kept; the base mapper is fine-tuned (Adam 3e-4) on the pairs, latents recomputed with
-the base encoder. "full": the VAE is retrained on the robot dataset, then a new mapper and baseline are trained
-(the old mapper would drive a latent space that no longer exists). Either way the new bundle is validated on
+Both kinds keep the base bundle's mapper method (`app.learning.train.method_of` its metadata: the loss with its
+terms through the decoder, the dropout, the schedule) and record it in the new bundle, so a retrain or a
+calibration fine-tune optimises what the shipped mapper was trained for and a child's child still knows it.
+"mapper": the base VAE is kept; the base mapper is fine-tuned (Adam 3e-4) on the pairs with the method's loss,
+latents recomputed with the base encoder. "full": the VAE is retrained on the robot dataset, then a new mapper
+and baseline are trained with the method (the old mapper would drive a latent space that no longer exists). Either way the new bundle is validated on
 held-out pairs (before/after latent MAE and joint MAE in its metrics), written atomically as
 `<id>.safetensors` in out_dir (never overwriting), with `parent` = the base bundle's id. It is not activated.
 """
@@ -19,6 +22,7 @@ from __future__ import annotations
 import copy
 import hashlib
 from collections.abc import Callable
+from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any, Final, Literal, get_args
 
@@ -150,10 +154,12 @@ def run_training_job(spec: TrainingSpec | dict[str, Any], report: Report, should
     import torch
 
     from app.learning.bundle import load_bundle, new_bundle, save_bundle
+    from app.learning.mapper import MapperConfig, baseline_config
     from app.learning.train import (
         Cancelled,
         MapperTraining,
         brief,
+        method_of,
         train_baseline,
         train_mapper,
         train_vae,
@@ -171,7 +177,9 @@ def run_training_job(spec: TrainingSpec | dict[str, Any], report: Report, should
     if should_stop():
         raise Cancelled("stopped before training")
     before = _evaluate(base.vae, base.mapper, pairs) if base.mapper is not None else None
-    training: dict[str, Any] = {"job": spec.model_dump(mode="json", exclude={"out_dir"}), "kind": kind}
+    method = method_of(base.metadata)
+    training: dict[str, Any] = {"job": spec.model_dump(mode="json", exclude={"out_dir"}), "kind": kind,
+                                "method": asdict(method)}
     dataset_hashes = dict(base.metadata.get("dataset_hashes") or {})
     dataset_hashes.update(hashes)
 
@@ -180,7 +188,8 @@ def run_training_job(spec: TrainingSpec | dict[str, Any], report: Report, should
         t = MapperTraining(lr=FINE_TUNE_LR, lr_min=FINE_TUNE_LR / 10, eval_every=100)
         mapper, info = train_mapper(pairs, vae, seed=seed, steps=int(steps or DEFAULT_FINE_TUNE_STEPS),
                                     training=t, init=copy.deepcopy(base.mapper), progress=False, report=report,
-                                    should_stop=should_stop, progress_span=(0.0, 0.95))
+                                    should_stop=should_stop, progress_span=(0.0, 0.95), loss=method.loss,
+                                    robot=base.robot)
         training["mapper"] = brief(info)
     else:
         from app.learning.robot_dataset import load_robot_dataset
@@ -190,12 +199,14 @@ def run_training_job(spec: TrainingSpec | dict[str, Any], report: Report, should
         vae, vinfo = train_vae(robot_ds, base.vae.config, steps=int(vae_steps) if vae_steps else None, seed=seed,
                                progress=False, report=report, should_stop=should_stop, progress_span=(0.0, 0.7))
         dataset_hashes["robot"] = robot_ds.content_hash
-        mapper, info = train_mapper(pairs, vae, seed=seed, steps=int(steps) if steps else None, progress=False,
-                                    report=report, should_stop=should_stop, progress_span=(0.7, 0.9),
-                                    training=MapperTraining(eval_every=200))
-        baseline, binfo = train_baseline(pairs, seed=seed, steps=int(steps) if steps else None, progress=False,
-                                         report=report, should_stop=should_stop, progress_span=(0.9, 0.97),
-                                         training=MapperTraining(eval_every=200))
+        schedule = replace(method.training, eval_every=200)
+        mapper, info = train_mapper(pairs, vae, MapperConfig(outputs=vae.config.latent, dropout=method.dropout),
+                                    seed=seed, steps=int(steps) if steps else None, progress=False, report=report,
+                                    should_stop=should_stop, progress_span=(0.7, 0.9), training=schedule,
+                                    loss=method.loss, robot=base.robot)
+        baseline, binfo = train_baseline(pairs, replace(baseline_config(), dropout=method.dropout), seed=seed,
+                                         steps=int(steps) if steps else None, progress=False, report=report,
+                                         should_stop=should_stop, progress_span=(0.9, 0.97), training=schedule)
         training.update(vae=brief(vinfo), mapper=brief(info), baseline=brief(binfo))
     if should_stop():
         raise Cancelled("stopped after training; nothing written")

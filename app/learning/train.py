@@ -27,7 +27,7 @@ import math
 import os
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -156,6 +156,24 @@ METHODS: dict[str, MapperMethod] = {
     "default": MapperMethod("default", MAPPER_DROPOUT, MapperLoss(joint=1.0, tool=1.0), "extended",
                             MapperTraining(epochs=150)),
 }
+
+
+def method_of(metadata: dict[str, Any]) -> MapperMethod:
+    """The mapper method a bundle was trained with, from its metadata's `training.method` (written by `embody
+    train` and by retraining jobs). A bundle without one predates the named methods: its mapper was trained on
+    the latent MAE alone (the paper's loss), with the dropout its `mapper_config` records."""
+    rec = (metadata.get("training") or {}).get("method")
+    if not isinstance(rec, dict):
+        dropout = float((metadata.get("mapper_config") or {}).get("dropout", MAPPER_DROPOUT))
+        return MapperMethod("recorded-none", dropout, PAPER_LOSS, DEFAULT_ACTION_SET, MapperTraining())
+
+    def known(cls: type, values: Any) -> dict[str, Any]:
+        names = {f.name for f in fields(cls)}
+        return {k: v for k, v in dict(values or {}).items() if k in names}
+
+    return MapperMethod(str(rec.get("name", "recorded")), float(rec.get("dropout", MAPPER_DROPOUT)),
+                        MapperLoss(**known(MapperLoss, rec.get("loss"))), str(rec.get("actions", DEFAULT_ACTION_SET)),
+                        MapperTraining(**known(MapperTraining, rec.get("training"))))
 
 
 # ----------------------------------------------------------------------------------------------- distributed
