@@ -7,11 +7,10 @@ positions and velocities, the servo torques, the tool pose of the measured joint
 the work cell, so the command and the state differ as on a real arm (servo lag, sag under gravity, a table in
 the way).
 
-Two clocks, as `SimGen3`:
-- `realtime=True`: `connect()` starts a daemon thread that wakes at `control_rate_hz` on an absolute
-  `time.monotonic()` schedule and integrates the physics steps due since its last wake in one `mj_step` call
-  (MuJoCo releases the GIL while it integrates), so the service's event loop is not held for the physics.
-- `realtime=False` (tests, benchmarks): nothing moves until the caller runs `step(n)` (n physics steps).
+The two clocks, the connection and the input checks are `app.robots.simulated.SimulatedArm`'s, as `SimGen3`'s:
+real time, a thread that wakes at `control_rate_hz` and integrates the physics steps due since its last wake in
+one `mj_step` call (MuJoCo releases the GIL while it integrates), so the service's event loop is not held for
+the physics; stepped (tests, benchmarks), nothing moves until the caller runs `step(n)` (n physics steps).
 
 Thread-safe: the physics thread alone touches MuJoCo's data; `send_target` and `read_state` only exchange small
 arrays with it under one lock, never waiting for an integration.
@@ -19,19 +18,17 @@ arrays with it under one lock, never waiting for an integration.
 
 from __future__ import annotations
 
-import math
-import threading
-import time
 from dataclasses import dataclass
 
 import mujoco
 import numpy as np
 
-from app.core.errors import DeviceNotConnectedError, EmbodyError
+from app.core.errors import EmbodyError
 from app.robots import gen3
 from app.robots.description import RobotDescription, get_robot
-from app.robots.driver import Contact, RobotDriver, RobotState, ToolPose
+from app.robots.driver import Contact, RobotState
 from app.robots.mjcf_builder import CELL_PREFIX, build_gen3_mjcf, cell_from_scene
+from app.robots.simulated import SimulatedArm, check_rate, tool_pose
 from app.robots.workcell import Scene, default_scene
 
 #: Physics steps the real-time loop may fall behind and still catch up (beyond that it skips them, as SimGen3).
@@ -50,8 +47,12 @@ class _Measured:
     contacts: tuple[Contact, ...]
 
 
-class MujocoGen3(RobotDriver):
+class MujocoGen3(SimulatedArm):
     """A Kinova Gen3 with mass, gravity, position servos and contact (MuJoCo)."""
+
+    catch_up_steps = MAX_CATCH_UP_STEPS
+    after_stall_steps = MAX_CATCH_UP_STEPS
+    thread_name = "MujocoGen3-physics"
 
     def __init__(
         self,
@@ -63,19 +64,18 @@ class MujocoGen3(RobotDriver):
         realtime: bool = True,
         scene: Scene | None = None,
     ) -> None:
-        self.description = description if description is not None else get_robot("gen3")
-        if self.description.name != "gen3":
-            raise EmbodyError(f"MujocoGen3 models the Kinova Gen3 only, not {self.description.name!r}; "
+        description = description if description is not None else get_robot("gen3")
+        if description.name != "gen3":
+            raise EmbodyError(f"MujocoGen3 models the Kinova Gen3 only, not {description.name!r}; "
                               "use the kinematic driver ('sim') for other arms")
-        for name, rate in (("control_rate_hz", control_rate_hz), ("physics_rate_hz", physics_rate_hz)):
-            if not (math.isfinite(rate) and rate > 0):
-                raise ValueError(f"{name} must be a positive number, got {rate}")
+        control_rate_hz = check_rate("control_rate_hz", control_rate_hz)
+        physics_rate_hz = check_rate("physics_rate_hz", physics_rate_hz)
         if physics_rate_hz < 500.0:
             raise ValueError(f"physics_rate_hz must be at least 500 Hz for stable servos, got {physics_rate_hz}")
-        self.physics_rate_hz = float(physics_rate_hz)
-        self.dt = 1.0 / self.physics_rate_hz  # s per physics step
-        self.control_rate_hz = min(float(control_rate_hz), self.physics_rate_hz)  # thread wakes per second
-        self.realtime = realtime
+        super().__init__(description, step_rate_hz=physics_rate_hz, realtime=realtime,
+                         wake_rate_hz=min(control_rate_hz, physics_rate_hz))
+        self.physics_rate_hz = physics_rate_hz
+        self.control_rate_hz = self.wake_rate_hz  # thread wakes per second
         #: The workcell the arm touches (its enabled objects, fixed at construction; default: the default scene).
         self.scene = default_scene() if scene is None else scene
         self.model = mujoco.MjModel.from_xml_string(build_gen3_mjcf(cell_from_scene(self.scene), timestep=self.dt))
@@ -83,54 +83,17 @@ class MujocoGen3(RobotDriver):
         self._site = self.model.site(gen3.TOOL_FRAME).id
         self._cell_geoms = {g: self.model.geom(g).name.removeprefix(CELL_PREFIX)
                             for g in range(self.model.ngeom) if self.model.geom(g).name.startswith(CELL_PREFIX)}
-        self._lower, self._upper = self.description.limits()
-        self._shape = (self.description.dof,)
-        self._lock = threading.Lock()
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
-        self._connected = False
-        self._steps = 0
         self._pending_reset: np.ndarray | None = None  # a reset for the physics thread to apply
-        q0 = np.array(self.description.home if initial_q is None else initial_q, dtype=float)
-        self._check_shape(q0, "initial_q")
-        self._target = np.clip(q0, self._lower, self._upper)
+        self._target = self._rest_q(initial_q, "initial_q")
         self._measured = self._place(self._target, 0.0)
 
     # -- RobotDriver ----------------------------------------------------------------------------------------------
-    def connect(self) -> None:
-        """Start the simulation (and its physics thread when real-time); connecting twice is a no-op."""
-        with self._lock:
-            if self._connected:
-                return
-            self._connected = True
-            t = time.monotonic() if self.realtime else self._steps * self.dt
-            self._measured = _replace_t(self._measured, t)
-        if self.realtime:
-            self._stop.clear()
-            self._thread = threading.Thread(target=self._run, name="MujocoGen3-physics", daemon=True)
-            self._thread.start()
-
-    def disconnect(self) -> None:
-        """Stop the physics thread; the arm keeps its last state (a later `connect()` resumes from it)."""
-        self._stop.set()
-        thread, self._thread = self._thread, None
-        if thread is not None:
-            thread.join(timeout=2.0)
-        with self._lock:
-            self._connected = False
-
-    @property
-    def is_connected(self) -> bool:
-        return self._connected
-
     def read_state(self) -> RobotState:
         with self._lock:
             if not self._connected:
                 raise self._not_connected()
             m, target = self._measured, self._target
-        p = m.pose.tolist()
-        tool = ToolPose(xyz=(p[0], p[1], p[2]), quat_wxyz=(p[3], p[4], p[5], p[6]))
-        return RobotState(t=m.t, q=m.q.copy(), dq=m.dq.copy(), q_target=target.copy(), tool=tool,
+        return RobotState(t=m.t, q=m.q.copy(), dq=m.dq.copy(), q_target=target.copy(), tool=tool_pose(m.pose.tolist()),
                           tau=m.tau.copy(), contacts=m.contacts)
 
     def send_target(self, q: np.ndarray) -> np.ndarray:
@@ -141,7 +104,7 @@ class MujocoGen3(RobotDriver):
         if target.shape != self._shape:
             self._check_shape(target, "target")
         if not np.all(np.isfinite(target)):
-            raise ValueError(f"target has non-finite values at joints {np.flatnonzero(~np.isfinite(target)).tolist()}")
+            raise self._non_finite(target)
         clipped = np.minimum(np.maximum(target, self._lower), self._upper)
         with self._lock:
             if not self._connected:
@@ -150,23 +113,11 @@ class MujocoGen3(RobotDriver):
         return clipped.copy()
 
     # -- stepping -------------------------------------------------------------------------------------------------
-    def step(self, n: int = 1) -> RobotState:
-        """Advance a `realtime=False` simulation by `n` physics steps; returns the state after them."""
-        if self.realtime:
-            raise EmbodyError("step() drives a realtime=False MujocoGen3; this one runs its own physics thread")
-        with self._lock:
-            self._require_connected()
-        if n > 0:
-            self._integrate(n, None)
-        return self.read_state()
-
     def reset(self, q: np.ndarray | None = None) -> None:
         """Put the arm at rest at `q` (default: home) with the target there too (experiments, tests).
 
         A real-time arm is reset between two batches of its physics thread."""
-        q_new = np.array(self.description.home if q is None else q, dtype=float)
-        self._check_shape(q_new, "q")
-        q_new = np.clip(q_new, self._lower, self._upper)
+        q_new = self._rest_q(q, "q")
         with self._lock:
             t = self._measured.t
             self._target = q_new
@@ -174,12 +125,23 @@ class MujocoGen3(RobotDriver):
         if not self.realtime or self._thread is None:
             self._apply_reset(t)
 
-    @property
-    def steps(self) -> int:
-        """Physics steps integrated so far."""
-        return self._steps
-
     # -- internals ------------------------------------------------------------------------------------------------
+    def _start_clock(self, t: float) -> None:
+        self._measured = _replace_t(self._measured, t)
+
+    def _advance_stepped(self, n: int) -> None:
+        with self._lock:
+            self._require_connected()
+        if n > 0:
+            self._integrate(n, None)
+
+    def _advance_realtime(self, n: int, now: float) -> None:
+        self._integrate(n, now)
+
+    def _before_wake(self, now: float) -> None:
+        if self._pending_reset is not None:
+            self._apply_reset(now)
+
     def _apply_reset(self, t: float) -> None:
         with self._lock:
             q, self._pending_reset = self._pending_reset, None
@@ -234,43 +196,6 @@ class MujocoGen3(RobotDriver):
                                position=tuple(float(v) for v in c.pos), depth=float(-c.dist),
                                force=float(abs(force[0]))))
         return tuple(out)
-
-    def _run(self) -> None:
-        """The real-time loop: each wake integrates the physics steps due on an absolute schedule."""
-        period = 1.0 / self.control_rate_hz
-        start = time.monotonic()
-        done = 0  # physics steps integrated since `start` (skipped ones included)
-        next_wake = start + period
-        while not self._stop.is_set():
-            delay = next_wake - time.monotonic()
-            if delay > 0 and self._stop.wait(delay):
-                break
-            now = time.monotonic()
-            if self._pending_reset is not None:
-                self._apply_reset(now)
-            due = int((now - start) / self.dt) - done
-            if due > MAX_CATCH_UP_STEPS:  # a stall: skip the missed steps instead of replaying them
-                done += due - MAX_CATCH_UP_STEPS
-                due = MAX_CATCH_UP_STEPS
-            if due > 0:
-                self._integrate(due, now)
-                done += due
-            next_wake += period
-            if next_wake < now:
-                next_wake = now + period
-
-    def _require_connected(self) -> None:
-        if not self._connected:
-            raise self._not_connected()
-
-    def _not_connected(self) -> DeviceNotConnectedError:
-        return DeviceNotConnectedError(f"{type(self).__name__} ({self.description.name}) is not connected; "
-                                       "call connect() or use it as a context manager")
-
-    def _check_shape(self, q: np.ndarray, what: str) -> None:
-        if q.shape != (self.description.dof,):
-            raise ValueError(f"{what} must have shape ({self.description.dof},) for {self.description.name}, "
-                             f"got {q.shape}")
 
 
 def _replace_t(m: _Measured, t: float) -> _Measured:

@@ -7,11 +7,9 @@ faster than `vmax`. Targets can jump anywhere; the state never moves faster or a
 description's limits. Tool poses come from the compiled forward kinematics of `app.robots.fast_kinematics`
 (identical to Pinocchio's).
 
-Two clocks:
-- `realtime=True` (the console and the service): `connect()` starts a daemon thread that steps at
-  `control_rate_hz` on an absolute `time.monotonic()` schedule, so the rate does not drift with the step cost.
-- `realtime=False` (tests, deterministic data generation): nothing moves until the caller runs `step(n)`;
-  the state's time is `steps * dt` from 0.
+The two clocks, the connection and the input checks are `app.robots.simulated.SimulatedArm`'s: real time, a
+thread that takes one step per tick of `control_rate_hz`; stepped, nothing moves until the caller runs
+`step(n)`, and the state's time is `steps * dt` from 0.
 
 Thread-safe: one lock guards the state; `read_state()` returns copies. The step, the target's check-and-clip and
 the tool pose are compiled kernels (`app.core.jit`) that release the GIL: the 250 Hz control thread then holds
@@ -22,18 +20,16 @@ service's event loop.
 from __future__ import annotations
 
 import math
-import threading
-import time
 
 import numpy as np
 
-from app.core.errors import DeviceNotConnectedError, EmbodyError
 from app.core.jit import kernel
 from app.robots.description import RobotDescription, get_robot
-from app.robots.driver import RobotDriver, RobotState, ToolPose
+from app.robots.driver import RobotState
 from app.robots.fast_kinematics import ToolPoseKernel
 from app.robots.kinematics import Kinematics
 from app.robots.planning import braking_speed_scalar
+from app.robots.simulated import SimulatedArm, check_rate, tool_pose
 
 #: Ticks the real-time loop may fall behind and still catch up (beyond that it skips them: after a long stall,
 #: e.g. a suspended process, the arm must not replay seconds of motion at once).
@@ -93,8 +89,12 @@ def clip_target(target: np.ndarray, lower: np.ndarray, upper: np.ndarray, out: n
     return True
 
 
-class SimGen3(RobotDriver):
+class SimGen3(SimulatedArm):
     """A simulated Kinova Gen3 (or any described arm): joint state, velocity and tool pose."""
+
+    catch_up_steps = MAX_CATCH_UP_STEPS + 1  # the tick due and the ones it is behind
+    after_stall_steps = 1
+    thread_name = "SimGen3-control"
 
     def __init__(
         self,
@@ -104,57 +104,20 @@ class SimGen3(RobotDriver):
         initial_q: np.ndarray | None = None,
         realtime: bool = True,
     ) -> None:
-        if control_rate_hz <= 0 or not math.isfinite(control_rate_hz):
-            raise ValueError(f"control_rate_hz must be a positive number, got {control_rate_hz}")
-        self.description = description if description is not None else get_robot("gen3")
-        self.control_rate_hz = float(control_rate_hz)
-        self.dt = 1.0 / self.control_rate_hz  # s per control step
-        self.realtime = realtime
-        self._lower, self._upper = self.description.limits()
+        rate = check_rate("control_rate_hz", control_rate_hz)
+        super().__init__(description if description is not None else get_robot("gen3"), step_rate_hz=rate,
+                         wake_rate_hz=rate, realtime=realtime)
+        self.control_rate_hz = rate
         self._vmax = np.array(self.description.velocity_limits, dtype=float)
         self._amax = np.array(self.description.acceleration_limits, dtype=float)
         self._pose_into = ToolPoseKernel(Kinematics(self.description)).pose_into  # stateless: any thread
         self._pose = np.empty(7)  # the tool pose buffer (under the lock)
-        self._shape = (self.description.dof,)
-        self._lock = threading.Lock()
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
-        self._connected = False
-        self._steps = 0
         self._t = 0.0
-        q0 = np.array(self.description.home if initial_q is None else initial_q, dtype=float)
-        self._check_shape(q0, "initial_q")
-        self._q = np.clip(q0, self._lower, self._upper)
+        self._q = self._rest_q(initial_q, "initial_q")
         self._dq = np.zeros_like(self._q)
         self._target = self._q.copy()
 
     # -- RobotDriver ----------------------------------------------------------------------------------------------
-    def connect(self) -> None:
-        """Start the simulation (and its control thread when real-time); connecting twice is a no-op."""
-        with self._lock:
-            if self._connected:
-                return
-            self._connected = True
-            self._t = time.monotonic() if self.realtime else self._steps * self.dt
-        if self.realtime:
-            self._stop.clear()
-            self._thread = threading.Thread(target=self._run, name="SimGen3-control", daemon=True)
-            self._thread.start()
-
-    def disconnect(self) -> None:
-        """Stop the control thread; the arm keeps its last state (a later `connect()` resumes from it)."""
-        self._stop.set()
-        thread, self._thread = self._thread, None
-        if thread is not None:
-            thread.join(timeout=2.0)
-        with self._lock:
-            self._connected = False
-            self._dq[:] = 0.0  # a disconnected arm is braked
-
-    @property
-    def is_connected(self) -> bool:
-        return self._connected
-
     def read_state(self) -> RobotState:
         with self._lock:
             if not self._connected:
@@ -162,8 +125,7 @@ class SimGen3(RobotDriver):
             self._pose_into(self._q, self._pose)
             p = self._pose.tolist()
             state_q, state_dq, target, t = self._q.copy(), self._dq.copy(), self._target.copy(), self._t
-        tool = ToolPose(xyz=(p[0], p[1], p[2]), quat_wxyz=(p[3], p[4], p[5], p[6]))
-        return RobotState(t=t, q=state_q, dq=state_dq, q_target=target, tool=tool)
+        return RobotState(t=t, q=state_q, dq=state_dq, q_target=target, tool=tool_pose(p))
 
     def send_target(self, q: np.ndarray) -> np.ndarray:
         """Set the joint target (rad); returns it after clipping to the arm's hard position limits.
@@ -176,7 +138,7 @@ class SimGen3(RobotDriver):
             self._check_shape(target, "target")
         clipped = np.empty(self._shape)
         if not clip_target(target, self._lower, self._upper, clipped):
-            raise ValueError(f"target has non-finite values at joints {np.flatnonzero(~np.isfinite(target)).tolist()}")
+            raise self._non_finite(target)
         with self._lock:
             if not self._connected:
                 raise self._not_connected()
@@ -184,58 +146,33 @@ class SimGen3(RobotDriver):
         return clipped.copy()
 
     # -- stepping ---------------------------------------------------------------------------------------------------
-    def step(self, n: int = 1) -> RobotState:
-        """Advance a `realtime=False` simulation by `n` control steps; returns the state after them."""
-        if self.realtime:
-            raise EmbodyError("step() drives a realtime=False SimGen3; this one runs its own control thread")
+    def reset(self, q: np.ndarray | None = None) -> None:
+        """Put the arm at rest at `q` (default: home) with the target there too (experiments, tests)."""
+        q_new = self._rest_q(q, "q")
+        with self._lock:
+            self._q = q_new
+            self._dq = np.zeros_like(self._q)
+            self._target = self._q.copy()
+
+    def _start_clock(self, t: float) -> None:
+        self._t = t
+
+    def _on_disconnect(self) -> None:
+        self._dq[:] = 0.0  # a disconnected arm is braked
+
+    def _advance_stepped(self, n: int) -> None:
         with self._lock:
             self._require_connected()
             if n > 0:
                 self._advance(n)
                 self._t = self._steps * self.dt
-        return self.read_state()
 
-    def reset(self, q: np.ndarray | None = None) -> None:
-        """Put the arm at rest at `q` (default: home) with the target there too (experiments, tests)."""
-        q_new = np.array(self.description.home if q is None else q, dtype=float)
-        self._check_shape(q_new, "q")
+    def _advance_realtime(self, n: int, now: float) -> None:
         with self._lock:
-            self._q = np.clip(q_new, self._lower, self._upper)
-            self._dq = np.zeros_like(self._q)
-            self._target = self._q.copy()
+            self._advance(n)
+            self._t = now
 
     def _advance(self, n: int = 1) -> None:
         """`n` control steps (caller holds the lock): `advance` updates `_q` and `_dq` in place."""
         advance(self._q, self._dq, self._target, self._vmax, self._amax, self.dt, n)
         self._steps += n
-
-    def _run(self) -> None:
-        """The real-time loop: one `_advance` per tick of an absolute schedule."""
-        next_tick = time.monotonic() + self.dt
-        while not self._stop.is_set():
-            delay = next_tick - time.monotonic()
-            if delay > 0 and self._stop.wait(delay):
-                break
-            now = time.monotonic()
-            behind = int((now - next_tick) / self.dt)
-            if behind > MAX_CATCH_UP_STEPS:  # a stall: skip the missed ticks instead of replaying them
-                next_tick += behind * self.dt
-                behind = 0
-            with self._lock:
-                self._advance(behind + 1)
-                self._t = now
-            next_tick += (behind + 1) * self.dt
-
-    # -- helpers ------------------------------------------------------------------------------------------------------
-    def _require_connected(self) -> None:
-        if not self._connected:
-            raise self._not_connected()
-
-    def _not_connected(self) -> DeviceNotConnectedError:
-        return DeviceNotConnectedError(f"{type(self).__name__} ({self.description.name}) is not connected; "
-                                       "call connect() or use it as a context manager")
-
-    def _check_shape(self, q: np.ndarray, what: str) -> None:
-        if q.shape != (self.description.dof,):
-            raise ValueError(f"{what} must have shape ({self.description.dof},) for {self.description.name}, "
-                             f"got {q.shape}")
