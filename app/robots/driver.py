@@ -8,13 +8,20 @@ every source of targets and every driver. A real Kinova Kortex driver fits behin
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 from dataclasses import dataclass
 from types import TracebackType
 from typing import Any
 
 import numpy as np
 
+from app.core.errors import EmbodyError
 from app.robots.description import RobotDescription
+from app.robots.workcell import Scene
+
+
+class SceneModelError(EmbodyError, ValueError):
+    """A workcell a driver cannot take as its surroundings (the message says why)."""
 
 
 @dataclass(frozen=True)
@@ -79,6 +86,15 @@ class RobotDriver(ABC):
         """Command joint positions (rad); returns what was actually sent to the arm (after the driver's own
         clipping to its hard limits). Raises `DeviceNotConnectedError` when not connected."""
 
+    def prepare_scene(self, scene: Scene) -> Callable[[], None]:
+        """Make ready to take `scene` (the workcell) as the arm's surroundings and return what swaps it in
+        (`SceneModelError` when it cannot).
+
+        Two phases, so that the caller can commit the scene everywhere or nowhere: this one may raise (the driver
+        unchanged), the returned swap does not. A driver that touches nothing (a kinematic simulation) has
+        nothing to swap; a physical one rebuilds what it collides with."""
+        return _nothing
+
     def __enter__(self) -> RobotDriver:
         self.connect()
         return self
@@ -86,3 +102,7 @@ class RobotDriver(ABC):
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
                  tb: TracebackType | None) -> None:
         self.disconnect()
+
+
+def _nothing() -> None:
+    pass

@@ -18,6 +18,7 @@ arrays with it under one lock, never waiting for an integration.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import mujoco
@@ -26,13 +27,24 @@ import numpy as np
 from app.core.errors import EmbodyError
 from app.robots import gen3
 from app.robots.description import RobotDescription, get_robot
-from app.robots.driver import Contact, RobotState
+from app.robots.driver import Contact, RobotState, SceneModelError
 from app.robots.mjcf_builder import CELL_PREFIX, build_gen3_mjcf, cell_from_scene
 from app.robots.simulated import SimulatedArm, check_rate, tool_pose
 from app.robots.workcell import Scene, default_scene
 
 #: Physics steps the real-time loop may fall behind and still catch up (beyond that it skips them, as SimGen3).
 MAX_CATCH_UP_STEPS = 50
+
+
+@dataclass(frozen=True)
+class _World:
+    """One built model of the arm on its workcell: what the physics thread swaps in whole."""
+
+    scene: Scene
+    model: mujoco.MjModel
+    data: mujoco.MjData
+    site: int  # the tool site's id
+    cell_geoms: dict[int, str]  # geom id -> the workcell object's name
 
 
 @dataclass
@@ -76,14 +88,9 @@ class MujocoGen3(SimulatedArm):
                          wake_rate_hz=min(control_rate_hz, physics_rate_hz))
         self.physics_rate_hz = physics_rate_hz
         self.control_rate_hz = self.wake_rate_hz  # thread wakes per second
-        #: The workcell the arm touches (its enabled objects, fixed at construction; default: the default scene).
-        self.scene = default_scene() if scene is None else scene
-        self.model = mujoco.MjModel.from_xml_string(build_gen3_mjcf(cell_from_scene(self.scene), timestep=self.dt))
-        self._data = mujoco.MjData(self.model)
-        self._site = self.model.site(gen3.TOOL_FRAME).id
-        self._cell_geoms = {g: self.model.geom(g).name.removeprefix(CELL_PREFIX)
-                            for g in range(self.model.ngeom) if self.model.geom(g).name.startswith(CELL_PREFIX)}
+        self._use(self._build(default_scene() if scene is None else scene))
         self._pending_reset: np.ndarray | None = None  # a reset for the physics thread to apply
+        self._pending_world: _World | None = None  # a rebuilt model for the physics thread to swap in
         self._target = self._rest_q(initial_q, "initial_q")
         self._measured = self._place(self._target, 0.0)
 
@@ -112,6 +119,21 @@ class MujocoGen3(SimulatedArm):
             self._target = clipped  # a fresh array: the physics thread reads whole references
         return clipped.copy()
 
+    def prepare_scene(self, scene: Scene) -> Callable[[], None]:
+        """Build the model of the arm on `scene` (raises `SceneModelError`, this arm unchanged, when MuJoCo refuses
+        it) and return what swaps it in: between two batches of the physics thread (at once when none runs),
+        carrying the state across (joint positions and velocities, the servos' set-points and the target), so
+        the physics never runs on half a scene."""
+        world = self._build(scene)
+
+        def swap() -> None:
+            with self._lock:
+                self._pending_world = world
+            if not self.realtime or self._thread is None:
+                self._apply_world(self._measured.t)
+
+        return swap
+
     # -- stepping -------------------------------------------------------------------------------------------------
     def reset(self, q: np.ndarray | None = None) -> None:
         """Put the arm at rest at `q` (default: home) with the target there too (experiments, tests).
@@ -139,8 +161,43 @@ class MujocoGen3(SimulatedArm):
         self._integrate(n, now)
 
     def _before_wake(self, now: float) -> None:
+        if self._pending_world is not None:
+            self._apply_world(now)
         if self._pending_reset is not None:
             self._apply_reset(now)
+
+    def _build(self, scene: Scene) -> _World:
+        """The model of the arm on `scene` and its data (any thread: it touches nothing of the running one)."""
+        try:
+            model = mujoco.MjModel.from_xml_string(build_gen3_mjcf(cell_from_scene(scene), timestep=self.dt))
+        except ValueError as err:  # MuJoCo's compile and XML errors
+            raise SceneModelError(f"the physics simulation cannot take this scene: {err}") from None
+        cell = {g: model.geom(g).name.removeprefix(CELL_PREFIX)
+                for g in range(model.ngeom) if model.geom(g).name.startswith(CELL_PREFIX)}
+        return _World(scene, model, mujoco.MjData(model), model.site(gen3.TOOL_FRAME).id, cell)
+
+    def _use(self, world: _World) -> None:
+        #: The workcell the arm touches (its enabled objects; default: the default scene) and its model.
+        self.scene, self.model, self._data, self._site, self._cell_geoms = (
+            world.scene, world.model, world.data, world.site, world.cell_geoms)
+
+    def _apply_world(self, t: float) -> None:
+        """Swap in the pending model with the running one's state (physics thread, or when none runs)."""
+        with self._lock:
+            world, self._pending_world = self._pending_world, None
+        if world is None:
+            return
+        old, new = self._data, world.data
+        new.time = old.time
+        new.qpos[:] = old.qpos
+        new.qvel[:] = old.qvel
+        new.ctrl[:] = old.ctrl
+        new.qacc_warmstart[:] = old.qacc_warmstart
+        mujoco.mj_forward(world.model, new)
+        self._use(world)
+        measured = self._measure(t)
+        with self._lock:
+            self._measured = measured
 
     def _apply_reset(self, t: float) -> None:
         with self._lock:

@@ -269,10 +269,13 @@ class TeleopService:
             self.emit(kind, action, **extra)
 
     def set_scene(self, scene: Scene) -> None:
-        """Swap in a validated workcell (event-loop thread: between two commands), persisted atomically to
-        `settings.scene` when set, before the swap (a failed write changes nothing)."""
+        """Swap in a validated workcell (event-loop thread: between two commands): the driver's contact geometry
+        (a physics arm's model, built first: `SceneModelError` when it cannot be) and the safety filter's, persisted
+        atomically to `settings.scene` when set, before the swap (a failed build or write changes nothing)."""
+        swap_driver = self.driver.prepare_scene(scene)
         if self.settings.scene is not None:
             save_scene(scene, self.settings.scene)
+        swap_driver()
         if self.collision is not None:
             self.collision.set_scene(scene)
         self.scene = scene

@@ -1,8 +1,9 @@
 """The workcell the safety filter keeps the arm away from: `GET /api/scene`, `PUT /api/scene`.
 
 `PUT` takes the whole scene (app/robots/workcell.py's format), validates all of it, and swaps it in between two
-commands, or refuses it (401 token, 413 larger than `MAX_SCENE_BYTES`, 422 invalid: every problem listed) with
-the scene unchanged.
+commands (the safety filter's scene and, with the physics driver, the simulation's contact geometry), or refuses
+it (401 token, 413 larger than `MAX_SCENE_BYTES`, 422 invalid: every problem listed, or one the physics cannot be
+built on) with both unchanged.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from pydantic import ValidationError
 
 from app.api.deps import ServiceDep, TokenDep
 from app.api.errors import responses
+from app.robots.driver import SceneModelError
 from app.robots.workcell import MAX_OBJECTS, SCENE_ADAPTER
 
 router = APIRouter(prefix="/api/scene", tags=["scene"])
@@ -47,6 +49,8 @@ async def put_scene(request: Request, service: ServiceDep) -> dict[str, Any]:
         raise HTTPException(422, _problems(err)) from None
     try:
         service.set_scene(scene)
+    except SceneModelError as err:
+        raise HTTPException(422, str(err)) from None
     except OSError as err:
         raise HTTPException(500, f"could not store the scene: {err}") from None
     return scene.model_dump(mode="json")

@@ -1,0 +1,157 @@
+"""A new workcell becomes the physics arm's contact geometry: `MujocoGen3.prepare_scene` and `PUT /api/scene`
+rebuild the model whole, carry the arm's state across, and leave the old one when the build fails."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import time
+
+import httpx
+import numpy as np
+import pytest
+
+import app.robots.mujoco_sim as mujoco_sim
+from app.main import create_app
+from app.robots.driver import SceneModelError
+from app.robots.mujoco_sim import MujocoGen3
+from app.robots.workcell import Box, Pose, Scene, default_scene, load_scene
+from tests.live import server_settings
+
+#: A 10 cm box on the tool's path when the base turns the home pose by -60 deg (the tool sweeps a 0.457 m
+#: radius at 0.434 m high, from 0 to +60 deg about z): centred at +30 deg.
+BOX = Box(name="box", shape="box", size=(0.1, 0.1, 0.1),
+          pose=Pose(xyz=(0.457 * math.cos(math.radians(30)), 0.457 * math.sin(math.radians(30)), 0.434)))
+TURN = np.deg2rad([-60.0, 0, 0, 0, 0, 0, 0])
+
+
+def _with_box() -> Scene:
+    return Scene(objects=[*default_scene().objects, BOX])
+
+
+def _turn(arm: MujocoGen3, steps: int = 1500):
+    arm.send_target(arm.read_state().q_target + TURN)
+    return arm.step(steps)
+
+
+def test_the_box_swapped_in_stops_the_arm_and_its_contacts_name_it(gen3):
+    with MujocoGen3(gen3, realtime=False) as free:
+        assert _turn(free).q[0] == pytest.approx(TURN[0], abs=0.01)  # without it the base turns all the way
+    with MujocoGen3(gen3, realtime=False) as arm:
+        arm.prepare_scene(_with_box())()
+        state = _turn(arm)
+    assert state.q[0] > TURN[0] + math.radians(25)  # stopped on the box, at about -22 deg
+    assert {c.other for c in state.contacts} == {"box"} and all(c.force > 10.0 for c in state.contacts)
+    assert arm.scene.objects[-1].name == "box"
+
+
+def test_the_swap_carries_the_state_across_mid_motion(gen3):
+    with MujocoGen3(gen3, realtime=False) as arm:
+        arm.send_target(arm.read_state().q + TURN)
+        before = arm.step(150)
+        assert abs(before.dq[0]) > 0.3  # moving
+        old_model = arm.model
+        arm.prepare_scene(_with_box())()
+        after = arm.read_state()
+        assert arm.model is not old_model
+        np.testing.assert_array_equal(after.q, before.q)
+        np.testing.assert_array_equal(after.dq, before.dq)
+        np.testing.assert_array_equal(after.q_target, before.q_target)
+        assert after.t == before.t
+        # and it goes on from there: one step moves it by about dq * dt, not a jump
+        nxt = arm.step(1)
+        assert np.max(np.abs(nxt.q - before.q)) < 2 * np.max(np.abs(before.dq)) * arm.dt + 1e-6
+
+
+def test_a_failed_build_leaves_the_running_model(gen3, monkeypatch):
+    with MujocoGen3(gen3, realtime=False) as arm:
+        model, scene = arm.model, arm.scene
+        monkeypatch.setattr(mujoco_sim, "build_gen3_mjcf", lambda *a, **k: "<mujoco><worldbody><bad/></mujoco>")
+        with pytest.raises(SceneModelError, match="physics simulation cannot take this scene"):
+            arm.prepare_scene(_with_box())
+        assert arm.model is model and arm.scene is scene
+        assert _turn(arm).q[0] == pytest.approx(TURN[0], abs=0.01)  # and it runs on, box-free
+
+
+def test_the_physics_thread_swaps_between_two_batches(gen3):
+    with MujocoGen3(gen3, control_rate_hz=250.0) as arm:
+        swap = arm.prepare_scene(_with_box())
+        arm.send_target(arm.read_state().q + TURN)
+        time.sleep(0.02)  # moving, not yet at the box
+        before = arm.read_state()
+        swap()
+        deadline = time.monotonic() + 5.0
+        while arm.scene.objects[-1].name != "box" and time.monotonic() < deadline:
+            time.sleep(0.005)
+        after = arm.read_state()
+        assert arm.scene.objects[-1].name == "box"
+        # no jump: at most the motion at the measured speeds over the time between the two reads
+        speed = np.maximum(np.abs(before.dq), np.abs(after.dq))
+        assert np.all(np.abs(after.q - before.q) <= 1.5 * speed * (after.t - before.t + 2 * arm.dt) + 1e-6)
+        deadline = time.monotonic() + 5.0
+        while not arm.read_state().contacts and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert {c.other for c in arm.read_state().contacts} == {"box"}
+
+
+def _session(tmp_path, driver: MujocoGen3, script) -> None:
+    """Run `await script(client, service)` on a started in-process app (its routes through ASGI)."""
+    # collision checking off: the arm is driven into the box on purpose, for the physics to stop it
+    app = create_app(server_settings(tmp_path, scene=tmp_path / "scene.json", collision=False), driver=driver)
+    service = app.state.service
+
+    async def run() -> None:
+        await service.start()
+        try:
+            async with httpx.AsyncClient(transport=httpx.ASGITransport(app=app), base_url="http://embody") as client:
+                await script(client, service)
+        finally:
+            await service.stop()
+
+    asyncio.run(asyncio.wait_for(run(), 60))
+
+
+def test_put_scene_rebuilds_the_physics_and_the_arm_driven_into_the_box_stops_on_it(tmp_path, gen3):
+    driver = MujocoGen3(gen3, realtime=False)
+    seen: list = []
+
+    async def script(client: httpx.AsyncClient, service) -> None:
+        r = await client.put("/api/scene", json=_with_box().model_dump(mode="json"))
+        assert r.status_code == 200, r.text
+        q = np.array(driver.read_state().q_target)
+        next_tick = time.perf_counter()
+        for _ in range(375):  # 1.5 s of 250 commands a second of both clocks (the safety filter's is the wall's)
+            next_tick += 0.004
+            time.sleep(max(0.0, next_tick - time.perf_counter()))
+            service.command_direct(q + TURN)
+            driver.step(4)
+        seen.append(driver.read_state())
+
+    _session(tmp_path, driver, script)
+    state = seen[0]
+    assert state.q_target[0] == pytest.approx(TURN[0], abs=1e-6)  # the command got there...
+    assert state.q[0] > TURN[0] + math.radians(25)  # ...the arm did not
+    assert {c.other for c in state.contacts} == {"box"}
+    assert driver.scene.objects[-1].name == "box"
+    assert [o.name for o in load_scene(tmp_path / "scene.json").objects] == ["table", "operator", "box"]
+
+
+def test_a_scene_the_physics_cannot_take_changes_nothing(tmp_path, gen3, monkeypatch):
+    driver = MujocoGen3(gen3, realtime=False)
+    seen: dict = {}
+
+    async def script(client: httpx.AsyncClient, service) -> None:
+        model, scene = driver.model, service.scene
+        bad = await client.put("/api/scene", json={"objects": [{"name": "b", "shape": "box", "size": [0, 1, 1]}]})
+        assert bad.status_code == 422  # invalid: neither scene changes
+        monkeypatch.setattr(mujoco_sim, "build_gen3_mjcf", lambda *a, **k: "<mujoco><bad>")
+        r = await client.put("/api/scene", json=_with_box().model_dump(mode="json"))
+        seen.update(status=r.status_code, detail=r.json()["detail"], same_model=driver.model is model,
+                    same_scene=service.scene is scene, get=(await client.get("/api/scene")).json())
+
+    _session(tmp_path, driver, script)
+    assert seen["status"] == 422 and "physics simulation cannot take this scene" in seen["detail"]
+    assert seen["same_model"] and seen["same_scene"]
+    assert [o["name"] for o in seen["get"]["objects"]] == ["table", "operator"]
+    assert not (tmp_path / "scene.json").exists()  # nothing persisted either
+    assert driver.scene.objects[-1].name == "operator"
