@@ -9,7 +9,7 @@ changed, the trail at `TRAIL_HZ` and the panel's `PanelState` at `PANEL_HZ`; bet
 for the scene's commands and runs them (`PanelActions`). The control path never waits for any of it: the
 scene's Viser server, its serialisation, its browsers and its GUI callbacks run in the other interpreter.
 `service.console_port` is set once the scene answers `Ready` (the `/scene/` proxy and `/api/health` use it), and
-`service.scene_stats` follows the scene's `SceneStats` (render rate, lag behind the target).
+`service.scene_stats` follows the scene's `SceneStats` (render rate, lag behind the target, as `public()`).
 """
 
 from __future__ import annotations
@@ -40,6 +40,7 @@ from app.console.protocol import (
     Workcell,
 )
 from app.core.paths import ROOT
+from app.teleop.service import TeleopService
 
 log = logging.getLogger("embody.console")
 
@@ -48,7 +49,7 @@ STOP_TIMEOUT_S = 5.0
 
 
 class ConsoleHost:
-    def __init__(self, service: Any, port: int) -> None:
+    def __init__(self, service: TeleopService, port: int) -> None:
         self.service = service
         self.actions = PanelActions(service)
         self.port: int | None = None
@@ -81,7 +82,7 @@ class ConsoleHost:
                 self._send(self.actions.downloads.popleft(), "downloads")
         elif isinstance(message, SceneStats):
             self.last_stats = message
-            self.service.scene_stats = message
+            self.service.scene_stats = message.public()
         elif isinstance(message, Ready):
             self.port = message.port
             self.service.console_port = message.port
@@ -135,7 +136,7 @@ class ConsoleHost:
                 if now >= next_panel:
                     next_panel = now + 1.0 / PANEL_HZ
                     self._send(self.actions.state(), "panels")
-                    if getattr(self.service, "scene", None) is not workcell:
+                    if self.service.scene is not workcell:
                         workcell = self.service.scene
                         self._send(Workcell(workcell), "workcells")
                     while self.actions.notifications:
@@ -167,7 +168,7 @@ class ConsoleHost:
         self.actions.stop()
 
 
-def start_console(service: Any, port: int) -> ConsoleHost:
+def start_console(service: TeleopService, port: int) -> ConsoleHost:
     """Start the scene's process for a running service (the app's lifespan calls this); ModuleNotFoundError
     here, not in the other process, when Viser is not installed."""
     if importlib.util.find_spec("viser") is None:

@@ -22,8 +22,8 @@ from app.operator.angles import MOTION_NAMES
 from app.recording.lerobot_export import EPISODE_KINDS, export_archive
 from app.robots.workcell import SCENE_ADAPTER, load_scene
 from app.session.calibration import Calibration
-from app.session.demonstration import session_for
 from app.session.retrain import start_retrain
+from app.teleop.service import TeleopService
 
 log = logging.getLogger("embody.console")
 
@@ -75,11 +75,11 @@ def better(metrics: dict[str, Any] | None) -> tuple[bool, str]:
 
 
 class PanelActions:
-    def __init__(self, service: Any) -> None:
+    def __init__(self, service: TeleopService) -> None:
         self.service = service
         self.recordings = service.recordings
-        self.demos = session_for(service)
-        self.calibration: Any = None
+        self.demos = service.demonstrations
+        self.calibration: Calibration | None = None
         self.recording_id: str | None = None
         self.job_id: str | None = None
         self.auto_activate = False
@@ -209,16 +209,13 @@ class PanelActions:
             log.exception("closing recordings failed")
 
     # -- helpers ----------------------------------------------------------------------------------------------
-    def _loop(self) -> asyncio.AbstractEventLoop | None:
-        return getattr(self.service, "_loop", None)
-
     def _on_loop(self, fn: Any, *args: Any) -> None:
-        loop = self._loop()
+        loop = self.service.loop
         if loop is not None and loop.is_running():
             loop.call_soon_threadsafe(fn, *args)
 
     def _coro(self, coro: Any) -> Any:
-        loop = self._loop()
+        loop = self.service.loop
         if loop is None or not loop.is_running():
             coro.close()
             return None

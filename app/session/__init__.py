@@ -1,3 +1,3 @@
-"""The operator's workflows on a running service: demonstration takes, per-operator calibration and the retraining
-it starts. Each owns its workflow and reaches the service through its public methods; `app.recording` below only
-reads and writes the files."""
+"""The workflows on top of a running service: per-operator calibration and starting a retrain. Each takes the
+`TeleopService` and reaches it through its public members (`service.demonstrations` plays the takes); `app.recording`
+below only reads and writes the files."""

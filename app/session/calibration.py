@@ -15,12 +15,13 @@ from __future__ import annotations
 import asyncio
 import logging
 from dataclasses import dataclass, field
-from typing import Any, Final
+from typing import Final
 
 from app.operator.actions import ACTION_NAMES, ACTIONS
 from app.recording.recorder import safe_name
-from app.session.demonstration import DemonstrationSession, session_for
 from app.session.retrain import start_retrain
+from app.teleop.demonstration import DemonstrationSession
+from app.teleop.service import TeleopService
 
 log = logging.getLogger("embody.calibration")
 
@@ -46,7 +47,7 @@ def calibration_actions() -> tuple[str, ...]:
 class Calibration:
     """One operator's calibration run. `state`: idle, playing, training, done, failed."""
 
-    service: Any
+    service: TeleopService
     operator: str
     actions: tuple[str, ...] = field(default_factory=calibration_actions)
     steps: int | None = None  # fine-tune steps (None: the job's default)
@@ -58,7 +59,7 @@ class Calibration:
 
     @property
     def session(self) -> DemonstrationSession:
-        return session_for(self.service)
+        return self.service.demonstrations
 
     async def run(self) -> str:
         """Play and keep every action, then start the fine-tune; returns the training job id."""

@@ -12,7 +12,6 @@ import asyncio
 import json
 import logging
 import time
-from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -20,7 +19,6 @@ import orjson
 
 from app.core.config import Settings
 from app.recording.foxglove import Box
-from app.recording.recorder import RecordingManager
 from app.robots.collision_guard import CollisionConfig, make_guard
 from app.robots.description import get_robot
 from app.robots.driver import RobotDriver, RobotState
@@ -31,19 +29,20 @@ from app.robots.safety import SafetyConfig, SafetyFilter
 from app.robots.workcell import Scene, default_scene, load_scene, save_scene
 from app.teleop.busy_poll import BusyPoller
 from app.teleop.cpu_pin import pin_loop_thread
+from app.teleop.demonstration import DemonstrationSession
 from app.teleop.hub import Hub
 from app.teleop.live_state import LiveState, Snapshot
 from app.teleop.models_store import ActiveModel, ModelStore
 from app.teleop.operator_session import OperatorSession
 from app.teleop.operator_slot import OperatorSlot
 from app.teleop.realtime import Priority
+from app.teleop.recordings import RecordingManager
 from app.teleop.smoothing import OneEuroFilter
+from app.teleop.taps import Taps
 from app.teleop.training import TrainingManager
 from app.wire.messages import OperatorFrame, event
 
 log = logging.getLogger("embody.service")
-
-Tap = Callable[[str, dict[str, Any]], None]  # (topic, message) -> None; must not block
 
 #: s between two events of the same collision/singularity kind
 GUARD_EVENT_INTERVAL = 0.5
@@ -94,13 +93,14 @@ class TeleopService:
         self.hub = Hub(settings.subscriber_queue)
         self.operator = OperatorSlot()
         self.live = LiveState()
-        self.taps: list[Tap] = []
+        self.taps = Taps()  # recorders and demonstration takes read the hot path through these
         self.training = TrainingManager(settings.models_dir, on_event=self.emit_threadsafe)
         #: Every recording of this session (the routes and the console share it); `scene_targets`: the boxes
         #: recordings show in Foxglove's 3D panel.
         self.recordings = RecordingManager(self, settings.recordings_dir)
         self.scene_targets = scene_targets
         self.console_port: int | None = None  # the Viser scene's port while the console runs
+        self.scene_stats: dict[str, float] | None = None  # its render rate and lag (SceneStats.public()), likewise
         self.priority: Priority | None = None  # the control path's scheduling, when `realtime` raised it
         self.smoother = (OneEuroFilter(settings.one_euro_min_cutoff, settings.one_euro_beta)
                          if settings.smoothing == "one_euro" else None)
@@ -111,6 +111,8 @@ class TeleopService:
         #: "teleop": operator frames drive the robot. "demonstration": the robot plays a demonstration action
         #: (through `command_direct`) and operator frames are only recorded, as in the paper's data collection.
         self.mode = "teleop"
+        #: Demonstration takes (the console's panel, calibration): one take at a time, on this service.
+        self.demonstrations = DemonstrationSession(self)
         self.started = time.time()
         self._loop: asyncio.AbstractEventLoop | None = None
         self._watchdog_task: asyncio.Task | None = None
@@ -147,6 +149,11 @@ class TeleopService:
         self.training.shutdown()
         self.driver.disconnect()
 
+    @property
+    def loop(self) -> asyncio.AbstractEventLoop | None:
+        """The event loop the service runs on (None before `start`): other threads hand it their work."""
+        return self._loop
+
     # -- events -----------------------------------------------------------------------------------------------
     def emit(self, kind: str, detail: str | None = None, **extra: Any) -> None:
         """Publish an event to subscribers, the console and recorders (event-loop thread)."""
@@ -160,11 +167,7 @@ class TeleopService:
             self._loop.call_soon_threadsafe(lambda: self.emit(kind, detail, **extra))
 
     def _tap(self, topic: str, msg: dict[str, Any]) -> None:
-        for tap in self.taps:
-            try:
-                tap(topic, msg)
-            except Exception:  # a recorder must never break the control path
-                log.exception("tap failed on %s", topic)
+        self.taps.publish(topic, msg)
 
     # -- the hot path -----------------------------------------------------------------------------------------
     def handle_frame(self, frame: OperatorFrame, recv_ns: int) -> dict[str, Any] | None:
@@ -186,7 +189,7 @@ class TeleopService:
         if self.mode == "demonstration":  # the operator mimics; the robot plays the action
             self._count_frame(now)
             self.live.snapshot = self.live.snapshot._replace(seq=seq, angles=angles)
-            if self.taps:
+            if self.taps.active:
                 self._tap("/operator/frame", _frame_record(seq, t, angles_deg, now))
             return {"type": "recorded", "seq": seq}
         if active is None:
@@ -195,7 +198,7 @@ class TeleopService:
         q_raw = active.pipeline(angles)  # angles outside the bundle's input ranges are clamped first
         msg = self._command(q_raw, now, recv_ns, seq, angles, out_of_range=active.pipeline.out_of_range(angles))
         self._count_frame(now)  # bookkeeping after the target is out
-        if self.taps:
+        if self.taps.active:
             self._tap("/operator/frame", _frame_record(seq, t, angles_deg, now))
             self._tap("/robot/target", {**msg, "recv_t": now})
         return msg
@@ -210,7 +213,7 @@ class TeleopService:
         recv_ns = time.perf_counter_ns()
         msg = self._command(np.asarray(q, dtype=float), recv_ns * 1e-9, recv_ns, -1, self.live.snapshot.angles,
                             source=source)
-        if self.taps:
+        if self.taps.active:
             self._tap("/robot/target", {**msg, "recv_t": recv_ns * 1e-9})
         return msg
 

@@ -53,7 +53,7 @@ def test_fuzzer_never_breaks_the_server_or_the_limits(make_server):
     with make_server(max_frame_rate_hz=1_000_000, watchdog_timeout=5.0) as live:
         service = live.service
         targets: list[tuple[float, np.ndarray]] = []
-        service.taps.append(lambda topic, msg: targets.append((msg["recv_t"], np.array(msg["q"])))
+        service.taps.add(lambda topic, msg: targets.append((msg["recv_t"], np.array(msg["q"])))
                             if topic == "/robot/target" else None)
 
         async def scenario():

@@ -86,10 +86,8 @@ def _joint_error_deg(pipeline, angles: np.ndarray, windows: np.ndarray) -> float
 
 
 def test_a_take_can_be_discarded_and_bad_requests_are_refused(rec_server):
-    from app.session.demonstration import session_for
-
     service = rec_server.service
-    session = session_for(service)
+    session = service.demonstrations
     with pytest.raises(KeyError, match="unknown action"):
         _on_loop(service, session.play("no-such-action"))
     with pytest.raises(ValueError, match="outside the training range"):

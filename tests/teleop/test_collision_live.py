@@ -45,7 +45,7 @@ def test_random_and_edge_of_range_operator_motion_never_yields_a_target_in_conta
     with make_server(max_frame_rate_hz=1_000_000, watchdog_timeout=5.0) as live:
         service = live.service
         targets: list[np.ndarray] = []
-        service.taps.append(lambda topic, msg: targets.append(np.array(msg["q"])) if topic == "/robot/target"
+        service.taps.add(lambda topic, msg: targets.append(np.array(msg["q"])) if topic == "/robot/target"
                             else None)
 
         async def scenario():

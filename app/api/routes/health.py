@@ -27,7 +27,7 @@ def health(service: ServiceDep) -> dict:
         "viser_port": service.console_port,  # the console's scene (None: not running)
         "scene_path": "/scene/" if service.console_port else None,  # the scene on this port
         # the scene's process: renders/s, render cost, lag behind the latest target (ms); None: not running
-        "scene": None if getattr(service, "scene_stats", None) is None else service.scene_stats.public(),
+        "scene": service.scene_stats,
         "token_required": service.settings.api_token is not None,  # every route but this one needs it then
         # --realtime: the control path's scheduling policy ({"policy": "fifo" | "nice" | "normal", ...})
         "realtime": None if service.priority is None else service.priority.public(),

@@ -11,9 +11,10 @@ from pydantic import BaseModel, Field
 from app.api.deps import ServiceDep, TokenDep
 from app.api.errors import responses
 from app.recording.lerobot_export import ARCHIVE_FORMATS, ExportError, export_archive
-from app.recording.recorder import RecordingConflict, RecordingError, RecordingManager
+from app.recording.recorder import RecordingConflict, RecordingError
 from app.recording.store import RecordingNotFound, RecordingStore
 from app.recording.topics import RecordingKind
+from app.teleop.recordings import RecordingManager
 from app.teleop.service import TeleopService
 
 router = APIRouter(prefix="/api/recordings", tags=["recordings"])

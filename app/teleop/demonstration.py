@@ -21,7 +21,7 @@ import asyncio
 import logging
 import time
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -31,8 +31,12 @@ from app.learning.operator_dataset import estimate_lag, pair_action
 from app.learning.vae import encode_means
 from app.operator.actions import get_action, plan_through
 from app.recording import topics
-from app.recording.recorder import add_tap, remove_tap
+from app.robots.description import RobotDescription
 from app.robots.planning import plan_joint_trajectory, resample
+from app.robots.safety import SafetyFilter
+from app.teleop.models_store import ActiveModel
+from app.teleop.recordings import RecordingManager
+from app.teleop.taps import Tap, Taps
 
 log = logging.getLogger("embody.demonstration")
 
@@ -100,6 +104,23 @@ def encode_windows(bundle_path: Any, windows: np.ndarray) -> np.ndarray:
     return np.asarray(encode_means(load_bundle(bundle_path).vae, windows.astype(np.float32)))
 
 
+class DemonstrationHost(Protocol):
+    """What a take uses of the service (`TeleopService` is one; it builds its session, `service.demonstrations`)."""
+
+    description: RobotDescription
+    safety: SafetyFilter
+    taps: Taps
+    recordings: RecordingManager
+    active: ActiveModel | None
+    mode: str  # "teleop" | "demonstration"
+
+    def command_direct(self, q: np.ndarray, source: str = "demonstration") -> dict[str, Any]: ...
+
+    def emit(self, kind: str, detail: str | None = None, **extra: Any) -> None: ...
+
+    def emit_threadsafe(self, kind: str, detail: str | None = None, **extra: Any) -> None: ...
+
+
 class DemonstrationSession:
     """Plays takes on a service and keeps or discards them. One take at a time.
 
@@ -107,7 +128,7 @@ class DemonstrationSession:
     happens, for the console.
     """
 
-    def __init__(self, service: Any, *, command_rate_hz: float = COMMAND_RATE_HZ, tail_s: float = TAIL_S) -> None:
+    def __init__(self, service: DemonstrationHost, *, command_rate_hz: float = COMMAND_RATE_HZ, tail_s: float = TAIL_S) -> None:
         self.service = service
         self.command_rate_hz = command_rate_hz
         self.tail_s = tail_s
@@ -118,7 +139,7 @@ class DemonstrationSession:
         self._count = 0
 
     # -- playing ----------------------------------------------------------------------------------------------
-    def _tap(self, take: Take) -> Any:
+    def _tap(self, take: Take) -> Tap:
         def tap(topic: str, msg: dict[str, Any]) -> None:
             if topic == topics.OPERATOR_FRAME:
                 take.frames.append(msg)
@@ -166,7 +187,7 @@ class DemonstrationSession:
         try:
             service.mode = "demonstration"  # from here on operator frames are only recorded
             await self._approach(q_plan[0])
-            add_tap(service, tap)
+            service.taps.add(tap)
             period = 1.0 / self.command_rate_hz
             start = time.perf_counter()
             n_tail = int(round(self.tail_s * self.command_rate_hz))
@@ -187,7 +208,7 @@ class DemonstrationSession:
             raise
         finally:
             service.mode = previous_mode
-            remove_tap(service, tap)
+            service.taps.remove(tap)
         self.state = "review"
         self.message = (f"take {take.number}: {name} done ({len(take.frames)} operator frames): keep it, "
                         "or discard and redo")
@@ -261,11 +282,3 @@ class DemonstrationSession:
         self.take, self.state = None, "idle"
         self.message = f"discarded take {number}: play the action again to redo it"
 
-
-def session_for(service: Any) -> DemonstrationSession:
-    """The service's demonstration session, created on first use (the console and the routes share it)."""
-    session = getattr(service, "demonstrations", None)
-    if session is None:
-        session = DemonstrationSession(service)
-        service.demonstrations = session
-    return session

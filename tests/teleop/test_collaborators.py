@@ -1,0 +1,49 @@
+"""The service builds its collaborators as typed members, once, and the console and calibration use those same
+objects; its taps swap whole and a failing tap never stops the others."""
+
+from __future__ import annotations
+
+import logging
+
+from app.console.panel_actions import PanelActions
+from app.session.calibration import Calibration
+from app.teleop.demonstration import DemonstrationSession
+from app.teleop.operator_session import OperatorSession
+from app.teleop.recordings import RecordingManager
+from app.teleop.service import TeleopService
+from app.teleop.taps import Taps
+from app.teleop.training import TrainingManager
+from tests.live import server_settings
+
+
+def test_the_service_builds_each_workflow_once_and_its_users_share_it(tmp_path):
+    service = TeleopService(server_settings(tmp_path))
+    assert isinstance(service.demonstrations, DemonstrationSession) and service.demonstrations.service is service
+    assert isinstance(service.recordings, RecordingManager) and service.recordings.service is service
+    assert isinstance(service.training, TrainingManager)
+    assert isinstance(service.operator_session, OperatorSession) and service.operator_session.slot is service.operator
+    assert isinstance(service.taps, Taps)
+    actions = PanelActions(service)
+    assert actions.demos is service.demonstrations and actions.recordings is service.recordings
+    assert Calibration(service, "someone").session is service.demonstrations
+    assert service.loop is None  # not started: the console's actions hand nothing to a loop that is not there
+
+
+def test_taps_swap_whole_and_a_failing_tap_is_logged_while_the_others_still_get_the_message(caplog):
+    taps = Taps()
+    got: list[tuple[str, dict]] = []
+
+    def broken(topic: str, msg: dict) -> None:
+        raise RuntimeError("disk full")
+
+    taps.add(broken)
+    taps.add(lambda topic, msg: got.append((topic, msg)))
+    before = taps.active
+    with caplog.at_level(logging.ERROR, logger="embody.service"):
+        taps.publish("/events", {"kind": "x"})
+    assert got == [("/events", {"kind": "x"})]
+    assert "tap failed on /events" in caplog.text
+    taps.remove(broken)
+    assert len(taps.active) == 1 and len(before) == 2  # a new tuple: a reader holding the old one is unaffected
+    taps.publish("/events", {"kind": "y"})
+    assert got[-1] == ("/events", {"kind": "y"})
