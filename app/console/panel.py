@@ -15,12 +15,15 @@ from typing import Any
 
 from app.console.panel_actions import range_text
 from app.console.plots import LatencyPlot, LossPlot
-from app.console.protocol import Command, Download, Notify, PanelState
+from app.console.protocol import Command, Download, Notify, PanelState, RecordingChoice
 from app.learning.jobs import DEFAULT_FINE_TUNE_STEPS, TRAINING_KINDS
 from app.operator.actions import ACTION_NAMES
 from app.recording.topics import RECORDING_KINDS
 
 log = logging.getLogger("embody.console")
+
+NO_RECORDINGS = "no stored recordings yet: keep a demonstration take or calibrate"
+PICK_RECORDINGS = "tick the recordings to train on; none ticked: every demonstration and calibration recording"
 
 
 class Panel:
@@ -83,8 +86,12 @@ class Panel:
             self.calib_btn.on_click(click("calibrate", lambda: {"operator": self.operator_name.value}))
         with gui.add_folder("Retraining", expand_by_default=False):
             self.train_kind = gui.add_dropdown("Kind", TRAINING_KINDS)
-            self.train_recs = gui.add_text("Recordings", "", hint="comma-separated ids; empty: every demonstration "
-                                           "and calibration recording")
+            # One checkbox per stored recording (name, kind, length, pairs), rebuilt when the stored ones change.
+            self.train_recs_folder = gui.add_folder("Recordings to train on")
+            with self.train_recs_folder:
+                self.train_recs_md = gui.add_markdown(NO_RECORDINGS)
+            self.train_recs: dict[str, Any] = {}  # recording id -> its checkbox, newest first
+            self._choices: tuple[RecordingChoice, ...] = ()
             self.train_steps = gui.add_number("Steps", DEFAULT_FINE_TUNE_STEPS, min=0, max=200_000, step=100,
                                               hint=f"optimiser steps: a mapper fine-tune's default is "
                                               f"{DEFAULT_FINE_TUNE_STEPS}; full: 0 = 500 epochs over the pairs")
@@ -99,12 +106,31 @@ class Panel:
             self.loss_plot = LossPlot(gui)
             self.accept_btn = gui.add_button("Accept new model", color="green", disabled=True)
             self.train_btn.on_click(click("retrain", lambda: {
-                "kind": self.train_kind.value, "recordings": self.train_recs.value,
+                "kind": self.train_kind.value, "recordings": self.picked(),
                 "steps": int(self.train_steps.value or 0), "auto": bool(self.auto.value)}))
             self.accept_btn.on_click(click("accept"))
         with gui.add_folder("Latency"):
             self.latency_md = gui.add_markdown("")
             self.latency_plot = LatencyPlot(gui)
+
+    def picked(self) -> list[str]:
+        """The ids of the recordings ticked for a retrain, in the order the panel lists them."""
+        return [rec_id for rec_id, box in self.train_recs.items() if box.value]
+
+    def _show_recordings(self, choices: tuple[RecordingChoice, ...]) -> None:
+        """Rebuild the checkboxes for `choices`, keeping the ticks of the recordings still listed."""
+        ticked = set(self.picked())
+        old = self.train_recs
+        boxes: dict[str, Any] = {}
+        with self.train_recs_folder:
+            for choice in choices:
+                boxes[choice.id] = self.server.gui.add_checkbox(
+                    choice.label, choice.id in ticked and choice.pairs > 0, disabled=choice.pairs == 0,
+                    hint=choice.id if choice.pairs else f"{choice.id}: no demonstration pairs to train on")
+        self.train_recs, self._choices = boxes, choices
+        for box in old.values():
+            box.remove()
+        self.train_recs_md.content = PICK_RECORDINGS if choices else NO_RECORDINGS
 
     #: The status line's out-of-range warning, worded on the service's side (`PanelState.status_md`).
     range_text = staticmethod(range_text)
@@ -150,6 +176,8 @@ class Panel:
         if st.train_md is not None:
             self._set(self.train_md, "content", st.train_md)
         self._set(self.accept_btn, "disabled", st.accept_disabled)
+        if tuple(st.recordings) != self._choices:
+            self._show_recordings(tuple(st.recordings))
         if st.latency_md:
             self._set(self.latency_md, "content", st.latency_md)
             self.latency_plot.set(st.latency)

@@ -17,8 +17,9 @@ from collections import deque
 from pathlib import Path
 from typing import Any
 
-from app.console.protocol import COMMANDS, Command, Download, Notify, PanelState
+from app.console.protocol import COMMANDS, Command, Download, Notify, PanelState, RecordingChoice
 from app.operator.angles import MOTION_NAMES
+from app.recording import topics
 from app.recording.lerobot_export import EPISODE_KINDS, export_archive
 from app.robots.workcell import SCENE_ADAPTER, load_scene
 from app.session.calibration import Calibration
@@ -36,6 +37,13 @@ MODELS_TTL_S = 2.0
 
 def _fmt_age(age: float | None) -> str:
     return "never" if age is None else (f"{age * 1000:.0f} ms" if age < 2 else f"{age:.1f} s")
+
+
+def recording_label(summary: dict[str, Any]) -> str:
+    """How the retraining folder names a stored recording: name, kind, length and its pairs."""
+    pairs = summary["messages"].get(topics.DEMO_PAIR, 0)
+    return (f"{summary['name']} - {summary.get('kind') or 'kind unknown'} - {summary['duration_s']:.1f} s - "
+            f"{f'{pairs} pairs' if pairs else 'no pairs'}")
 
 
 def parse_poses(text: str) -> list[list[float]]:
@@ -186,8 +194,11 @@ class PanelActions:
                     self.job_id = f.result()
             future.add_done_callback(done)
 
-    def retrain(self, kind: str = "mapper", recordings: str = "", steps: int = 0, auto: bool = False) -> None:
-        recs = [r.strip() for r in recordings.split(",") if r.strip()]
+    def retrain(self, kind: str = "mapper", recordings: tuple[str, ...] | list[str] = (), steps: int = 0,
+                auto: bool = False) -> None:
+        """Start a retrain on the recordings picked in the panel (ids), or on every demonstration and calibration
+        recording with pairs when none is picked."""
+        recs = list(recordings)
         if not recs:
             recs = [s["id"] for s in self.recordings.store.list()
                     if s.get("kind") in ("demonstration", "calibration") and s["messages"].get("/demo/pair")]
@@ -228,6 +239,22 @@ class PanelActions:
         log.warning("%s: %s", what, exc)
         self.notify(what, str(exc), "red")
 
+    def recording_choices(self) -> tuple[RecordingChoice, ...]:
+        """The stored recordings a retrain can be given, newest first, without those still being written (the
+        store summarises a file again only when its size or modification time changed)."""
+        store, active = self.recordings.store, self.recordings.active
+        stored = []
+        for rec_id in store.ids():
+            if rec_id in active:
+                continue
+            try:
+                stored.append(store.summary(rec_id))
+            except (KeyError, OSError):  # deleted meanwhile
+                continue
+        stored.sort(key=lambda s: s["modified"], reverse=True)
+        return tuple(RecordingChoice(s["id"], recording_label(s), s["messages"].get(topics.DEMO_PAIR, 0))
+                     for s in stored)
+
     def model_ids(self) -> list[str]:
         t, ids = self._models
         if time.monotonic() - t < MODELS_TTL_S:
@@ -262,6 +289,7 @@ class PanelActions:
         st.model_ids = tuple(self.model_ids()) or ("(none)",)
         st.rollback_disabled = not s.previous_model_id
         self._recording_state(st)
+        st.recordings = self.recording_choices()
         self._demo_state(st)
         self._training_state(st)
         lat = list(s.live.latency_us)

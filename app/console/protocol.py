@@ -85,6 +85,14 @@ class SceneStats(NamedTuple):
         return {k: (round(v, 2) if isinstance(v, float) else v) for k, v in self._asdict().items()}
 
 
+class RecordingChoice(NamedTuple):
+    """One stored recording as the retraining folder lists it (a checkbox)."""
+
+    id: str  # the recording's id (file stem): what a retrain is given
+    label: str  # its name, kind and length
+    pairs: int  # its demonstration pairs (/demo/pair): a retrain trains on these, so 0 cannot be picked
+
+
 @dataclass
 class PanelState:
     """Every text and switch of the panel, worded by `PanelActions.state()`; the scene's panel only shows it."""
@@ -103,5 +111,6 @@ class PanelState:
     losses: list[dict[str, float]] | None = None
     train_md: str | None = None
     accept_disabled: bool = True
+    recordings: tuple[RecordingChoice, ...] = ()  # the stopped stored recordings, newest first
     latency_md: str = ""
     latency: list[int] = field(default_factory=list)

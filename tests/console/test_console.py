@@ -13,7 +13,7 @@ import pytest
 import websockets
 
 from app.console.human import ARM_JOINTS, POSITION, WXYZ, arm_joint_values, human_urdf_path
-from app.console.protocol import Command, PanelState, SceneSnapshot
+from app.console.protocol import Command, PanelState, RecordingChoice, SceneSnapshot
 from app.operator.angles import ANGLE_NAMES
 from tests.recording.bundles import ensure_bundle
 from tests.teleop.helpers import frame, wave
@@ -163,13 +163,39 @@ def test_panel_clicks_become_commands_with_the_fields_values(scene):
     _click(panel.estop)
     panel.rec_name.value, panel.rec_kind.value = "take-a", "demonstration"
     _click(panel.rec_btn)
-    panel.train_recs.value, panel.train_steps.value, panel.auto.value = "r1, r2", 300, True
+    panel.apply(PanelState(recordings=(RecordingChoice("r1", "r1 - demonstration - 9.0 s - 360 pairs", 360),
+                                       RecordingChoice("r2", "r2 - calibration - 4.0 s - 160 pairs", 160))))
+    panel.train_recs["r1"].value = panel.train_recs["r2"].value = True
+    panel.train_steps.value, panel.auto.value = 300, True
     _click(panel.train_btn)
     _click(panel.custom_btn)
     assert scene.sent[0] == Command("estop", {})
     assert scene.sent[1] == Command("toggle_recording", {"name": "take-a", "kind": "demonstration"})
-    assert scene.sent[2] == Command("retrain", {"kind": "mapper", "recordings": "r1, r2", "steps": 300, "auto": True})
+    assert scene.sent[2] == Command("retrain", {"kind": "mapper", "recordings": ["r1", "r2"], "steps": 300,
+                                                "auto": True})
     assert scene.sent[3].name == "play_custom" and scene.sent[3].args["poses"] == panel.custom.value
+
+
+def test_the_retraining_folder_lists_the_stored_recordings_and_keeps_the_ticks_of_those_still_there(scene):
+    panel = scene.panel
+    demo = RecordingChoice("demo-a", "demo-a - demonstration - 9.0 s - 360 pairs", 360)
+    teleop = RecordingChoice("session", "session - teleop - 30.0 s - no pairs", 0)
+    calib = RecordingChoice("calib-b", "calib-b - calibration - 4.0 s - 160 pairs", 160)
+    panel.apply(PanelState(recordings=(demo, teleop)))
+    assert [(rid, box.label, box.disabled) for rid, box in panel.train_recs.items()] == [
+        ("demo-a", demo.label, False), ("session", teleop.label, True)]  # no pairs: nothing to train on
+    assert panel.train_recs_md.content.startswith("tick")
+    panel.train_recs["demo-a"].value = True
+    old = panel.train_recs["demo-a"]
+    panel.apply(PanelState(recordings=(calib, demo, teleop)))  # a new recording (newest first)
+    assert list(panel.train_recs) == ["calib-b", "demo-a", "session"] and panel.train_recs["demo-a"] is not old
+    assert panel.picked() == ["demo-a"]
+    panel.apply(PanelState(recordings=(calib, demo, teleop)))  # unchanged: the same checkboxes
+    assert panel.train_recs["demo-a"].value is True and panel.picked() == ["demo-a"]
+    panel.apply(PanelState(recordings=(calib,)))  # deleted ones go, with their ticks
+    assert list(panel.train_recs) == ["calib-b"] and panel.picked() == []
+    panel.apply(PanelState(recordings=()))
+    assert panel.train_recs == {} and panel.train_recs_md.content.startswith("no stored recordings")
 
 
 def test_the_panel_shows_the_state_it_is_sent(scene):
@@ -289,7 +315,7 @@ def test_console_retrain_auto_activates_a_better_model_and_rolls_back(own_consol
     windows = np.stack([robot_features(q), robot_features(q)], axis=1)
     write_demo_pairs(service.settings.recordings_dir / "p3pairs-20260101T000000Z.mcap", angles, windows)
 
-    actions.run(Command("retrain", {"kind": "mapper", "recordings": "p3pairs-20260101T000000Z", "steps": 300,
+    actions.run(Command("retrain", {"kind": "mapper", "recordings": ["p3pairs-20260101T000000Z"], "steps": 300,
                                     "auto": True}))
     assert actions.job_id is not None
     job = service.training.get(actions.job_id)
