@@ -41,8 +41,11 @@ GHOST_COLOR = (1.0, 0.55, 0.1, 0.35)
 #: this (rad) on some joint (servo lag, sag under gravity, a table in the way: the physics driver).
 COMMAND_THRESHOLD = 0.01
 COMMAND_COLOR = (0.25, 0.55, 1.0, 0.3)
-#: Height of the table the arm stands on (m): its base at a standing person's hip.
+#: Height of the arm's mounting plane above the floor (m): its base at a standing person's hip.
 TABLE_HEIGHT = 0.75
+#: Side of the square stand drawn from the floor up to the mounting plane (m). The table itself, and whatever
+#: else surrounds the arm, is the workcell's (`WorkcellView`), drawn at its true size and pose.
+STAND_SIDE = 0.12
 CAMERA_POSITION = (2.4, -0.9, 1.8)
 CAMERA_LOOK_AT = (0.15, 0.5, 1.0)
 
@@ -77,10 +80,11 @@ class Console:
         scene.add_grid("/floor", width=3.0, height=3.0, cell_size=0.1, section_size=0.5, position=(0.2, 0.3, 0.0))
         desc = description
         joints = list(desc.joint_names)
-        # The arm stands on a table, as in the lab, so the person beside it and the arm are seen at one scale.
+        # The arm stands at hip height, as in the lab, so the person beside it and the arm are seen at one scale;
+        # a stand holds its mounting plane up and the workcell's table (drawn below /base) lies on it.
         # Everything in the robot's base frame (the arm, its ghost, the trail, the targets) hangs under /base.
-        scene.add_box("/table", dimensions=(0.5, 0.5, TABLE_HEIGHT), color=(185, 175, 160),
-                      position=(0.05, 0.0, TABLE_HEIGHT / 2))
+        scene.add_box("/stand", dimensions=(STAND_SIDE, STAND_SIDE, TABLE_HEIGHT), color=(185, 175, 160),
+                      position=(0.0, 0.0, TABLE_HEIGHT / 2))
         self.base_frame = scene.add_frame("/base", position=(0.0, 0.0, TABLE_HEIGHT), show_axes=False)
         self.robot_frame = scene.add_frame("/base/robot", show_axes=False)
         urdf_path = desc.visual_urdf(visual)

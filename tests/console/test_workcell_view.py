@@ -53,6 +53,21 @@ def test_the_default_workcell_is_drawn_and_listed(console_server, scene):
     assert _wait(lambda: console_server.app.state.console.sent["workcells"] >= 1)  # fed to the scene's process
 
 
+def test_the_table_drawn_is_the_workcells_at_its_size_and_no_other(scene):
+    from app.console.scene import STAND_SIDE
+    from app.robots.workcell import TABLE_SIZE, default_scene
+
+    scene.workcell.show(default_scene())
+    boxes = {name: h for name, h in scene.server.scene._handle_from_node_name.items()
+             if type(h).__name__ == "BoxHandle"}
+    table = boxes["/base/workcell/0_table"]
+    assert tuple(table.dimensions) == pytest.approx(TABLE_SIZE)
+    assert tuple(table.position) == pytest.approx((0.0, 0.0, -TABLE_SIZE[2] / 2))
+    # the only other box below the arm is the stand that holds the mounting plane up, narrower than the table
+    own = {n: h for n, h in boxes.items() if not n.startswith(("/base/workcell/", "/base/targets/"))}
+    assert list(own) == ["/stand"] and max(own["/stand"].dimensions[:2]) == STAND_SIDE < TABLE_SIZE[0]
+
+
 def test_an_edit_is_validated_then_swapped_in_and_redrawn(console_server, scene, tmp_path):
     view = scene.workcell
     service, host = console_server.service, console_server.app.state.console
