@@ -1,7 +1,7 @@
 """End-to-end loopback latency: frame sent on /ws/operator -> target received on /ws/robot.
 
 One client sends at 200 Hz for 30 s and at 1 kHz for 10 s, against the service (`embody serve --no-viser` in
-its own process: as it ships, with `--busy-poll`, with `--busy-poll --cpu N`, and on the physics arm,
+its own process: as it ships, with collision checking off (`EMBODY_COLLISION=false`), with `--busy-poll`, with `--busy-poll --cpu N`, and on the physics arm,
 `--driver mujoco`) and, side by side in the same
 run, against a bare websockets relay (bench/relay.py: receive, forward, nothing else), the floor of this machine
 and stack. Then again at 200 Hz while a mapper retrain runs (each service arm),
@@ -219,19 +219,22 @@ def run(quick: bool = False) -> str:
     rows = []
     results = {}
     load_start = os.getloadavg()[0]
-    arms = ("svc", "busy", "pin", "phys")  # the default service, --busy-poll, --busy-poll --cpu N, --driver mujoco
+    # the default service (collision checking on), the same with it off, --busy-poll, --busy-poll --cpu N,
+    # --driver mujoco
+    arms = ("svc", "nocol", "busy", "pin", "phys")
     runs: dict[str, list[dict]] = {f"{k}{rate}": [] for k in ("relay", *arms) for rate in ("200", "1k")}
     busy_env = {"EMBODY_BUSY_POLL": "true"}
     pin_cpu = max(os.sched_getaffinity(0))  # the last CPU: the scheduler puts the client on the others
     pin_env = {**busy_env, "EMBODY_CPU": str(pin_cpu)}
     phys_env = {"EMBODY_DRIVER": "mujoco"}  # the physics arm's 1 kHz thread beside the control path
+    nocol_env = {"EMBODY_COLLISION": "false"}  # the safety filter without its collision and singularity guard
 
     def after_busy() -> None:
         time.sleep(HOLD_S + 0.3)  # the busy-polling server spins for HOLD_S after its last frame: let it stop
 
-    with relay() as rport, service() as sport, service(env=busy_env) as bport, service(env=pin_env) as pport, \
-            service(env=phys_env) as mport:
-        ports = {"svc": sport, "busy": bport, "pin": pport, "phys": mport}
+    with relay() as rport, service() as sport, service(env=nocol_env) as nport, service(env=busy_env) as bport, \
+            service(env=pin_env) as pport, service(env=phys_env) as mport:
+        ports = {"svc": sport, "nocol": nport, "busy": bport, "pin": pport, "phys": mport}
         for _ in range(ROUNDS):
             for rate, seconds, tag in ((200, s200, "200"), (1000, s1k, "1k")):
                 runs["relay" + tag].append(asyncio.run(measure(rport, rate, seconds / ROUNDS)))
@@ -265,8 +268,10 @@ def run(quick: bool = False) -> str:
         results["busy200_viser"] = asyncio.run(measure(sport, 200, s200))
     rows.append(_row("relay (floor), 200 Hz", results["relay200"]))
     rows.append(_row("service, 200 Hz", results["svc200"]))
+    rows.append(_row("service, collision checking off (EMBODY_COLLISION=false), 200 Hz", results["nocol200"]))
     rows.append(_row("relay (floor), 1 kHz", results["relay1k"]))
     rows.append(_row("service, 1 kHz", results["svc1k"]))
+    rows.append(_row("service, collision checking off (EMBODY_COLLISION=false), 1 kHz", results["nocol1k"]))
     rows.append(_row("service --busy-poll, 200 Hz", results["busy200"]))
     rows.append(_row("service --busy-poll, 1 kHz", results["busy1k"]))
     rows.append(_row(f"service --busy-poll --cpu {pin_cpu}, 200 Hz", results["pin200"]))
@@ -282,6 +287,8 @@ def run(quick: bool = False) -> str:
     rows.append(_row("service, 200 Hz, One Euro smoothing", results["svc200_euro"]))
     rows.append(_row("service + Viser scene (30 Hz render, no browser), 200 Hz", results["svc200_viser"]))
     rows.append(_row("service --busy-poll + Viser scene, 200 Hz", results["busy200_viser"]))
+    collision_cost = {rate: (results["svc" + rate]["server_p50_us"] - results["nocol" + rate]["server_p50_us"],
+                             results["svc" + rate]["p50"] - results["nocol" + rate]["p50"]) for rate in ("200", "1k")}
     euro = results["svc200_euro"]["server_p50_us"] - results["svc200"]["server_p50_us"]
     deflate = (results["svc200_deflate"]["p50"] - results["svc200"]["p50"],
                results["relay200_deflate"]["p50"] - results["relay200"]["p50"])
@@ -313,10 +320,12 @@ def run(quick: bool = False) -> str:
         "",
         "Command: `python -m bench --only latency`. Each client sends at a fixed rate and timestamps the target "
         "with the same seq on `/ws/robot`; the relay rows are a bare websockets relay (bench/relay.py). The "
-        "service runs as `embody serve --no-viser` in its own process unless the row says the scene is on. "
-        "Relay and service run side by side: the relay, the default service, the service with `--busy-poll`, "
+        "service runs as `embody serve --no-viser` in its own process unless the row says the scene is on, with "
+        "collision checking on (its default) unless the row says it is off. "
+        "Relay and service run side by side: the relay, the default service, the same with collision checking "
+        "off, the service with `--busy-poll`, "
         f"with `--busy-poll --cpu {pin_cpu}` and with `--driver mujoco` (MujocoGen3 instead of SimGen3) all up, the client taking turns between them in {ROUNDS} rounds "
-        "(200 Hz, then 1 kHz, each round a third of the 30 s / 10 s; after a busy-poll run a pause until it stops spinning); the first ten rows pool the "
+        "(200 Hz, then 1 kHz, each round a third of the 30 s / 10 s; after a busy-poll run a pause until it stops spinning); the first twelve rows pool the "
         "rounds, and \"run p50s\" gives each round's own median. `latency_us` is the server's time from "
         "receipt of the frame to the target's hand-over to the subscribers' queues. Neither offers permessage-deflate "
         "unless a row says so (the service's default, `EMBODY_WS_COMPRESSION`).",
@@ -333,6 +342,11 @@ def run(quick: bool = False) -> str:
         *verdicts("--busy-poll", "busy"),
         *verdicts(f"--busy-poll --cpu {pin_cpu}", "pin"),
         *verdicts("--driver mujoco (the physics arm's 1 kHz thread running)", "phys"),
+        *verdicts("collision checking off (EMBODY_COLLISION=false)", "nocol"),
+        f"- Collision checking (on by default) costs {collision_cost['200'][0]:.0f} us server-side at p50 and "
+        f"{collision_cost['200'][1]:.3f} ms end to end at 200 Hz ({collision_cost['1k'][0]:.0f} us, "
+        f"{collision_cost['1k'][1]:.3f} ms at 1 kHz): the default service's rows beside the ones with it off, "
+        "the same rounds.",
         f"- One Euro smoothing adds {euro:.1f} us server-side at p50 (plus its filter lag on the motion).",
         f"- permessage-deflate (off by default in both) adds {deflate[0]:.3f} ms at p50 to the service and "
         f"{deflate[1]:.3f} ms to the relay (its own rounds, beside each other): the service's messages are larger.",
