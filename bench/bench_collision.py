@@ -3,8 +3,8 @@
 The commands are what the safety filter sends for the 86 demonstration actions at 250 Hz and for a smooth
 random stream across the training ranges (the joint law first, without the guard; the stream is replayed).
 For each command: `CollisionGuard.check` (distances of the 7 self pairs and every arm capsule against the
-table and the operator's box, the swept check from the previous command, MoveIt Servo's scale, the
-condition number: one compiled call) timed alone; then the whole `SafetyFilter.filter` with and without the
+table and the operator's box, each capsule refined by its hull within 5 cm, the swept check from the previous
+command, MoveIt Servo's scale, the condition number: one compiled call) timed alone; then the whole `SafetyFilter.filter` with and without the
 guard, alternating command by command so load hits both alike. Warm: back to back; cold: each call after a
 5 ms sleep (the idle between frames at 200 Hz). For scale, Pinocchio + coal's `computeDistances` on the same
 capsules plus the two boxes (one configuration, no swept check). Last, the service's own entry point
@@ -89,7 +89,6 @@ def _service_frames(n: int) -> dict[bool, list[float]]:
 def run(quick: bool = False) -> str:
     import pinocchio as pin
 
-    from app.robots.collision import collision_model
     from app.robots.collision_guard import make_guard
     from app.robots.description import get_robot
     from app.robots.kinematics import Kinematics
@@ -151,7 +150,7 @@ def run(quick: bool = False) -> str:
     import coal
 
     kin = Kinematics(desc)
-    model = collision_model("gen3")
+    model = desc.collision
     geom = model.geometry_model(kin.model)
     boxes = []
     for o in default_scene().enabled():
@@ -178,7 +177,8 @@ def run(quick: bool = False) -> str:
         "",
         f"`python -m bench --only collision{' --quick' if quick else ''}`: {len(sent)} commands (the 86 "
         f"demonstrations at 250 Hz and a smooth random stream), {entries} distances per configuration "
-        f"({len(model.pairs)} capsule pairs for the 7 self pairs, {len(model.scene_capsules)} capsules x 2 boxes). "
+        f"({len(model.pairs)} capsule pairs for the 7 self pairs, {len(model.scene_capsules)} capsules x 2 boxes, "
+        f"each refined by its hull within 5 cm: {sum(len(h) for h in model.hulls)} hull vertices in all). "
         f"Load average {load_start[0]:.2f} at the start, {load_end[0]:.2f} at the end (1 min; "
         f"{load_start[1]:.2f} / {load_end[1]:.2f} over 5 min). Microseconds, median / p99.",
         "",

@@ -1,15 +1,20 @@
-"""The arm's collision model: capsules fitted to each link's geometry, and the link pairs worth checking.
+"""The arm's collision model: capsules fitted to each link's geometry, each with the convex hull of the mesh
+vertices it contains, and the link pairs worth checking. Every `RobotDescription` carries its model
+(`RobotDescription.collision`, built here).
 
 A capsule is a segment `a -> b` in the frame of the joint that carries the link (joint 0: the fixed base) and a
 radius: the set of points within `radius` of the segment. Every capsule is fitted to contain all vertices of
 the link's mesh (`fit_capsules`), so a distance between capsules never exceeds the distance between the meshes:
-a positive capsule distance is a proof of no contact.
+a positive capsule distance is a proof of no contact. A capsule is convex, so the hull of the vertices inside
+it lies inside it too: the hull is the tighter shape (a capsule overshoots a housing's flat end by up to its
+radius), used against the workcell; self pairs stay capsule against capsule.
 
 - Gen3: the capsules are a table in `app.robots.gen3` (`COLLISION_CAPSULES`), fitted to Kinova's meshes by
-  `python -m app.robots.collision <mesh folder>` (which prints the table); a test refits them and checks that
-  every mesh vertex lies inside. The checked pairs are the link pairs Kinova's SRDF leaves enabled
-  (`gen3.COLLISION_PAIRS`: 7 of the 28).
-- Panda, xArm7: capsules fitted at load time to the meshes of their URDFs' `<collision>` elements
+  `python -m app.robots.collision <mesh folder>` (which prints the table); the hulls are
+  `assets/gen3/collision_hulls.json` beside the meshes' licence (`... <mesh folder> --hulls FILE` writes it). A
+  test refits both and checks that every mesh vertex lies inside. The checked pairs are the link pairs Kinova's
+  SRDF leaves enabled (`gen3.COLLISION_PAIRS`: 7 of the 28).
+- Panda, xArm7: capsules and hulls fitted at load time to the meshes of their URDFs' `<collision>` elements
   (`pin.buildGeomFromUrdf`), pairs: every link pair their SRDF does not disable.
 
 `CollisionModel.packed()` gives the flat arrays `app.robots.collision_kernel` works on; `geometry_model()` the
@@ -19,23 +24,30 @@ for anyone who wants coal's distances).
 
 from __future__ import annotations
 
+import json
 import math
 import struct
 import sys
 import xml.etree.ElementTree as ET
-from dataclasses import dataclass
-from functools import cache
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 from itertools import combinations
 from pathlib import Path
 
 import coal
 import numpy as np
 import pinocchio as pin
+from scipy.spatial import ConvexHull, QhullError
 
+from app.core.atomic import write_bytes_atomic
 from app.core.errors import EmbodyError
 from app.robots import gen3
-from app.robots.description import RobotDescription, get_robot
-from app.robots.kinematics import Kinematics
+from app.robots.urdf_model import reduced_model
+
+#: The Gen3 hulls, one per row of `gen3.COLLISION_CAPSULES` (generated: module doc).
+GEN3_HULLS_PATH = Path(__file__).resolve().parent / "assets" / "gen3" / "collision_hulls.json"
+#: m; the hulls' vertices are stored rounded to this (the kernel subtracts its `HULL_MARGIN` for it)
+HULL_ROUNDING = 1e-5
 
 
 @dataclass(frozen=True)
@@ -52,7 +64,8 @@ class Capsule:
 @dataclass(frozen=True)
 class CollisionModel:
     """The capsules of one arm, the capsule pairs checked against each other, the capsules checked against the
-    scene (every capsule of a moving link: the base stands on its mounting and is not)."""
+    scene (every capsule of a moving link: the base stands on its mounting and is not), and per capsule the
+    vertices (k, 3) of the hull of the mesh vertices inside it (in the same frame; (0, 3): none)."""
 
     robot: str
     capsules: tuple[Capsule, ...]
@@ -61,15 +74,18 @@ class CollisionModel:
     scene_capsules: tuple[int, ...]  # capsule indices checked against the workcell
     parents: tuple[int, ...]  # parent joint of joints 1..n (index into 0..n)
     placements: np.ndarray  # (n, 4, 4) each joint's placement in its parent joint's frame
+    hulls: tuple[np.ndarray, ...] = field(default=(), compare=False)  # per capsule, or () for none at all
 
     @property
     def links(self) -> tuple[str, ...]:
         return tuple(dict.fromkeys(c.link for c in self.capsules))
 
-    def packed(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """(chain (n, 13): [parent, R row-major (9), p (3)] per joint; capsules (m, 8): [joint, a, b, radius];
-        pairs (k, 2) int64; scene capsules (s,) int64; reach (m, n+1): for capsule c and joint j, a bound on
-        the distance from joint j's axis to any point of c (0 where j does not move c)."""
+    def packed(self) -> tuple[np.ndarray, ...]:
+        """In `app.robots.collision_kernel`'s argument order: chain (n, 13): [parent, R row-major (9), p (3)]
+        per joint; capsules (m, 8): [joint, a, b, radius]; hull vertices (h, 3); hull ranges (m, 2) int64:
+        [start, count] per capsule; pairs (k, 2) int64; scene capsules (s,) int64; reach (m, n+1): for capsule c
+        and joint j, a bound on the distance from joint j's axis to any point of c (0 where j does not move
+        c)."""
         n = len(self.parents)
         chain = np.zeros((n, 13))
         for i in range(n):
@@ -79,7 +95,11 @@ class CollisionModel:
         caps = np.array([[c.joint, *c.a, *c.b, c.radius] for c in self.capsules], dtype=float).reshape(-1, 8)
         pairs = np.array(self.pairs, dtype=np.int64).reshape(-1, 2)
         scene = np.array(self.scene_capsules, dtype=np.int64)
-        return chain, caps, pairs, scene, self.reach_bounds()
+        hulls = self.hulls or tuple(np.zeros((0, 3)) for _ in self.capsules)
+        counts = np.array([len(h) for h in hulls], dtype=np.int64)
+        ranges = np.ascontiguousarray(np.column_stack([np.cumsum(counts) - counts, counts]), dtype=np.int64)
+        vertices = np.ascontiguousarray(np.concatenate([np.zeros((0, 3)), *hulls]), dtype=float)
+        return chain, caps, vertices, ranges, pairs, scene, self.reach_bounds()
 
     def reach_bounds(self) -> np.ndarray:
         """(m, n+1): capsule c's points lie within `reach[c, j]` of joint j's origin (so of its axis) whatever
@@ -225,6 +245,60 @@ def _candidate_axes(children: list[tuple[np.ndarray, np.ndarray]]) -> list[Axis]
     return axes
 
 
+def hull_vertices(points: np.ndarray) -> np.ndarray:
+    """The vertices of the convex hull of `points` (k, 3) (all of them where the hull is flat or degenerate)."""
+    pts = np.asarray(points, dtype=float).reshape(-1, 3)
+    if len(pts) < 5:
+        return pts.copy()
+    try:
+        return pts[ConvexHull(pts).vertices]
+    except QhullError:
+        return pts.copy()
+
+
+def inside_capsule(points: np.ndarray, a: Sequence[float], b: Sequence[float], radius: float) -> np.ndarray:
+    """Which of `points` (k, 3) lie within `radius` of the segment `a -> b`."""
+    return _segment_distances(np.asarray(points, dtype=float), np.asarray(a, float), np.asarray(b, float)) <= radius
+
+
+def _gen3_mesh(mesh_dir: Path, link: str) -> np.ndarray:
+    stem = "bracelet_no_vision_link" if link == "bracelet_link" else link
+    return load_stl(Path(mesh_dir) / f"{stem}.stl")
+
+
+def fit_gen3_hulls(mesh_dir: Path) -> list[tuple[str, list[list[float]]]]:
+    """Per row of `gen3.COLLISION_CAPSULES`: the hull of the mesh vertices inside that capsule (rounded)."""
+    rows = []
+    for link, a, b, r in gen3.COLLISION_CAPSULES:
+        v = _gen3_mesh(mesh_dir, link)
+        hull = hull_vertices(v[inside_capsule(v, a, b, r)])
+        hull = hull[np.lexsort((hull[:, 2], hull[:, 1], hull[:, 0]))]
+        rows.append((link, [[round(float(x), 5) for x in p] for p in hull]))
+    return rows
+
+
+def hulls_json(rows: list[tuple[str, list[list[float]]]]) -> bytes:
+    """The hull file's text (`GEN3_HULLS_PATH`): one hull per line."""
+    lines = [json.dumps({"link": link, "vertices": vertices}, separators=(",", ":")) for link, vertices in rows]
+    note = ("convex hulls of the mesh vertices inside each of app/robots/gen3.py's COLLISION_CAPSULES (m, in the "
+            "link's frame, rounded to 1e-5 m), from Kinova's Gen3 meshes (BSD-3-Clause, see LICENSE); generated "
+            "by python -m app.robots.collision <mesh folder> --hulls FILE")
+    return ('{"about": ' + json.dumps(note) + ',\n"hulls": [\n' + ",\n".join(lines) + "\n]}\n").encode()
+
+
+def load_gen3_hulls(path: Path = GEN3_HULLS_PATH) -> tuple[np.ndarray, ...]:
+    """The stored Gen3 hulls, checked against the capsule table they belong to."""
+    try:
+        rows = json.loads(Path(path).read_text())["hulls"]
+        hulls = tuple(np.array(row["vertices"], dtype=float).reshape(-1, 3) for row in rows)
+        links = [row["link"] for row in rows]
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise EmbodyError(f"{path}: not a readable collision hull file ({exc})") from None
+    if links != [c[0] for c in gen3.COLLISION_CAPSULES]:
+        raise EmbodyError(f"{path}: its hulls do not match gen3.COLLISION_CAPSULES; regenerate it")
+    return hulls
+
+
 def fit_gen3(mesh_dir: Path) -> list[tuple[str, tuple[float, ...], tuple[float, ...], float]]:
     """The Gen3 capsules fitted to Kinova's meshes in `mesh_dir` (the bracelet without the vision module)."""
     children: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
@@ -232,8 +306,7 @@ def fit_gen3(mesh_dir: Path) -> list[tuple[str, tuple[float, ...], tuple[float, 
         children.setdefault(j.parent, []).append((np.array(j.xyz), pin.rpy.rpyToMatrix(*j.rpy)[:, 2]))
     rows = []
     for link in gen3.LINKS[:-1]:
-        stem = "bracelet_no_vision_link" if link == "bracelet_link" else link
-        vertices = load_stl(Path(mesh_dir) / f"{stem}.stl")
+        vertices = _gen3_mesh(mesh_dir, link)
         for a, b, r in fit_capsules(vertices, _candidate_axes(children.get(link, []))):
             rows.append((link, tuple(round(float(x), 5) for x in a), tuple(round(float(x), 5) for x in b),
                          math.ceil((r + 1e-5) * 1e4) / 1e4))
@@ -254,22 +327,25 @@ def _capsule_pairs(capsules: tuple[Capsule, ...], link_pairs: tuple[tuple[str, s
                  if frozenset((capsules[i].link, capsules[j].link)) in wanted)
 
 
-def _chain(kin: Kinematics) -> tuple[tuple[int, ...], np.ndarray]:
-    model = kin.model
+def _chain(model: pin.Model, name: str) -> tuple[tuple[int, ...], np.ndarray]:
     for jid in range(1, model.njoints):
         if model.joints[jid].shortname() != "JointModelRZ" or model.joints[jid].idx_q != jid - 1:
-            raise EmbodyError(f"{kin.desc.name}: the collision kernel handles revolute-z joints in order only")
+            raise EmbodyError(f"{name}: the collision kernel handles revolute-z joints in order only")
     parents = tuple(int(model.parents[j]) for j in range(1, model.njoints))
     placements = np.stack([model.jointPlacements[j].homogeneous for j in range(1, model.njoints)])
     return parents, placements
 
 
-def _gen3_model(desc: RobotDescription, kin: Kinematics) -> CollisionModel:
+def gen3_collision_model() -> CollisionModel:
+    """The Gen3's model: `gen3.COLLISION_CAPSULES`, their stored hulls, `gen3.COLLISION_PAIRS`, on the chain of
+    `gen3.JOINTS` (the table the URDF is generated from)."""
     joint_of = {"base_link": 0, **{j.child: i + 1 for i, j in enumerate(gen3.JOINTS)}}
     caps = tuple(Capsule(link, joint_of[link], a, b, r) for link, a, b, r in gen3.COLLISION_CAPSULES)
-    parents, placements = _chain(kin)
-    return CollisionModel(desc.name, caps, gen3.COLLISION_PAIRS, _capsule_pairs(caps, gen3.COLLISION_PAIRS),
-                          tuple(i for i, c in enumerate(caps) if c.joint > 0), parents, placements)
+    parents = tuple(range(len(gen3.JOINTS)))
+    placements = np.stack([pin.SE3(pin.rpy.rpyToMatrix(*j.rpy), np.array(j.xyz)).homogeneous for j in gen3.JOINTS])
+    return CollisionModel("gen3", caps, gen3.COLLISION_PAIRS, _capsule_pairs(caps, gen3.COLLISION_PAIRS),
+                          tuple(i for i, c in enumerate(caps) if c.joint > 0), parents, placements,
+                          load_gen3_hulls())
 
 
 def _geometry_points(geometry: object) -> np.ndarray:
@@ -282,12 +358,15 @@ def _geometry_points(geometry: object) -> np.ndarray:
     return np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
 
 
-def _urdf_model(desc: RobotDescription, kin: Kinematics) -> CollisionModel:
-    """Capsules fitted to the meshes of the URDF's collision elements; pairs: the SRDF's enabled ones."""
-    model = kin.model
-    dirs = [str(desc.package_root), str(desc.package_root.parent)] if desc.package_root else []
-    geom = pin.buildGeomFromUrdf(model, str(desc.urdf_path), pin.GeometryType.COLLISION, package_dirs=dirs)
+def urdf_collision_model(name: str, urdf_path: Path, package_root: Path | None, joint_names: Sequence[str],
+                         locked_joints: Mapping[str, float]) -> CollisionModel:
+    """Capsules (and their hulls) fitted to the meshes of the URDF's collision elements, on the URDF's chain
+    reduced to `joint_names`; pairs: the SRDF's enabled ones (`../srdf/<urdf stem>.srdf` where there is one)."""
+    model = reduced_model(urdf_path, joint_names, locked_joints)
+    dirs = [str(package_root), str(package_root.parent)] if package_root else []
+    geom = pin.buildGeomFromUrdf(model, str(urdf_path), pin.GeometryType.COLLISION, package_dirs=dirs)
     caps: list[Capsule] = []
+    hulls: list[np.ndarray] = []
     children: dict[int, list[tuple[np.ndarray, np.ndarray]]] = {}
     for jid in range(1, model.njoints):
         m = model.jointPlacements[jid]
@@ -300,31 +379,30 @@ def _urdf_model(desc: RobotDescription, kin: Kinematics) -> CollisionModel:
         axes = _candidate_axes(children.get(joint, []))
         for a, b, r in fit_capsules(placed, axes):
             caps.append(Capsule(link, joint, tuple(map(float, a)), tuple(map(float, b)), float(r)))
+            hulls.append(hull_vertices(placed[inside_capsule(placed, a, b, r)]))
     links = tuple(dict.fromkeys(c.link for c in caps))
-    srdf = desc.urdf_path.parent.parent / "srdf" / f"{desc.urdf_path.stem}.srdf"
+    srdf = Path(urdf_path).parent.parent / "srdf" / f"{Path(urdf_path).stem}.srdf"
     disabled = srdf_disabled(srdf) if srdf.is_file() else set()
     parent_link = {model.frames[o.parentFrame].name: int(o.parentJoint) for o in geom.geometryObjects}
     link_pairs = tuple((x, y) for x, y in combinations(links, 2) if frozenset((x, y)) not in disabled
                        and abs(parent_link[x] - parent_link[y]) > 1)  # adjacent links always touch
-    parents, placements = _chain(kin)
+    parents, placements = _chain(model, name)
     base_joint = min(c.joint for c in caps)
-    return CollisionModel(desc.name, tuple(caps), link_pairs, _capsule_pairs(tuple(caps), link_pairs),
-                          tuple(i for i, c in enumerate(caps) if c.joint > base_joint), parents, placements)
-
-
-@cache
-def collision_model(name: str = "gen3") -> CollisionModel:
-    """The collision model of the registered robot `name`."""
-    desc = get_robot(name)
-    kin = Kinematics(desc)
-    return _gen3_model(desc, kin) if name == "gen3" else _urdf_model(desc, kin)
+    return CollisionModel(name, tuple(caps), link_pairs, _capsule_pairs(tuple(caps), link_pairs),
+                          tuple(i for i, c in enumerate(caps) if c.joint > base_joint), parents, placements,
+                          tuple(hulls))
 
 
 def main(argv: list[str]) -> int:
-    """Print the Gen3 capsule table fitted to the meshes in `argv[0]` (for `app/robots/gen3.py`)."""
-    if len(argv) != 1 or not Path(argv[0]).is_dir():
-        print("usage: python -m app.robots.collision <folder with Kinova's Gen3 STL meshes>", file=sys.stderr)
+    """Print the Gen3 capsule table fitted to the meshes in `argv[0]` (for `app/robots/gen3.py`); with
+    `--hulls FILE`, write the hulls of the current table's capsules to FILE instead."""
+    usage = "usage: python -m app.robots.collision <folder with Kinova's Gen3 STL meshes> [--hulls FILE]"
+    if len(argv) not in (1, 3) or not Path(argv[0]).is_dir() or (len(argv) == 3 and argv[1] != "--hulls"):
+        print(usage, file=sys.stderr)
         return 2
+    if len(argv) == 3:
+        write_bytes_atomic(Path(argv[2]), hulls_json(fit_gen3_hulls(Path(argv[0]))), overwrite=True)
+        return 0
     print("COLLISION_CAPSULES: Final = (")
     for link, a, b, r in fit_gen3(Path(argv[0])):
         print(f"    ({link!r}, {a}, {b}, {r}),")

@@ -1,7 +1,7 @@
 """The collision and singularity guard of the safety filter: one compiled call per command.
 
 `CollisionGuard.check(q)` takes the command the joint law (`app.robots.safety_kernel`) produced and decides,
-against the arm's collision model (`app.robots.collision`) and the workcell (`app.robots.workcell`):
+against the arm's collision model (`RobotDescription.collision`, `app.robots.collision`) and the workcell (`app.robots.workcell`):
 
 - self pairs closer than `self_threshold` (1 cm) or scene entries closer than `scene_threshold` (2 cm) and
   getting closer: the step is scaled by MoveIt Servo's law (1 at the threshold, falling exponentially to
@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from app.robots import collision_kernel as ck
-from app.robots.collision import CollisionModel, collision_model
+from app.robots.collision import CollisionModel
 from app.robots.description import RobotDescription
 from app.robots.kinematics import Kinematics
 from app.robots.workcell import Scene, default_scene
@@ -72,7 +72,8 @@ class CollisionGuard:
                  config: CollisionConfig = CollisionConfig()) -> None:
         self.model = model
         self.config = config
-        self.chain, self.capsules, self.pairs, self.scene_capsules, self.reach = model.packed()
+        (self.chain, self.capsules, self.hulls, self.hull_ranges, self.pairs, self.scene_capsules,
+         self.reach) = model.packed()
         self.tool = np.ascontiguousarray(tool_point, dtype=float)
         self._config = np.array([config.self_threshold, config.scene_threshold, config.stop_distance,
                                  config.singularity_slowdown, config.singularity_stop, config.max_evaluations],
@@ -93,8 +94,8 @@ class CollisionGuard:
         entries += [(caps[c].link, name) for c in self.model.scene_capsules for name in names]
         e = len(entries)
         d_last = np.zeros(e)
-        ck.distances(self.chain, self.capsules, self.pairs, self.scene_capsules, objects, self.q_last,
-                     self.frames, self.world, d_last)
+        ck.distances(self.chain, self.capsules, self.hulls, self.hull_ranges, self.pairs, self.scene_capsules,
+                     objects, self.q_last, self.frames, self.world, d_last)
         # one assignment per attribute, no await between them: the next command sees the new scene whole
         self.scene, self.objects, self.entries = scene, objects, tuple(entries)
         self.d_last, self.d_new = d_last, np.zeros(e)
@@ -109,16 +110,16 @@ class CollisionGuard:
     def reset(self, q: np.ndarray) -> None:
         """The arm is at `q` (arming, reset): distances and condition number from there."""
         self.q_last[:] = np.asarray(q, dtype=float)
-        ck.distances(self.chain, self.capsules, self.pairs, self.scene_capsules, self.objects, self.q_last,
-                     self.frames, self.world, self.d_last)
+        ck.distances(self.chain, self.capsules, self.hulls, self.hull_ranges, self.pairs, self.scene_capsules,
+                     self.objects, self.q_last, self.frames, self.world, self.d_last)
         self.cond[0] = ck.condition_number(self.chain, self.tool, self.frames, self.q_last)
 
     def check(self, q: np.ndarray) -> int:
         """Check the step from the last command to `q` ((dof,) contiguous float64, replaced in place by what to
         send); returns `collision_kernel.guard`'s status bits (0: unchanged)."""
-        return ck.guard(self.chain, self.capsules, self.pairs, self.scene_capsules, self.objects, self.reach,
-                        self.tool, self._config, self.q_last, q, self.d_last, self.d_new, self.cond, self.frames,
-                        self.world, self.stack, self.bound, self.info)
+        return ck.guard(self.chain, self.capsules, self.hulls, self.hull_ranges, self.pairs, self.scene_capsules,
+                        self.objects, self.reach, self.tool, self._config, self.q_last, q, self.d_last, self.d_new,
+                        self.cond, self.frames, self.world, self.stack, self.bound, self.info)
 
     @property
     def scale(self) -> float:
@@ -146,8 +147,9 @@ class CollisionGuard:
     def distances(self, q: np.ndarray) -> np.ndarray:
         """The signed distances of every entry (`entries`) at `q` (a new array)."""
         out = np.zeros(len(self.entries))
-        ck.distances(self.chain, self.capsules, self.pairs, self.scene_capsules, self.objects,
-                     np.ascontiguousarray(q, dtype=float), np.zeros_like(self.frames), np.zeros_like(self.world), out)
+        ck.distances(self.chain, self.capsules, self.hulls, self.hull_ranges, self.pairs, self.scene_capsules,
+                     self.objects, np.ascontiguousarray(q, dtype=float), np.zeros_like(self.frames),
+                     np.zeros_like(self.world), out)
         return out
 
     def condition_number(self, q: np.ndarray) -> float:
@@ -168,5 +170,5 @@ def make_guard(description: RobotDescription, scene: Scene | None = None,
     frame = kin.model.frames[kin.tool_id]
     if int(frame.parentJoint) != kin.model.njoints - 1:
         raise ValueError(f"{description.name}: the tool frame must hang on the last joint")
-    return CollisionGuard(collision_model(description.name), scene if scene is not None else default_scene(),
+    return CollisionGuard(description.collision, scene if scene is not None else default_scene(),
                           frame.placement.translation.copy(), config)

@@ -7,9 +7,18 @@ Array layouts (from `CollisionModel.packed` and `app.robots.workcell.pack`):
   every joint turns about its local z axis.
 - frames (n + 1, 12): per joint, base (0) first, `[R (9), p (3)]` in the base frame.
 - capsules (m, 8): `[joint, a (3), b (3), radius]`, the segment in the joint's frame.
+- hull vertices (h, 3) and hull ranges (m, 2) `[start, count]`: per capsule, the vertices (in its joint's frame)
+  of the convex hull of the mesh vertices it contains (count 0: none), a tighter shape for the scene checks.
 - objects (o, OBJECT_COLS): `[kind, R (9), c (3), size (3)]`: the object's frame in the base frame and its
   size: a box's half extents, a sphere's radius, a cylinder's radius and half length (along its z), nothing
   for a plane (the solid half-space below its frame's xy plane).
+
+Self pairs are capsule against capsule. A scene entry (capsule `c`, object) is the larger of two lower bounds
+on the distance from the mesh vertices inside `c` to the object: the capsule's distance, and, once that is
+below `HULL_NEAR`, the hull's separation along a few directions (`hull_object_bound`: the object's axes, and for
+a sphere or a cylinder the direction from its centre to the capsule's segment; exact for a plane and for a
+box face the hull lies over). The capsules overshoot the flat ends of the actuator housings by several
+centimetres; their hulls do not.
 
 Distances are signed (negative: overlapping by that much) and exact for capsule-capsule, capsule-sphere and
 capsule-plane; capsule-box and capsule-cylinder minimise the object's signed distance field (convex along a
@@ -38,6 +47,10 @@ _GOLD = 0.6180339887498949
 _GOLDEN_STEPS = 60
 #: m; the golden-section search stops once its interval spans this much of the segment (then subtracted)
 _SEARCH_TOL = 1e-5
+#: m; a scene entry whose capsule distance is below this is refined by its hull (every threshold is below it)
+HULL_NEAR = FAR / 2
+#: m; subtracted from a hull's bound: the stored vertices are rounded to 1e-5 m
+HULL_MARGIN = 1e-5
 
 
 @kernel("void(float64[:, ::1], float64[::1], float64[:, ::1])")
@@ -188,15 +201,74 @@ def capsule_object_distance(obj: np.ndarray, seg: np.ndarray, radius: float) -> 
     return best - (hi - lo) * length - radius
 
 
-_DIST_SIG = ("void(float64[:, ::1], float64[:, ::1], int64[:, ::1], int64[::1], float64[:, ::1], float64[::1], "
-             "float64[:, ::1], float64[:, ::1], float64[::1])")
+@kernel("UniTuple(float64, 2)(float64[::1], float64[:, ::1], int64, int64, float64, float64, float64)")
+def hull_extent(frame: np.ndarray, verts: np.ndarray, start: int, count: int, nx: float, ny: float,
+                nz: float) -> tuple[float, float]:
+    """The least and the greatest of `n . x` over the hull's vertices `verts[start:start + count]` (in the frame
+    `frame`, layout of `joint_frames`), for the base-frame direction `n`."""
+    m0 = frame[0] * nx + frame[3] * ny + frame[6] * nz  # R^T n
+    m1 = frame[1] * nx + frame[4] * ny + frame[7] * nz
+    m2 = frame[2] * nx + frame[5] * ny + frame[8] * nz
+    off = frame[9] * nx + frame[10] * ny + frame[11] * nz
+    lo = math.inf
+    hi = -math.inf
+    for k in range(start, start + count):
+        d = m0 * verts[k, 0] + m1 * verts[k, 1] + m2 * verts[k, 2]
+        lo = min(lo, d)
+        hi = max(hi, d)
+    return lo + off, hi + off
+
+
+@kernel("float64(float64[::1], float64[::1], float64[:, ::1], int64, int64, float64[::1])")
+def hull_object_bound(obj: np.ndarray, frame: np.ndarray, verts: np.ndarray, start: int, count: int,
+                      seg: np.ndarray) -> float:
+    """A lower bound on the signed distance from the hull (`verts[start:start + count]` in `frame`) to the
+    object: the largest gap between the two along the directions tried (any unit direction's gap, the hull's
+    least extent minus the object's greatest, is a lower bound; module doc). `seg`: the capsule's segment in
+    the base frame (for the direction toward a sphere's or a cylinder's centre)."""
+    kind = int(obj[0])
+    cx, cy, cz = obj[10], obj[11], obj[12]
+    best = -math.inf
+    for i in range(3):
+        if kind == SPHERE or (kind != BOX and i < 2):
+            continue  # a box: its three axes; a cylinder and a plane: their z axis
+        nx, ny, nz = obj[1 + i], obj[4 + i], obj[7 + i]
+        lo, hi = hull_extent(frame, verts, start, count, nx, ny, nz)
+        nc = nx * cx + ny * cy + nz * cz
+        if kind == PLANE:
+            best = max(best, lo - nc)  # the solid half-space below
+            continue
+        half = obj[13 + i] if kind == BOX else obj[14]
+        best = max(best, lo - (nc + half), (nc - half) - hi)
+    if SPHERE <= kind <= CYLINDER:  # a sphere or a cylinder
+        ux, uy, uz = seg[3] - seg[0], seg[4] - seg[1], seg[5] - seg[2]
+        wx, wy, wz = cx - seg[0], cy - seg[1], cz - seg[2]
+        uu = ux * ux + uy * uy + uz * uz
+        t = min(max((wx * ux + wy * uy + wz * uz) / uu, 0.0), 1.0) if uu > 1e-18 else 0.0
+        nx, ny, nz = seg[0] + t * ux - cx, seg[1] + t * uy - cy, seg[2] + t * uz - cz
+        if kind == CYLINDER:  # radial: the part across the axis
+            ax, ay, az = obj[3], obj[6], obj[9]
+            along = nx * ax + ny * ay + nz * az
+            nx, ny, nz = nx - along * ax, ny - along * ay, nz - along * az
+        norm = math.sqrt(nx * nx + ny * ny + nz * nz)
+        if norm > 1e-12:
+            nx, ny, nz = nx / norm, ny / norm, nz / norm
+            lo, _ = hull_extent(frame, verts, start, count, nx, ny, nz)
+            best = max(best, lo - (nx * cx + ny * cy + nz * cz) - obj[13])
+    return best - HULL_MARGIN
+
+
+_DIST_SIG = ("void(float64[:, ::1], float64[:, ::1], float64[:, ::1], int64[:, ::1], int64[:, ::1], int64[::1], "
+             "float64[:, ::1], float64[::1], float64[:, ::1], float64[:, ::1], float64[::1])")
 
 
 @kernel(_DIST_SIG)
-def distances(chain: np.ndarray, capsules: np.ndarray, pairs: np.ndarray, scene: np.ndarray, objects: np.ndarray,
-              q: np.ndarray, frames: np.ndarray, world: np.ndarray, out: np.ndarray) -> None:
+def distances(chain: np.ndarray, capsules: np.ndarray, hulls: np.ndarray, hull_ranges: np.ndarray, pairs: np.ndarray,
+              scene: np.ndarray, objects: np.ndarray, q: np.ndarray, frames: np.ndarray, world: np.ndarray,
+              out: np.ndarray) -> None:
     """Signed distances at `q`: `out[:k]` the self pairs, then `out[k + s * o + i]` scene capsule `s` against
-    object `i` (`frames`, `world`: scratch arrays of shapes (n + 1, 12) and (m, 6))."""
+    object `i`, refined by its hull when near (`frames`, `world`: scratch arrays of shapes (n + 1, 12) and
+    (m, 6))."""
     joint_frames(chain, q, frames)
     place_capsules(frames, capsules, world)
     k = pairs.shape[0]
@@ -206,8 +278,13 @@ def distances(chain: np.ndarray, capsules: np.ndarray, pairs: np.ndarray, scene:
     n_obj = objects.shape[0]
     for s in range(scene.shape[0]):
         c = scene[s]
+        frame = frames[int(capsules[c, 0])]
         for o in range(n_obj):
-            out[k + s * n_obj + o] = capsule_object_distance(objects[o], world[c], capsules[c, 7])
+            d = capsule_object_distance(objects[o], world[c], capsules[c, 7])
+            if d < HULL_NEAR and hull_ranges[c, 1] > 0:
+                d = max(d, hull_object_bound(objects[o], frame, hulls, hull_ranges[c, 0], hull_ranges[c, 1],
+                                             world[c]))
+            out[k + s * n_obj + o] = d
 
 
 @kernel("void(float64[:, ::1], int64[:, ::1], int64[::1], int64, float64[::1], float64[::1])")
@@ -229,14 +306,15 @@ def motion_bounds(reach: np.ndarray, pairs: np.ndarray, scene: np.ndarray, n_obj
             out[k + s * n_obj + o] = moves[scene[s]]
 
 
-_CLEAR_SIG = ("int64(float64[:, ::1], float64[:, ::1], int64[:, ::1], int64[::1], float64[:, ::1], float64[:, ::1], "
+_CLEAR_SIG = ("int64(float64[:, ::1], float64[:, ::1], float64[:, ::1], int64[:, ::1], int64[:, ::1], int64[::1], "
+              "float64[:, ::1], float64[:, ::1], "
               "float64[::1], float64[::1], float64[::1], float64[::1], float64, int64, float64[:, ::1], "
               "float64[:, ::1], float64[:, ::1], float64[::1])")
 
 
 @kernel(_CLEAR_SIG)
-def segment_clear(chain: np.ndarray, capsules: np.ndarray, pairs: np.ndarray, scene: np.ndarray,
-                  objects: np.ndarray, reach: np.ndarray, q0: np.ndarray, q1: np.ndarray, d0: np.ndarray,
+def segment_clear(chain: np.ndarray, capsules: np.ndarray, hulls: np.ndarray, hull_ranges: np.ndarray,
+                  pairs: np.ndarray, scene: np.ndarray, objects: np.ndarray, reach: np.ndarray, q0: np.ndarray, q1: np.ndarray, d0: np.ndarray,
                   d1: np.ndarray, stop: float, max_evals: int, frames: np.ndarray, world: np.ndarray,
                   stack_d: np.ndarray, bound: np.ndarray) -> int:
     """Whether every entry stays above `stop` along the joint-space segment `q0 -> q1`, given the distances
@@ -284,7 +362,7 @@ def segment_clear(chain: np.ndarray, capsules: np.ndarray, pairs: np.ndarray, sc
         mid = 0.5 * (a + b)
         for j in range(n):
             q[j] = q0[j] + mid * dq[j]
-        distances(chain, capsules, pairs, scene, objects, q, frames, world, stack_d[rows])
+        distances(chain, capsules, hulls, hull_ranges, pairs, scene, objects, q, frames, world, stack_d[rows])
         for i in range(e):
             if d0[i] > stop and stack_d[rows, i] <= stop:
                 return 0
@@ -379,7 +457,8 @@ INFO_SCALE, INFO_ENTRY, INFO_DISTANCE, INFO_COND = 0, 1, 2, 3
 
 _LN_1000 = math.log(1000.0)
 
-_GUARD_SIG = ("int64(float64[:, ::1], float64[:, ::1], int64[:, ::1], int64[::1], float64[:, ::1], float64[:, ::1], "
+_GUARD_SIG = ("int64(float64[:, ::1], float64[:, ::1], float64[:, ::1], int64[:, ::1], int64[:, ::1], int64[::1], "
+              "float64[:, ::1], float64[:, ::1], "
               "float64[::1], float64[::1], float64[::1], float64[::1], float64[::1], float64[::1], float64[::1], "
               "float64[:, ::1], float64[:, ::1], float64[:, ::1], float64[::1], float64[::1])")
 
@@ -394,8 +473,8 @@ def servo_scale(distance: float, threshold: float) -> float:
 
 
 @kernel(_GUARD_SIG)
-def guard(chain: np.ndarray, capsules: np.ndarray, pairs: np.ndarray, scene: np.ndarray, objects: np.ndarray,
-          reach: np.ndarray, tool: np.ndarray, config: np.ndarray, q0: np.ndarray, q1: np.ndarray, d0: np.ndarray,
+def guard(chain: np.ndarray, capsules: np.ndarray, hulls: np.ndarray, hull_ranges: np.ndarray, pairs: np.ndarray,
+          scene: np.ndarray, objects: np.ndarray, reach: np.ndarray, tool: np.ndarray, config: np.ndarray, q0: np.ndarray, q1: np.ndarray, d0: np.ndarray,
           d1: np.ndarray, last: np.ndarray, frames: np.ndarray, world: np.ndarray, stack_d: np.ndarray,
           bound: np.ndarray, info: np.ndarray) -> int:
     """The collision and singularity check of one step from the last command `q0` (distances `d0`, condition
@@ -431,7 +510,7 @@ def guard(chain: np.ndarray, capsules: np.ndarray, pairs: np.ndarray, scene: np.
         return 0
     self_thr, scene_thr, stop, cond_slow, cond_stop = config[0], config[1], config[2], config[3], config[4]
     max_evals = int(config[5])
-    distances(chain, capsules, pairs, scene, objects, q1, frames, world, d1)
+    distances(chain, capsules, hulls, hull_ranges, pairs, scene, objects, q1, frames, world, d1)
     cond1 = condition_number(chain, tool, frames, q1)
     s0 = math.inf
     s1 = math.inf
@@ -457,10 +536,10 @@ def guard(chain: np.ndarray, capsules: np.ndarray, pairs: np.ndarray, scene: np.
     if scale < 1.0:
         for j in range(n):
             q1[j] = q0[j] + scale * (q1[j] - q0[j])
-        distances(chain, capsules, pairs, scene, objects, q1, frames, world, d1)
+        distances(chain, capsules, hulls, hull_ranges, pairs, scene, objects, q1, frames, world, d1)
         cond1 = condition_number(chain, tool, frames, q1)
-    clear = segment_clear(chain, capsules, pairs, scene, objects, reach, q0, q1, d0, d1, stop, max_evals, frames,
-                          world, stack_d, bound)
+    clear = segment_clear(chain, capsules, hulls, hull_ranges, pairs, scene, objects, reach, q0, q1, d0, d1, stop,
+                          max_evals, frames, world, stack_d, bound)
     if clear != 1:
         status |= STOP_COLLISION
     if cond1 >= cond_stop and cond1 > cond0:

@@ -1,8 +1,9 @@
 """Robot description records: another arm is configuration, not code.
 
 A `RobotDescription` names a URDF, the actuated joints the teleoperation drives, their position, velocity and
-acceleration limits, the home configuration and the training ranges for the generated dataset. Everything that
-moves a robot (kinematics, safety filter, drivers, datasets, the scene) reads these records.
+acceleration limits, the home configuration, the training ranges for the generated dataset and the collision
+model with its checked pairs. Everything that moves a robot (kinematics, safety filter, drivers, datasets, the
+scene) reads these records.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import numpy as np
 from app.core.errors import UnknownRobotError
 from app.core.paths import shipped_urdf_dir
 from app.robots import gen3
+from app.robots.collision import CollisionModel, gen3_collision_model, urdf_collision_model
 
 
 @dataclass(frozen=True)
@@ -35,6 +37,8 @@ class RobotDescription:
     start: tuple[float, ...]  # rad, the experiment's start configuration (operator's arm stretched forward)
     tool_frame: str
     base_frame: str
+    #: Capsules, their hulls and the checked self pairs (app.robots.collision): what the collision guard checks.
+    collision: CollisionModel = field(compare=False, repr=False)
     #: Folder that `package://` mesh URIs resolve against (None: primitives only).
     package_root: Path | None = None
     #: Joints in the URDF that are not driven (fingers) and are locked at this value (rad or m).
@@ -81,6 +85,7 @@ def _gen3() -> RobotDescription:
         start=tuple(math.radians(v) for v in gen3.START_DEG),
         tool_frame=gen3.TOOL_FRAME,
         base_frame="base_link",
+        collision=gen3_collision_model(),
         continuous=tuple(continuous),
         primitive_urdf_path=shipped_urdf_dir() / "gen3_primitive.urdf",
     )
@@ -121,6 +126,7 @@ def _from_urdf(name: str, relative: str, joints: tuple[str, ...], tool: str, bas
         velocity_limits=tuple(vel), acceleration_limits=(acceleration,) * len(joints), home=home,
         training_ranges=ranges, start=home, tool_frame=tool, base_frame=base, package_root=root.parent,
         locked_joints=locked or {}, continuous=(False,) * len(joints),
+        collision=urdf_collision_model(name, urdf, root.parent, joints, locked or {}),
     )
 
 

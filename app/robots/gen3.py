@@ -82,7 +82,8 @@ BASE_HEIGHT: Final = 0.156
 
 #: Collision capsules fitted to Kinova's meshes (`shared/assets/gen3/meshes`, the bracelet without the vision
 #: module): (link, segment start, segment end (m, in the link's frame), radius (m)). Every mesh vertex lies
-#: inside its link's capsules. Regenerate with `python -m app.robots.collision <mesh folder>`.
+#: inside its link's capsules. Regenerate with `python -m app.robots.collision <mesh folder>`; each capsule's
+#: hull (the scene's tighter shape) is in `assets/gen3/collision_hulls.json` (`... <mesh folder> --hulls FILE`).
 COLLISION_CAPSULES: Final = (
     ('base_link', (0.0, 0.0, 0.0), (0.0, 0.0, 0.14148), 0.0544),
     ('shoulder_link', (0.0, 0.0, -0.0933), (0.0, 0.0, -0.03646), 0.0557),

@@ -13,6 +13,7 @@ import pinocchio as pin
 
 from app.core.errors import EmbodyError
 from app.robots.description import RobotDescription
+from app.robots.urdf_model import reduced_model
 
 
 class UnknownFrameError(EmbodyError, KeyError):
@@ -29,25 +30,12 @@ class IKResult:
     iterations: int
 
 
-def _build_model(desc: RobotDescription) -> pin.Model:
-    full = pin.buildModelFromUrdf(str(desc.urdf_path))
-    keep = set(desc.joint_names)
-    lock_ids = [jid for jid in range(1, full.njoints) if full.names[jid] not in keep]
-    if not lock_ids:
-        return full
-    q_ref = pin.neutral(full)
-    for name, value in desc.locked_joints.items():
-        if full.existJointName(name):
-            q_ref[full.joints[full.getJointId(name)].idx_q] = value
-    return pin.buildReducedModel(full, lock_ids, q_ref)
-
-
 class Kinematics:
     """Kinematics of one arm. Not thread-safe (one `pin.Data`): give each thread its own instance."""
 
     def __init__(self, desc: RobotDescription) -> None:
         self.desc = desc
-        self.model = _build_model(desc)
+        self.model = reduced_model(desc.urdf_path, desc.joint_names, desc.locked_joints)
         if self.model.nq != desc.dof:
             raise EmbodyError(f"{desc.name}: URDF gives {self.model.nq} position variables, expected {desc.dof}")
         names = [self.model.names[j] for j in range(1, self.model.njoints)]

@@ -13,7 +13,6 @@ from hypothesis import strategies as st
 
 from app.operator.actions import ACTIONS, action_trajectory
 from app.robots import collision_kernel as ck
-from app.robots.collision import collision_model
 from app.robots.collision_guard import CollisionConfig, make_guard
 from app.robots.description import get_robot
 from app.robots.kinematics import Kinematics
@@ -23,7 +22,7 @@ from tests.robots.collision_oracle import CoalOracle
 
 GEN3 = get_robot("gen3")
 KIN = Kinematics(GEN3)
-MODEL = collision_model("gen3")
+MODEL = get_robot("gen3").collision
 LOWER, UPPER = GEN3.limits()
 START = np.array(GEN3.start)
 #: large steps (up to ~0.9 rad per call) so that a step can jump across a thin object
@@ -74,7 +73,7 @@ def test_the_known_collisions_are_in_contact_for_both_models():
 
 @pytest.mark.parametrize(("start", "target", "names"), [
     (WRIST_START, WRIST_INTO_BASE, {"base_link", "bracelet_link"}),
-    (START, FOREARM_INTO_TABLE, {"forearm_link", "table"}),
+    (START, FOREARM_INTO_TABLE, {"table"}),  # the wrist or the forearm, whichever the hulls bring first
 ])
 @pytest.mark.parametrize("config", [SafetyConfig(), FAST], ids=["normal", "fast"])
 def test_a_stream_into_a_known_collision_never_gets_there(start, target, names, config):
@@ -151,7 +150,7 @@ def test_a_jump_across_a_thin_wall_is_held():
 
 
 def test_moving_away_from_a_near_contact_goes_at_full_speed():
-    near = np.radians([15.0, 116.6, 60.0, -105.0, -45.0, -30.0, 0.0])
+    near = np.radians([15.0, 121.0, 60.0, -105.0, -45.0, -30.0, 0.0])
     guard = make_guard(GEN3)
     assert 0.0 < guard.nearest(near)[2] < 0.02
     f = _filter(start=near)
@@ -205,19 +204,23 @@ def test_a_stream_into_the_stretched_singularity_holds_before_30_and_leaves_free
 
 def test_every_demonstration_action_is_never_stopped_and_unchanged_unless_it_nears_the_table():
     """No demonstration is held; one that never brings a link within the scene threshold of the table (by the
-    model, along its planned path) is sent bit for bit as without the guard; the others are only slowed."""
+    model, along its planned path) is sent bit for bit as without the guard. One does: shoulder extension with
+    the elbow low brings the upper arm's elbow housing 1.82 cm from the table (the hulls' distance, which is
+    Kinova's meshes' own: test_collision_model), inside MoveIt Servo's 2 cm; it is slowed on the way down
+    (by at most 0.5 deg behind the unguarded filter), still reaches its lowest pose and ends where it would."""
     threshold = CollisionConfig().scene_threshold
     guard = make_guard(GEN3)
     slowed, near = set(), set()
     for action in ACTIONS:
         t, q = action_trajectory(action, 250.0)
-        if min(guard.distances(qi).min() for qi in q) < threshold:
+        planned = min(guard.distances(qi).min() for qi in q)
+        if planned < threshold:
             near.add(action.name)
         f = SafetyFilter(GEN3, collision=make_guard(GEN3))
         plain = SafetyFilter(GEN3)
         f.arm(q[0], 0.0)
         plain.arm(q[0], 0.0)
-        same = True
+        same, lag, sent = True, 0.0, math.inf
         for ti, qi in zip(t, q, strict=True):
             r, p = f.filter(qi, ti + 0.004), plain.filter(qi, ti + 0.004)
             assert r.accepted, (action.name, r.actions)
@@ -226,9 +229,17 @@ def test_every_demonstration_action_is_never_stopped_and_unchanged_unless_it_nea
                 slowed.add(action.name)
                 assert "/table:" in w and float(w.rsplit(":", 1)[1]) < threshold
             same &= np.array_equal(r.q, p.q)
+            lag = max(lag, float(np.abs(r.q - p.q).max()))
+            sent = min(sent, float(guard.distances(r.q).min()))
         assert same or action.name in slowed
-    assert slowed == near
-    assert len(slowed) <= 4  # of 86: where the capsules come within 2 cm of the table (see README)
+        if action.name in slowed:
+            assert lag < math.radians(0.5), (action.name, math.degrees(lag))
+            assert sent == pytest.approx(planned, abs=1e-9)  # the lowest pose is reached
+            np.testing.assert_array_equal(r.q, p.q)  # and it ends where it would
+    assert slowed == near == {"shoulder-extension-15@low"}  # of 86
+    low = min(guard.distances(qi).min() for qi in action_trajectory(
+        next(a for a in ACTIONS if a.name == "shoulder-extension-15@low"), 250.0)[1])
+    assert low == pytest.approx(0.0182, abs=5e-4)
 
 
 def test_the_reach_experiments_poses_pass_unchanged():

@@ -14,7 +14,6 @@ import pytest
 import websockets
 
 from app.operator.angles import PLAUSIBLE_HIGH_DEG, PLAUSIBLE_LOW_DEG
-from app.robots.collision import collision_model
 from app.robots.kinematics import Kinematics
 from tests.live import server_settings
 from tests.robots.collision_oracle import CoalOracle
@@ -59,7 +58,7 @@ def test_random_and_edge_of_range_operator_motion_never_yields_a_target_in_conta
 
         asyncio.run(scenario())
         assert len(targets) > 1000
-        oracle = CoalOracle(collision_model("gen3"), Kinematics(service.description), service.scene)
+        oracle = CoalOracle(service.description.collision, Kinematics(service.description), service.scene)
         worst = min(oracle.min_distance(q) for q in targets)
         assert worst > 0.0
         steps = [(a, b) for a, b in zip(targets, targets[1:], strict=False) if not np.array_equal(a, b)]
@@ -114,5 +113,5 @@ def test_collision_reports_reach_the_target_and_are_events_at_most_twice_a_secon
     assert events and all(e["distance_m"] < 0.02 and e["pair"][1] == "table" for e in events)
     for kind in {e["kind"] for e in events}:
         assert sum(e["kind"] == kind for e in events) <= elapsed / GUARD_EVENT_INTERVAL + 1
-    oracle = CoalOracle(collision_model("gen3"), Kinematics(service.description), service.scene)
+    oracle = CoalOracle(service.description.collision, Kinematics(service.description), service.scene)
     assert min(oracle.min_distance(np.array(m["q"])) for m in messages) > 0.0
