@@ -3,7 +3,9 @@
 Each job is a `multiprocessing` spawn child running `app.learning.jobs.run_training_job` at a lower CPU
 priority with one torch thread; progress comes back over a one-way pipe. A finished job leaves a new bundle in
 `models/` (not an active one); a cancelled or killed job leaves nothing (the job writes atomically) and is
-marked `cancelled` or `failed`.
+marked `cancelled` or `failed`. The manager remembers every running job and the newest `keep_finished`
+finished ones (`KEEP_FINISHED`); older finished records are forgotten as new ones finish, so a long session's
+job list stays bounded (their bundles stay in `models/`).
 
 What this process holds of a job's child (the pipe's read end, the process's sentinel and its launch pipe) is
 closed when the child has ended and before the job's final state is published, so a job that reads as finished
@@ -31,6 +33,9 @@ JobState = Literal["queued", "running", "succeeded", "failed", "cancelled"]
 
 #: How long a child may take to exit after its last message before it is terminated.
 EXIT_GRACE_S = 10.0
+#: Finished job records a manager keeps (the newest); queued and running ones are always kept.
+KEEP_FINISHED = 100
+ACTIVE_STATES: frozenset[str] = frozenset({"queued", "running"})
 
 
 @dataclass
@@ -55,6 +60,19 @@ class TrainingJob:
         d["recordings"] = [str(p) for p in self.spec.recordings]
         d["losses"] = self.losses[-200:]
         return d
+
+
+def prune_finished(jobs: dict[str, TrainingJob], keep: int) -> list[str]:
+    """Remove from `jobs` all but the `keep` newest finished jobs (by `finished`, then `created`); queued and
+    running jobs stay. Returns the removed ids, oldest first."""
+    done = [job for job in jobs.values() if job.state not in ACTIVE_STATES]
+    if len(done) <= keep:
+        return []
+    done.sort(key=lambda job: (job.finished or job.created, job.created))
+    removed = [job.id for job in done[:len(done) - keep]]
+    for job_id in removed:
+        del jobs[job_id]
+    return removed
 
 
 def _reporter(conn: Connection) -> Report:
@@ -128,9 +146,10 @@ class _Run:
 
 
 class TrainingManager:
-    def __init__(self, out_dir: Path, on_event: Any = None) -> None:
+    def __init__(self, out_dir: Path, on_event: Any = None, keep_finished: int = KEEP_FINISHED) -> None:
         self.out_dir = Path(out_dir)
-        self.jobs: dict[str, TrainingJob] = {}
+        self.keep_finished = keep_finished
+        self.jobs: dict[str, TrainingJob] = {}  # running ones and the newest `keep_finished` finished ones
         self._runs: dict[str, _Run] = {}  # jobs whose child has not been released yet
         self._pids: dict[str, int | None] = {}
         self._ctx = mp.get_context("spawn")
@@ -220,9 +239,18 @@ class TrainingManager:
             except Exception as exc:  # the bundle is there but unreadable: say so
                 state, error = "failed", f"new bundle unreadable: {exc}"
         job.state, job.error, job.finished = state, error, time.time()
+        with self._lock:
+            for job_id in prune_finished(self.jobs, self.keep_finished):
+                self._pids.pop(job_id, None)
         if self._on_event:
             self._on_event("training", f"job {job.id} {job.state}", job=job.id, state=job.state,
                            bundle=job.bundle_id)
+
+    def recent(self) -> list[TrainingJob]:
+        """The jobs it remembers, newest first (a copy: safe beside jobs starting and finishing)."""
+        with self._lock:
+            jobs = list(self.jobs.values())
+        return sorted(jobs, key=lambda job: job.created, reverse=True)
 
     def get(self, job_id: str) -> TrainingJob:
         try:
@@ -241,7 +269,7 @@ class TrainingManager:
         return job
 
     def pid(self, job_id: str) -> int | None:
-        return self._pids[job_id]
+        return self._pids.get(job_id)
 
     def shutdown(self) -> None:
         """Stop every running job; each one's watcher reaps its process and closes its descriptors."""

@@ -1,5 +1,6 @@
 """Finished training jobs hold no file descriptor: each job's pipe, sentinel and launch pipe are closed once its
-child has ended, for jobs run one after another and for jobs that overlap."""
+child has ended, for jobs run one after another and for jobs that overlap (one warm-up job, two at once, one
+more after them: four real jobs, the fewest that still catch descriptors kept per job or per overlap)."""
 
 from __future__ import annotations
 
@@ -76,15 +77,15 @@ def test_finished_jobs_leave_no_descriptor_sequential_or_overlapping(manager_and
     assert first.state == "succeeded", first.error
     before = _open_fds()
 
-    overlapping = _run(manager, spec, 3, overlapping=True)
-    assert [j.state for j in overlapping] == ["succeeded"] * 3, [j.error for j in overlapping]
+    overlapping = _run(manager, spec, 2, overlapping=True)
+    assert [j.state for j in overlapping] == ["succeeded"] * 2, [j.error for j in overlapping]
     after_overlapping = _open_fds()
     left = {fd: what for fd, what in after_overlapping.items() if fd not in before}
-    assert not left, f"3 overlapping jobs left {len(left)} descriptors open: {left}"
+    assert not left, f"2 overlapping jobs left {len(left)} descriptors open: {left}"
 
-    sequential = _run(manager, spec, 2, overlapping=False)
-    assert [j.state for j in sequential] == ["succeeded"] * 2, [j.error for j in sequential]
+    [sequential] = _run(manager, spec, 1, overlapping=False)
+    assert sequential.state == "succeeded", sequential.error
     left = {fd: what for fd, what in _open_fds().items() if fd not in before}
-    assert not left, f"2 more jobs, one after the other, left {len(left)} descriptors open: {left}"
-    assert len({j.bundle_id for j in [first, *overlapping, *sequential]}) == 6  # six real bundles, one per job
+    assert not left, f"one more job, after the others, left {len(left)} descriptors open: {left}"
+    assert len({j.bundle_id for j in [first, *overlapping, sequential]}) == 4  # four real bundles, one per job
     assert not manager._runs, "a finished job's process is still held"

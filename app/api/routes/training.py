@@ -36,7 +36,7 @@ def start_training(request: TrainingRequest, service: ServiceDep, store: Recordi
 
 @router.get("")
 def list_jobs(service: ServiceDep) -> list[dict]:
-    return [job.public() for job in sorted(service.training.jobs.values(), key=lambda j: j.created, reverse=True)]
+    return [job.public() for job in service.training.recent()]
 
 
 @router.get("/{job_id}", responses=responses(404))
