@@ -216,6 +216,7 @@ ROUNDS = 3  # the relay and the service alternate, so a change in the machine's 
 
 def run(quick: bool = False) -> str:
     s200, s1k = (5.0, 5.0) if quick else (30.0, 10.0)  # in all, per configuration, split into ROUNDS runs
+    single = s200 / 2  # each configuration measured on its own after the rounds (a retrain's: s200 / 3)
     rows = []
     results = {}
     load_start = os.getloadavg()[0]
@@ -249,7 +250,7 @@ def run(quick: bool = False) -> str:
         for arm in ("svc", "busy", "pin"):
             job = _start_retrain(ports[arm])
             time.sleep(3.0)  # let the training process get going
-            results[arm + "200_train"] = asyncio.run(measure(ports[arm], 200, s200 / 2))
+            results[arm + "200_train"] = asyncio.run(measure(ports[arm], 200, s200 / 3))
             state = httpx.get(f"http://127.0.0.1:{ports[arm]}/api/training/{job}").json()
             results[arm + "200_train_state"] = f"{state['state']}, step {state['step']}"
             httpx.delete(f"http://127.0.0.1:{ports[arm]}/api/training/{job}")
@@ -261,11 +262,11 @@ def run(quick: bool = False) -> str:
             zipped["svc"].append(asyncio.run(measure(sport, 200, s200 / ROUNDS / 3)))
         results["relay200_deflate"], results["svc200_deflate"] = _pool(zipped["relay"]), _pool(zipped["svc"])
     with service(["--smoothing", "one_euro"]) as sport:
-        results["svc200_euro"] = asyncio.run(measure(sport, 200, s200))
+        results["svc200_euro"] = asyncio.run(measure(sport, 200, single))
     with service(viser=True) as sport:
-        results["svc200_viser"] = asyncio.run(measure(sport, 200, s200))
+        results["svc200_viser"] = asyncio.run(measure(sport, 200, single))
     with service(viser=True, env=busy_env) as sport:
-        results["busy200_viser"] = asyncio.run(measure(sport, 200, s200))
+        results["busy200_viser"] = asyncio.run(measure(sport, 200, single))
     rows.append(_row("relay (floor), 200 Hz", results["relay200"]))
     rows.append(_row("service, 200 Hz", results["svc200"]))
     rows.append(_row("service, collision checking off (EMBODY_COLLISION=false), 200 Hz", results["nocol200"]))
@@ -326,7 +327,9 @@ def run(quick: bool = False) -> str:
         "off, the service with `--busy-poll`, "
         f"with `--busy-poll --cpu {pin_cpu}` and with `--driver mujoco` (MujocoGen3 instead of SimGen3) all up, the client taking turns between them in {ROUNDS} rounds "
         "(200 Hz, then 1 kHz, each round a third of the 30 s / 10 s; after a busy-poll run a pause until it stops spinning); the first twelve rows pool the "
-        "rounds, and \"run p50s\" gives each round's own median. `latency_us` is the server's time from "
+        "rounds, and \"run p50s\" gives each round's own median; the rows after them run alone, 200 Hz for "
+        f"{s200 / 3:.0f} s with a retrain, {single:.0f} s otherwise (the deflate rounds {s200 / 3:.0f} s in all "
+        "each). `latency_us` is the server's time from "
         "receipt of the frame to the target's hand-over to the subscribers' queues. Neither offers permessage-deflate "
         "unless a row says so (the service's default, `EMBODY_WS_COMPRESSION`).",
         f"Load average at the start: {load_start:.2f}.",
