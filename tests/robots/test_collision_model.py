@@ -14,6 +14,7 @@ from scipy.spatial import ConvexHull
 from app.robots import collision_kernel as ck
 from app.robots import gen3
 from app.robots.collision import (
+    GEN3_HULLS_PATH,
     fit_gen3,
     fit_gen3_hulls,
     inside_capsule,
@@ -21,6 +22,7 @@ from app.robots.collision import (
     load_stl,
     srdf_disabled,
 )
+from app.robots.collision import main as collision_main
 from app.robots.collision_guard import make_guard
 from app.robots.description import get_robot
 from app.robots.kinematics import Kinematics
@@ -74,6 +76,17 @@ def test_the_stored_hulls_are_what_the_fit_gives():
     assert [link for link, _ in fitted] == [c.link for c in MODEL.capsules]
     for (_link, vertices), hull in zip(fitted, stored, strict=True):
         np.testing.assert_array_equal(np.array(vertices), hull)
+
+
+@needs_assets
+def test_the_generator_writes_the_tracked_hull_file_and_refuses_bad_usage(tmp_path, capsys):
+    out = tmp_path / "hulls.json"
+    assert collision_main([str(ASSETS / "meshes"), "--hulls", str(out)]) == 0
+    assert out.read_bytes() == GEN3_HULLS_PATH.read_bytes()
+    assert collision_main([str(ASSETS / "meshes"), "--hull", str(out)]) == 2
+    assert collision_main([str(tmp_path / "missing")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and all(line.startswith("usage: python -m app.robots.collision") for line in err)
 
 
 @needs_assets
