@@ -328,7 +328,7 @@ def run(quick: bool = False) -> str:
         f"with `--busy-poll --cpu {pin_cpu}` and with `--driver mujoco` (MujocoGen3 instead of SimGen3) all up, the client taking turns between them in {ROUNDS} rounds "
         "(200 Hz, then 1 kHz, each round a third of the 30 s / 10 s; after a busy-poll run a pause until it stops spinning); the first twelve rows pool the "
         "rounds, and \"run p50s\" gives each round's own median; the rows after them run alone, 200 Hz for "
-        f"{s200 / 3:.0f} s with a retrain, {single:.0f} s otherwise (the deflate rounds {s200 / 3:.0f} s in all "
+        f"{s200 / 3:.3g} s with a retrain, {single:.3g} s otherwise (the deflate rounds {s200 / 3:.3g} s in all "
         "each). `latency_us` is the server's time from "
         "receipt of the frame to the target's hand-over to the subscribers' queues. Neither offers permessage-deflate "
         "unless a row says so (the service's default, `EMBODY_WS_COMPRESSION`).",
