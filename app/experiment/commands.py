@@ -1,4 +1,5 @@
-"""`embody experiment reach`: the paper's target-reaching experiment through the real service."""
+"""`embody experiment reach`: the paper's target-reaching experiment through the real service; `embody experiment
+calibration`: other people through the console's calibration flow."""
 
 from __future__ import annotations
 
@@ -20,4 +21,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     reach.add_argument("--driver", default="sim", help="the arm: sim (kinematic) or mujoco (physics)")
     reach.add_argument("--model", default=None, help="bundle (default models/default.safetensors)")
     reach.add_argument("--out", default="reports/experiment")
+    reach.add_argument("--merge", nargs="+", metavar="DIR", default=None,
+                       help="run nothing: one report (in --out) from earlier runs' reach_trials.json in DIR ...")
     reach.set_defaults(func=lazy("app.experiment.reach:cli_main"))
+    calib = sub.add_parser("calibration", help="simulated people go through the console's calibration flow; "
+                           "their held-out figures without and after it")
+    calib.add_argument("--profiles", default="2,3,4", help="operator profiles, comma-separated")
+    calib.add_argument("--steps", type=int, default=None, help="fine-tune steps (default: the job's)")
+    calib.add_argument("--seed", type=int, default=0)
+    calib.add_argument("--model", default=None, help="bundle (default models/default.safetensors)")
+    calib.add_argument("--out", default="reports/experiment")
+    calib.set_defaults(func=lazy("app.experiment.calibration:cli_main"))

@@ -10,6 +10,12 @@ through the target surface from the front, inside its area (the simulated person
 moves in along the normal); at contact we score the Euclidean distance from the target centre (cm) and the cosine similarity of
 the tool's approach axis with the surface's inward normal. A target not touched within `timeout_s` counts as a
 miss, scored at the closest approach. The table is written beside the paper's figures.
+
+The run's files (`reach.md`, `reach.json`: the contacts per pipeline, `reach_trials.json`: every trial with its
+task time, model and the run's settings) are each written atomically. `--merge DIR ...` writes one report from
+earlier runs' `reach_trials.json` (e.g. one run per participant, each short enough for a time-boxed session):
+the participants' random streams are seeded by (seed, participant, trial), so the merged trials are the ones a
+single run with the same settings makes.
 """
 
 from __future__ import annotations
@@ -27,6 +33,7 @@ import numpy as np
 import pinocchio as pin
 
 from app.console.targets import TARGETS, in_area, orientation_similarity, signed_distance
+from app.core.atomic import write_bytes_atomic
 from app.core.config import Settings
 from app.core.paths import models_dir
 from app.embedded import run_server
@@ -235,7 +242,83 @@ def report(results: dict[str, list[TrialLog]], settings: dict[str, Any]) -> str:
     return "\n".join(parts) + "\n"
 
 
+TRIALS_FILE = "reach_trials.json"
+
+
+def trials_json(results: dict[str, list[TrialLog]], settings: dict[str, Any]) -> dict[str, Any]:
+    """The run's trials, as `reach_trials.json` holds them."""
+    return {"settings": settings, "pipelines": {k: [asdict(log) for log in v] for k, v in results.items()}}
+
+
+def load_trials(path: Path) -> tuple[dict[str, list[TrialLog]], dict[str, Any]]:
+    """One run's `reach_trials.json` -> (trials per pipeline, settings). Raises ValueError on a file that is
+    not one."""
+    try:
+        doc = json.loads(path.read_text())
+        results = {k: [TrialLog([Contact(**c) for c in log["contacts"]], float(log["task_time_s"]),
+                                log.get("model_id")) for log in logs]
+                   for k, logs in doc["pipelines"].items()}
+        return results, dict(doc["settings"])
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise ValueError(f"{path}: not a reach experiment's trials file ({exc})") from exc
+
+
+def merge_runs(runs: list[tuple[dict[str, list[TrialLog]], dict[str, Any]]]) -> tuple[
+        dict[str, list[TrialLog]], dict[str, Any]]:
+    """Combine runs made with the same settings (participants aside): trials per pipeline in participant and
+    trial order, the participants joined. A run that repeats a participant of another, or differs in trials,
+    timeout, seed, driver or model, is refused (ValueError): its trials would not be one experiment's."""
+    merged: dict[str, list[TrialLog]] = {}
+    keys = ("trials", "timeout", "seed", "driver")
+    first = runs[0][1]
+    seen: dict[str, set[int]] = {}
+    for results, settings in runs:
+        for key in keys:
+            if settings.get(key) != first.get(key):
+                raise ValueError(f"runs differ in {key}: {first.get(key)!r} and {settings.get(key)!r}")
+        for pipeline, logs in results.items():
+            for log in logs:
+                if any(other.model_id != log.model_id for other in merged.get(pipeline, [])[:1]):
+                    raise ValueError(f"{pipeline}: runs used different models "
+                                     f"({merged[pipeline][0].model_id} and {log.model_id})")
+                merged.setdefault(pipeline, []).append(log)
+            ps = {log.contacts[0].participant for log in logs if log.contacts}
+            if seen.setdefault(pipeline, set()) & ps:
+                raise ValueError(f"{pipeline}: participant {sorted(seen[pipeline] & ps)} is in more than one run")
+            seen[pipeline] |= ps
+    for logs in merged.values():
+        logs.sort(key=lambda log: (log.contacts[0].participant, log.contacts[0].trial) if log.contacts else (0, 0))
+    participants = sorted(set().union(*seen.values())) if seen else []
+    pipelines = [k for k in ("vae", "baseline") if k in merged] + [k for k in merged if k not in ("vae", "baseline")]
+    settings = {"participants": ",".join(map(str, participants)), "trials": first.get("trials"),
+                "pipeline": "both" if len(pipelines) == 2 else pipelines[0], "timeout": first.get("timeout"),
+                "seed": first.get("seed"), "driver": first.get("driver")}
+    return {k: merged[k] for k in pipelines}, settings
+
+
+def write_outputs(out: Path, results: dict[str, list[TrialLog]], settings: dict[str, Any]) -> str:
+    """The report, the contacts and the trials, each file written atomically (replacing an earlier run's)."""
+    text = report(results, settings)
+    contacts = {k: [asdict(c) for log in v for c in log.contacts] for k, v in results.items()}
+    write_bytes_atomic(out / "reach_trials.json", json.dumps(trials_json(results, settings), indent=1).encode(),
+                       overwrite=True)
+    write_bytes_atomic(out / "reach.json", json.dumps(contacts, indent=1).encode(), overwrite=True)
+    write_bytes_atomic(out / "reach.md", text.encode(), overwrite=True)
+    return text
+
+
 def cli_main(args: Any) -> int:
+    out = Path(args.out)
+    if args.merge:
+        try:
+            results, settings = merge_runs([load_trials(Path(d) / TRIALS_FILE) for d in args.merge])
+        except ValueError as exc:
+            print(f"embody experiment reach --merge: {exc}", file=sys.stderr)
+            return 2
+        text = write_outputs(out, results, settings)
+        print(text)
+        print(f"wrote {out / 'reach.md'}")
+        return 0
     numbers = args.participants.split(",")
     for number in numbers:  # an unknown one is refused before any server starts
         get_profile(number)
@@ -250,14 +333,9 @@ def cli_main(args: Any) -> int:
         print(f"== {pipeline} pipeline, {args.driver} driver", flush=True)
         results[pipeline] = run_experiment(pipeline, profiles, args.trials, args.timeout, args.settle, args.seed,
                                            Path(args.model) if args.model else None, args.driver)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     settings = {"participants": args.participants, "trials": args.trials, "pipeline": args.pipeline,
                 "timeout": args.timeout, "seed": args.seed, "driver": args.driver}
-    text = report(results, settings)
-    (out / "reach.md").write_text(text)
-    (out / "reach.json").write_text(json.dumps({k: [asdict(c) for log in v for c in log.contacts]
-                                                for k, v in results.items()}, indent=1))
+    text = write_outputs(out, results, settings)
     print(text)
     print(f"wrote {out / 'reach.md'}")
     return 0

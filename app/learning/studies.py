@@ -17,8 +17,11 @@ measured by passing its own trainer.
   M minutes is a prefix of one seeded order of demonstration actions (the 86's training actions, shuffled,
   then further random mimicable multi-joint actions drawn for this study, mimicked by profile 1), cut where
   its pairs (40 Hz) reach M minutes; the 86's validation actions validate every run. Each run trains with the
-  same optimiser step budget (`DEMO_STEPS`, the current method's 500 epochs of the 86 actions), so a longer
+  same optimiser step budget (`DEMO_STEPS`, the default method's schedule on its own pairs), so a longer
   demonstration is not also a longer training.
+* `person_heldout(pipelines, profile)`: another person's held-out figures, the 86 actions' test split as that
+  profile mimics it, leaving out the actions they demonstrated; what a calibration is judged on
+  (app/experiment/calibration.py runs the console's calibration flow and measures it with this).
 """
 
 from __future__ import annotations
@@ -37,7 +40,7 @@ from app.learning.measures import pipeline_errors
 from app.learning.operator_dataset import build_operator_dataset
 from app.learning.sweeps import N_POSES, Pipeline, correspondence_sweeps
 from app.learning.train import METHODS, PairArrays, as_pairs, train_baseline, train_mapper, trained_ranges
-from app.operator.actions import MULTI_SEED, random_actions
+from app.operator.actions import ACTIONS, MULTI_SEED, get_action, random_actions
 from app.robots.description import get_robot
 from app.robots.kinematics import Kinematics
 
@@ -47,9 +50,9 @@ PAIR_RATE_HZ: Final = 40.0
 DEMO_MINUTES: Final = (2.0, 5.0, 10.0, 20.0, 40.0)
 DEMO_POOL_SEED: Final = 4242  # random demonstration actions of the data-efficiency study (not 86, not section 6's)
 DEMO_FIRST_ID: Final = 3000
-#: Optimiser steps of every data-efficiency run: the current method's 500 epochs of batch 256 over the 86
-#: actions' 12,367 training pairs.
-DEMO_STEPS: Final = 500 * 49
+#: Optimiser steps of every data-efficiency run: the default method's schedule (train.METHODS["default"], 150
+#: epochs of batch 256) over the 22,637 training pairs it ships with (the 86 actions and the 48 extra ones).
+DEMO_STEPS: Final = 150 * 89
 NOVEL_ACTIONS: Final = 20
 
 #: (key, label, unit, better): the figures of `mapping_figures`, in report order; better is "low" or "high".
@@ -189,6 +192,20 @@ def bundle_pipelines(bundle: Any) -> dict[str, Pipeline]:
     if bundle.baseline is not None:
         out["baseline"] = FastPipeline(bundle, use_baseline=True).batch
     return out
+
+
+def person_heldout(pipelines: dict[str, Pipeline], profile: int, *, seed: int = 0, exclude: Sequence[str] = (),
+                   data: Any = None) -> dict[str, dict[str, Any]]:
+    """{label: pipeline_errors} of each pipeline on `profile`'s mimicry (seed `seed`) of the 86 actions' test
+    split, without the actions named in `exclude` (a calibration's own takes). `data`: that dataset, if built."""
+    ds = data if data is not None else build_operator_dataset(profile=profile, seed=seed, progress=False,
+                                                              actions=ACTIONS)
+    left_out = [get_action(name).id for name in exclude]
+    mask = (ds.split == 2) & ~np.isin(ds.action_id, left_out)
+    if not mask.any():
+        raise ValueError(f"profile {profile}: no held-out test pairs left")
+    kin = Kinematics(get_robot("gen3"))
+    return {label: _errors(kin, ds, mask, pipe) for label, pipe in pipelines.items()}
 
 
 # -- data efficiency --------------------------------------------------------------------------------------------

@@ -1,0 +1,63 @@
+"""`embody experiment calibration` at a tiny size: a simulated profile-2 person goes through the console's
+calibration flow (one take, a short fine-tune job) on a live server, and both bundles are measured on that
+person's held-out actions."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from app.cli import main
+from app.experiment.calibration import report, run_calibration
+from app.learning.bundle import load_bundle
+from app.learning.operator_dataset import build_operator_dataset
+from app.learning.studies import person_heldout
+from app.operator.actions import get_action
+from tests.live import require_default_bundle
+
+TAKE = "elbow-flexion-30@forward"
+HELD_OUT = ("elbow-flexion-15@low", "multi-joint-08")  # two of the 86's test actions (split seed 0)
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(240)
+def test_one_take_calibration_runs_the_console_flow_and_measures_both_bundles(tmp_path):
+    bundle = require_default_bundle()
+    data = build_operator_dataset(profile=2, seed=0, progress=False,
+                                  actions=tuple(get_action(a) for a in HELD_OUT + (TAKE,)))
+    r = run_calibration(2, bundle, steps=20, actions=(TAKE,), eval_data=data)
+    base = load_bundle(bundle)
+    assert r["model"] == base.id and r["parent"] == base.id and r["calibrated_model"] != base.id
+    # one take of a 3-pose action at 40 Hz pairs: seconds of demonstration, well under the 2 minutes
+    assert 40 < r["pairs"] < 40 * 30 and r["demonstration_s"] == pytest.approx(r["pairs"] / 40.0)
+    assert r["frames_sent"] > 60 and 0.05 < r["lag_s"] < 1.0
+    assert r["fine_tune_loss"]["latent"] == 1.0  # what the job trains (recorded in the new bundle)
+    assert set(r["retrain_metrics"]) == {"before", "after"}
+    # the held-out frames are the test actions', never the calibration take's
+    held = (data.split == 2) & (data.action_id != get_action(TAKE).id)
+    assert r["heldout_frames"] == int(held.sum()) > 0
+    for key in ("tool_cm_median", "tool_cm_p95", "joint_mae_mean_deg"):
+        assert np.isfinite(r["without"][key]) and np.isfinite(r["after"][key])
+    assert r["after"] != r["without"]  # the fine-tuned mapper is what was measured
+    text = report([r])
+    assert f"| 2 | {base.id} -> {r['calibrated_model']} |" in text and ("PASS" in text or "MISS" in text)
+
+
+def test_person_heldout_leaves_out_the_demonstrated_actions():
+    data = build_operator_dataset(profile=3, seed=0, progress=False,
+                                  actions=tuple(get_action(a) for a in HELD_OUT))
+    zero = {"zeros": lambda a: np.zeros((len(a), 7))}
+    both = person_heldout(zero, 3, data=data)["zeros"]
+    one = person_heldout(zero, 3, data=data, exclude=(HELD_OUT[1],))["zeros"]
+    assert both["frames"] == len(data.q) > one["frames"] == int(np.sum(data.action_id == get_action(HELD_OUT[0]).id))
+    with pytest.raises(ValueError, match="no held-out test pairs"):
+        person_heldout(zero, 3, data=data, exclude=HELD_OUT)
+
+
+def test_unknown_profile_or_missing_bundle_is_one_line(tmp_path, capsys):
+    assert main(["experiment", "calibration", "--profiles", "9", "--out", str(tmp_path)]) == 2
+    assert capsys.readouterr().err.strip().count("\n") == 0
+    assert main(["experiment", "calibration", "--model", str(tmp_path / "none.safetensors"),
+                 "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "no bundle at" in err and "\n" not in err and not list(tmp_path.glob("*.json"))
