@@ -62,7 +62,7 @@ def run_calibration(profile: int, model: Path, *, steps: int | None = None, acti
             calib = Calibration(service, f"profile{profile}", actions=chosen, steps=steps)
             start = time.monotonic()
             with LiveMimic(server, prof, rng) as person:
-                job_id = asyncio.run_coroutine_threadsafe(calib.run(), service._loop).result(timeout=600)
+                job_id = asyncio.run_coroutine_threadsafe(calib.run(), service.loop).result(timeout=600)
             takes_s = time.monotonic() - start
             job = service.training.get(job_id)
             deadline = time.monotonic() + job_timeout_s

@@ -4,6 +4,8 @@ person's held-out actions."""
 
 from __future__ import annotations
 
+from dataclasses import asdict
+
 import numpy as np
 import pytest
 
@@ -12,6 +14,7 @@ from app.experiment.calibration import report, run_calibration
 from app.learning.bundle import load_bundle
 from app.learning.operator_dataset import build_operator_dataset
 from app.learning.studies import person_heldout
+from app.learning.train import method_of
 from app.operator.actions import get_action
 from tests.live import require_default_bundle
 
@@ -31,7 +34,8 @@ def test_one_take_calibration_runs_the_console_flow_and_measures_both_bundles(tm
     # one take of a 3-pose action at 40 Hz pairs: seconds of demonstration, well under the 2 minutes
     assert 40 < r["pairs"] < 40 * 30 and r["demonstration_s"] == pytest.approx(r["pairs"] / 40.0)
     assert r["frames_sent"] > 60 and 0.05 < r["lag_s"] < 1.0
-    assert r["fine_tune_loss"]["latent"] == 1.0  # what the job trains (recorded in the new bundle)
+    # the job fine-tunes with the base bundle's own method, as recorded in the new bundle
+    assert r["fine_tune_loss"] == asdict(method_of(base.metadata).loss)
     assert set(r["retrain_metrics"]) == {"before", "after"}
     # the held-out frames are the test actions', never the calibration take's
     held = (data.split == 2) & (data.action_id != get_action(TAKE).id)
