@@ -17,7 +17,6 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("app.recording",),
     ("app.learning",),
     ("app.teleop",),
-    ("app.session",),
     ("app.api", "app.console"),
     ("app.main",),
     ("app.embedded", "app.serve", "app.commands"),

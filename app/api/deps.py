@@ -13,16 +13,11 @@ from typing import Annotated, Any
 
 from fastapi import Depends, HTTPException, Request, WebSocket, status
 
-from app.recording.store import RecordingStore
 from app.teleop.service import TeleopService
 
 
 def get_service(request: Request) -> TeleopService:
     return request.app.state.service
-
-
-def get_recording_store(request: Request) -> RecordingStore:
-    return request.app.state.service.recordings.store
 
 
 def _token_ok(expected: str | None, supplied: str | None) -> bool:
@@ -69,5 +64,4 @@ def websocket_token_ok(websocket: WebSocket) -> bool:
 
 
 ServiceDep = Annotated[TeleopService, Depends(get_service)]
-RecordingStoreDep = Annotated[RecordingStore, Depends(get_recording_store)]
 TokenDep = Depends(require_token)

@@ -22,8 +22,6 @@ from app.operator.angles import MOTION_NAMES
 from app.recording import topics
 from app.recording.lerobot_export import EPISODE_KINDS, export_archive
 from app.robots.workcell import SCENE_ADAPTER, load_scene
-from app.session.calibration import Calibration
-from app.session.retrain import start_retrain
 from app.teleop.service import TeleopService
 
 log = logging.getLogger("embody.console")
@@ -87,7 +85,6 @@ class PanelActions:
         self.service = service
         self.recordings = service.recordings
         self.demos = service.demonstrations
-        self.calibration: Calibration | None = None
         self.recording_id: str | None = None
         self.job_id: str | None = None
         self.auto_activate = False
@@ -181,11 +178,11 @@ class PanelActions:
         self.demos.discard()
 
     def calibrate(self, operator: str = "operator") -> None:
-        if self.calibration is not None and self.calibration.state in ("playing", "training"):
+        calibration = self.service.calibration
+        if calibration.running:
             self.notify("calibration", "a calibration is already running", "yellow")
             return
-        self.calibration = Calibration(self.service, operator or "operator")
-        future = self._coro(self.calibration.run())
+        future = self._coro(calibration.begin(operator).run())
         if future is not None:
             def done(f: Any) -> None:
                 if f.exception():
@@ -205,7 +202,7 @@ class PanelActions:
         if not recs:
             raise ValueError("no demonstration recordings yet: keep a few takes first")
         self.auto_activate = bool(auto)
-        self.job_id = start_retrain(self.service, self.recordings.store, recs, kind=kind, steps=int(steps) or None).id
+        self.job_id = self.service.retraining.start(recs, kind=kind, steps=int(steps) or None).id
         self.notify("retraining", f"job {self.job_id} on {len(recs)} recording(s)")
 
     def accept(self) -> None:
@@ -316,7 +313,8 @@ class PanelActions:
         d = self.demos
         st.play_disabled = d.state == "playing"
         st.keep_disabled = d.state != "review"
-        calib = f"<br/>calibration: {self.calibration.message}" if self.calibration is not None else ""
+        current = self.service.calibration.current
+        calib = f"<br/>calibration: {current.message}" if current is not None else ""
         st.demo_md = f"{d.message}<br/>{len(d.kept)} take(s) kept this session{calib}"
 
     def _training_state(self, st: PanelState) -> None:

@@ -28,6 +28,7 @@ from app.robots.kinematics import Kinematics
 from app.robots.safety import SafetyConfig, SafetyFilter
 from app.robots.workcell import Scene, default_scene, load_scene, save_scene
 from app.teleop.busy_poll import BusyPoller
+from app.teleop.calibration import Calibrations
 from app.teleop.cpu_pin import pin_loop_thread
 from app.teleop.demonstration import DemonstrationSession
 from app.teleop.hub import Hub
@@ -37,6 +38,7 @@ from app.teleop.operator_session import OperatorSession
 from app.teleop.operator_slot import OperatorSlot
 from app.teleop.realtime import Priority
 from app.teleop.recordings import RecordingManager
+from app.teleop.retrain import Retraining
 from app.teleop.smoothing import OneEuroFilter
 from app.teleop.taps import Taps
 from app.teleop.training import TrainingManager
@@ -111,8 +113,11 @@ class TeleopService:
         #: "teleop": operator frames drive the robot. "demonstration": the robot plays a demonstration action
         #: (through `command_direct`) and operator frames are only recorded, as in the paper's data collection.
         self.mode = "teleop"
-        #: Demonstration takes (the console's panel, calibration): one take at a time, on this service.
+        #: The operator's workflows: demonstration takes (one at a time), starting a retrain (the routes, the
+        #: panel, calibration), per-operator calibration runs (one at a time).
         self.demonstrations = DemonstrationSession(self)
+        self.retraining = Retraining(self)
+        self.calibration = Calibrations(self)
         self.started = time.time()
         self._loop: asyncio.AbstractEventLoop | None = None
         self._watchdog_task: asyncio.Task | None = None

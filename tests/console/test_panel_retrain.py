@@ -53,3 +53,19 @@ def test_a_retrain_from_the_panel_trains_on_exactly_the_picked_recordings(rec_se
     actions.run(Command("retrain", {"kind": "mapper", "recordings": ["gone-20260101T000000Z"]}))
     assert actions.job_id == first and len(service.training.jobs) == 1  # nothing started
     assert [n.color for n in actions.notifications] == ["red"] and "gone" in actions.notifications[0].body
+
+
+def test_the_panels_calibrate_uses_the_services_one_calibration_at_a_time(tmp_path):
+    from app.teleop.service import TeleopService
+    from tests.live import server_settings
+
+    service = TeleopService(server_settings(tmp_path))  # not started: no loop, so no run is played
+    actions = PanelActions(service)
+    actions.run(Command("calibrate", {"operator": "ada"}))
+    first = service.calibration.current
+    assert first is not None and first.operator == "ada" and first.state == "idle"
+    first.state = "playing"
+    actions.run(Command("calibrate", {"operator": "bob"}))
+    assert service.calibration.current is first  # refused while one runs
+    assert [(n.title, n.color) for n in actions.notifications] == [("calibration", "yellow")]
+    assert "calibration: " in actions.state().demo_md

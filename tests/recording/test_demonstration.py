@@ -108,7 +108,7 @@ def test_a_take_can_be_discarded_and_bad_requests_are_refused(rec_server):
 @pytest.mark.timeout(300)
 def test_calibration_takes_then_mapper_fine_tune_moves_the_output_toward_the_demonstrations(rec_server):
     from app.learning.pairs import load_pairs_from_recordings
-    from app.session.calibration import Calibration, calibration_actions
+    from app.teleop.calibration import Calibration, calibration_actions
 
     live = rec_server
     service = live.service

@@ -5,11 +5,14 @@ from __future__ import annotations
 
 import logging
 
+import pytest
+
 from app.console.panel_actions import PanelActions
-from app.session.calibration import Calibration
+from app.teleop.calibration import Calibrations
 from app.teleop.demonstration import DemonstrationSession
 from app.teleop.operator_session import OperatorSession
 from app.teleop.recordings import RecordingManager
+from app.teleop.retrain import Retraining
 from app.teleop.service import TeleopService
 from app.teleop.taps import Taps
 from app.teleop.training import TrainingManager
@@ -23,9 +26,17 @@ def test_the_service_builds_each_workflow_once_and_its_users_share_it(tmp_path):
     assert isinstance(service.training, TrainingManager)
     assert isinstance(service.operator_session, OperatorSession) and service.operator_session.slot is service.operator
     assert isinstance(service.taps, Taps)
+    assert isinstance(service.retraining, Retraining) and service.retraining.service is service
+    assert isinstance(service.calibration, Calibrations) and service.calibration.current is None
     actions = PanelActions(service)
     assert actions.demos is service.demonstrations and actions.recordings is service.recordings
-    assert Calibration(service, "someone").session is service.demonstrations
+    run = service.calibration.begin("someone")
+    assert run.session is service.demonstrations and service.calibration.current is run and run.operator == "someone"
+    run.state = "playing"
+    with pytest.raises(ValueError, match="already running"):  # one run at a time
+        service.calibration.begin("another")
+    run.state = "failed"
+    assert service.calibration.begin("another").operator == "another"
     assert service.loop is None  # not started: the console's actions hand nothing to a loop that is not there
 
 

@@ -3,10 +3,10 @@ from __future__ import annotations
 from fastapi import APIRouter, HTTPException, status
 from pydantic import BaseModel, Field
 
-from app.api.deps import RecordingStoreDep, ServiceDep, TokenDep
+from app.api.deps import ServiceDep, TokenDep
 from app.api.errors import responses
 from app.learning.jobs import TrainingKind
-from app.session.retrain import NoBaseModel, start_retrain
+from app.teleop.retrain import NoBaseModel
 
 router = APIRouter(prefix="/api/training", tags=["training"])
 
@@ -21,12 +21,12 @@ class TrainingRequest(BaseModel):
 
 
 @router.post("", status_code=status.HTTP_202_ACCEPTED, dependencies=[TokenDep], responses=responses(401, 404, 409))
-def start_training(request: TrainingRequest, service: ServiceDep, store: RecordingStoreDep) -> dict:
+def start_training(request: TrainingRequest, service: ServiceDep) -> dict:
     """Start a retrain in a separate process. A finished job leaves a new bundle, not an active one."""
     try:
-        job = start_retrain(service, store, request.recordings, kind=request.kind, steps=request.steps,
-                            include_base_pairs=request.include_base_pairs, seed=request.seed,
-                            base_model=request.base_model)
+        job = service.retraining.start(request.recordings, kind=request.kind, steps=request.steps,
+                                       include_base_pairs=request.include_base_pairs, seed=request.seed,
+                                       base_model=request.base_model)
     except NoBaseModel as exc:
         raise HTTPException(status.HTTP_409_CONFLICT, str(exc)) from exc
     except KeyError as exc:  # an unknown model or recording

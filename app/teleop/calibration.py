@@ -5,9 +5,9 @@ The paper trains on one participant and names that as its main limitation; a new
 gains, offsets and how the shoulder girdle and trunk share a motion (app.operator.profiles). Calibration plays
 `CALIBRATION_ACTIONS` - one action for each human motion the mapping uses plus two multi-joint poses, about a
 minute in all - as demonstration takes, keeps each one as a recording named after the operator, and starts a
-mapper fine-tune (app.session.retrain) from the active bundle on those recordings plus the base pairs.
+mapper fine-tune (app.teleop.retrain) from the active bundle on those recordings plus the base pairs.
 The new bundle is stored, not activated: the console offers it (or activates it when it is better and the
-operator asked for that).
+operator asked for that). The service builds its `Calibrations` (`service.calibration`): one run at a time.
 """
 
 from __future__ import annotations
@@ -15,13 +15,13 @@ from __future__ import annotations
 import asyncio
 import logging
 from dataclasses import dataclass, field
-from typing import Final
+from typing import Any, Final, Protocol
 
 from app.operator.actions import ACTION_NAMES, ACTIONS
 from app.recording.recorder import safe_name
-from app.session.retrain import start_retrain
 from app.teleop.demonstration import DemonstrationSession
-from app.teleop.service import TeleopService
+from app.teleop.recordings import RecordingManager
+from app.teleop.retrain import Retraining
 
 log = logging.getLogger("embody.calibration")
 
@@ -43,11 +43,21 @@ def calibration_actions() -> tuple[str, ...]:
     return tuple(chosen)
 
 
+class CalibrationHost(Protocol):
+    """What a calibration uses of the service (`TeleopService` is one)."""
+
+    demonstrations: DemonstrationSession
+    recordings: RecordingManager
+    retraining: Retraining
+
+    def emit(self, kind: str, detail: str | None = None, **extra: Any) -> None: ...
+
+
 @dataclass
 class Calibration:
     """One operator's calibration run. `state`: idle, playing, training, done, failed."""
 
-    service: TeleopService
+    service: CalibrationHost
     operator: str
     actions: tuple[str, ...] = field(default_factory=calibration_actions)
     steps: int | None = None  # fine-tune steps (None: the job's default)
@@ -74,8 +84,7 @@ class Calibration:
                 self.recordings.append(kept["file"])
             self.state = "training"
             self.message = f"calibration takes recorded ({len(self.recordings)}); fine-tuning the mapper"
-            self.job_id = start_retrain(self.service, self.service.recordings.store, self.recordings, kind="mapper",
-                                        steps=self.steps).id
+            self.job_id = self.service.retraining.start(self.recordings, kind="mapper", steps=self.steps).id
             self.service.emit("calibration", f"calibration of {self.operator}: fine-tune job {self.job_id} started",
                               job=self.job_id, recordings=self.recordings)
             return self.job_id
@@ -86,3 +95,26 @@ class Calibration:
 
     def _unused(self, base: str) -> str:
         return self.service.recordings.unused_name(base)
+
+
+class Calibrations:
+    """The service's calibration runs, one at a time; `current` is the latest (the console shows its message)."""
+
+    def __init__(self, service: CalibrationHost) -> None:
+        self.service = service
+        self.current: Calibration | None = None
+
+    @property
+    def running(self) -> bool:
+        return self.current is not None and self.current.state in ("playing", "training")
+
+    def begin(self, operator: str, *, actions: tuple[str, ...] | None = None,
+              steps: int | None = None) -> Calibration:
+        """A new run for `operator` (its `run()` plays it); ValueError while another one runs."""
+        if self.running:
+            raise ValueError("a calibration is already running")
+        run = Calibration(self.service, operator or "operator", steps=steps)
+        if actions is not None:
+            run.actions = actions
+        self.current = run
+        return run
