@@ -2,9 +2,9 @@
 
 For each operator profile asked for, a real server is started on a loopback port with a copy of the bundle (in
 a temporary models folder, where the fine-tune's new bundle lands). A simulated person of that profile
-(app.experiment.demonstrator) mimics the robot while `app.session.calibration.Calibration` runs exactly as the
+(app.experiment.demonstrator) mimics the robot while `app.teleop.calibration.Calibration` runs exactly as the
 console's "calibrate" button runs it: its demonstration takes are played, kept as calibration recordings and a
-mapper fine-tune job (app.learning.jobs, through app.session.retrain) starts on them plus the base pairs. When
+mapper fine-tune job (app.learning.jobs, through app.teleop.retrain) starts on them plus the base pairs. When
 the job has finished, the base bundle and the calibrated one are measured on that profile's held-out actions
 (app.learning.studies.person_heldout: the 86 actions' test split as the profile mimics it, less the calibration
 actions) through `FastPipeline`, as served.
@@ -37,7 +37,7 @@ from app.learning.fast_inference import FastPipeline
 from app.learning.pairs import load_pairs_from_recordings
 from app.learning.studies import PAIR_RATE_HZ, person_heldout
 from app.operator.profiles import get_profile
-from app.session.calibration import Calibration, calibration_actions
+from app.teleop.calibration import Calibration, calibration_actions
 
 TARGET_TOOL_MEDIAN_CM: Final = 3.0  # issue 11: another person after calibration
 MAX_DEMONSTRATION_S: Final = 120.0  # issue 11: at most 2 minutes of demonstration

@@ -1,6 +1,6 @@
 """A simulated person mimicking the robot live, through the service: the operator of a demonstration take.
 
-In a demonstration take the robot plays an action and the person copies it (app.session.demonstration). This
+In a demonstration take the robot plays an action and the person copies it (app.teleop.demonstration). This
 person watches the robot's commanded configuration on `/ws/robot`, one reaction lag late, and streams at their
 sensor's rate the arm angles their profile shows for it (`profile.pose`: their gains, offsets, shoulder girdle
 and trunk), after the profile's following response (two first-order stages of `response_s / 2` each), with its
