@@ -15,9 +15,9 @@ Array layouts (from `CollisionModel.packed` and `app.robots.workcell.pack`):
 
 Self pairs are capsule against capsule. A scene entry (capsule `c`, object) is the larger of two lower bounds
 on the distance from the mesh vertices inside `c` to the object: the capsule's distance, and, once that is
-below `HULL_NEAR`, the hull's separation along a few directions (`hull_object_bound`: the object's axes, and for
-a sphere or a cylinder the direction from its centre to the capsule's segment; exact for a plane and for a
-box face the hull lies over). The capsules overshoot the flat ends of the actuator housings by several
+below `HULL_NEAR`, the hull's separation along a few directions (`hull_object_bound`: the object's axes, then
+from the object's nearest point to the capsule's segment and to the hull's lowest vertex along the previous
+direction; exact for a plane and for a box face the hull lies over). The capsules overshoot the flat ends of the actuator housings by several
 centimetres; their hulls do not.
 
 Distances are signed (negative: overlapping by that much) and exact for capsule-capsule, capsule-sphere and
@@ -219,13 +219,80 @@ def hull_extent(frame: np.ndarray, verts: np.ndarray, start: int, count: int, nx
     return lo + off, hi + off
 
 
+@kernel("UniTuple(float64, 4)(float64[::1], float64[:, ::1], int64, int64, float64, float64, float64)")
+def hull_lowest(frame: np.ndarray, verts: np.ndarray, start: int, count: int, nx: float, ny: float,
+                nz: float) -> tuple[float, float, float, float]:
+    """The least `n . x` over the hull's vertices (layout of `hull_extent`) and the vertex that gives it (base
+    frame)."""
+    m0 = frame[0] * nx + frame[3] * ny + frame[6] * nz
+    m1 = frame[1] * nx + frame[4] * ny + frame[7] * nz
+    m2 = frame[2] * nx + frame[5] * ny + frame[8] * nz
+    lo = math.inf
+    best = start
+    for k in range(start, start + count):
+        d = m0 * verts[k, 0] + m1 * verts[k, 1] + m2 * verts[k, 2]
+        if d < lo:
+            lo = d
+            best = k
+    x, y, z = verts[best, 0], verts[best, 1], verts[best, 2]
+    px = frame[9] + frame[0] * x + frame[1] * y + frame[2] * z
+    py = frame[10] + frame[3] * x + frame[4] * y + frame[5] * z
+    pz = frame[11] + frame[6] * x + frame[7] * y + frame[8] * z
+    return lo + frame[9] * nx + frame[10] * ny + frame[11] * nz, px, py, pz
+
+
+@kernel("UniTuple(float64, 3)(float64[::1], float64, float64, float64)")
+def object_closest_point(obj: np.ndarray, x: float, y: float, z: float) -> tuple[float, float, float]:
+    """The point of a box, sphere or cylinder nearest to the point (the point itself when inside)."""
+    dx, dy, dz = x - obj[10], y - obj[11], z - obj[12]
+    lx = obj[1] * dx + obj[4] * dy + obj[7] * dz
+    ly = obj[2] * dx + obj[5] * dy + obj[8] * dz
+    lz = obj[3] * dx + obj[6] * dy + obj[9] * dz
+    kind = int(obj[0])
+    if kind == BOX:
+        lx = min(max(lx, -obj[13]), obj[13])
+        ly = min(max(ly, -obj[14]), obj[14])
+        lz = min(max(lz, -obj[15]), obj[15])
+    elif kind == SPHERE:
+        norm = math.sqrt(lx * lx + ly * ly + lz * lz)
+        if norm > obj[13]:
+            lx, ly, lz = lx * obj[13] / norm, ly * obj[13] / norm, lz * obj[13] / norm
+    else:  # CYLINDER
+        radial = math.sqrt(lx * lx + ly * ly)
+        if radial > obj[13]:
+            lx, ly = lx * obj[13] / radial, ly * obj[13] / radial
+        lz = min(max(lz, -obj[14]), obj[14])
+    return (obj[10] + obj[1] * lx + obj[2] * ly + obj[3] * lz,
+            obj[11] + obj[4] * lx + obj[5] * ly + obj[6] * lz,
+            obj[12] + obj[7] * lx + obj[8] * ly + obj[9] * lz)
+
+
+@kernel("float64(float64[::1], float64, float64, float64)")
+def object_support(obj: np.ndarray, nx: float, ny: float, nz: float) -> float:
+    """The greatest `n . x` over a box, sphere or cylinder (`n` a unit vector)."""
+    c = nx * obj[10] + ny * obj[11] + nz * obj[12]
+    kind = int(obj[0])
+    if kind == SPHERE:
+        return c + obj[13]
+    u0 = nx * obj[1] + ny * obj[4] + nz * obj[7]  # n along the object's axes
+    u1 = nx * obj[2] + ny * obj[5] + nz * obj[8]
+    u2 = nx * obj[3] + ny * obj[6] + nz * obj[9]
+    if kind == BOX:
+        return c + obj[13] * abs(u0) + obj[14] * abs(u1) + obj[15] * abs(u2)
+    return c + obj[13] * math.sqrt(max(0.0, 1.0 - u2 * u2)) + obj[14] * abs(u2)  # CYLINDER
+
+
+#: directions `hull_object_bound` tries after the object's axes, each from the last one's lowest hull vertex
+_HULL_REFINEMENTS = 4
+
+
 @kernel("float64(float64[::1], float64[::1], float64[:, ::1], int64, int64, float64[::1])")
 def hull_object_bound(obj: np.ndarray, frame: np.ndarray, verts: np.ndarray, start: int, count: int,
                       seg: np.ndarray) -> float:
     """A lower bound on the signed distance from the hull (`verts[start:start + count]` in `frame`) to the
     object: the largest gap between the two along the directions tried (any unit direction's gap, the hull's
     least extent minus the object's greatest, is a lower bound; module doc). `seg`: the capsule's segment in
-    the base frame (for the direction toward a sphere's or a cylinder's centre)."""
+    the base frame (where the search for a direction starts)."""
     kind = int(obj[0])
     cx, cy, cz = obj[10], obj[11], obj[12]
     best = -math.inf
@@ -240,21 +307,33 @@ def hull_object_bound(obj: np.ndarray, frame: np.ndarray, verts: np.ndarray, sta
             continue
         half = obj[13 + i] if kind == BOX else obj[14]
         best = max(best, lo - (nc + half), (nc - half) - hi)
-    if SPHERE <= kind <= CYLINDER:  # a sphere or a cylinder
-        ux, uy, uz = seg[3] - seg[0], seg[4] - seg[1], seg[5] - seg[2]
-        wx, wy, wz = cx - seg[0], cy - seg[1], cz - seg[2]
-        uu = ux * ux + uy * uy + uz * uz
-        t = min(max((wx * ux + wy * uy + wz * uz) / uu, 0.0), 1.0) if uu > 1e-18 else 0.0
-        nx, ny, nz = seg[0] + t * ux - cx, seg[1] + t * uy - cy, seg[2] + t * uz - cz
-        if kind == CYLINDER:  # radial: the part across the axis
-            ax, ay, az = obj[3], obj[6], obj[9]
-            along = nx * ax + ny * ay + nz * az
-            nx, ny, nz = nx - along * ax, ny - along * ay, nz - along * az
+    if kind == PLANE:
+        return best - HULL_MARGIN
+    # from the segment's point nearest the object's centre (or, where that is inside the object, the hull's
+    # lowest vertex in the direction from the centre to it), then from the hull's lowest vertex along the last
+    # direction: the direction from the object's nearest point, which approaches the hull's nearest point
+    ux, uy, uz = seg[3] - seg[0], seg[4] - seg[1], seg[5] - seg[2]
+    wx, wy, wz = cx - seg[0], cy - seg[1], cz - seg[2]
+    uu = ux * ux + uy * uy + uz * uz
+    t = min(max((wx * ux + wy * uy + wz * uz) / uu, 0.0), 1.0) if uu > 1e-18 else 0.0
+    px, py, pz = seg[0] + t * ux, seg[1] + t * uy, seg[2] + t * uz
+    if object_sdf(obj, px, py, pz) <= 0.0:
+        nx, ny, nz = px - cx, py - cy, pz - cz
         norm = math.sqrt(nx * nx + ny * ny + nz * nz)
-        if norm > 1e-12:
-            nx, ny, nz = nx / norm, ny / norm, nz / norm
-            lo, _ = hull_extent(frame, verts, start, count, nx, ny, nz)
-            best = max(best, lo - (nx * cx + ny * cy + nz * cz) - obj[13])
+        if norm <= 1e-12:
+            return best - HULL_MARGIN
+        nx, ny, nz = nx / norm, ny / norm, nz / norm
+        lo, px, py, pz = hull_lowest(frame, verts, start, count, nx, ny, nz)
+        best = max(best, lo - object_support(obj, nx, ny, nz))
+    for _ in range(_HULL_REFINEMENTS):
+        qx, qy, qz = object_closest_point(obj, px, py, pz)
+        nx, ny, nz = px - qx, py - qy, pz - qz
+        norm = math.sqrt(nx * nx + ny * ny + nz * nz)
+        if norm <= 1e-12:
+            break  # the point is inside the object
+        nx, ny, nz = nx / norm, ny / norm, nz / norm
+        lo, px, py, pz = hull_lowest(frame, verts, start, count, nx, ny, nz)
+        best = max(best, lo - object_support(obj, nx, ny, nz))
     return best - HULL_MARGIN
 
 

@@ -194,6 +194,29 @@ def test_compiled_distances_equal_coals_on_the_same_shapes(seed):
                 assert ours[k + e] == pytest.approx(theirs[k + e], abs=2e-5), (name, c)
 
 
+def test_the_hull_bound_is_close_to_coals_hull_distance_for_every_shape():
+    """The directions tried (the object's axes, then toward the object's nearest point) make the hull's bound
+    nearly exact: within a few millimetres of coal's convex-hull distance on average for a tilted box, a
+    sphere and a cylinder, exact for the plane and the table under the arm."""
+    guard = make_guard(GEN3, EVERY_SHAPE)
+    oracle = CoalOracle(MODEL, KIN, EVERY_SHAPE)
+    k = len(MODEL.pairs)
+    names = [o.name for o in EVERY_SHAPE.enabled()]
+    gaps: dict[str, list[float]] = {n: [] for n in names}
+    rng = np.random.default_rng(1)
+    for _ in range(400):
+        q = _random_q(rng)
+        ours, theirs = guard.distances(q), oracle.distances(q)
+        for e, name in enumerate(n for _c in MODEL.scene_capsules for n in names):
+            if 0.0 < theirs[k + e] < ck.HULL_NEAR:
+                gaps[name].append(theirs[k + e] - ours[k + e])
+    for name in ("tilted", "ball", "post"):
+        assert len(gaps[name]) >= 20 and min(gaps[name]) >= -1e-7
+        assert np.mean(gaps[name]) < 0.003, (name, np.mean(gaps[name]))
+    for name in ("table", "wall"):
+        assert np.percentile(gaps[name], 90) < 1e-4, name
+
+
 def test_the_hulls_are_tighter_than_the_capsules_where_it_matters():
     """Shoulder extension with the elbow down (a demonstration's pose): the capsules come 6.5 mm into the table,
     the hulls stay 1.82 cm above it, which is Kinova's meshes' own distance."""
