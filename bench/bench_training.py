@@ -7,7 +7,7 @@ torch thread (BENCH_THREADS=2 for two: on this shared 2-core machine a second th
 ran 5x slower than one); reported: per-joint test MAE (deg, both window steps and the command step 0) and the time at
 which the validation error first met the target (mean <= 1.0 deg, worst joint <= 2.0 deg). Mapper: the default
 schedule on data/operator_profile1.safetensors with 1 thread (what a retraining job gets), and the job's
-fine-tune (3,000 steps from the base mapper).
+fine-tune (3,000 steps from the base mapper, with the method's loss as a job runs it).
 """
 
 from __future__ import annotations
@@ -85,20 +85,20 @@ def _mapper_section(vae: object, quick: bool) -> str:
     pairs = as_pairs(ds)
     method = METHODS["default"]  # what `embody train default` trains
     t = replace(method.training, epochs=2 if quick else method.training.epochs, eval_every=10_000)
-    start = time.perf_counter()
+    start, cpu_start = time.perf_counter(), time.process_time()
     mapper, info = train_mapper(pairs, vae, MapperConfig(outputs=vae.config.latent, dropout=method.dropout),
                                 training=t, loss=method.loss, seed=0, progress=False)
-    wall = time.perf_counter() - start
+    wall, cpu = time.perf_counter() - start, time.process_time() - cpu_start
     ft = MapperTraining(lr=3e-4, lr_min=3e-5, eval_every=10_000)
     start = time.perf_counter()
     steps = 300 if quick else 3000
-    train_mapper(pairs, vae, training=ft, steps=steps, init=mapper, seed=1, progress=False)
+    train_mapper(pairs, vae, training=ft, steps=steps, init=mapper, seed=1, progress=False, loss=method.loss)
     ft_wall = time.perf_counter() - start
     n_steps = info["history"][-1]["step"]
     return f"""### Mapper retrain (1 thread)
 
 {len(pairs.angles)} profile-1 pairs ({info['train_pairs']} train), the default method ({method.loss}):
-{t.epochs} epochs = {n_steps} steps at batch {t.batch} in **{wall:.1f} s** (budget 60 s: {'met' if wall <= 60 else 'MISSED'}); held-out joint MAE through the
+{t.epochs} epochs = {n_steps} steps at batch {t.batch} in **{wall:.1f} s** ({cpu:.1f} s of CPU time) (budget 60 s: {'met' if wall <= 60 else 'MISSED'}); held-out joint MAE through the
 decoder {np.mean(info['val_joint_mae_deg']):.2f} deg, latent MAE {info['val_latent_mae']:.3f}.
 A retraining job's fine-tune ({steps} steps from the trained mapper): {ft_wall:.1f} s.
 """

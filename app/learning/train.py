@@ -103,18 +103,25 @@ class MapperLoss:
     """What the mapper minimises. `latent`: MAE against the encoder's latent means (the paper's loss). The other
     terms are measured through the frozen VAE decoder on the command step, where the robot is judged:
     `joint`, the mean |joint angle error| (rad) against the window's step 0; `tool`, the mean tool position
-    error (units of 10 cm, so 1 cm weighs 0.1) through the torch forward kinematics; `null_space`, the mean
-    |error| of J5 - J7 (rad), the wrist spin the sum J5 + J7 does not show (inside `joint` it counts once among
-    seven joints)."""
+    error (units of 10 cm, so 1 cm weighs 0.1) through the torch forward kinematics; `approach`, the mean
+    distance between the tool's true and decoded approach axes (unit vectors: about the angle between them,
+    rad), the orientation the position does not show; `null_space`, the mean |error| of J5 - J7 (rad), the
+    wrist spin the sum J5 + J7 does not show (inside `joint` it counts once among seven joints); `spin`, a
+    smoothness prior on the null space: each training frame's shoulder and elbow angles (the motions whose
+    sweeps must not spin the wrist) are moved by a random `SPIN_STEP_DEG`-sized step and the part of the
+    decoded J5 and J7 changes that cancels in J5 + J7 is penalised (rad; app.learning.sweeps' spin measure),
+    on the first `SPIN_BATCH` frames of each batch."""
 
     latent: float = 1.0
     joint: float = 0.0
     tool: float = 0.0
     null_space: float = 0.0
+    approach: float = 0.0
+    spin: float = 0.0
 
     @property
     def through_decoder(self) -> bool:
-        return bool(self.joint or self.tool or self.null_space)
+        return bool(self.joint or self.tool or self.null_space or self.approach or self.spin)
 
 
 #: The paper's mapper loss: latent MAE alone.
@@ -153,8 +160,8 @@ class MapperMethod:
 #: epochs, Adam 1e-3). "default": what `embody train default` ships (why: docs/learning.md).
 METHODS: dict[str, MapperMethod] = {
     "paper": MapperMethod("paper", 0.5, PAPER_LOSS, "paper", MapperTraining.paper()),
-    "default": MapperMethod("default", MAPPER_DROPOUT, MapperLoss(joint=1.0, tool=1.0), "extended",
-                            MapperTraining(epochs=150)),
+    "default": MapperMethod("default", MAPPER_DROPOUT, MapperLoss(joint=1.0, tool=1.0, approach=1.0, spin=5.0),
+                            "extended", MapperTraining(epochs=120, batch=1024, lr=3e-3, lr_min=1e-4, warmup=50)),
 }
 
 
@@ -473,7 +480,11 @@ def _fit_feedforward(model: LatentMapper, x: torch.Tensor, y: torch.Tensor, val:
                      loss_target: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], *,
                      t: MapperTraining, steps: int | None, seed: int, desc: str, progress: bool,
                      report: Report | None, should_stop: ShouldStop | None, extra_eval: Callable[[], dict] | None,
-                     progress_span: tuple[float, float], device: str = "cpu") -> list[dict[str, float]]:
+                     progress_span: tuple[float, float], device: str = "cpu",
+                     extra_loss: Callable[[nn.Module, torch.Tensor], torch.Tensor] | None = None
+                     ) -> list[dict[str, float]]:
+    """`extra_loss(net, batch indices)`: a further training term that needs the network itself (the spin
+    prior), added to `loss_target(net(x[idx]), y[idx])`."""
     n_steps = steps or max(1, t.epochs * math.ceil(len(x) / t.batch))
     dev = _device(device)
     if dev.type != "cpu":
@@ -482,7 +493,10 @@ def _fit_feedforward(model: LatentMapper, x: torch.Tensor, y: torch.Tensor, val:
         extra_eval = None  # its decoder runs on the CPU
 
     def loss_fn(net: nn.Module, idx: torch.Tensor, step: int) -> tuple[torch.Tensor, dict[str, float]]:
-        return loss_target(net(x[idx]), y[idx]), {}
+        value = loss_target(net(x[idx]), y[idx])
+        if extra_loss is not None:
+            value = value + extra_loss(net, idx)
+        return value, {}
 
     def eval_fn() -> dict[str, float]:
         out = {}
@@ -503,7 +517,8 @@ def _fit_feedforward(model: LatentMapper, x: torch.Tensor, y: torch.Tensor, val:
 def _mapper_loss(vae: GRUVAE, loss: MapperLoss, robot: str) -> tuple[
         Callable[[np.ndarray], np.ndarray], Callable[[torch.Tensor, torch.Tensor], torch.Tensor]]:
     """(targets_of(windows) -> (N, k) float32 targets, loss(predicted latent, targets)) for `loss`: the targets
-    are the latent means, then (terms through the decoder only) the command step's joints and tool position."""
+    are the latent means, then (terms through the decoder only) the command step's joints, tool position and
+    tool approach axis."""
     n_lat = vae.config.latent
     if not loss.through_decoder:
         def latent_only(windows: np.ndarray) -> np.ndarray:
@@ -516,8 +531,9 @@ def _mapper_loss(vae: GRUVAE, loss: MapperLoss, robot: str) -> tuple[
     def targets_of(windows: np.ndarray) -> np.ndarray:
         q = features_to_angles(torch.from_numpy(np.asarray(windows[:, 0], np.float32)))
         with torch.no_grad():
-            xyz = fk(q)[0]
-        return np.concatenate([encode_means(vae, windows), q.numpy(), xyz.numpy()], axis=1).astype(np.float32)
+            xyz, rot = fk(q)
+        return np.concatenate([encode_means(vae, windows), q.numpy(), xyz.numpy(), rot[:, :, 2].numpy()],
+                              axis=1).astype(np.float32)
 
     def fn(z: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
         total = loss.latent * F.l1_loss(z, y[:, :n_lat]) if loss.latent else z.new_zeros(())
@@ -530,11 +546,55 @@ def _mapper_loss(vae: GRUVAE, loss: MapperLoss, robot: str) -> tuple[
         if loss.null_space:
             spin = err[:, 4] - err[:, 6]
             total = total + loss.null_space * torch.atan2(torch.sin(spin), torch.cos(spin)).abs().mean()
-        if loss.tool:
-            total = total + loss.tool * 10.0 * (fk(q_hat)[0] - y[:, n_lat + 7:n_lat + 10]).norm(dim=1).mean()
+        if loss.tool or loss.approach:
+            xyz, rot = fk(q_hat)
+            if loss.tool:
+                total = total + loss.tool * 10.0 * (xyz - y[:, n_lat + 7:n_lat + 10]).norm(dim=1).mean()
+            if loss.approach:
+                total = total + loss.approach * (rot[:, :, 2] - y[:, n_lat + 10:n_lat + 13]).norm(dim=1).mean()
         return total
 
     return targets_of, fn
+
+
+#: The spin prior's step: each shoulder and elbow angle moves by N(0, SPIN_STEP_DEG^2) degrees.
+SPIN_STEP_DEG = 5.0
+#: Frames of each batch the spin prior is evaluated on (a second decoder pass over them).
+SPIN_BATCH = 256
+#: The operator angles the spin prior moves (`ANGLE_NAMES` indices: jRightShoulder x/y/z, jRightElbow x/y/z):
+#: abduction, flexion, rotation, elbow flexion and pronation, whose sweeps must not spin the wrist.
+SPIN_ANGLES = (3, 4, 5, 6, 7, 8)
+
+
+def null_space_spin(d: torch.Tensor) -> torch.Tensor:
+    """(B, 7) joint changes (rad) -> (B,) the part of the J5 and J7 changes that cancels in J5 + J7:
+    (|d5| + |d7| - |d5 + d7|) / 2 (app.learning.sweeps' spin, per step)."""
+    d5, d7 = d[:, 4], d[:, 6]
+    return 0.5 * (d5.abs() + d7.abs() - (d5 + d7).abs())
+
+
+def _spin_prior(vae: GRUVAE, weight: float, angles_deg: np.ndarray, seed: int
+                ) -> Callable[[nn.Module, torch.Tensor], torch.Tensor]:
+    """The `MapperLoss.spin` term: `weight` * mean null-space spin of the decoded command between each frame
+    and the frame with its shoulder and elbow angles moved by a random step (see `MapperLoss`)."""
+    decoder = _FrozenDecoder(vae)
+    angles = torch.from_numpy(np.deg2rad(np.asarray(angles_deg, np.float32)))
+    cols = torch.tensor(SPIN_ANGLES)
+    gen = torch.Generator().manual_seed(seed * 7919 + 17)
+
+    def features(a: torch.Tensor) -> torch.Tensor:
+        return torch.cat([torch.cos(a), torch.sin(a)], dim=1)
+
+    def term(net: nn.Module, idx: torch.Tensor) -> torch.Tensor:
+        a = angles[idx[:SPIN_BATCH]]
+        step = torch.zeros_like(a)
+        step[:, cols] = torch.randn(len(a), len(cols), generator=gen) * math.radians(SPIN_STEP_DEG)
+        dev = next(net.parameters()).device
+        q = features_to_angles(decoder(net(features(torch.cat([a, a + step])).to(dev))))
+        d = q[len(a):] - q[:len(a)]
+        return weight * null_space_spin(torch.atan2(torch.sin(d), torch.cos(d))).mean()
+
+    return term
 
 
 class _FrozenDecoder:
@@ -577,9 +637,10 @@ def train_mapper(pairs: Any, vae: GRUVAE, config: MapperConfig | None = None, *,
     if init is None:
         mapper.set_stats(x, y[:, :n_lat])
     start = time.perf_counter()
+    spin = _spin_prior(vae, loss.spin, p.angles[tr], seed) if loss.spin else None
     history = _fit_feedforward(
         mapper, x, y, (vx, vy), loss_fn, t=t, steps=steps, seed=seed, desc="mapper", progress=progress,
-        report=report, should_stop=should_stop, progress_span=progress_span, device=device,
+        report=report, should_stop=should_stop, progress_span=progress_span, device=device, extra_loss=spin,
         extra_eval=lambda: {"val_mae_deg": float(pipeline_joint_mae_deg(vae, mapper, p.angles[va],
                                                                         p.windows[va]).mean())} if va.any() else {})
     info = {"seconds": time.perf_counter() - start, "history": history, "schedule": asdict(t), "seed": seed,

@@ -85,8 +85,8 @@ def test_a_fine_tune_optimises_the_base_methods_terms_through_the_decoder(models
             "steps": 30, "out_dir": str(tmp_path / "out")}
     child = load_bundle(run_training_job(spec, lambda r: None, lambda: False))
     assert calls and all(c[0] == method.loss for c in calls)
-    # latent (10) + the command step's joints (7) + its tool position (3): the decoder terms are in the targets
-    assert {c[1] for c in calls} == {LATENT + 7 + 3}
+    # latent (10) + the command step's joints (7), tool position (3) and approach axis (3) in the targets
+    assert {c[1] for c in calls} == {LATENT + 7 + 3 + 3}
     # and in the loss: every evaluation is the latent MAE plus a positive joint + tool part
     assert min(total - latent for _, _, total, latent in calls) > 1e-3
     assert child.metadata["training"]["mapper"]["loss"] == asdict(method.loss)
@@ -110,3 +110,4 @@ def test_method_of_reads_a_recorded_method_back():
         back = method_of({"training": {"method": asdict(m)}})
         assert back == m
     assert method_of({"mapper_config": {"dropout": 0.3}}).dropout == 0.3
+

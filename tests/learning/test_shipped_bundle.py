@@ -23,6 +23,36 @@ SEED, N_POSES = 0, 200
 #: flexion. Measured with seed 0, 200 base poses per angle and set, through the pipelines as served (operator
 #: angles clamped into the bundle's input ranges; 8e76c492a286 has none stored: the comfortable ranges +- 5 deg).
 RECORDED: dict[str, dict[str, dict[tuple[str, str], tuple[float, float, float | None, float | None]]]] = {
+    "2a2c403f8f75": {
+        "VAE pipeline": {
+            ("inside", "abduction"): (1, 1, 0.71, 4.44),
+            ("inside", "flexion"): (1, 1, 0.90, 4.19),
+            ("inside", "rotation"): (1, 1, 0.46, 2.53),
+            ("inside", "elbow"): (0.98, 1, 0.00, 1.64),
+            ("inside", "pronation"): (1, 1, 0.00, 0.00),
+            ("inside", "wrist flexion"): (0.945, 1, None, None),
+            ("edge", "abduction"): (0.945, 1, 0.00, 1.48),
+            ("edge", "flexion"): (0.615, 1, 0.00, 2.23),
+            ("edge", "rotation"): (0.81, 1, 0.00, 1.93),
+            ("edge", "elbow"): (0.635, 1, 0.00, 1.83),
+            ("edge", "pronation"): (0.665, 1, 0.00, 0.62),
+            ("edge", "wrist flexion"): (0.195, 1, None, None),
+        },
+        "baseline": {
+            ("inside", "abduction"): (1, 1, 2.24, 9.28),
+            ("inside", "flexion"): (0.985, 1, 3.90, 12.24),
+            ("inside", "rotation"): (0.99, 1, 3.38, 12.10),
+            ("inside", "elbow"): (0.995, 1, 3.47, 12.55),
+            ("inside", "pronation"): (1, 1, 1.66, 8.59),
+            ("inside", "wrist flexion"): (0.885, 1, None, None),
+            ("edge", "abduction"): (0.965, 1, 0.06, 4.31),
+            ("edge", "flexion"): (0.45, 1, 0.36, 10.49),
+            ("edge", "rotation"): (0.585, 1, 0.84, 11.18),
+            ("edge", "elbow"): (0.68, 1, 0.54, 4.84),
+            ("edge", "pronation"): (0.71, 1, 0.00, 3.36),
+            ("edge", "wrist flexion"): (0.19, 1, None, None),
+        },
+    },
     "d5c809ccf87b": {
         "VAE pipeline": {
             ("inside", "abduction"): (1, 1, 1.70, 7.11),
