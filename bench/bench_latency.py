@@ -1,6 +1,6 @@
 """End-to-end loopback latency: frame sent on /ws/operator -> target received on /ws/robot.
 
-One client sends at 200 Hz for 30 s and at 1 kHz for 10 s, against the service (`embody serve --no-viser` in
+One client sends at 200 Hz for 20 s and at 1 kHz for 10 s, against the service (`embody serve --no-viser` in
 its own process: as it ships, with collision checking off (`EMBODY_COLLISION=false`), with `--busy-poll`, with `--busy-poll --cpu N`, and on the physics arm,
 `--driver mujoco`) and, side by side in the same
 run, against a bare websockets relay (bench/relay.py: receive, forward, nothing else), the floor of this machine
@@ -215,8 +215,9 @@ ROUNDS = 3  # the relay and the service alternate, so a change in the machine's 
 
 
 def run(quick: bool = False) -> str:
-    s200, s1k = (5.0, 5.0) if quick else (30.0, 10.0)  # in all, per configuration, split into ROUNDS runs
-    single = s200 / 2  # each configuration measured on its own after the rounds (a retrain's: s200 / 3)
+    s200, s1k = (5.0, 5.0) if quick else (20.0, 10.0)  # in all, per configuration, split into ROUNDS runs
+    # each configuration measured on its own after the rounds, and with a retrain running (200 Hz)
+    single, train_s = (2.5, 5.0 / 3) if quick else (15.0, 10.0)
     rows = []
     results = {}
     load_start = os.getloadavg()[0]
@@ -250,7 +251,7 @@ def run(quick: bool = False) -> str:
         for arm in ("svc", "busy", "pin"):
             job = _start_retrain(ports[arm])
             time.sleep(3.0)  # let the training process get going
-            results[arm + "200_train"] = asyncio.run(measure(ports[arm], 200, s200 / 3))
+            results[arm + "200_train"] = asyncio.run(measure(ports[arm], 200, train_s))
             state = httpx.get(f"http://127.0.0.1:{ports[arm]}/api/training/{job}").json()
             results[arm + "200_train_state"] = f"{state['state']}, step {state['step']}"
             httpx.delete(f"http://127.0.0.1:{ports[arm]}/api/training/{job}")
@@ -326,9 +327,9 @@ def run(quick: bool = False) -> str:
         "Relay and service run side by side: the relay, the default service, the same with collision checking "
         "off, the service with `--busy-poll`, "
         f"with `--busy-poll --cpu {pin_cpu}` and with `--driver mujoco` (MujocoGen3 instead of SimGen3) all up, the client taking turns between them in {ROUNDS} rounds "
-        "(200 Hz, then 1 kHz, each round a third of the 30 s / 10 s; after a busy-poll run a pause until it stops spinning); the first twelve rows pool the "
+        f"(200 Hz, then 1 kHz, each round a third of the {s200:.3g} s / {s1k:.3g} s; after a busy-poll run a pause until it stops spinning); the first twelve rows pool the "
         "rounds, and \"run p50s\" gives each round's own median; the rows after them run alone, 200 Hz for "
-        f"{s200 / 3:.3g} s with a retrain, {single:.3g} s otherwise (the deflate rounds {s200 / 3:.3g} s in all "
+        f"{train_s:.3g} s with a retrain, {single:.3g} s otherwise (the deflate rounds {s200 / 3:.3g} s in all "
         "each). `latency_us` is the server's time from "
         "receipt of the frame to the target's hand-over to the subscribers' queues. Neither offers permessage-deflate "
         "unless a row says so (the service's default, `EMBODY_WS_COMPRESSION`).",
