@@ -82,8 +82,13 @@ def source_files(py_func: Callable[..., Any]) -> list[Path]:
 
 def source_stamp(py_func: Callable[..., Any]) -> str:
     """A hash of the contents of `source_files(py_func)`."""
+    return _hash_files(tuple(source_files(py_func)))
+
+
+@functools.cache
+def _hash_files(files: tuple[Path, ...]) -> str:  # the kernels of one module share their files: hashed once
     digest = hashlib.sha256()
-    for file in source_files(py_func):
+    for file in files:
         digest.update(str(file).encode() + b"\0" + file.read_bytes() + b"\0")
     return digest.hexdigest()
 
