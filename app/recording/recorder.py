@@ -1,4 +1,5 @@
-"""MCAP recorders fed from the service's taps: the hot path enqueues, a writer thread writes.
+"""MCAP recorders fed from the service's taps: the hot path enqueues, a writer thread writes (the service's
+`app.teleop.recordings` decides when one starts and what it is fed).
 
 `Recorder.tap(topic, msg)` is what the service calls for every frame, target and event: it stamps the wall clock
 and puts the message on a bounded queue (never blocks; a full queue counts a drop instead of slowing the robot).
