@@ -77,6 +77,9 @@ class Console:
         self.panel = Panel(self.server, send or (lambda _command: None))
         scene = self.server.scene
         scene.set_up_direction("+z")
+        # Viser's default lights without their cascaded shadow maps: a browser without a GPU (software WebGL)
+        # renders every shadow cascade on the CPU, which delays the first frame and the panel with it.
+        scene.configure_default_lights(enabled=True, cast_shadow=False)
         scene.add_grid("/floor", width=3.0, height=3.0, cell_size=0.1, section_size=0.5, position=(0.2, 0.3, 0.0))
         desc = description
         joints = list(desc.joint_names)
