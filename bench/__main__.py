@@ -2,7 +2,10 @@
 
 Each benchmark is a module `bench/bench_<name>.py` with `run(quick: bool) -> str`, which measures (several runs,
 median and p99, compared side by side in the same run) and returns a Markdown section. Its section is also kept
-in `bench/results/<name>.md`, so one benchmark can be rerun alone: `python -m bench --only dataset`.
+in `bench/results/<name>.md`, so one benchmark can be rerun alone: `python -m bench --only dataset`. A rerun
+replaces that file; what a person writes about a measurement that must outlive reruns (a probe's figures, a
+cause found) goes in `bench/results/<name>.notes.md`, which the bench never writes and RESULTS.md shows after
+the section. RESULTS.md itself is generated: edit the files under bench/results/, never it.
 
     python -m bench            # everything (about 40 minutes: the soak alone runs 30)
     python -m bench --quick    # fewer repetitions, for a smoke run
@@ -43,15 +46,18 @@ def discover() -> list[str]:
     return sorted(p.stem.removeprefix("bench_") for p in HERE.glob("bench_*.py"))
 
 
+def results_text() -> str:
+    """RESULTS.md from each benchmark's section and its notes (`<name>.md`, then `<name>.notes.md`)."""
+    files = [RESULTS / f"{name}{kind}.md" for name in discover() for kind in ("", ".notes")]
+    body = "\n\n".join(p.read_text().strip() for p in files if p.exists())
+    return ("# Benchmark results\n\n"
+            "Written by `python -m bench` (each section: `python -m bench --only NAME`). Every figure below was "
+            "measured by the command its section names, on the machine it names; comparisons were run side by side "
+            "in the same run.\n\n" + body + "\n")
+
+
 def write_results() -> None:
-    sections = [RESULTS / f"{name}.md" for name in discover()]
-    body = "\n\n".join(p.read_text().strip() for p in sections if p.exists())
-    (HERE / "RESULTS.md").write_text(
-        "# Benchmark results\n\n"
-        "Written by `python -m bench` (each section: `python -m bench --only NAME`). Every figure below was "
-        "measured by the command its section names, on the machine it names; comparisons were run side by side "
-        "in the same run.\n\n" + body + "\n"
-    )
+    (HERE / "RESULTS.md").write_text(results_text())
 
 
 def main(argv: list[str] | None = None) -> int:
