@@ -9,7 +9,9 @@ the job has finished, the base bundle and the calibrated one are measured on tha
 (app.learning.studies.person_heldout: the 86 actions' test split as the profile mimics it, less the calibration
 actions) through `FastPipeline`, as served.
 
-Each profile's result is written (atomically) as `calibration-profile<N>.json` in the output folder, and
+`--takes console` plays the console's own takes (`calibration_actions()`), `--takes longer` adds
+`LONGER_ACTIONS` to use more of the 2 minutes of demonstration issue 11 allows. Each profile's result is written
+(atomically) as `calibration-profile<N>.json` in the output folder, and
 `calibration.md` is rendered from every such file there, so profiles run one command at a time add up to one
 report.
 """
@@ -42,6 +44,20 @@ from app.teleop.calibration import Calibration, calibration_actions
 TARGET_TOOL_MEDIAN_CM: Final = 3.0  # issue 11: another person after calibration
 MAX_DEMONSTRATION_S: Final = 120.0  # issue 11: at most 2 minutes of demonstration
 FIGURES: Final = ("tool_cm_median", "tool_cm_p95", "joint_mae_mean_deg", "cos_mean")
+#: A longer calibration inside the 2 minutes: the console's eight takes, one more action per motion from the bent
+#: pose and six more multi-joint ones (all of the 86's training or validation split, none of its test actions).
+LONGER_ACTIONS: Final = ("shoulder-abduction-45@bent", "shoulder-flexion-20@bent", "internal-rotation-36@bent",
+                         "elbow-extension-30@bent", "pronation-47@bent", "wrist-flexion-48@bent", "multi-joint-03",
+                         "multi-joint-04", "multi-joint-05", "multi-joint-07", "multi-joint-09", "multi-joint-10")
+TAKE_SETS: Final = ("console", "longer")
+
+
+def take_set(name: str) -> tuple[str, ...]:
+    """The calibration's actions: "console" (what the console's button plays) or "longer" (`LONGER_ACTIONS`
+    added)."""
+    if name not in TAKE_SETS:
+        raise ValueError(f"unknown take set {name!r}; sets: {', '.join(TAKE_SETS)}")
+    return calibration_actions() + (LONGER_ACTIONS if name == "longer" else ())
 
 
 def run_calibration(profile: int, model: Path, *, steps: int | None = None, actions: tuple[str, ...] | None = None,
@@ -100,24 +116,25 @@ def report(results: list[dict[str, Any]]) -> str:
     lines = ["# Another person after the console's calibration flow", "",
              f"Target (issue 11): held-out tool median <= {TARGET_TOOL_MEDIAN_CM:g} cm after at most "
              f"{MAX_DEMONSTRATION_S / 60:g} minutes of demonstration.", "",
-             "| profile | model -> calibrated | demonstration (s) | fine-tune (s) | held-out frames | "
+             "| profile | takes | model -> calibrated | demonstration (s) | fine-tune (s) | held-out frames | "
              "tool median without / after (cm) | tool p95 without / after (cm) | joint MAE without / after (deg) | "
              "cosine without / after | target |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in sorted(results, key=lambda r: r["profile"]):
         w, a = r["without"], r["after"]
         ok = a["tool_cm_median"] <= TARGET_TOOL_MEDIAN_CM and r["demonstration_s"] <= MAX_DEMONSTRATION_S
         margin = TARGET_TOOL_MEDIAN_CM - a["tool_cm_median"]
         verdict = f"{'PASS' if ok else 'MISS'} ({abs(margin):.2f} cm {'under' if margin >= 0 else 'over'})"
         lines.append(
-            f"| {r['profile']} | {r['model']} -> {r['calibrated_model']} | {r['demonstration_s']:.1f} | "
+            f"| {r['profile']} | {r.get('takes', 'console')} ({len(r['actions'])}) | {r['model']} -> "
+            f"{r['calibrated_model']} | {r['demonstration_s']:.1f} | "
             f"{r['fine_tune_wall_s']:.0f} | {r['heldout_frames']} | {w['tool_cm_median']:.2f} / "
             f"{a['tool_cm_median']:.2f} | {w['tool_cm_p95']:.2f} / {a['tool_cm_p95']:.2f} | "
             f"{w['joint_mae_mean_deg']:.2f} / {a['joint_mae_mean_deg']:.2f} | {w['cos_mean']:.3f} / "
             f"{a['cos_mean']:.3f} | {verdict} |")
     if results:
         r0 = results[0]
-        lines += ["", f"Calibration actions: {', '.join(r0['actions'])}; fine-tune steps: "
+        lines += ["", f"Calibration actions (the longest set): {', '.join(max((r['actions'] for r in results), key=len))}; fine-tune steps: "
                   f"{r0['fine_tune_steps'] or 'the job default'}; fine-tune loss: {r0['fine_tune_loss']}; base pairs "
                   f"(data/operator_profile1.safetensors) {r0['base_pairs_hash']}. Demonstration: the calibration "
                   "recordings' pairs at 40 Hz; fine-tune: the job's wall time (spawned process) on this machine."]
@@ -136,9 +153,11 @@ def cli_main(args: Any) -> int:
               file=sys.stderr)
         return 2
     out = Path(args.out)
+    actions = take_set(args.takes)
     for profile in profiles:
-        print(f"== profile {profile}: calibration takes, then the fine-tune", flush=True)
-        result = run_calibration(profile, model, steps=args.steps, seed=args.seed)
+        print(f"== profile {profile}: calibration takes ({args.takes}), then the fine-tune", flush=True)
+        result = run_calibration(profile, model, steps=args.steps, seed=args.seed, actions=actions)
+        result["takes"] = args.takes
         write_bytes_atomic(result_path(out, profile), json.dumps(result, indent=1).encode(), overwrite=True)
         print(f"  profile {profile}: {result['demonstration_s']:.1f} s of demonstration, held-out tool median "
               f"{result['without']['tool_cm_median']:.2f} cm without -> {result['after']['tool_cm_median']:.2f} cm "

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from app.cli import main
-from app.experiment.calibration import report, run_calibration
+from app.experiment.calibration import LONGER_ACTIONS, report, run_calibration, take_set
 from app.learning.bundle import load_bundle
 from app.learning.operator_dataset import build_operator_dataset
 from app.learning.studies import person_heldout
@@ -44,7 +44,19 @@ def test_one_take_calibration_runs_the_console_flow_and_measures_both_bundles(tm
         assert np.isfinite(r["without"][key]) and np.isfinite(r["after"][key])
     assert r["after"] != r["without"]  # the fine-tuned mapper is what was measured
     text = report([r])
-    assert f"| 2 | {base.id} -> {r['calibrated_model']} |" in text and ("PASS" in text or "MISS" in text)
+    assert f"| 2 | console (1) | {base.id} -> {r['calibrated_model']} |" in text and ("PASS" in text or "MISS" in text)
+
+
+def test_the_longer_take_set_adds_training_actions_only():
+    from app.learning.operator_dataset import split_actions
+    from app.session.calibration import calibration_actions
+
+    longer = take_set("longer")
+    assert take_set("console") == calibration_actions() and longer[:len(calibration_actions())] == calibration_actions()
+    assert len(set(longer)) == len(longer) == len(calibration_actions()) + len(LONGER_ACTIONS)
+    assert all(split_actions(0)[get_action(a).id] != 2 for a in longer)  # none of the held-out test actions
+    with pytest.raises(ValueError, match="unknown take set"):
+        take_set("all")
 
 
 def test_person_heldout_leaves_out_the_demonstrated_actions():
