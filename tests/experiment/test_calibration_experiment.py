@@ -12,10 +12,11 @@ import pytest
 from app.cli import main
 from app.experiment.calibration import LONGER_ACTIONS, report, run_calibration, take_set
 from app.learning.bundle import load_bundle
-from app.learning.operator_dataset import build_operator_dataset
+from app.learning.operator_dataset import build_operator_dataset, split_actions
 from app.learning.studies import person_heldout
 from app.learning.train import method_of
 from app.operator.actions import get_action
+from app.teleop.calibration import calibration_actions
 from tests.live import require_default_bundle
 
 TAKE = "elbow-flexion-30@forward"
@@ -48,9 +49,6 @@ def test_one_take_calibration_runs_the_console_flow_and_measures_both_bundles(tm
 
 
 def test_the_longer_take_set_adds_training_actions_only():
-    from app.learning.operator_dataset import split_actions
-    from app.session.calibration import calibration_actions
-
     longer = take_set("longer")
     assert take_set("console") == calibration_actions() and longer[:len(calibration_actions())] == calibration_actions()
     assert len(set(longer)) == len(longer) == len(calibration_actions()) + len(LONGER_ACTIONS)
