@@ -12,6 +12,7 @@ import asyncio
 import json
 import logging
 import time
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -276,11 +277,13 @@ class TeleopService:
                 extra = {"condition_number": float(detail)}
             self.emit(kind, action, **extra)
 
-    def set_scene(self, scene: Scene) -> None:
+    def set_scene(self, scene: Scene, swap_driver: Callable[[], None] | None = None) -> None:
         """Swap in a validated workcell (event-loop thread: between two commands): the driver's contact geometry
         (a physics arm's model, built first: `SceneModelError` when it cannot be) and the safety filter's, persisted
-        atomically to `settings.scene` when set, before the swap (a failed build or write changes nothing)."""
-        swap_driver = self.driver.prepare_scene(scene)
+        atomically to `settings.scene` when set, before the swap (a failed build or write changes nothing).
+        `swap_driver`: what `driver.prepare_scene(scene)` returned, when the caller built it off the loop."""
+        if swap_driver is None:
+            swap_driver = self.driver.prepare_scene(scene)
         if self.settings.scene is not None:
             save_scene(scene, self.settings.scene)
         swap_driver()

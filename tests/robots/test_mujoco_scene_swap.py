@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import asyncio
 import math
+import threading
 import time
 
 import httpx
@@ -114,10 +115,19 @@ def _session(tmp_path, driver: MujocoGen3, script) -> None:
 def test_put_scene_rebuilds_the_physics_and_the_arm_driven_into_the_box_stops_on_it(tmp_path, gen3):
     driver = MujocoGen3(gen3, realtime=False)
     seen: list = []
+    built_on: list[int] = []
+    prepare = driver.prepare_scene
+
+    def spy(scene):
+        built_on.append(threading.get_ident())
+        return prepare(scene)
+
+    driver.prepare_scene = spy
 
     async def script(client: httpx.AsyncClient, service) -> None:
         r = await client.put("/api/scene", json=_with_box().model_dump(mode="json"))
         assert r.status_code == 200, r.text
+        assert built_on and built_on[0] != threading.get_ident()  # the model was built off the event loop
         q = np.array(driver.read_state().q_target)
         next_tick = time.perf_counter()
         for _ in range(375):  # 1.5 s of 250 commands a second of both clocks (the safety filter's is the wall's)
