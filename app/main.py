@@ -17,6 +17,7 @@ from app.api import ws
 from app.api.openapi import document_messages
 from app.api.routes import health, models, recordings, robot, scene, scene_proxy, training
 from app.api.token_gate import TokenGate
+from app.api.warm_up import freeze_heap, warm_up
 from app.console.host import start_console
 from app.console.targets import TARGETS
 from app.core.config import Settings
@@ -40,6 +41,7 @@ def create_app(settings: Settings | None = None, driver: RobotDriver | None = No
             service.priority = raise_priority()
             log.info("control path priority: %s", service.priority)
         await service.start()
+        await warm_up(app, settings.api_token)  # what the first requests would build, before anyone streams
         console = None
         if settings.viser:
             try:
@@ -51,6 +53,8 @@ def create_app(settings: Settings | None = None, driver: RobotDriver | None = No
             url = f"ws://127.0.0.1:{settings.port}/ws/operator"
             demo_task = asyncio.create_task(run_demo_operator(url, settings.api_token), name="embody-demo")
         app.state.console = console
+        if getattr(app.state, "freeze_heap", False):  # `embody serve`: its process is the service's alone
+            log.debug("%d start-up objects frozen", freeze_heap())
         try:
             yield
         finally:
