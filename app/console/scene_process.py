@@ -4,12 +4,17 @@
 (`app/console/host.py` starts it; N: its end of a socket pair, read as a `multiprocessing` connection): `main(conn, robot, port)` builds the `Console`, answers `Ready(port)`, then reads the pipe until `Stop` or until the pipe closes (the
 service went away), keeping only the latest of each kind of message in the `SceneFeed`. Once a second it sends
 `SceneStats`. Clicks in the panel go back as `Command`s.
+
+The process runs at nice `SCENE_NICE`: on a machine whose cores it shares with the service, the scene's bursts
+(serialising the whole scene for each browser that connects, rendering) wait for the control path instead of
+delaying it; its steady work (30 renders/s) still gets the CPU it needs whenever the control path sleeps.
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
+import os
 import threading
 import time
 from typing import Any
@@ -31,10 +36,15 @@ from app.robots.description import get_robot
 log = logging.getLogger("embody.console")
 
 STATS_PERIOD_S = 1.0
+SCENE_NICE = 5  # added to the service's own nice value (training jobs: 10)
 
 
 def main(conn: Any, robot: str, port: int, visual: str = "mesh") -> None:
     logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    try:
+        os.nice(SCENE_NICE)
+    except OSError:  # (a larger nice value is always permitted; kept so the scene never fails to start)
+        pass
     lock = threading.Lock()
 
     def send(message: Any) -> None:
