@@ -6,7 +6,9 @@ and with three headless Chromium rendering `/scene/` (Debian's /usr/bin/chromium
 rows say so), a browser that connects and reloads the scene during the stream, a recording on, a retrain running,
 and all of them at once; the same with `--realtime` (the control path at SCHED_FIFO); `--busy-poll --cpu N` with
 the console on and one browser. Each row also gives the scene's own rate and its lag behind the target, as the
-scene reports them in `/api/health`.
+scene reports them in `/api/health`. Below the table, issue 14's browser target (one headless Chromium rendering
+the scene on the same machine: p99 <= 5 ms at 200 Hz, no frame lost), judged for the default priority and for
+`--realtime`.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ import httpx
 from bench.bench_latency import _row, _start_retrain, measure, relay, service
 
 CHROMIUM = os.environ.get("EMBODY_CHROMIUM", "/usr/bin/chromium")
+BROWSER_P99_MS = 5.0  # issue 14: with a headless Chromium rendering the scene on the same machine
 ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
         "--disable-component-update", "--use-angle=swiftshader"]
 
@@ -99,8 +102,10 @@ def run(quick: bool = False) -> str:
     seconds = 5.0 if quick else 15.0
     have_browser = shutil.which(CHROMIUM) is not None
     load_start = os.getloadavg()
+    t_start = time.monotonic()
     rows: list[str] = []
     notes: list[str] = []
+    browser_rows: dict[str, dict] = {}  # priority -> the one-browser row's result
 
     def row(label: str, result: dict, port: int | None = None) -> None:
         rows.append(_row(label, result) + (f" {_scene(port)} |" if port else " - |"))
@@ -127,8 +132,11 @@ def run(quick: bool = False) -> str:
                 continue
             for n in (1, 3):
                 with Browsers(port, n) as b:
+                    result = _measure(port, seconds)
                     row(f"service{label} + scene, {n} headless browser(s)" + (f" ({b.error})" if b.error else ""),
-                        _measure(port, seconds), port)
+                        result, port)
+                    if n == 1 and not b.error:
+                        browser_rows[label.strip() or "default priority"] = result
             with Browsers(port, 1, reload_every=1.5) as b:
                 result = _measure(port, seconds)
                 row(f"service{label} + scene, a browser reloading the scene every 1.5 s ({b.reloads} reloads)",
@@ -150,6 +158,9 @@ def run(quick: bool = False) -> str:
             with Browsers(port, 1):
                 row(f"service --busy-poll --cpu {pin_cpu} + scene, 1 headless browser", _measure(port, seconds), port)
     load_end = os.getloadavg()
+    targets = [f"- {who}: p99 {r['p99']:.2f} ms, {r['lost']} lost: "
+               f"{'met' if r['p99'] <= BROWSER_P99_MS and r['lost'] == 0 else '**missed**'}"
+               for who, r in browser_rows.items()]
     return "\n".join([
         "## Latency with the console in use (frame sent -> target received, loopback, 200 Hz)",
         "",
@@ -158,11 +169,13 @@ def run(quick: bool = False) -> str:
         "(the app's proxy) with software GL, on the same machine as the service. Scene: its own render rate and "
         "its lag behind the target, from `/api/health`.",
         f"Load average at the start: {load_start[0]:.2f} (1 min), {load_start[1]:.2f} (5 min); at the end: "
-        f"{load_end[0]:.2f}. On a machine this loaded, the rows measure the machine as much as the service: they "
-        "are the figures of one run, to be rerun when quiet.",
+        f"{load_end[0]:.2f}; the whole run took {time.monotonic() - t_start:.0f} s. On a machine this loaded, the "
+        "rows measure the machine as much as the service: they are the figures of one run, to be rerun when quiet.",
         "",
         "| run | frames | lost | p50 ms | p99 ms | max ms | run p50s ms | server p50 us | server p99 us | scene |",
         "|---|---|---|---|---|---|---|---|---|---|",
         *rows,
         *([""] + notes if notes else []),
+        *(["", f"Target: one headless Chromium rendering the scene, p99 <= {BROWSER_P99_MS:.0f} ms at 200 Hz, "
+               "no frame lost:", *targets] if targets else []),
     ])
