@@ -99,7 +99,7 @@ def _measure(port: int, seconds: float) -> dict:
 
 
 def run(quick: bool = False) -> str:
-    seconds = 5.0 if quick else 15.0
+    seconds = 5.0 if quick else 10.0  # 16 rows: the whole run in about 8 minutes on a quiet machine
     have_browser = shutil.which(CHROMIUM) is not None
     load_start = os.getloadavg()
     t_start = time.monotonic()
