@@ -17,10 +17,11 @@ from app.api import ws
 from app.api.openapi import document_messages
 from app.api.routes import health, models, recordings, robot, scene, scene_proxy, training
 from app.api.token_gate import TokenGate
-from app.api.warm_up import freeze_heap, warm_up
+from app.api.warm_up import warm_up
 from app.console.host import start_console
 from app.console.targets import TARGETS
 from app.core.config import Settings
+from app.core.heap import freeze_heap
 from app.core.paths import static_dir
 from app.recording.foxglove import target_boxes
 from app.robots.driver import RobotDriver

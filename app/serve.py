@@ -55,7 +55,7 @@ def cli_main(args: argparse.Namespace) -> int:
         sock.close()
         print(f"embody serve: {exc}", file=sys.stderr)
         return 2
-    app.state.freeze_heap = True  # start-up's objects out of the garbage collector's walks (app/api/warm_up.py)
+    app.state.freeze_heap = True  # start-up's objects out of the garbage collector's walks (app/core/heap.py)
     print(f"embody: console http://{settings.host}:{settings.port}  scene http://{settings.host}:{settings.port}"
           f"/scene/  docs http://{settings.host}:{settings.port}/docs", flush=True)
     config = uvicorn.Config(app, host=settings.host, port=settings.port, log_level=args.log_level,

@@ -7,17 +7,10 @@ the robot's stream at the first retrain, the first `/scene/` page or socket, the
 sends three requests through the app in process during the lifespan's start-up: one that matches no route (every
 router builds its routes), the health check (a sync route: the thread pool), and a request with a body that is
 not JSON to a mutating route (the 422 path; nothing runs).
-
-`freeze_heap()` (`embody serve` calls it once start-up is done: `app.state.freeze_heap`) collects the garbage,
-then moves every object alive to the collector's permanent generation (`gc.freeze`). Python's full collection
-walks every tracked object, hundreds of thousands once torch, numba and pydantic are loaded, holding the GIL
-throughout, so whichever thread triggers it stalls the loop; a burst of allocations (a retrain starting, a bundle
-loading, a scene client connecting) triggers one. Frozen, the start-up objects are no longer walked.
 """
 
 from __future__ import annotations
 
-import gc
 import logging
 import time
 from typing import Any
@@ -49,9 +42,3 @@ async def warm_up(app: Any, token: str | None = None) -> dict[str, int]:
     log.debug("routes warmed in %.0f ms: %s", (time.perf_counter() - t0) * 1e3, statuses)
     return statuses
 
-
-def freeze_heap() -> int:
-    """Collect, then freeze what is alive (see the module's docstring); the number of objects frozen."""
-    gc.collect()
-    gc.freeze()
-    return gc.get_freeze_count()

@@ -7,7 +7,9 @@ service went away), keeping only the latest of each kind of message in the `Scen
 
 The process runs at nice `SCENE_NICE`: on a machine whose cores it shares with the service, the scene's bursts
 (serialising the whole scene for each browser that connects, rendering) wait for the control path instead of
-delaying it; its steady work (30 renders/s) still gets the CPU it needs whenever the control path sleeps.
+delaying it; its steady work (30 renders/s) still gets the CPU it needs whenever the control path sleeps. Once
+the scene is built its objects are frozen out of the garbage collector's full collections (`freeze_heap`), each of
+which would otherwise pause the renders for one walk over every object the scene's libraries loaded.
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ from app.console.protocol import (
     Workcell,
 )
 from app.console.scene import Console, SceneFeed
+from app.core.heap import freeze_heap
 from app.robots.description import get_robot
 
 log = logging.getLogger("embody.console")
@@ -59,6 +62,7 @@ def main(conn: Any, robot: str, port: int, visual: str = "mesh") -> None:
 
     feed = SceneFeed()
     console = Console(feed, port, get_robot(robot), send=command, visual=visual)
+    freeze_heap()  # Viser's, trimesh's and the meshes' objects out of full collections (app/core/heap.py)
     send(Ready(console.port))
     stop = threading.Event()
 

@@ -12,8 +12,9 @@ import time
 
 import httpx
 
-from app.api.warm_up import UNMATCHED_PATH, VALIDATED_ROUTE, freeze_heap, warm_up
+from app.api.warm_up import UNMATCHED_PATH, VALIDATED_ROUTE, warm_up
 from app.core.config import Settings
+from app.core.heap import freeze_heap
 from app.main import create_app
 
 FIRST_REQUEST_CPU_MS = 6.0  # after the warm-up 1-2 ms; without it 10-16 ms for the first route of a router
