@@ -80,9 +80,9 @@ async def _stream(port: int) -> tuple[np.ndarray, np.ndarray]:
 @pytest.mark.slow
 @pytest.mark.timeout(300)
 @pytest.mark.xfail(strict=False, reason="issue 14's connect target is not met reliably yet: after the start-up warm-up, "
-                   "the frozen heap and the scene at nice +5 it passed 3 of 5 runs at load 5-12 (18:31-18:37 UTC); a "
-                   "failing one: median worst frame 9.52 ms while 3 clients connected against 2.01 ms quiet (bound +5 "
-                   "ms), with no event-loop callback over 1.7 ms of CPU meanwhile (the machine's CPU, not the loop)")
+                   "the frozen heap and the scene at nice +5 it passed 5 of 8 runs at load 4-12 (18:31-18:59 UTC); a "
+                   "failing one: median worst frame 9.41 ms while 3 clients connected against 3.04 ms quiet (bound +5 "
+                   "ms); the proxy's relay holds 3-5 ms of the loop's CPU per 20 ms while clients connect")
 def test_scene_clients_connecting_mid_stream_add_no_stall_over_5_ms():
     with service(viser=True) as port:
         path = _wait_scene(port)
