@@ -11,6 +11,7 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
+import threading
 import time
 from collections.abc import Callable
 from typing import Any
@@ -121,6 +122,7 @@ class TeleopService:
         self.calibration = Calibrations(self)
         self.started = time.time()
         self._loop: asyncio.AbstractEventLoop | None = None
+        self._loop_thread: int | None = None  # the loop's thread (threading.get_ident), set by `start`
         self._watchdog_task: asyncio.Task | None = None
         self._busy_task: asyncio.Task | None = None
         self.busy_poller: BusyPoller | None = None  # settings.busy_poll: spins the loop while frames stream
@@ -130,6 +132,7 @@ class TeleopService:
     # -- life cycle -------------------------------------------------------------------------------------------
     async def start(self) -> None:
         self._loop = asyncio.get_running_loop()
+        self._loop_thread = threading.get_ident()
         if self.settings.cpu is not None:  # first: the threads started below inherit the pin
             self.other_cpus = pin_loop_thread(self.settings.cpu)
             self.training.cpus = self.other_cpus
@@ -162,7 +165,16 @@ class TeleopService:
 
     # -- events -----------------------------------------------------------------------------------------------
     def emit(self, kind: str, detail: str | None = None, **extra: Any) -> None:
-        """Publish an event to subscribers, the console and recorders (event-loop thread)."""
+        """Publish an event to subscribers, the console and recorders. The hub and the taps belong to the event
+        loop's thread: called from another thread while the loop runs (a route's worker, a take's writer), the
+        publishing is handed to the loop."""
+        loop = self._loop
+        if loop is not None and threading.get_ident() != self._loop_thread and loop.is_running():
+            loop.call_soon_threadsafe(lambda: self._publish_event(kind, detail, extra))
+            return
+        self._publish_event(kind, detail, extra)
+
+    def _publish_event(self, kind: str, detail: str | None, extra: dict[str, Any]) -> None:
         msg = event(kind, detail, t=time.time(), **extra)
         self.live.events.append(msg)
         self.hub.publish(json.dumps(msg))
