@@ -50,9 +50,11 @@ PAIR_RATE_HZ: Final = 40.0
 DEMO_MINUTES: Final = (2.0, 5.0, 10.0, 20.0, 40.0)
 DEMO_POOL_SEED: Final = 4242  # random demonstration actions of the data-efficiency study (not 86, not section 6's)
 DEMO_FIRST_ID: Final = 3000
-#: Optimiser steps of every data-efficiency run: the default method's schedule (train.METHODS["default"], 150
-#: epochs of batch 256) over the 22,637 training pairs it ships with (the 86 actions and the 48 extra ones).
-DEMO_STEPS: Final = 150 * 89
+#: Training pairs the default method ships with (profile 1, the 86 actions' training split and the 48 extra ones).
+SHIPPED_TRAIN_PAIRS: Final = 22_637
+#: Optimiser steps of every data-efficiency run: the default method's schedule (train.METHODS["default"]: its
+#: epochs at its batch) over the pairs it ships with.
+DEMO_STEPS: Final = METHODS["default"].training.epochs * -(-SHIPPED_TRAIN_PAIRS // METHODS["default"].training.batch)
 NOVEL_ACTIONS: Final = 20
 
 #: (key, label, unit, better): the figures of `mapping_figures`, in report order; better is "low" or "high".
@@ -328,6 +330,7 @@ def efficiency_figure(rows: Sequence[dict[str, Any]], path: Path) -> None:
     a2.set_ylabel("sweep targets met (of 33)")
     for ax in (a1, a2):
         ax.set_xscale("log")
+        ax.minorticks_off()  # the log axis' own minor labels would overlap the minutes
         ax.set_xticks(minutes, [f"{m:g}" for m in minutes])
         ax.set_xlabel("demonstration (minutes of profile-1 pairs)")
         ax.legend(fontsize=7)
