@@ -116,9 +116,7 @@ class DemonstrationHost(Protocol):
 
     def command_direct(self, q: np.ndarray, source: str = "demonstration") -> dict[str, Any]: ...
 
-    def emit(self, kind: str, detail: str | None = None, **extra: Any) -> None: ...
-
-    def emit_threadsafe(self, kind: str, detail: str | None = None, **extra: Any) -> None: ...
+    def emit(self, kind: str, detail: str | None = None, **extra: Any) -> None: ...  # from any thread
 
 
 class DemonstrationSession:
@@ -271,7 +269,7 @@ class DemonstrationSession:
         self.kept.append(out)
         self.state, self.take = "idle", None
         self.message = f"kept take {take.number}: {len(t)} pairs in {info['id']} (lag {take.lag_s:.2f} s)"
-        self.service.emit_threadsafe("demonstration", self.message, recording=info["id"], pairs=len(t))
+        self.service.emit("demonstration", self.message, recording=info["id"], pairs=len(t))
         return out
 
     def discard(self) -> None:

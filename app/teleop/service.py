@@ -98,7 +98,7 @@ class TeleopService:
         self.operator = OperatorSlot()
         self.live = LiveState()
         self.taps = Taps()  # recorders and demonstration takes read the hot path through these
-        self.training = TrainingManager(settings.models_dir, on_event=self.emit_threadsafe)
+        self.training = TrainingManager(settings.models_dir, on_event=self.emit)
         #: Every recording of this session (the routes and the console share it); `scene_targets`: the boxes
         #: recordings show in Foxglove's 3D panel.
         self.recordings = RecordingManager(self, settings.recordings_dir)
@@ -167,10 +167,11 @@ class TeleopService:
     def emit(self, kind: str, detail: str | None = None, **extra: Any) -> None:
         """Publish an event to subscribers, the console and recorders. The hub and the taps belong to the event
         loop's thread: called from another thread while the loop runs (a route's worker, a take's writer), the
-        publishing is handed to the loop."""
+        publishing is handed to the loop (and dropped once the loop has stopped)."""
         loop = self._loop
-        if loop is not None and threading.get_ident() != self._loop_thread and loop.is_running():
-            loop.call_soon_threadsafe(lambda: self._publish_event(kind, detail, extra))
+        if loop is not None and threading.get_ident() != self._loop_thread:
+            if loop.is_running():
+                loop.call_soon_threadsafe(lambda: self._publish_event(kind, detail, extra))
             return
         self._publish_event(kind, detail, extra)
 
@@ -179,10 +180,6 @@ class TeleopService:
         self.live.events.append(msg)
         self.hub.publish(json.dumps(msg))
         self._tap("/events", msg)
-
-    def emit_threadsafe(self, kind: str, detail: str | None = None, **extra: Any) -> None:
-        if self._loop and self._loop.is_running():
-            self._loop.call_soon_threadsafe(lambda: self.emit(kind, detail, **extra))
 
     def _tap(self, topic: str, msg: dict[str, Any]) -> None:
         self.taps.publish(topic, msg)
