@@ -456,6 +456,11 @@ def _split_masks(p: PairArrays, seed: int) -> tuple[np.ndarray, np.ndarray]:
     return ~val, val
 
 
+def wrapped(d: torch.Tensor) -> torch.Tensor:
+    """Angle differences (rad) wrapped into (-pi, pi]: atan2 of their sine and cosine, differentiable."""
+    return torch.atan2(torch.sin(d), torch.cos(d))
+
+
 @torch.no_grad()
 def pipeline_joint_mae_deg(vae: GRUVAE, mapper: LatentMapper, angles: np.ndarray, windows: np.ndarray) -> np.ndarray:
     """Per-joint |error| (deg) of operator angles -> mapper -> decoder step 0 against the window's step 0, (7,)."""
@@ -464,7 +469,7 @@ def pipeline_joint_mae_deg(vae: GRUVAE, mapper: LatentMapper, angles: np.ndarray
     z = mapper(torch.from_numpy(human_features(angles).astype(np.float32)))
     q_hat = features_to_angles(vae.decode(z)[:, 0])
     q = features_to_angles(torch.from_numpy(np.asarray(windows[:, 0], np.float32)))
-    d = torch.atan2(torch.sin(q_hat - q), torch.cos(q_hat - q)).abs()
+    d = wrapped(q_hat - q).abs()
     return np.rad2deg(d.double().mean(0).numpy())
 
 
@@ -540,12 +545,12 @@ def _mapper_loss(vae: GRUVAE, loss: MapperLoss, robot: str) -> tuple[
         q_hat = features_to_angles(decoder(z))
         q = y[:, n_lat:n_lat + 7]
         d = q_hat - q
-        err = torch.atan2(torch.sin(d), torch.cos(d))
+        err = wrapped(d)
         if loss.joint:
             total = total + loss.joint * err.abs().mean()
         if loss.null_space:
             spin = err[:, 4] - err[:, 6]
-            total = total + loss.null_space * torch.atan2(torch.sin(spin), torch.cos(spin)).abs().mean()
+            total = total + loss.null_space * wrapped(spin).abs().mean()
         if loss.tool or loss.approach:
             xyz, rot = fk(q_hat)
             if loss.tool:
@@ -592,7 +597,7 @@ def _spin_prior(vae: GRUVAE, weight: float, angles_deg: np.ndarray, seed: int
         dev = next(net.parameters()).device
         q = features_to_angles(decoder(net(features(torch.cat([a, a + step])).to(dev))))
         d = q[len(a):] - q[:len(a)]
-        return weight * null_space_spin(torch.atan2(torch.sin(d), torch.cos(d))).mean()
+        return weight * null_space_spin(wrapped(d)).mean()
 
     return term
 
