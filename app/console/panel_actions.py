@@ -21,7 +21,7 @@ from app.console.protocol import COMMANDS, Command, Download, Notify, PanelState
 from app.operator.angles import MOTION_NAMES
 from app.recording import topics
 from app.recording.lerobot_export import EPISODE_KINDS, export_archive
-from app.robots.workcell import SCENE_ADAPTER, load_scene
+from app.robots.workcell import SCENE_ADAPTER, Scene, load_scene
 from app.teleop.service import TeleopService
 
 log = logging.getLogger("embody.console")
@@ -149,11 +149,18 @@ class PanelActions:
         self.notify("exported", f"{filename}: {len(data) // 1024} KiB")
 
     def set_scene(self, scene: dict) -> None:
-        """A workcell edited in the panel: validated in full here too, then swapped in on the event loop."""
-        self._on_loop(self.service.set_scene, SCENE_ADAPTER.validate_python(scene, strict=False))
+        """A workcell edited in the panel: validated in full here too, then swapped in as `PUT /api/scene` does."""
+        self._replace_scene(SCENE_ADAPTER.validate_python(scene, strict=False))
 
     def load_scene(self, path: str) -> None:
-        self._on_loop(self.service.set_scene, load_scene(Path(path)))
+        self._replace_scene(load_scene(Path(path)))
+
+    def _replace_scene(self, scene: Scene) -> None:
+        """`TeleopService.replace_scene` on the service's loop (the driver's side built in a worker thread); a
+        scene the driver cannot take, or that cannot be stored, changes nothing and is a notification."""
+        future = self._coro(self.service.replace_scene(scene))
+        if future is not None:
+            future.add_done_callback(lambda f: f.exception() and self._error("scene refused", f.exception()))
 
     def play(self, action: str) -> None:
         future = self._coro(self.demos.play(action))

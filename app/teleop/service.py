@@ -301,6 +301,14 @@ class TeleopService:
         self.scene = scene
         self.emit("scene", f"workcell: {len(scene.objects)} objects", objects=[o.name for o in scene.objects])
 
+    async def replace_scene(self, scene: Scene) -> None:
+        """Swap in a validated workcell from the event loop without building on it: the driver's side (a physics
+        arm's model) is built in a worker thread, then `set_scene` swaps both in between two commands. Raises as
+        `set_scene` does (`SceneModelError`, `OSError`), nothing changed. `PUT /api/scene` and the console's
+        workcell edits both come through here."""
+        swap_driver = await asyncio.to_thread(self.driver.prepare_scene, scene)
+        self.set_scene(scene, swap_driver)
+
     async def _watchdog_loop(self) -> None:
         period = min(0.02, self.settings.watchdog_timeout / 4)
         while True:

@@ -8,7 +8,6 @@ built on) with both unchanged.
 
 from __future__ import annotations
 
-import asyncio
 from typing import Any
 
 from fastapi import APIRouter, HTTPException, Request
@@ -49,9 +48,7 @@ async def put_scene(request: Request, service: ServiceDep) -> dict[str, Any]:
     except ValidationError as err:
         raise HTTPException(422, _problems(err)) from None
     try:
-        # a physics arm's new model is built in a worker thread, not on the loop the control path runs on
-        swap_driver = await asyncio.to_thread(service.driver.prepare_scene, scene)
-        service.set_scene(scene, swap_driver)
+        await service.replace_scene(scene)  # a physics arm's new model is built off the loop
     except SceneModelError as err:
         raise HTTPException(422, str(err)) from None
     except OSError as err:
