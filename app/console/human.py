@@ -34,6 +34,7 @@ import numpy as np
 
 from app.console.urdf_view import UrdfView, load_urdf
 from app.operator.angles import index
+from app.robots import workcell
 from app.robots.description import example_robot_data_root
 
 #: The model joints the console drives, in the order `arm_joint_values` returns them.
@@ -57,8 +58,11 @@ for _row, (_joint, _terms) in enumerate(MAPPING):
     for _sign, _name in _terms:
         _MATRIX[_row, index(_name)] = _sign
 
-#: Where the person stands: beside the robot (+Y, the robot's left), a little behind its base, facing +X.
-POSITION: Final = (-0.2, 1.05, 0.93)  # m; the pelvis height puts the feet on the floor
+#: Height of the figure's root (its pelvis) above its feet' frames in example-robot-data's human.urdf (m).
+PELVIS_HEIGHT: Final = 0.98
+#: Where the figure stands in the scene's world (its floor at z = 0): on the workcell's operator spot, facing +X
+#: like the robot (the scene puts the robot's base `-workcell.FLOOR_Z` above the floor).
+POSITION: Final = (*workcell.OPERATOR_SPOT, PELVIS_HEIGHT)
 #: Y-up to Z-up: +90 deg about X (w, x, y, z).
 WXYZ: Final = (float(np.cos(np.pi / 4)), float(np.sin(np.pi / 4)), 0.0, 0.0)
 

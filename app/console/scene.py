@@ -30,6 +30,7 @@ from app.console.panel import Panel
 from app.console.protocol import FEED_HZ, PanelState, SceneSnapshot, SceneStats
 from app.console.urdf_view import UrdfView, load_urdf
 from app.console.workcell_view import WorkcellView
+from app.robots import workcell
 
 log = logging.getLogger("embody.console")
 
@@ -41,13 +42,14 @@ GHOST_COLOR = (1.0, 0.55, 0.1, 0.35)
 #: this (rad) on some joint (servo lag, sag under gravity, a table in the way: the physics driver).
 COMMAND_THRESHOLD = 0.01
 COMMAND_COLOR = (0.25, 0.55, 1.0, 0.3)
-#: Height of the arm's mounting plane above the floor (m): its base at a standing person's hip.
-TABLE_HEIGHT = 0.75
+#: Height of the arm's mounting plane above the floor (m): the workcell's floor, the one the operator stands on.
+TABLE_HEIGHT = -workcell.FLOOR_Z
 #: Side of the square stand drawn from the floor up to the mounting plane (m). The table itself, and whatever
 #: else surrounds the arm, is the workcell's (`WorkcellView`), drawn at its true size and pose.
 STAND_SIDE = 0.12
-CAMERA_POSITION = (2.4, -0.9, 1.8)
-CAMERA_LOOK_AT = (0.15, 0.5, 1.0)
+#: An overview from the arm's front left, across the arm to the operator standing on its right (-y).
+CAMERA_POSITION = (2.35, 0.9, 1.8)
+CAMERA_LOOK_AT = (0.1, -0.5, 1.0)
 
 
 class SceneFeed:

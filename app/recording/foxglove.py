@@ -10,7 +10,7 @@ Frames (all in metres, the robot's base frame as the root):
 
 - every link of the measured arm, each as a child of the base frame (its pose from forward kinematics of the
   measured joints);
-- `operator`: the person standing beside the robot (on its left, facing +x like the robot, chest at `CHEST`), in
+- `operator`: the person standing beside the robot (on its right, facing +x like the robot, chest at `CHEST`), in
   ISB axes (x forward, y up, z to the right); under it the right arm's segments `operator/shoulder_girdle`,
   `operator/upper_arm`, `operator/forearm`, `operator/hand`, each rotated from its parent by its joint's three
   angles as the Xsens MVN joint angles define them (Euler ZXY: flexion z, then abduction x, then rotation y;
@@ -47,8 +47,11 @@ FRAME_TRANSFORMS: Final = "foxglove.FrameTransforms"
 SCENE_UPDATE: Final = "foxglove.SceneUpdate"
 
 OPERATOR_FRAME: Final = "operator"
-#: Where the operator's chest (the girdle's root) is, in the base frame: beside the robot, on its left.
-CHEST: Final = (-0.2, 1.05, 0.65)
+#: Height of the operator's chest (the girdle's root) above the floor (m).
+CHEST_HEIGHT: Final = 1.45
+#: Where the operator's chest is, in the base frame: above the workcell's operator spot (beside the table, on the
+#: arm's right, -y), where the filter keeps the arm out.
+CHEST: Final = (*workcell.OPERATOR_SPOT, workcell.FLOOR_Z + CHEST_HEIGHT)
 #: ISB axes (x forward, y up, z right) to the base frame's (x forward, y left, z up): +90 deg about x (w, x, y, z).
 ISB_TO_BASE_WXYZ: Final = (float(np.cos(np.pi / 4)), float(np.sin(np.pi / 4)), 0.0, 0.0)
 

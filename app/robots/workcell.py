@@ -135,9 +135,15 @@ SCENE_ADAPTER = TypeAdapter(Scene)
 
 #: The table: its top is the mounting plane (z = 0); 1.4 m square centred on the base (0.7 m every way).
 TABLE_SIZE = (1.4, 1.4, 0.04)
-#: Where the operator stands: beside the table on the arm's -y side, floor to head height (m, base frame).
-OPERATOR_MIN = (-0.4, -1.3, -0.8)
+#: The floor, below the mounting plane (m, base frame): the table's top at a standing person's hip.
+FLOOR_Z = -0.8
+#: Where the operator stands: beside the table on the arm's -y side, floor to head height (m, base frame). The one
+#: definition of the person's place: the keep-out box the filter holds the arm out of, and the figures the console
+#: and the Foxglove scene draw standing on `OPERATOR_SPOT`.
+OPERATOR_MIN = (-0.4, -1.3, FLOOR_Z)
 OPERATOR_MAX = (0.6, -0.78, 1.1)
+#: The point on the floor the operator stands on (x, y; m, base frame): the keep-out box's centre.
+OPERATOR_SPOT = ((OPERATOR_MIN[0] + OPERATOR_MAX[0]) / 2.0, (OPERATOR_MIN[1] + OPERATOR_MAX[1]) / 2.0)
 
 
 def default_scene() -> Scene:

@@ -59,6 +59,25 @@ def test_the_figure_stands_upright_and_its_arm_hangs_at_zero_angles():
     assert shoulder[1] < POSITION[1]  # the right shoulder is on the person's right (-y when facing +x)
 
 
+def test_the_figure_stands_where_the_workcell_keeps_the_arm_out():
+    """One definition of the person's place: the figure the console draws stands on the workcell's floor, inside
+    the operator keep-out box the safety filter holds the arm out of (the scene's world is the base frame
+    raised by the table's height)."""
+    import viser.transforms as tf
+
+    from app.console.scene import TABLE_HEIGHT
+    from app.console.urdf_view import load_urdf
+    from app.robots.workcell import FLOOR_Z, OPERATOR_MAX, OPERATOR_MIN
+
+    path = human_urdf_path()
+    urdf = load_urdf(path, {"example-robot-data": path.parents[3]})
+    world = tf.SE3.from_rotation_and_translation(tf.SO3(np.array(WXYZ)), np.array(POSITION)).as_matrix()
+    base = np.array([(world @ urdf.get_transform(link, urdf.base_link))[:3, 3] for link in urdf.link_map])
+    base[:, 2] -= TABLE_HEIGHT
+    assert np.all(base >= np.array(OPERATOR_MIN)) and np.all(base <= np.array(OPERATOR_MAX))
+    assert abs(base[:, 2].min() - FLOOR_Z) < 0.01  # its feet on the floor
+
+
 @pytest.mark.parametrize("angles, axis, sign", [
     (_angles(jRightShoulder_z=90.0), 0, +1),  # flexion: the hand goes forward (+x)
     (_angles(jRightShoulder_x=90.0), 1, -1),  # abduction: out to the person's right (-y)

@@ -102,7 +102,7 @@ def _hand_end(scene, angles) -> np.ndarray:
 
 
 def test_the_operators_arm_moves_as_the_xsens_angles_say(scene):
-    shoulder = np.array(CHEST) + np.array([0.0, -0.18, 0.0])  # the right shoulder: towards the robot (-y)
+    shoulder = np.array(CHEST) + np.array([0.0, -0.18, 0.0])  # the right shoulder: the person's right (-y)
     length = 0.30 + 0.26 + 0.09
     rest = _hand_end(scene, np.zeros(12))
     np.testing.assert_allclose(rest, shoulder + [0.0, 0.0, -length], atol=1e-9)  # hanging down
@@ -115,6 +115,16 @@ def test_the_operators_arm_moves_as_the_xsens_angles_say(scene):
     elbow = np.zeros(12)
     elbow[index("jRightElbow_z")] = 90.0  # forearm and hand forward, upper arm still down
     np.testing.assert_allclose(_hand_end(scene, elbow), shoulder + [0.35, 0.0, -0.30], atol=1e-9)
+
+
+def test_the_operator_stands_in_the_workcells_keep_out_box(scene):
+    """The operator Foxglove draws is where the filter keeps the arm out: every segment of the arm at rest, and
+    the chest, inside the workcell's operator box."""
+    poses = world_poses(scene.transforms(0, None, np.zeros(12)), scene.base)
+    points = [p for name, (_, p) in poses.items() if name.startswith("operator")] + [np.array(CHEST)]
+    assert len(points) >= 5
+    for p in points:
+        assert np.all(p >= np.array(OPERATOR_MIN)) and np.all(p <= np.array(OPERATOR_MAX)), p
 
 
 def test_scene_follows_the_schema_and_holds_links_operator_table_and_targets(scene, gen3):
