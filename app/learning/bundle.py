@@ -42,7 +42,7 @@ VERSION = "1"
 COMMAND_STEP = 0
 #: Metadata keys stored as JSON text (the rest are plain strings).
 JSON_KEYS = ("joint_names", "angle_names", "vae_config", "mapper_config", "baseline_config", "command_step",
-             "dataset_hashes", "training", "metrics", "input_ranges")
+             "dataset_hashes", "dataset_fingerprints", "training", "metrics", "input_ranges")
 REQUIRED_KEYS = ("format", "version", "id", "robot", "joint_names", "angle_names", "vae_config")
 MAX_HEADER = 1_000_000  # bytes of JSON header a bundle may have
 
@@ -76,10 +76,12 @@ class ModelBundle:
 def new_bundle(vae: GRUVAE, mapper: LatentMapper | None = None, baseline: DirectBaseline | None = None, *,
                robot: str = "gen3", dataset_hashes: dict[str, str] | None = None,
                training: dict[str, Any] | None = None, metrics: dict[str, Any] | None = None,
-               parent: str = "", input_ranges: InputRanges | None = None) -> ModelBundle:
+               parent: str = "", input_ranges: InputRanges | None = None,
+               dataset_fingerprints: dict[str, Any] | None = None) -> ModelBundle:
     """A bundle for freshly trained models, with the robot's joint names and the angle contract filled in;
     `input_ranges`: the operator angles the mapper was trained on (without: inference uses the comfortable
-    ranges, app.learning.input_ranges.of_metadata)."""
+    ranges, app.learning.input_ranges.of_metadata); `dataset_fingerprints`: per dataset of `dataset_hashes`,
+    its `dataset_io.fingerprint` (so another machine can tell the same dataset rebuilt there)."""
     desc = get_robot(robot)
     meta = {"format": FORMAT, "version": VERSION, "created": datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
             "robot": robot, "joint_names": list(desc.joint_names), "angle_names": list(ANGLE_NAMES),
@@ -87,6 +89,8 @@ def new_bundle(vae: GRUVAE, mapper: LatentMapper | None = None, baseline: Direct
             "metrics": metrics or {}, "parent": parent}
     if input_ranges is not None:
         meta[RANGES_KEY] = input_ranges.to_metadata()
+    if dataset_fingerprints:
+        meta["dataset_fingerprints"] = dataset_fingerprints
     bundle = ModelBundle(meta, vae, mapper, baseline)
     bundle.metadata.update(_config_metadata(bundle))
     bundle.metadata["id"] = compute_id(bundle)

@@ -28,6 +28,66 @@ def content_hash(arrays: dict[str, np.ndarray]) -> str:
     return h.hexdigest()
 
 
+#: Tolerances of `same_dataset` on a fingerprint's statistics: the same generation on another CPU (numpy's and
+#: torch's AVX-512 kernels against AVX2 ones) differs in the last bits of its float32 values (relative 1e-7), so
+#: its exact hash differs while each statistic moves by far less than these.
+FINGERPRINT_RTOL = 1e-5
+FINGERPRINT_ATOL = 1e-6
+#: Fixed random projections in a float array's fingerprint (each: a standard normal vector seeded by its index,
+#: dotted with the flattened array, over the square root of its size).
+PROJECTIONS = 4
+
+
+def fingerprint(arrays: dict[str, np.ndarray]) -> dict[str, Any]:
+    """A platform-independent record of a dataset's content (JSON-able): per array its dtype and shape, and for a
+    floating-point array float64 statistics (mean, std, min, max and `PROJECTIONS` fixed random projections), for
+    any other its sha256. Two builds match (`same_dataset`) when their integer arrays are equal and their float
+    statistics agree to rounding: a change of generation that moves a dataset's values shows, a change in the
+    last bits of every value (another CPU's arithmetic) does not."""
+    out: dict[str, Any] = {}
+    for name in sorted(arrays):
+        a = np.ascontiguousarray(arrays[name])
+        entry: dict[str, Any] = {"dtype": a.dtype.str, "shape": list(a.shape)}
+        if np.issubdtype(a.dtype, np.floating):
+            flat = a.astype(np.float64).ravel()
+            stats = [flat.mean(), flat.std(), flat.min(), flat.max()] if flat.size else []
+            stats += [float(np.random.default_rng(k).standard_normal(flat.size) @ flat) / np.sqrt(flat.size)
+                      for k in range(PROJECTIONS)] if flat.size else []
+            entry["stats"] = [float(v) for v in stats]
+        else:
+            entry["sha256"] = hashlib.sha256(a.tobytes()).hexdigest()
+        out[name] = entry
+    return out
+
+
+def fingerprint_differences(arrays: dict[str, np.ndarray], recorded: dict[str, Any]) -> list[str]:
+    """The arrays (by name) in which `arrays` differ from the `recorded` fingerprint beyond rounding; [] when
+    they are the same dataset."""
+    now = fingerprint(arrays)
+    names = sorted(set(now) | set(recorded))
+    differ = []
+    for name in names:
+        a, b = now.get(name), recorded.get(name)
+        if a is None or not isinstance(b, dict) or a["dtype"] != b.get("dtype") or a["shape"] != b.get("shape"):
+            differ.append(name)
+        elif "stats" in a:
+            theirs = b.get("stats")
+            if not isinstance(theirs, list) or len(theirs) != len(a["stats"]) or not np.allclose(
+                    a["stats"], np.asarray(theirs, dtype=float), rtol=FINGERPRINT_RTOL, atol=FINGERPRINT_ATOL):
+                differ.append(name)
+        elif a["sha256"] != b.get("sha256"):
+            differ.append(name)
+    return differ
+
+
+def same_dataset(arrays: dict[str, np.ndarray], digest: str, recorded: dict[str, Any] | None = None) -> bool:
+    """Whether `arrays` are the dataset recorded as `digest` (its `content_hash`) and, when given, `recorded`
+    (its `fingerprint`): the same bytes, or, on another machine's arithmetic, the same fingerprint."""
+    if content_hash(arrays) == digest:
+        return True
+    return bool(recorded) and not fingerprint_differences(arrays, recorded or {})
+
+
 def save_dataset(path: Path, arrays: dict[str, np.ndarray], metadata: dict[str, Any], *,
                  fmt: str, version: int, overwrite: bool = True) -> str:
     """Write atomically; returns the content hash (also stored in the metadata)."""

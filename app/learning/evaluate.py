@@ -48,7 +48,7 @@ import torch
 from app.core.errors import DatasetError, EmbodyError
 from app.core.paths import data_dir, models_dir
 from app.learning.bundle import load_bundle, new_bundle, save_bundle
-from app.learning.dataset_io import content_hash
+from app.learning.dataset_io import content_hash, same_dataset
 from app.learning.fast_inference import FastPipeline
 from app.learning.features import human_features
 from app.learning.measures import STRAIGHT_WRIST_DEG, pipeline_errors, wrapped_deg
@@ -530,8 +530,10 @@ def evaluate(bundle_path: Path | str, out_dir: Path | str, *, trials: int = 1000
                          "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
                                     f"{torch.get_num_threads()} torch threads"}
     bundle_hash = str((bundle.metadata.get("dataset_hashes") or {}).get("robot", ""))
+    recorded = bundle.metadata.get("dataset_fingerprints") or {}
     m["robot_dataset"] = {"hash": robot_dataset.content_hash, "bundle_hash": bundle_hash,
-                          "matches": bundle_hash in ("", robot_dataset.content_hash)}
+                          "matches": bundle_hash == "" or same_dataset(robot_dataset.arrays(), bundle_hash,
+                                                                       recorded.get("robot"))}
 
     # 1. reconstruction
     test = robot_dataset.windows[robot_dataset.split == 2]
@@ -581,7 +583,8 @@ def evaluate(bundle_path: Path | str, out_dir: Path | str, *, trials: int = 1000
         if profile == 1:
             trained_on = str((bundle.metadata.get("dataset_hashes") or {}).get("operator_profile1", ""))
             m["operator_dataset"] = {"hash": content_hash(ds.arrays()), "bundle_hash": trained_on}
-            m["operator_dataset"]["matches"] = trained_on in ("", m["operator_dataset"]["hash"])
+            m["operator_dataset"]["matches"] = trained_on == "" or same_dataset(
+                ds.arrays(), trained_on, recorded.get("operator_profile1"))
             p1_train_q, p1_test_q = ds.q[ds.split == 0], ds.q[test_mask & _moved(ds)]
             if bundle.mapper is not None and test_mask.any():
                 per = mapper_latent_mae(bundle, ds.angles[test_mask], ds.windows[test_mask])

@@ -56,6 +56,9 @@ def default_path() -> Path:
     return data_dir() / DEFAULT_FILENAME
 
 
+ARRAY_NAMES = ("windows", "split", "traj_id", "q", "traj_offsets", "start_end_poses")
+
+
 @dataclass
 class RobotDataset:
     """A loaded robot dataset: the arrays of the file, its metadata and content hash."""
@@ -69,6 +72,10 @@ class RobotDataset:
     metadata: dict[str, Any] = field(default_factory=dict)
     content_hash: str = ""
     path: Path | None = None
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The file's arrays by name (what `content_hash` covers)."""
+        return {name: getattr(self, name) for name in ARRAY_NAMES}
 
     @property
     def n_trajectories(self) -> int:
@@ -267,11 +274,11 @@ def load_robot_dataset(path: Path | str | None = None) -> RobotDataset:
     foreign, of another version, corrupt, or lacking an array."""
     path = Path(path) if path else default_path()
     arrays, metadata, digest = load_dataset(path, fmt=FORMAT, version=VERSION)
-    names = ("windows", "split", "traj_id", "q", "traj_offsets", "start_end_poses")
-    missing = [name for name in names if name not in arrays]
+    missing = [name for name in ARRAY_NAMES if name not in arrays]
     if missing:
         raise DatasetError(f"{path} lacks the arrays {', '.join(missing)}")
-    ds = RobotDataset(**{name: arrays[name] for name in names}, metadata=metadata, content_hash=digest, path=path)
+    ds = RobotDataset(**{name: arrays[name] for name in ARRAY_NAMES}, metadata=metadata, content_hash=digest,
+                      path=path)
     if ds.windows.ndim != 3 or ds.windows.shape[1:] != (WINDOW, 14):
         raise DatasetError(f"{path}: windows have shape {ds.windows.shape}, expected (N, {WINDOW}, 14)")
     if not (len(ds.split) == len(ds.traj_id) == len(ds.windows)):

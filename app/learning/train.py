@@ -40,6 +40,7 @@ from app.core.paths import data_dir, models_dir
 from app.learning import operator_dataset as od
 from app.learning.annealing import Constant, CyclicalSigmoid
 from app.learning.bundle import load_bundle, new_bundle, save_bundle
+from app.learning.dataset_io import fingerprint, same_dataset
 from app.learning.features import human_features
 from app.learning.input_ranges import InputRanges
 from app.learning.input_ranges import from_angles as ranges_from_angles
@@ -797,13 +798,15 @@ def _baseline_config(method: MapperMethod) -> MapperConfig:
     return replace(baseline_config(), dropout=method.dropout)
 
 
-def _given_vae(path: str, robot_hash: str) -> tuple[GRUVAE, dict[str, Any]]:
+def _given_vae(path: str, robot_ds: Any) -> tuple[GRUVAE, dict[str, Any]]:
     """The VAE of a bundle written by `embody train vae` (its training record as the info), refused when it was
     trained on another robot dataset than the current one."""
     b = load_bundle(path)
-    trained_on = (b.metadata.get("dataset_hashes") or {}).get("robot")
-    if trained_on != robot_hash:
-        raise ValueError(f"--vae {path}: trained on robot dataset {trained_on}, the current one is {robot_hash}")
+    trained_on = str((b.metadata.get("dataset_hashes") or {}).get("robot"))
+    recorded = (b.metadata.get("dataset_fingerprints") or {}).get("robot")
+    if not same_dataset(robot_ds.arrays(), trained_on, recorded):
+        raise ValueError(f"--vae {path}: trained on robot dataset {trained_on}, the current one is "
+                         f"{robot_ds.content_hash}")
     info = dict((b.metadata.get("training") or {}).get("vae") or {})
     info.update((k[len("vae_"):], v) for k, v in (b.metadata.get("metrics") or {}).items() if k.startswith("vae_"))
     info.setdefault("seconds", 0.0)
@@ -821,7 +824,7 @@ def cli_main(args: argparse.Namespace) -> int:
     if cmd in ("vae", "default"):
         robot_ds = _robot_dataset(args.dataset if cmd == "vae" else None)
         if cmd == "default" and getattr(args, "vae", None):
-            vae, vinfo = _given_vae(args.vae, robot_ds.content_hash)
+            vae, vinfo = _given_vae(args.vae, robot_ds)
         else:
             t = _vae_schedule(args, int((robot_ds.split == 0).sum()))
             vae, vinfo = train_vae(robot_ds, seed=args.seed, training=t, device=args.device)
@@ -830,7 +833,8 @@ def cli_main(args: argparse.Namespace) -> int:
         hashes = {"robot": robot_ds.content_hash}
         if cmd == "vae":
             bundle = new_bundle(vae, dataset_hashes=hashes, training={"vae": brief(vinfo)},
-                                metrics=_vae_metrics(vinfo))
+                                metrics=_vae_metrics(vinfo),
+                                dataset_fingerprints={"robot": fingerprint(robot_ds.arrays())})
             _save(bundle, Path(args.out) if args.out else data_dir() / "vae.safetensors", d)
             return 0
         ds, digest = _operator_pairs(None, vae, args.seed, rebuild=True, save=d.main, actions=method.actions)
@@ -842,7 +846,9 @@ def cli_main(args: argparse.Namespace) -> int:
                                          training=mt, device=args.device)
         metrics = {**_vae_metrics(vinfo), **_pair_metrics(vae, mapper, baseline, pairs)}
         command = "embody train default" + (" --paper" if method.name == "paper" else "")
+        fingerprints = {"robot": fingerprint(robot_ds.arrays()), "operator_profile1": fingerprint(ds.arrays())}
         bundle = new_bundle(vae, mapper, baseline, dataset_hashes={**hashes, "operator_profile1": digest},
+                            dataset_fingerprints=fingerprints,
                             training={"vae": brief(vinfo), "mapper": brief(minfo), "baseline": brief(binfo),
                                       "method": asdict(method), "command": command, "seed": args.seed},
                             metrics=metrics, input_ranges=trained_ranges(pairs, args.seed))

@@ -10,6 +10,7 @@ import pytest
 import torch
 
 from app.learning.bundle import load_bundle_bytes, new_bundle, save_bundle, to_bytes
+from app.learning.dataset_io import content_hash, fingerprint
 from app.learning.operator_dataset import build_operator_dataset
 from app.learning.train import (
     METHODS,
@@ -115,15 +116,35 @@ def test_the_extra_demonstrations_are_mimicable_multi_joint_poses_that_all_train
     assert np.array_equal(ds.split[~extra], ref.split)  # the 86's split is unchanged
 
 
+class _RobotData:
+    """What `_given_vae` reads of a robot dataset: its arrays and their content hash."""
+
+    def __init__(self, windows: np.ndarray) -> None:
+        self._arrays = {"windows": windows}
+        self.content_hash = content_hash(self._arrays)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return self._arrays
+
+
 def test_a_given_vae_must_come_from_the_current_robot_dataset(vae, tmp_path):
+    windows = np.random.default_rng(0).uniform(-1, 1, (500, 2, 14)).astype(np.float32)
+    current = _RobotData(windows)
     path = tmp_path / "vae.safetensors"
-    save_bundle(new_bundle(vae, dataset_hashes={"robot": "abc"}, training={"vae": {"seed": 0}},
+    save_bundle(new_bundle(vae, dataset_hashes={"robot": current.content_hash}, training={"vae": {"seed": 0}},
                            metrics={"vae_test_mae_deg": 1.5}), path)
-    model, info = _given_vae(str(path), "abc")
+    model, info = _given_vae(str(path), current)
     assert info["test_mae_deg"] == 1.5 and str(path) in info["from"]
     assert torch.equal(next(iter(model.state_dict().values())), next(iter(vae.state_dict().values())))
-    with pytest.raises(ValueError, match="trained on robot dataset abc"):
-        _given_vae(str(path), "def")
+    with pytest.raises(ValueError, match=f"trained on robot dataset {current.content_hash}"):
+        _given_vae(str(path), _RobotData(windows + np.float32(0.01)))
+    # the same windows with another machine's rounding: accepted on the recorded fingerprint, refused without it
+    rounded = _RobotData(np.nextafter(windows, np.float32(np.inf)))
+    with pytest.raises(ValueError):
+        _given_vae(str(path), rounded)
+    save_bundle(new_bundle(vae, dataset_hashes={"robot": current.content_hash}, training={"vae": {"seed": 0}},
+                           dataset_fingerprints={"robot": fingerprint(current.arrays())}), path, overwrite=True)
+    assert _given_vae(str(path), rounded)[0] is not None
     assert load_bundle_bytes(to_bytes(new_bundle(vae))).mapper is None
 
 
