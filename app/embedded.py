@@ -46,6 +46,7 @@ def run_server(settings: Settings, driver: Any = None, timeout: float = 30.0) ->
     """Start `create_app(settings)` under uvicorn on 127.0.0.1 (port 0: a free one); stop it on exit."""
     app = create_app(settings, driver=driver)
     config = uvicorn.Config(app, host="127.0.0.1", port=settings.port, log_level="warning", lifespan="on",
+                            loop=settings.event_loop,
                             ws_max_size=1 << 20, ws_ping_interval=None,
                             ws_per_message_deflate=settings.ws_compression)
     server = uvicorn.Server(config)

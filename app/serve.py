@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import logging
 import socket
 import sys
@@ -40,6 +41,9 @@ def cli_main(args: argparse.Namespace) -> int:
     except ValidationError as exc:
         print(f"embody serve: {validation_message(exc)}", file=sys.stderr)
         return 2
+    if settings.event_loop == "uvloop" and importlib.util.find_spec("uvloop") is None:
+        print("embody serve: --event-loop uvloop: uvloop is not installed (pip install uvloop)", file=sys.stderr)
+        return 2
     logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s")
     # Bound here, before the app exists: `--port 0` becomes a free port that the app (the demo operator's URL)
     # and the line below report, and a port in use is one clear error.
@@ -59,6 +63,7 @@ def cli_main(args: argparse.Namespace) -> int:
     print(f"embody: console http://{settings.host}:{settings.port}  scene http://{settings.host}:{settings.port}"
           f"/scene/  docs http://{settings.host}:{settings.port}/docs", flush=True)
     config = uvicorn.Config(app, host=settings.host, port=settings.port, log_level=args.log_level,
+                            loop=settings.event_loop,
                             ws_max_size=1 << 20, ws_ping_interval=20, ws_ping_timeout=20,
                             ws_per_message_deflate=settings.ws_compression)
     uvicorn.Server(config).run(sockets=[sock])

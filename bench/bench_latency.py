@@ -1,10 +1,11 @@
 """End-to-end loopback latency: frame sent on /ws/operator -> target received on /ws/robot.
 
 One client sends at 200 Hz for 20 s and at 1 kHz for 10 s, against the service (`embody serve --no-viser` in
-its own process: as it ships, with collision checking off (`EMBODY_COLLISION=false`), with `--busy-poll`, with `--busy-poll --cpu N`, and on the physics arm,
-`--driver mujoco`) and, side by side in the same
-run, against a bare websockets relay (bench/relay.py: receive, forward, nothing else), the floor of this machine
-and stack. Then again at 200 Hz while a mapper retrain runs (each service arm),
+its own process: as it ships, on asyncio's event loop instead of uvloop (`EMBODY_EVENT_LOOP=asyncio`), with
+collision checking off (`EMBODY_COLLISION=false`), with `--busy-poll`, with `--busy-poll --cpu N`, and on the
+physics arm, `--driver mujoco`) and, side by side in the same run, against a bare websockets relay
+(bench/relay.py: receive, forward, nothing else, on asyncio's loop and on uvloop), the floor of this machine and
+stack. Then again at 200 Hz while a mapper retrain runs (each service arm),
 the server-side `latency_us`, the One Euro smoothing cost, and the throughput (frames per second, sent as
 fast as the server answers). `python -m bench --only latency` (`--quick`: 5 s per run).
 """
@@ -78,9 +79,10 @@ def service(extra: list[str] | None = None, env: dict | None = None, viser: bool
 
 
 @contextlib.contextmanager
-def relay(compression: bool = False):
+def relay(compression: bool = False, uvloop: bool = False):
     port = _free_port()
-    with _serving(["-m", "bench.relay", "--port", str(port), *(["--compression"] if compression else [])], port):
+    with _serving(["-m", "bench.relay", "--port", str(port), *(["--compression"] if compression else []),
+                   *(["--uvloop"] if uvloop else [])], port):
         yield port
 
 
@@ -223,23 +225,26 @@ def run(quick: bool = False) -> str:
     load_start = os.getloadavg()[0]
     # the default service (collision checking on), the same with it off, --busy-poll, --busy-poll --cpu N,
     # --driver mujoco
-    arms = ("svc", "nocol", "busy", "pin", "phys")
-    runs: dict[str, list[dict]] = {f"{k}{rate}": [] for k in ("relay", *arms) for rate in ("200", "1k")}
+    arms = ("svc", "aio", "nocol", "busy", "pin", "phys")
+    runs: dict[str, list[dict]] = {f"{k}{rate}": [] for k in ("relay", "relayuv", *arms) for rate in ("200", "1k")}
     busy_env = {"EMBODY_BUSY_POLL": "true"}
     pin_cpu = max(os.sched_getaffinity(0))  # the last CPU: the scheduler puts the client on the others
     pin_env = {**busy_env, "EMBODY_CPU": str(pin_cpu)}
     phys_env = {"EMBODY_DRIVER": "mujoco"}  # the physics arm's 1 kHz thread beside the control path
     nocol_env = {"EMBODY_COLLISION": "false"}  # the safety filter without its collision and singularity guard
+    aio_env = {"EMBODY_EVENT_LOOP": "asyncio"}  # asyncio's own event loop instead of uvloop
 
     def after_busy() -> None:
         time.sleep(HOLD_S + 0.3)  # the busy-polling server spins for HOLD_S after its last frame: let it stop
 
-    with relay() as rport, service() as sport, service(env=nocol_env) as nport, service(env=busy_env) as bport, \
-            service(env=pin_env) as pport, service(env=phys_env) as mport:
-        ports = {"svc": sport, "nocol": nport, "busy": bport, "pin": pport, "phys": mport}
+    with relay() as rport, relay(uvloop=True) as uport, service() as sport, service(env=aio_env) as aport, \
+            service(env=nocol_env) as nport, service(env=busy_env) as bport, service(env=pin_env) as pport, \
+            service(env=phys_env) as mport:
+        ports = {"svc": sport, "aio": aport, "nocol": nport, "busy": bport, "pin": pport, "phys": mport}
         for _ in range(ROUNDS):
             for rate, seconds, tag in ((200, s200, "200"), (1000, s1k, "1k")):
                 runs["relay" + tag].append(asyncio.run(measure(rport, rate, seconds / ROUNDS)))
+                runs["relayuv" + tag].append(asyncio.run(measure(uport, rate, seconds / ROUNDS)))
                 for arm in arms:
                     runs[arm + tag].append(asyncio.run(measure(ports[arm], rate, seconds / ROUNDS)))
                     if arm in ("busy", "pin"):
@@ -269,10 +274,14 @@ def run(quick: bool = False) -> str:
     with service(viser=True, env=busy_env) as sport:
         results["busy200_viser"] = asyncio.run(measure(sport, 200, single))
     rows.append(_row("relay (floor), 200 Hz", results["relay200"]))
+    rows.append(_row("relay on uvloop, 200 Hz", results["relayuv200"]))
     rows.append(_row("service, 200 Hz", results["svc200"]))
+    rows.append(_row("service on asyncio's loop (EMBODY_EVENT_LOOP=asyncio), 200 Hz", results["aio200"]))
     rows.append(_row("service, collision checking off (EMBODY_COLLISION=false), 200 Hz", results["nocol200"]))
     rows.append(_row("relay (floor), 1 kHz", results["relay1k"]))
+    rows.append(_row("relay on uvloop, 1 kHz", results["relayuv1k"]))
     rows.append(_row("service, 1 kHz", results["svc1k"]))
+    rows.append(_row("service on asyncio's loop (EMBODY_EVENT_LOOP=asyncio), 1 kHz", results["aio1k"]))
     rows.append(_row("service, collision checking off (EMBODY_COLLISION=false), 1 kHz", results["nocol1k"]))
     rows.append(_row("service --busy-poll, 200 Hz", results["busy200"]))
     rows.append(_row("service --busy-poll, 1 kHz", results["busy1k"]))
@@ -310,7 +319,8 @@ def run(quick: bool = False) -> str:
             f"p99 {r1k['p99']:.3f} ms (<= 5 ms): {verdict(r1k['p99'] <= 5.0)}; frames lost: "
             f"{r200['lost'] + r1k['lost']} (target 0).",
             f"- {name}: p50 above the relay's {d200:.3f} ms at 200 Hz, {d1k:.3f} ms at 1 kHz (target <= 0.3 ms): "
-            f"{verdict(d200 <= 0.3 and d1k <= 0.3)}.",
+            f"{verdict(d200 <= 0.3 and d1k <= 0.3)} (above the relay on uvloop: "
+            f"{r200['p50'] - results['relayuv200']['p50']:.3f} / {r1k['p50'] - results['relayuv1k']['p50']:.3f} ms).",
             *([f"- {name}: 200 Hz p99 while a retrain runs ({results[key + '200_train_state']}): {ratio:.2f}x "
                f"idle (target <= 2x): {verdict(ratio <= 2.0)}."] if train else []),
             f"- {name}: server-side latency_us p50 {r200['server_p50_us']:.0f} us at 200 Hz, "
@@ -321,13 +331,15 @@ def run(quick: bool = False) -> str:
         "## End-to-end latency (frame sent -> target received, loopback)",
         "",
         "Command: `python -m bench --only latency`. Each client sends at a fixed rate and timestamps the target "
-        "with the same seq on `/ws/robot`; the relay rows are a bare websockets relay (bench/relay.py). The "
+        "with the same seq on `/ws/robot`; the relay rows are a bare websockets relay (bench/relay.py) on "
+        "asyncio's event loop (the floor the targets name), and the same relay on uvloop. The "
         "service runs as `embody serve --no-viser` in its own process unless the row says the scene is on, with "
-        "collision checking on (its default) unless the row says it is off. "
-        "Relay and service run side by side: the relay, the default service, the same with collision checking "
-        "off, the service with `--busy-poll`, "
+        "collision checking on (its default) unless the row says it is off, on uvloop (its default where "
+        "installed) unless the row says asyncio. "
+        "Relay and service run side by side: both relays, the default service, the same on asyncio's loop, the "
+        "same with collision checking off, the service with `--busy-poll`, "
         f"with `--busy-poll --cpu {pin_cpu}` and with `--driver mujoco` (MujocoGen3 instead of SimGen3) all up, the client taking turns between them in {ROUNDS} rounds "
-        f"(200 Hz, then 1 kHz, each round a third of the {s200:.3g} s / {s1k:.3g} s; after a busy-poll run a pause until it stops spinning); the first twelve rows pool the "
+        f"(200 Hz, then 1 kHz, each round a third of the {s200:.3g} s / {s1k:.3g} s; after a busy-poll run a pause until it stops spinning); the first sixteen rows pool the "
         "rounds, and \"run p50s\" gives each round's own median; the rows after them run alone, 200 Hz for "
         f"{train_s:.3g} s with a retrain, {single:.3g} s otherwise (the deflate rounds {s200 / 3:.3g} s in all "
         "each). `latency_us` is the server's time from "
@@ -343,6 +355,7 @@ def run(quick: bool = False) -> str:
         "while frames stream, one core busy) and for `--busy-poll --cpu N` (app/teleop/cpu_pin.py: the loop "
         "pinned to the last CPU, training on the others); the relay neither spins nor is pinned:",
         *verdicts("default", "svc"),
+        *verdicts("on asyncio's event loop (EMBODY_EVENT_LOOP=asyncio)", "aio"),
         *verdicts("--busy-poll", "busy"),
         *verdicts(f"--busy-poll --cpu {pin_cpu}", "pin"),
         *verdicts("--driver mujoco (the physics arm's 1 kHz thread running)", "phys"),

@@ -1,5 +1,6 @@
 """A bare websockets relay, the floor of this machine and stack: receive on /ws/operator, forward the text
-unchanged to every /ws/robot subscriber, nothing else. `python -m bench.relay --port 8765 [--compression]`.
+unchanged to every /ws/robot subscriber, nothing else, on asyncio's event loop (`--uvloop`: on uvloop's).
+`python -m bench.relay --port 8765 [--compression] [--uvloop]`.
 Like the service by default (`EMBODY_WS_COMPRESSION`), it offers no permessage-deflate unless asked."""
 
 from __future__ import annotations
@@ -38,5 +39,11 @@ if __name__ == "__main__":
     parser = argparse.ArgumentParser()
     parser.add_argument("--port", type=int, required=True)
     parser.add_argument("--compression", action="store_true", help="offer permessage-deflate")
+    parser.add_argument("--uvloop", action="store_true", help="run on uvloop (as the service does by default)")
     args = parser.parse_args()
-    asyncio.run(main(args.port, args.compression))
+    if args.uvloop:
+        import uvloop
+
+        uvloop.run(main(args.port, args.compression))
+    else:
+        asyncio.run(main(args.port, args.compression))

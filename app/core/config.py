@@ -64,6 +64,9 @@ class Settings(BaseSettings):
     ws_compression: bool = Field(
         False, description="offer permessage-deflate on the WebSockets; off: for messages of a few hundred bytes it "
         "saves little bandwidth; its latency cost is measured in bench/RESULTS.md, latency")
+    event_loop: Literal["auto", "uvloop", "asyncio"] = Field(
+        "auto", description="the event loop the service runs on: auto takes uvloop where it is installed (a "
+        "dependency off Windows; bench/RESULTS.md, latency, measures both), else asyncio's")
     busy_poll: bool = Field(
         False, description="keep the event loop spinning while an operator streams (one core at 100 %): a frame "
         "is handled by a CPU that never slept (app/teleop/busy_poll.py; bench/RESULTS.md, latency)")

@@ -150,6 +150,11 @@ class TeleopService:
             self.busy_poller = BusyPoller(lambda: self.live.source.last_frame_t)
             self._busy_task = asyncio.create_task(self.busy_poller.run(), name="embody-busy-poll")
 
+    @property
+    def event_loop_name(self) -> str | None:
+        """Which event loop the control path runs on ("uvloop", "asyncio"; None before `start`)."""
+        return None if self._loop is None else type(self._loop).__module__.split(".")[0]
+
     async def stop(self) -> None:
         for task in (self._watchdog_task, self._busy_task):
             if task:

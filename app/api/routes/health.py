@@ -31,6 +31,8 @@ def health(service: ServiceDep) -> dict:
         "token_required": service.settings.api_token is not None,  # every route but this one needs it then
         # --realtime: the control path's scheduling policy ({"policy": "fifo" | "nice" | "normal", ...})
         "realtime": None if service.priority is None else service.priority.public(),
+        # the control path's event loop: "uvloop" or "asyncio" (--event-loop)
+        "event_loop": service.event_loop_name,
         # --busy-poll: None when off; else whether the loop spins now (frames within the last second)
         "busy_poll": None if service.busy_poller is None else {"spinning": service.busy_poller.spinning},
     }
