@@ -68,7 +68,7 @@ def prune_finished(jobs: dict[str, TrainingJob], keep: int) -> list[str]:
     done = [job for job in jobs.values() if job.state not in ACTIVE_STATES]
     if len(done) <= keep:
         return []
-    done.sort(key=lambda job: (job.finished or job.created, job.created))
+    done.sort(key=lambda job: (job.created if job.finished is None else job.finished, job.created))
     removed = [job.id for job in done[:len(done) - keep]]
     for job_id in removed:
         del jobs[job_id]

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from app.learning.jobs import TrainingSpec
@@ -22,6 +22,7 @@ def _job(i: int, state: str, finished: float | None) -> TrainingJob:
 @settings(max_examples=200, deadline=None)
 @given(st.lists(st.tuples(st.sampled_from(STATES), st.floats(0, 1e4, allow_nan=False)), max_size=60),
        st.integers(0, 20))
+@example([("failed", 0.5), ("failed", 0.0)], 1)  # a job finished at 0.0 is older, not unfinished
 def test_prune_keeps_every_active_job_and_the_newest_finished(records, keep):
     jobs = {}
     for i, (state, finished) in enumerate(records):
