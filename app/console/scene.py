@@ -94,10 +94,15 @@ class Console:
         self.robot_frame = scene.add_frame("/base/robot", show_axes=False)
         urdf_path = desc.visual_urdf(visual)
         self.robot = UrdfView(self.server, load_urdf(urdf_path), "/base/robot", joints)
+        # The two ghosts are added to the scene the first time they show (`_ghost_view`): until then a browser
+        # that connects is sent one arm's meshes, not three (their URDFs are loaded now, off the render path).
         self.ghost_frame = scene.add_frame("/base/ghost", show_axes=False, visible=False)
-        self.ghost = UrdfView(self.server, load_urdf(urdf_path), "/base/ghost", joints, color=GHOST_COLOR)
         self.command_frame = scene.add_frame("/base/command", show_axes=False, visible=False)
-        self.command = UrdfView(self.server, load_urdf(urdf_path), "/base/command", joints, color=COMMAND_COLOR)
+        self.ghost: UrdfView | None = None
+        self.command: UrdfView | None = None
+        self._ghost_urdfs = {"ghost": (load_urdf(urdf_path), GHOST_COLOR),
+                             "command": (load_urdf(urdf_path), COMMAND_COLOR)}
+        self._joints = joints
         scene.add_label("/base/robot/label", f"{desc.name} (measured)", position=(0.0, 0.0, 1.05))
         self.human: Any = None
         try:
@@ -140,13 +145,13 @@ class Console:
             show_command = (measured.shape == snap.q.shape
                             and float(np.max(np.abs(snap.q - measured))) > COMMAND_THRESHOLD)
             if show_command:
-                self.command.set(snap.q)
+                self._ghost_view("command").set(snap.q)
             if self.command_frame.visible != show_command:
                 self.command_frame.visible = show_command
             show_ghost = (snap.q_raw is not None and snap.q_raw.shape == snap.q.shape
                           and float(np.max(np.abs(snap.q_raw - snap.q))) > GHOST_THRESHOLD)
             if show_ghost:
-                self.ghost.set(snap.q_raw)
+                self._ghost_view("ghost").set(snap.q_raw)
             if self.ghost_frame.visible != show_ghost:
                 self.ghost_frame.visible = show_ghost
         if self.human is not None and snap.angles is not None:
@@ -156,6 +161,16 @@ class Console:
             self._lags.append(now - snap.t)
         self._times.append(now)
         return True
+
+    def _ghost_view(self, which: str) -> UrdfView:
+        """The ghost `which` ("ghost": the model's raw output, "command": the sent command), added to the scene
+        under its hidden frame on first use."""
+        view = getattr(self, which)
+        if view is None:
+            urdf, color = self._ghost_urdfs.pop(which)
+            view = UrdfView(self.server, urdf, f"/base/{which}", self._joints, color=color)
+            setattr(self, which, view)
+        return view
 
     def _side_panels(self) -> None:
         trail, panel, workcell = self.feed.trail, self.feed.panel, self.feed.workcell

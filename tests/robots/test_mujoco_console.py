@@ -41,6 +41,7 @@ def test_measured_arm_with_the_command_as_a_ghost_when_they_differ(scene_factory
     feed.snapshot = SceneSnapshot(1.0, 1, q, q.copy(), np.zeros(12), q_measured=q.copy())
     console.render_once()
     assert console.command_frame.visible is False
+    assert console.command is None and console.ghost is None  # no ghost's meshes in the scene until one shows
     np.testing.assert_allclose(console.robot.last, q)
     lagging = q - np.array([0.0, 0.05, 0, 0, 0, 0, 0])
     feed.snapshot = SceneSnapshot(1.1, 2, q, q.copy(), np.zeros(12), q_measured=lagging)
@@ -48,6 +49,7 @@ def test_measured_arm_with_the_command_as_a_ghost_when_they_differ(scene_factory
     assert console.command_frame.visible is True
     np.testing.assert_allclose(console.robot.last, lagging)  # the arm is drawn where it is...
     np.testing.assert_allclose(console.command.last, q)  # ...its command as the ghost
+    assert console.ghost is None  # the safety filter's ghost still never shown, still not sent
     feed.snapshot = SceneSnapshot(1.2, 3, q, q.copy(), np.zeros(12))  # no measurement
     console.render_once()
     assert console.command_frame.visible is False
