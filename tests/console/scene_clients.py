@@ -1,8 +1,9 @@
 """Scene clients in a process of their own (so their work never shares the measuring client's interpreter):
 `python -m tests.console.scene_clients URL N DELAY_S ROUNDS PERIOD_S` waits DELAY_S, then every PERIOD_S (ROUNDS
 times) opens N scene WebSockets at once (as N browsers would, Viser's subprotocol, no rendering), reads each
-until the scene has arrived (200 kB or 10 s) and closes them; it prints one JSON line, a list of
-{"start": perf_counter, "end": perf_counter, "bytes": [...]}, one per round."""
+until the whole scene has arrived (Viser's `ReplayDoneMessage` closes a new client's backlog; at most 10 s) and
+closes them; it prints one JSON line, a list of {"start": perf_counter, "end": perf_counter, "bytes": [...],
+"complete": [...]}, one per round."""
 
 from __future__ import annotations
 
@@ -13,21 +14,32 @@ import sys
 import time
 
 import websockets
+import zstandard
 
-SCENE_BYTES = 200_000
+REPLAY_DONE = b"ReplayDoneMessage"
 
 
-async def _one(url: str) -> int:
+def replay_done(message: bytes) -> bool:
+    """Whether one of Viser's messages (two 8-byte sizes, the zstd-compressed msgpack, raw buffers) holds the
+    end of a new client's backlog."""
+    size, packed = int.from_bytes(message[:8], "little"), int.from_bytes(message[8:16], "little")
+    inner = zstandard.ZstdDecompressor().decompress(message[16:16 + packed], max_output_size=size)
+    return REPLAY_DONE in inner
+
+
+async def _one(url: str) -> tuple[int, bool]:
     import viser
 
-    got = 0
+    got, done = 0, False
     async with websockets.connect(url, subprotocols=[f"viser-v{viser.__version__}"], max_size=None,
                                   compression=None) as ws:
         deadline = time.monotonic() + 10
-        while got < SCENE_BYTES and time.monotonic() < deadline:
+        while not done and time.monotonic() < deadline:
             with contextlib.suppress(TimeoutError):
-                got += len(await asyncio.wait_for(ws.recv(), 1.0))
-    return got
+                message = await asyncio.wait_for(ws.recv(), 1.0)
+                got += len(message)
+                done = isinstance(message, bytes) and replay_done(message)
+    return got, done
 
 
 async def _main(url: str, n: int, delay: float, rounds: int, period: float) -> list[dict]:
@@ -36,8 +48,9 @@ async def _main(url: str, n: int, delay: float, rounds: int, period: float) -> l
     for k in range(rounds):
         await asyncio.sleep(max(0.0, t0 + k * period - time.perf_counter()))
         start = time.perf_counter()
-        sizes = await asyncio.gather(*(_one(url) for _ in range(n)))
-        out.append({"start": start, "end": time.perf_counter(), "bytes": list(sizes)})
+        got = await asyncio.gather(*(_one(url) for _ in range(n)))
+        out.append({"start": start, "end": time.perf_counter(), "bytes": [b for b, _ in got],
+                    "complete": [c for _, c in got]})
     return out
 
 

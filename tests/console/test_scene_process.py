@@ -2,7 +2,7 @@
 
 `embody serve` (the scene on, in its own process) runs as its own process; this test streams 200 frames/s and
 times every target on `/ws/robot`, while three scene clients in a third process connect through `/scene` at
-once and receive the whole scene (the meshes: about 0.7 MB each, relayed by the app's proxy), in `ROUNDS`
+once and receive the whole scene (the meshes: about 1 MB each, relayed by the app's proxy), in `ROUNDS`
 rounds. On a shared machine the latency is never flat, so the bound compares like with like and ignores a
 single spike of the machine's own: the median over the rounds of the worst frame while they connect may exceed
 the median worst frame of equally long quiet stretches between the rounds by at most 5 ms.
@@ -95,7 +95,7 @@ def test_scene_clients_connecting_mid_stream_add_no_stall_over_5_ms():
     windows = json.loads(out.strip().splitlines()[-1])
     assert len(windows) == ROUNDS
     for w in windows:
-        assert min(w["bytes"]) >= 200_000, w  # each client received the scene through the proxy
+        assert all(w["complete"]) and min(w["bytes"]) >= 200_000, w  # each client got the whole scene, proxied
     lost = np.flatnonzero(np.isnan(got))
     assert lost.size == 0, f"{lost.size} targets lost (seq {lost[:5].tolist()}...{lost[-3:].tolist()})"
     latency = (got - sent) * 1e3
