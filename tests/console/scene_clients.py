@@ -9,14 +9,18 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import importlib.metadata
 import json
 import sys
 import time
 
-import websockets
 import zstandard
+from websockets.asyncio.client import connect
 
 REPLAY_DONE = b"ReplayDoneMessage"
+#: Viser's version check, from the installed package's metadata: importing viser here would cost this process a
+#: quarter of a second of CPU inside the first round, beside the service being measured.
+SUBPROTOCOL = f"viser-v{importlib.metadata.version('viser')}"
 
 
 def replay_done(message: bytes) -> bool:
@@ -28,11 +32,8 @@ def replay_done(message: bytes) -> bool:
 
 
 async def _one(url: str) -> tuple[int, bool]:
-    import viser
-
     got, done = 0, False
-    async with websockets.connect(url, subprotocols=[f"viser-v{viser.__version__}"], max_size=None,
-                                  compression=None) as ws:
+    async with connect(url, subprotocols=[SUBPROTOCOL], max_size=None, compression=None) as ws:
         deadline = time.monotonic() + 10
         while not done and time.monotonic() < deadline:
             with contextlib.suppress(TimeoutError):
