@@ -79,10 +79,10 @@ async def _stream(port: int) -> tuple[np.ndarray, np.ndarray]:
 
 @pytest.mark.slow
 @pytest.mark.timeout(300)
-@pytest.mark.xfail(strict=False, reason="issue 14's connect target is not met reliably yet: after the start-up warm-up, "
-                   "the frozen heap and the scene at nice +5 it passed 5 of 8 runs at load 4-12 (18:31-18:59 UTC); a "
-                   "failing one: median worst frame 9.41 ms while 3 clients connected against 3.04 ms quiet (bound +5 "
-                   "ms); the proxy's relay holds 3-5 ms of the loop's CPU per 20 ms while clients connect")
+@pytest.mark.xfail(strict=False, reason="issue 14's connect target is not met reliably yet: with the proxy's reading "
+                   "of the scene on its own thread it passed 8 of 10 runs at load 2.0-4.7 (19:22-19:29 UTC, 2026-12-19), "
+                   "the median worst frame -0.5 to +5.9 ms above the quiet stretches'; the rest is CPU the 2 cores share "
+                   "during a connect (the scene's process ~42 ms per 3 clients, the clients, the sends to them)")
 def test_scene_clients_connecting_mid_stream_add_no_stall_over_5_ms():
     with service(viser=True) as port:
         path = _wait_scene(port)

@@ -4,9 +4,14 @@ Viser listens on loopback only (`service.console_port`); beyond loopback, this i
 the token rule of `app/api/token_gate.py` guards it like every other route. The page (one self-contained
 `index.html`, as Viser's client is built) is fetched once per port and served from memory, compressed as Viser
 compressed it. The WebSocket is relayed message by message in both directions, with the subprotocol the browser
-offered (Viser's version check) and no compression; the scene's side is read as raw frames (`_Upstream`), the
-cheapest relay for the event loop it shares with the control path; the client derives its socket's URL from the page's
+offered (Viser's version check) and no compression; the client derives its socket's URL from the page's
 (`/scene/` -> `ws://host/scene`), so both `/scene` and `/scene/` accept it.
+
+The service's event loop is the control path's, and a browser that connects is sent the whole scene (about 1 MB)
+at once. So the scene's side of every socket lives on the relay's own thread and event loop (`_RelayLoop`, one
+per app): connecting to Viser, reading its bytes, parsing its frames as raw WebSocket frames (`_Upstream`) and
+assembling its messages all happen there. The service's loop only sends the whole messages on to the browser,
+woken once per batch of them (`_Channel`), and hands the browser's messages to the relay's loop.
 """
 
 from __future__ import annotations
@@ -17,6 +22,8 @@ import contextlib
 import hashlib
 import logging
 import os
+import threading
+from collections.abc import Coroutine
 from typing import Any
 
 import httpx
@@ -32,6 +39,9 @@ CLOSE_NO_SCENE = 1013  # try again later: the scene's process is not (yet) runni
 #: Responses kept in memory per (path, gzip): Viser's client is a single page; a few entries cover it.
 CACHE_ENTRIES = 16
 _PASS_HEADERS = ("content-type", "content-encoding", "cache-control", "last-modified", "etag")
+#: Bytes of the scene's messages read but not yet sent to one browser before the relay stops reading for it: a
+#: browser that reads slowly holds back its own scene, never the service's memory (Viser's backlog is ~1 MB).
+MAX_IN_FLIGHT = 8 << 20
 
 
 def scene_port(app: Any) -> int | None:
@@ -67,8 +77,8 @@ async def scene_page(path: str, request: Request) -> Response:
 
 
 class _Upstream:
-    """Viser's WebSocket as raw frames over one asyncio stream: the proxy's hot loop copies payloads and parses
-    a 2-14 byte header, nothing more (no per-message library machinery on the service's event loop)."""
+    """Viser's WebSocket as raw frames over one asyncio stream of the relay's loop: its hot loop copies payloads
+    and parses a 2-14 byte header, nothing more (no per-message library machinery)."""
 
     def __init__(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter, subprotocol: str | None) -> None:
         self.reader, self.writer, self.subprotocol = reader, writer, subprotocol
@@ -152,6 +162,98 @@ def _xor(data: bytes, mask: bytes) -> bytes:
     return (int.from_bytes(data, "little") ^ int.from_bytes(key, "little")).to_bytes(n, "little")
 
 
+class _RelayLoop:
+    """The scene sockets' own thread and event loop, beside the control path's (module docstring)."""
+
+    def __init__(self) -> None:
+        self.loop = asyncio.new_event_loop()
+        self.thread = threading.Thread(target=self.loop.run_forever, name="embody-scene-relay", daemon=True)
+        self.thread.start()
+
+    @classmethod
+    def of(cls, app: Any) -> _RelayLoop:
+        """The app's relay, started on the first scene socket and stopped with the app."""
+        relay = getattr(app.state, "scene_relay", None)
+        if relay is None:
+            relay = app.state.scene_relay = cls()
+            app.state.shutdown_hooks.append(relay.stop)
+        return relay
+
+    def run(self, coro: Coroutine[Any, Any, Any]) -> asyncio.Future:
+        """`coro` as a task of the relay's loop; the future resolves on the caller's loop."""
+        return asyncio.wrap_future(asyncio.run_coroutine_threadsafe(coro, self.loop))
+
+    def call(self, fn: Any, *args: Any) -> None:
+        self.loop.call_soon_threadsafe(fn, *args)
+
+    def stop(self) -> None:
+        with contextlib.suppress(RuntimeError):  # already closed
+            self.loop.call_soon_threadsafe(self.loop.stop)
+        self.thread.join(5)
+
+
+class _Channel:
+    """One socket's messages from the relay's loop to the service's: batched (the service's loop is woken once
+    for all the messages the relay read meanwhile, not once each) and bounded (the relay stops reading while more
+    than MAX_IN_FLIGHT bytes wait for the browser). `None` ends the stream."""
+
+    def __init__(self, loop: asyncio.AbstractEventLoop, relay: _RelayLoop) -> None:
+        self.loop, self.relay = loop, relay
+        self.lock = threading.Lock()
+        self.items: list[tuple[int, bytes] | None] = []
+        self.in_flight = 0
+        self.woken = False
+        self.ready = asyncio.Event()  # waited on and set on the service's loop only
+        self.room = asyncio.Event()  # waited on and set on the relay's loop only
+
+    async def put(self, item: tuple[int, bytes]) -> None:
+        """On the relay's loop: one message, then wait while the browser is behind."""
+        if self.push(item):
+            await self.room.wait()
+
+    def push(self, item: tuple[int, bytes] | None) -> bool:
+        """On the relay's loop: one message (or the end), without waiting; whether the browser is behind."""
+        with self.lock:
+            self.items.append(item)
+            self.in_flight += len(item[1]) if item else 0
+            wake, self.woken = not self.woken, True
+            full = self.in_flight > MAX_IN_FLIGHT
+            if full:
+                self.room.clear()
+        if wake:
+            with contextlib.suppress(RuntimeError):  # the service's loop has stopped
+                self.loop.call_soon_threadsafe(self.ready.set)
+        return full
+
+    async def get(self) -> list[tuple[int, bytes] | None]:
+        """On the service's loop: every message read since the last call (at least one, or [] once in a while)."""
+        await self.ready.wait()
+        self.ready.clear()
+        with self.lock:
+            items, self.items, self.woken = self.items, [], False
+        return items
+
+    def sent(self, n: int) -> None:
+        """On the service's loop: `n` bytes went on to the browser."""
+        with self.lock:
+            was_full = self.in_flight > MAX_IN_FLIGHT
+            self.in_flight -= n
+            room = was_full and self.in_flight <= MAX_IN_FLIGHT
+        if room:
+            self.relay.call(self.room.set)
+
+
+async def _pump(upstream: _Upstream, channel: _Channel) -> None:
+    """On the relay's loop: the scene's messages into `channel` until either side ends."""
+    try:
+        while (message := await upstream.recv()) is not None:
+            await channel.put(message)
+    except (asyncio.IncompleteReadError, ConnectionError):
+        pass
+    finally:
+        channel.push(None)
+
+
 @router.websocket("/scene")
 @router.websocket("/scene/")
 async def scene_socket(websocket: WebSocket) -> None:
@@ -160,21 +262,31 @@ async def scene_socket(websocket: WebSocket) -> None:
         await websocket.close(code=CLOSE_NO_SCENE, reason="the scene is not running")
         return
     offered = list(websocket.scope.get("subprotocols") or [])
+    relay = _RelayLoop.of(websocket.app)
     try:
-        upstream = await _Upstream.open(port, offered)
+        upstream = await relay.run(_Upstream.open(port, offered))
     except (OSError, TimeoutError, ConnectionError, asyncio.IncompleteReadError) as exc:
         log.warning("scene proxy: the scene's socket refused: %s", exc)
         await websocket.close(code=CLOSE_NO_SCENE, reason="the scene is not reachable")
         return
     await websocket.accept(subprotocol=upstream.subprotocol)
+    channel = _Channel(asyncio.get_running_loop(), relay)
+    pump = asyncio.run_coroutine_threadsafe(_pump(upstream, channel), relay.loop)
 
     async def down() -> None:  # the scene -> the browser
-        while (message := await upstream.recv()) is not None:
-            opcode, payload = message
-            if opcode == 2:
-                await websocket.send_bytes(payload)
-            else:
-                await websocket.send_text(payload.decode("utf-8"))
+        while True:
+            items = await channel.get()
+            sent = 0
+            for item in items:
+                if item is None:
+                    return
+                opcode, payload = item
+                if opcode == 2:
+                    await websocket.send_bytes(payload)
+                else:
+                    await websocket.send_text(payload.decode("utf-8"))
+                sent += len(payload)
+            channel.sent(sent)
 
     async def up() -> None:  # the browser -> the scene
         while True:
@@ -182,10 +294,9 @@ async def scene_socket(websocket: WebSocket) -> None:
             if message["type"] == "websocket.disconnect":
                 return
             if message.get("bytes") is not None:
-                upstream.send(2, message["bytes"])
+                relay.call(upstream.send, 2, message["bytes"])
             elif message.get("text") is not None:
-                upstream.send(1, message["text"].encode("utf-8"))
-            await upstream.writer.drain()
+                relay.call(upstream.send, 1, message["text"].encode("utf-8"))
 
     tasks = [asyncio.create_task(down()), asyncio.create_task(up())]
     try:
@@ -194,9 +305,10 @@ async def scene_socket(websocket: WebSocket) -> None:
         for task in tasks:
             task.cancel()
         for task in tasks:
-            with contextlib.suppress(asyncio.CancelledError, asyncio.IncompleteReadError, WebSocketDisconnect,
-                                     ConnectionError, RuntimeError):
+            with contextlib.suppress(asyncio.CancelledError, WebSocketDisconnect, ConnectionError, RuntimeError):
                 await task
-        upstream.close()
+        pump.cancel()
+        with contextlib.suppress(RuntimeError):  # the relay's loop has stopped (the app is shutting down)
+            relay.call(upstream.close)
         with contextlib.suppress(RuntimeError, WebSocketDisconnect):
             await websocket.close()
