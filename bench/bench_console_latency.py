@@ -5,18 +5,25 @@ the bare relay; `embody serve --no-viser`; `embody serve` (the scene in its own 
 and with three headless Chromium rendering `/scene/` (Debian's /usr/bin/chromium through Playwright; skipped
 rows say so), a browser that connects and reloads the scene during the stream, a recording on, a retrain running,
 and all of them at once; the same with `--realtime` (the control path at SCHED_FIFO); `--busy-poll --cpu N` with
-the console on and one browser. Each row also gives the scene's own rate and its lag behind the target, as the
-scene reports them in `/api/health`. Below the table, issue 14's browser target (one headless Chromium rendering
-the scene on the same machine: p99 <= 5 ms at 200 Hz, no frame lost), judged for the default priority and for
-`--realtime`.
+the console on and one browser. Issue 14's first target has rows of its own at 200 Hz and at 1 kHz, beside the
+relay's and `--no-viser`'s at both rates: three scene clients that stay connected and read (bench/scene_readers.py,
+a process of their own, through `/scene/`, no rendering), a recording on and a retrain running, in the default
+mode. Each row also gives the scene's own rate and its lag behind the target, as the scene reports them in
+`/api/health`. Below the table, the two targets judged: that one (p99 <= 2 ms at 200 Hz and <= 5 ms at 1 kHz, p50
+<= the relay's + 0.3 ms, server-side latency_us p50 <= 150 us, no frame lost), and the browser target (one
+headless Chromium rendering the scene on the same machine: p99 <= 5 ms at 200 Hz, no frame lost) for the default
+priority and for `--realtime`.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
 import os
 import shutil
+import subprocess
+import sys
 import threading
 import time
 
@@ -26,6 +33,11 @@ from bench.bench_latency import _row, _start_retrain, measure, relay, service
 
 CHROMIUM = os.environ.get("EMBODY_CHROMIUM", "/usr/bin/chromium")
 BROWSER_P99_MS = 5.0  # issue 14: with a headless Chromium rendering the scene on the same machine
+# issue 14's first target: three scene clients, a recording and a retrain, the default mode
+CLIENTS_P99_MS = {200: 2.0, 1000: 5.0}
+CLIENTS_P50_OVER_RELAY_MS = 0.3
+CLIENTS_SERVER_P50_US = 150.0
+RATES = {200: "", 1000: ", 1 kHz"}  # the rows' labels say a rate other than 200 Hz
 ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
         "--disable-component-update", "--use-angle=swiftshader"]
 
@@ -94,26 +106,65 @@ class Browsers:
             self.ready.set()
 
 
-def _measure(port: int, seconds: float) -> dict:
-    return asyncio.run(measure(port, 200, seconds))
+class Readers:
+    """`n` scene clients that stay connected and read everything Viser sends (bench/scene_readers.py, in a process
+    of their own), through the app's `/scene/`; entered once each has received the whole scene."""
+
+    def __init__(self, port: int, n: int) -> None:
+        self.url, self.n = f"ws://127.0.0.1:{port}/scene", n
+        self.read: list[int] = []
+
+    def __enter__(self) -> Readers:
+        self.proc = subprocess.Popen([sys.executable, "-m", "bench.scene_readers", self.url, str(self.n)],
+                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+        if self.proc.stdout.readline().strip() != "ready":  # type: ignore[union-attr]
+            self.proc.kill()
+            raise RuntimeError(f"the {self.n} scene clients did not receive the scene")
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        out, _ = self.proc.communicate(timeout=30)  # closing stdin ends them
+        lines = out.strip().splitlines()
+        self.read = json.loads(lines[-1]) if lines else []
+
+
+def _measure(port: int, seconds: float, rate: int = 200) -> dict:
+    return asyncio.run(measure(port, rate, seconds))
+
+
+def _judge_clients(rate: int, r: dict, floor: dict) -> str:
+    """Issue 14's first target for one rate: each part, then met or what missed."""
+    p50_limit = floor["p50"] + CLIENTS_P50_OVER_RELAY_MS
+    parts = {"p99": r["p99"] <= CLIENTS_P99_MS[rate], "p50": r["p50"] <= p50_limit,
+             "server p50": r["server_p50_us"] <= CLIENTS_SERVER_P50_US, "lost": r["lost"] == 0}
+    missed = [k for k, ok in parts.items() if not ok]
+    return (f"- {rate} Hz: p99 {r['p99']:.2f} ms (<= {CLIENTS_P99_MS[rate]:.0f}), p50 {r['p50']:.3f} ms (<= relay "
+            f"{floor['p50']:.3f} + {CLIENTS_P50_OVER_RELAY_MS}), server p50 {r['server_p50_us']:.0f} us (<= "
+            f"{CLIENTS_SERVER_P50_US:.0f}), {r['lost']} lost: " + ("met" if not missed else
+                                                                 f"**missed** ({', '.join(missed)})"))
 
 
 def run(quick: bool = False) -> str:
-    seconds = 5.0 if quick else 10.0  # 16 rows: the whole run in about 8 minutes on a quiet machine
+    seconds = 5.0 if quick else 10.0  # per row: 20 rows with the browsers
     have_browser = shutil.which(CHROMIUM) is not None
     load_start = os.getloadavg()
     t_start = time.monotonic()
     rows: list[str] = []
     notes: list[str] = []
     browser_rows: dict[str, dict] = {}  # priority -> the one-browser row's result
+    floor: dict[int, dict] = {}  # rate -> the relay's result
+    clients: dict[int, dict] = {}  # rate -> the first target's row
 
     def row(label: str, result: dict, port: int | None = None) -> None:
         rows.append(_row(label, result) + (f" {_scene(port)} |" if port else " - |"))
 
     with relay() as rport:
-        row("relay (floor)", _measure(rport, seconds))
+        for rate, tag in RATES.items():
+            floor[rate] = _measure(rport, seconds, rate)
+            row(f"relay (floor){tag}", floor[rate])
     with service() as sport:
-        row("service --no-viser", _measure(sport, seconds))
+        for rate, tag in RATES.items():
+            row(f"service --no-viser{tag}", _measure(sport, seconds, rate))
     for label, env in (("", None), (" --realtime", {"EMBODY_REALTIME": "true"})):
         with service(viser=True, env=env) as port:
             _wait_scene(port)
@@ -126,6 +177,14 @@ def run(quick: bool = False) -> str:
                 httpx.delete(f"http://127.0.0.1:{port}/api/training/{job}")
                 rec = httpx.post(f"http://127.0.0.1:{port}/api/recordings", json={"name": "bench"}).json()["id"]
                 row("service + scene, recording on", _measure(port, seconds), port)
+                job = _start_retrain(port)
+                time.sleep(3.0)
+                with Readers(port, 3) as readers:
+                    for rate, tag in RATES.items():
+                        clients[rate] = _measure(port, seconds, rate)
+                        row(f"service + scene, 3 reading scene clients, recording, retrain{tag}", clients[rate], port)
+                notes.append(f"- The 3 reading scene clients read {sum(readers.read) / 1e6:.1f} MB in all.")
+                httpx.delete(f"http://127.0.0.1:{port}/api/training/{job}")
                 httpx.post(f"http://127.0.0.1:{port}/api/recordings/{rec}/stop")
             if not have_browser:
                 notes.append(f"- No browser rows: {CHROMIUM} is not installed.")
@@ -162,7 +221,8 @@ def run(quick: bool = False) -> str:
                f"{'met' if r['p99'] <= BROWSER_P99_MS and r['lost'] == 0 else '**missed**'}"
                for who, r in browser_rows.items()]
     return "\n".join([
-        "## Latency with the console in use (frame sent -> target received, loopback, 200 Hz)",
+        "## Latency with the console in use (frame sent -> target received, loopback, 200 Hz unless a row says "
+        "1 kHz)",
         "",
         f"Command: `python -m bench --only console_latency{' --quick' if quick else ''}` ({seconds:.0f} s per row). "
         "The scene runs in its own process (app/console/scene_process.py); the browsers render `/scene/` "
@@ -176,6 +236,10 @@ def run(quick: bool = False) -> str:
         "|---|---|---|---|---|---|---|---|---|---|",
         *rows,
         *([""] + notes if notes else []),
+        *(["", "Target: three scene clients, a recording on and a retrain running, the default mode (p99 <= 2 ms at "
+               "200 Hz and <= 5 ms at 1 kHz, p50 <= the relay's + 0.3 ms, server-side latency_us p50 <= 150 us, no "
+               "frame lost):", *(_judge_clients(rate, r, floor[rate]) for rate, r in clients.items())]
+          if clients else []),
         *(["", f"Target: one headless Chromium rendering the scene, p99 <= {BROWSER_P99_MS:.0f} ms at 200 Hz, "
                "no frame lost:", *targets] if targets else []),
     ])

@@ -9,26 +9,13 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import importlib.metadata
 import json
 import sys
 import time
 
-import zstandard
 from websockets.asyncio.client import connect
 
-REPLAY_DONE = b"ReplayDoneMessage"
-#: Viser's version check, from the installed package's metadata: importing viser here would cost this process a
-#: quarter of a second of CPU inside the first round, beside the service being measured.
-SUBPROTOCOL = f"viser-v{importlib.metadata.version('viser')}"
-
-
-def replay_done(message: bytes) -> bool:
-    """Whether one of Viser's messages (two 8-byte sizes, the zstd-compressed msgpack, raw buffers) holds the
-    end of a new client's backlog."""
-    size, packed = int.from_bytes(message[:8], "little"), int.from_bytes(message[8:16], "little")
-    inner = zstandard.ZstdDecompressor().decompress(message[16:16 + packed], max_output_size=size)
-    return REPLAY_DONE in inner
+from bench.scene_readers import SUBPROTOCOL, replay_done
 
 
 async def _one(url: str) -> tuple[int, bool]:
