@@ -187,7 +187,6 @@ def run(quick: bool = False) -> str:
                 httpx.delete(f"http://127.0.0.1:{port}/api/training/{job}")
                 httpx.post(f"http://127.0.0.1:{port}/api/recordings/{rec}/stop")
             if not have_browser:
-                notes.append(f"- No browser rows: {CHROMIUM} is not installed.")
                 continue
             for n in (1, 3):
                 with Browsers(port, n) as b:
@@ -216,6 +215,8 @@ def run(quick: bool = False) -> str:
         if have_browser:
             with Browsers(port, 1):
                 row(f"service --busy-poll --cpu {pin_cpu} + scene, 1 headless browser", _measure(port, seconds), port)
+    if not have_browser:
+        notes.append(f"- No browser rows: {CHROMIUM} is not installed.")
     load_end = os.getloadavg()
     targets = [f"- {who}: p99 {r['p99']:.2f} ms, {r['lost']} lost: "
                f"{'met' if r['p99'] <= BROWSER_P99_MS and r['lost'] == 0 else '**missed**'}"
