@@ -80,9 +80,10 @@ async def _stream(port: int) -> tuple[np.ndarray, np.ndarray]:
 @pytest.mark.slow
 @pytest.mark.timeout(300)
 @pytest.mark.xfail(strict=False, reason="issue 14's connect target is not met reliably yet: with the proxy's reading "
-                   "of the scene on its own thread it passed 8 of 10 runs at load 2.0-4.7 (19:22-19:29 UTC, 2026-12-19), "
-                   "the median worst frame -0.5 to +5.9 ms above the quiet stretches'; the rest is CPU the 2 cores share "
-                   "during a connect (the scene's process ~42 ms per 3 clients, the clients, the sends to them)")
+                   "of the scene on its own thread it passed 13 of 21 runs at load 1.4-4.7 (19:22-19:49 UTC, "
+                   "2026-12-19); the worst frames wait between the client's send and the service reading them (4-10 "
+                   "ms against <= 1.8 ms quiet), not in the service's processing (latency_us ~0.3 ms), and clients "
+                   "straight to Viser's port stalled too: CPU the 2 cores share during a connect")
 def test_scene_clients_connecting_mid_stream_add_no_stall_over_5_ms():
     with service(viser=True) as port:
         path = _wait_scene(port)
