@@ -80,8 +80,8 @@ async def _stream(port: int) -> tuple[np.ndarray, np.ndarray]:
 @pytest.mark.slow
 @pytest.mark.timeout(300)
 @pytest.mark.xfail(strict=False, reason="issue 14's connect target is not met reliably yet: with the proxy's reading "
-                   "of the scene on its own thread it passed 13 of 21 runs at load 1.4-4.7 (19:22-19:49 UTC, "
-                   "2026-12-19); the worst frames wait between the client's send and the service reading them (4-10 "
+                   "of the scene on its own thread it passed 13 of 21 runs on asyncio's loop at load 1.4-4.7 "
+                   "(19:22-19:49 UTC, 2026-12-19) and 2 of 5 on uvloop at load 2.6-3.0 (19:50-19:54); the worst frames wait between the client's send and the service reading them (4-10 "
                    "ms against <= 1.8 ms quiet), not in the service's processing (latency_us ~0.3 ms), and clients "
                    "straight to Viser's port stalled too: CPU the 2 cores share during a connect")
 def test_scene_clients_connecting_mid_stream_add_no_stall_over_5_ms():
