@@ -99,14 +99,18 @@ def test_an_edit_is_validated_then_swapped_in_and_redrawn(console_server, scene,
     assert list(view.choice.options) == ["ball"] and len(view._nodes) == 1
 
 
-def test_an_invalid_scene_from_the_panel_changes_nothing(console_server):
+def test_an_invalid_scene_from_the_panel_changes_nothing(console_server, monkeypatch):
     from app.console.protocol import Command
 
     host, service = console_server.app.state.console, console_server.service
     before = service.scene
-    host.actions.notifications.clear()
+    # the host's feeder drains the notification queue towards the browsers at any moment: spy on what is queued
+    shown: list = []
+    queue = host.actions.notify
+    monkeypatch.setattr(host.actions, "notify", lambda title, body, color="blue": (
+        shown.append((title, color)), queue(title, body, color)))
     host.actions.run(Command("set_scene", {"scene": {"objects": [{"name": "x", "shape": "sphere", "radius": -1}]}}))
     host.actions.run(Command("load_scene", {"path": "/nonexistent/cell.json"}))
     time.sleep(0.2)
     assert service.scene is before
-    assert [n.color for n in host.actions.notifications] == ["red", "red"]
+    assert [color for _, color in shown] == ["red", "red"], shown
