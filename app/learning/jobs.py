@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import Any, Final, Literal, get_args
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from app.learning.input_ranges import of_metadata as ranges_of_metadata
 
@@ -50,6 +50,9 @@ class TrainingSpec(BaseModel):
     steps: int | None = Field(None, ge=1, description="mapper steps (default: the fast schedule)")
     vae_steps: int | None = Field(None, ge=1, description='VAE steps ("full" only)')
     out_dir: Path = Field(Path("."), description="where the new bundle is written")
+    recording_fraction: float | None = Field(
+        None, ge=0.0, le=1.0, description='"mapper" only: the share of each fine-tune batch drawn from the '
+        "recordings' pairs, the rest from the base pairs (default: in proportion to their numbers)")
 
     @field_validator("kind", mode="before")
     @classmethod
@@ -57,6 +60,12 @@ class TrainingSpec(BaseModel):
         if value not in TRAINING_KINDS:
             raise ValueError(f"unknown training kind {value!r}; kinds: {', '.join(TRAINING_KINDS)}")
         return value
+
+    @model_validator(mode="after")
+    def _fraction_for_a_fine_tune(self) -> TrainingSpec:
+        if self.recording_fraction is not None and self.kind != "mapper":
+            raise ValueError("recording_fraction weighs a mapper fine-tune's batches; kind 'full' takes none")
+        return self
 
 HOLDOUT_FRACTION = 0.15
 FINE_TUNE_LR = 3e-4
@@ -129,7 +138,20 @@ def _gather_pairs(spec: TrainingSpec) -> tuple[Any, dict[str, Any]]:
     pairs = PairArrays(np.concatenate(angles), np.concatenate(windows), None, np.concatenate(split))
     if not np.any(pairs.split == 1):
         raise ValueError(f"only {len(pairs.angles)} pairs: too few to hold any out for validation")
+    if spec.recording_fraction is not None and recordings and len(angles) == 2:
+        pairs.weight = _batch_weights(len(angles[0]), pairs.split, spec.recording_fraction)
     return pairs, hashes
+
+
+def _batch_weights(n_recorded: int, split: np.ndarray, fraction: float) -> np.ndarray | None:
+    """Per-pair draw weights with which `fraction` of a batch's expected pairs are the first `n_recorded` (the
+    recordings'), the rest the base pairs, each group's training pairs alike; None when a group has none."""
+    recorded = np.arange(len(split)) < n_recorded
+    train = split == 0
+    n_rec, n_base = int(np.sum(train & recorded)), int(np.sum(train & ~recorded))
+    if not n_rec or not n_base:
+        return None
+    return np.where(recorded, fraction / n_rec, (1.0 - fraction) / n_base)
 
 
 def _evaluate(vae: Any, mapper: Any, pairs: Any) -> dict[str, float]:

@@ -242,8 +242,10 @@ def _optimise(model: nn.Module, *, n: int, steps: int, batch: int, lr: float, lr
               seed: int, loss_fn: Callable[[nn.Module, torch.Tensor, int], tuple[torch.Tensor, dict[str, float]]],
               eval_fn: Callable[[], dict[str, float]] | None, eval_every: int, desc: str,
               progress: bool, report: Report | None, should_stop: ShouldStop | None,
-              progress_span: tuple[float, float] = (0.0, 1.0)) -> list[dict[str, float]]:
-    """Adam with warm-up + cosine decay for `steps` steps of `batch` samples drawn from `n` (epoch shuffles).
+              progress_span: tuple[float, float] = (0.0, 1.0),
+              weights: torch.Tensor | None = None) -> list[dict[str, float]]:
+    """Adam with warm-up + cosine decay for `steps` steps of `batch` samples drawn from `n` (epoch shuffles),
+    or, given `weights` (n,), drawn with replacement in proportion to them.
 
     Returns the history: one row per evaluation with step, loss (mean since the last row) and the eval metrics.
     """
@@ -266,10 +268,13 @@ def _optimise(model: nn.Module, *, n: int, steps: int, batch: int, lr: float, lr
         if should_stop is not None and should_stop():
             bar.close()
             raise Cancelled(f"{desc}: stopped at step {step} of {steps}")
-        if cursor + per_rank > n:
-            order, cursor = torch.randperm(n, generator=gen), 0
-        idx = order[cursor:cursor + per_rank] if per_rank <= n else torch.randint(n, (per_rank,), generator=gen)
-        cursor += per_rank
+        if weights is not None:
+            idx = torch.multinomial(weights, per_rank, replacement=True, generator=gen)
+        else:
+            if cursor + per_rank > n:
+                order, cursor = torch.randperm(n, generator=gen), 0
+            idx = order[cursor:cursor + per_rank] if per_rank <= n else torch.randint(n, (per_rank,), generator=gen)
+            cursor += per_rank
         loss, logs = loss_fn(net, idx, step)
         opt.zero_grad(set_to_none=True)
         loss.backward()
@@ -416,6 +421,9 @@ class PairArrays:
     latent: np.ndarray | None = None
     split: np.ndarray | None = None
     hashes: list[str] = field(default_factory=list)
+    #: (N,) relative chance of each pair being drawn into a training batch (None: every pair alike); the mapper
+    #: trainer uses the train split's entries (a retraining job's `recording_fraction`).
+    weight: np.ndarray | None = None
 
 
 def as_pairs(pairs: Any) -> PairArrays:
@@ -487,10 +495,11 @@ def _fit_feedforward(model: LatentMapper, x: torch.Tensor, y: torch.Tensor, val:
                      t: MapperTraining, steps: int | None, seed: int, desc: str, progress: bool,
                      report: Report | None, should_stop: ShouldStop | None, extra_eval: Callable[[], dict] | None,
                      progress_span: tuple[float, float], device: str = "cpu",
-                     extra_loss: Callable[[nn.Module, torch.Tensor], torch.Tensor] | None = None
-                     ) -> list[dict[str, float]]:
+                     extra_loss: Callable[[nn.Module, torch.Tensor], torch.Tensor] | None = None,
+                     weights: torch.Tensor | None = None) -> list[dict[str, float]]:
     """`extra_loss(net, batch indices)`: a further training term that needs the network itself (the spin
-    prior), added to `loss_target(net(x[idx]), y[idx])`."""
+    prior), added to `loss_target(net(x[idx]), y[idx])`. `weights` (len(x),): batches are drawn in proportion
+    to them (`_optimise`)."""
     n_steps = steps or max(1, t.epochs * math.ceil(len(x) / t.batch))
     dev = _device(device)
     if dev.type != "cpu":
@@ -515,7 +524,7 @@ def _fit_feedforward(model: LatentMapper, x: torch.Tensor, y: torch.Tensor, val:
     history = _optimise(model, n=len(x), steps=n_steps, batch=t.batch, lr=t.lr, lr_min=t.lr_min,
                         warmup=t.warmup, seed=seed, loss_fn=loss_fn, eval_fn=eval_fn, eval_every=t.eval_every,
                         desc=desc, progress=progress, report=report, should_stop=should_stop,
-                        progress_span=progress_span)
+                        progress_span=progress_span, weights=weights)
     model.to("cpu")
     return history
 
@@ -627,7 +636,8 @@ def train_mapper(pairs: Any, vae: GRUVAE, config: MapperConfig | None = None, *,
                  progress_span: tuple[float, float] = (0.0, 1.0), loss: MapperLoss = PAPER_LOSS,
                  robot: str = "gen3", device: str = "cpu") -> tuple[LatentMapper, dict[str, Any]]:
     """Operator features -> latent means, Adam 1e-3; `loss` says what is minimised (default: the paper's latent
-    MAE). Targets are always recomputed with `vae`'s encoder so the mapper matches the decoder it will drive."""
+    MAE). Targets are always recomputed with `vae`'s encoder so the mapper matches the decoder it will drive.
+    Batches are drawn in proportion to the pairs' `weight` when they have one (`PairArrays.weight`)."""
     torch.manual_seed(seed)
     p = as_pairs(pairs)
     t = training or MapperTraining()
@@ -644,9 +654,11 @@ def train_mapper(pairs: Any, vae: GRUVAE, config: MapperConfig | None = None, *,
         mapper.set_stats(x, y[:, :n_lat])
     start = time.perf_counter()
     spin = _spin_prior(vae, loss.spin, p.angles[tr], seed) if loss.spin else None
+    weights = None if p.weight is None else torch.from_numpy(np.asarray(p.weight, np.float64)[tr])
     history = _fit_feedforward(
         mapper, x, y, (vx, vy), loss_fn, t=t, steps=steps, seed=seed, desc="mapper", progress=progress,
         report=report, should_stop=should_stop, progress_span=progress_span, device=device, extra_loss=spin,
+        weights=weights,
         extra_eval=lambda: {"val_mae_deg": float(pipeline_joint_mae_deg(vae, mapper, p.angles[va],
                                                                         p.windows[va]).mean())} if va.any() else {})
     info = {"seconds": time.perf_counter() - start, "history": history, "schedule": asdict(t), "seed": seed,

@@ -5,7 +5,8 @@ The paper trains on one participant and names that as its main limitation; a new
 gains, offsets and how the shoulder girdle and trunk share a motion (app.operator.profiles). Calibration plays
 `CALIBRATION_ACTIONS` - one action for each human motion the mapping uses plus two multi-joint poses, about a
 minute in all - as demonstration takes, keeps each one as a recording named after the operator, and starts a
-mapper fine-tune (app.teleop.retrain) from the active bundle on those recordings plus the base pairs.
+mapper fine-tune (app.teleop.retrain) from the active bundle on those recordings plus the base pairs, with
+`CALIBRATION_RECORDING_FRACTION` of each batch drawn from the recordings.
 The new bundle is stored, not activated: the console offers it (or activates it when it is better and the
 operator asked for that). The service builds its `Calibrations` (`service.calibration`): one run at a time.
 """
@@ -29,6 +30,10 @@ log = logging.getLogger("embody.calibration")
 CALIBRATION_MOTIONS: Final[tuple[str, ...]] = ("shoulder", "flexion", "rotation", "elbow", "forearm",
                                                "wrist-flexion")
 CALIBRATION_MULTI: Final[tuple[str, ...]] = ("multi-joint-01", "multi-joint-02")
+#: The share of each fine-tune batch drawn from the calibration takes' pairs (`TrainingSpec.recording_fraction`);
+#: the rest are the base pairs, which keep the mapper on the motions the takes do not show (docs/learning.md,
+#: "Other people after calibration", measures the choice).
+CALIBRATION_RECORDING_FRACTION: Final = 0.5
 
 
 def calibration_actions() -> tuple[str, ...]:
@@ -61,6 +66,7 @@ class Calibration:
     operator: str
     actions: tuple[str, ...] = field(default_factory=calibration_actions)
     steps: int | None = None  # fine-tune steps (None: the job's default)
+    recording_fraction: float | None = CALIBRATION_RECORDING_FRACTION
     state: str = "idle"
     step: int = 0
     message: str = ""
@@ -84,7 +90,8 @@ class Calibration:
                 self.recordings.append(kept["file"])
             self.state = "training"
             self.message = f"calibration takes recorded ({len(self.recordings)}); fine-tuning the mapper"
-            self.job_id = self.service.retraining.start(self.recordings, kind="mapper", steps=self.steps).id
+            self.job_id = self.service.retraining.start(self.recordings, kind="mapper", steps=self.steps,
+                                                        recording_fraction=self.recording_fraction).id
             self.service.emit("calibration", f"calibration of {self.operator}: fine-tune job {self.job_id} started",
                               job=self.job_id, recordings=self.recordings)
             return self.job_id

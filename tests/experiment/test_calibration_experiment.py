@@ -75,3 +75,45 @@ def test_unknown_profile_or_missing_bundle_is_one_line(tmp_path, capsys):
                  "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip()
     assert "no bundle at" in err and "\n" not in err and not list(tmp_path.glob("*.json"))
+
+
+class _Host:
+    """Just enough of the service for `Calibration.run`: takes that keep instantly, a retraining that records
+    what it was asked for."""
+
+    def __init__(self) -> None:
+        self.started: list[dict] = []
+        host = self
+
+        class Session:
+            async def play(self, action):
+                return None
+
+            def keep(self, name, kind):
+                return {"file": f"{name}.mcap"}
+
+        class Recordings:
+            def unused_name(self, base):
+                return base
+
+        class Retraining:
+            def start(self, recordings, **kw):
+                host.started.append({"recordings": list(recordings), **kw})
+                return type("Job", (), {"id": "job1"})()
+
+        self.demonstrations, self.recordings, self.retraining = Session(), Recordings(), Retraining()
+
+    def emit(self, kind, detail=None, **extra):
+        pass
+
+
+def test_the_calibration_flow_weights_its_takes_in_the_fine_tune():
+    import asyncio
+
+    from app.teleop.calibration import CALIBRATION_RECORDING_FRACTION, Calibration
+
+    host = _Host()
+    assert asyncio.run(Calibration(host, "p2", actions=(TAKE,)).run()) == "job1"
+    assert host.started == [{"recordings": ["calib-p2-01.mcap"], "kind": "mapper", "steps": None,
+                             "recording_fraction": CALIBRATION_RECORDING_FRACTION}]
+    assert 0.0 < CALIBRATION_RECORDING_FRACTION <= 1.0

@@ -202,3 +202,49 @@ def test_cli_trains_a_vae_then_a_mapper_and_a_baseline_into_bundles(tmp_path, mo
     full = load_bundle(stored[0])
     assert full.mapper is not None and full.baseline is not None
     assert "baseline_joint_mae_deg" in full.metadata["metrics"]
+
+
+@pytest.fixture(scope="module")
+def base_pairs_dir(tmp_path_factory) -> Path:
+    """A data dir the jobs build their base pairs (data/operator_profile1.safetensors) in once per module."""
+    return tmp_path_factory.mktemp("data")
+
+
+@pytest.mark.parametrize("fraction", [None, 0.5])
+def test_recording_fraction_is_the_share_of_recorded_pairs_in_the_batches_the_loss_sees(
+        base_bundle, recording, base_pairs_dir, tmp_path, monkeypatch, fraction):
+    from app.learning import train as train_module
+    from app.learning.jobs import _holdout, run_training_job
+
+    monkeypatch.setenv("EMBODY_DATA_DIR", str(base_pairs_dir))
+    seen: list[torch.Tensor] = []
+    optimise = train_module._optimise
+
+    def spy(model, *, loss_fn, **kw):
+        def recorded(net, idx, step):
+            seen.append(idx.clone())
+            return loss_fn(net, idx, step)
+        return optimise(model, loss_fn=recorded, **kw)
+
+    monkeypatch.setattr(train_module, "_optimise", spy)
+    spec = {"kind": "mapper", "base_bundle": str(base_bundle), "recordings": [str(recording)], "steps": 60,
+            "recording_fraction": fraction, "out_dir": str(tmp_path / "out")}
+    child = load_bundle(run_training_job(spec, lambda r: None, lambda: False))
+    # the mapper's training rows: the recordings' train split first, then the base pairs' (jobs._gather_pairs)
+    n_rec = int(np.sum(~_holdout(len(load_pairs_from_recordings([recording])[0]), 0)))
+    share = float((torch.cat(seen) < n_rec).double().mean())
+    n_train = child.metadata["training"]["mapper"]["train_pairs"]
+    if fraction is None:
+        assert share == pytest.approx(n_rec / n_train, abs=0.03) and share < 0.15  # in proportion: base-heavy
+    else:
+        assert share == pytest.approx(fraction, abs=0.04)
+    assert child.metadata["training"]["job"]["recording_fraction"] == fraction
+
+
+def test_recording_fraction_is_a_fine_tunes_and_a_share(base_bundle):
+    from app.learning.jobs import TrainingSpec
+
+    with pytest.raises(ValueError, match="recording_fraction weighs a mapper fine-tune"):
+        TrainingSpec(kind="full", base_bundle=base_bundle, recording_fraction=0.5)
+    with pytest.raises(ValueError, match="less than or equal to 1"):
+        TrainingSpec(base_bundle=base_bundle, recording_fraction=1.5)
