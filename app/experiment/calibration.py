@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import os
 import shutil
 import sys
 import tempfile
@@ -81,6 +82,7 @@ def run_calibration(profile: int, model: Path, *, steps: int | None = None, acti
                 job_id = asyncio.run_coroutine_threadsafe(calib.run(), service.loop).result(timeout=600)
             takes_s = time.monotonic() - start
             job = service.training.get(job_id)
+            load_start = os.getloadavg()[0]
             deadline = time.monotonic() + job_timeout_s
             while job.state in ("queued", "running") and time.monotonic() < deadline:
                 time.sleep(0.5)
@@ -89,9 +91,11 @@ def run_calibration(profile: int, model: Path, *, steps: int | None = None, acti
             recordings = [service.settings.recordings_dir / f for f in calib.recordings]
             angles, _ = load_pairs_from_recordings(recordings)
             base, calibrated = load_bundle(base_path), load_bundle(Path(job.bundle_path))
+            load_end = os.getloadavg()[0]
             fine_tune_s = float((job.finished or time.time()) - job.created)
             retrain = (job.metrics or {}).get("retrain", {})
-            mapper_info = (calibrated.metadata.get("training") or {}).get("mapper", {})
+            job_training = calibrated.metadata.get("training") or {}
+            mapper_info = job_training.get("mapper", {})
         errors = person_heldout({"without": FastPipeline(base).batch, "after": FastPipeline(calibrated).batch},
                                 profile, seed=seed, exclude=chosen, data=eval_data)
     return {
@@ -100,6 +104,8 @@ def run_calibration(profile: int, model: Path, *, steps: int | None = None, acti
         "actions": list(chosen), "pairs": int(len(angles)), "demonstration_s": len(angles) / PAIR_RATE_HZ,
         "takes_wall_s": takes_s, "frames_sent": person.sent, "lag_s": person.lag_s,
         "fine_tune_steps": steps, "fine_tune_wall_s": fine_tune_s, "fine_tune_loss": mapper_info.get("loss"),
+        "fine_tune_cpu_s": job_training.get("cpu_s"), "fine_tune_load": [round(load_start, 2), round(load_end, 2)],
+        "recording_fraction": (job_training.get("job") or {}).get("recording_fraction"),
         "base_pairs_hash": (calibrated.metadata.get("dataset_hashes") or {}).get("operator_profile1"),
         "retrain_metrics": retrain, "seed": seed,
         "without": {k: errors["without"][k] for k in FIGURES}, "after": {k: errors["after"][k] for k in FIGURES},
@@ -111,12 +117,24 @@ def result_path(out: Path, profile: int) -> Path:
     return out / f"calibration-profile{profile}.json"
 
 
+def _fine_tune_time(r: dict[str, Any]) -> str:
+    """"wall / CPU at load a-b" (the 1-minute load average when the job was waited for and when it ended); a
+    result of an older run has the wall time alone."""
+    text = f"{r['fine_tune_wall_s']:.0f}"
+    if r.get("fine_tune_cpu_s") is not None:
+        text += f" / {r['fine_tune_cpu_s']:.0f}"
+    if r.get("fine_tune_load"):
+        text += " at {:.1f}-{:.1f}".format(*r["fine_tune_load"])
+    return text
+
+
 def report(results: list[dict[str, Any]]) -> str:
     """Markdown: per profile, the held-out figures without and after calibration, with the target."""
     lines = ["# Another person after the console's calibration flow", "",
              f"Target (issue 11): held-out tool median <= {TARGET_TOOL_MEDIAN_CM:g} cm after at most "
              f"{MAX_DEMONSTRATION_S / 60:g} minutes of demonstration.", "",
-             "| profile | takes | model -> calibrated | demonstration (s) | fine-tune (s) | held-out frames | "
+             "| profile | takes | model -> calibrated | demonstration (s) | fine-tune wall / CPU (s) at load | "
+             "held-out frames | "
              "tool median without / after (cm) | tool p95 without / after (cm) | joint MAE without / after (deg) | "
              "cosine without / after | target |",
              "|---|---|---|---|---|---|---|---|---|---|---|"]
@@ -128,16 +146,18 @@ def report(results: list[dict[str, Any]]) -> str:
         lines.append(
             f"| {r['profile']} | {r.get('takes', 'console')} ({len(r['actions'])}) | {r['model']} -> "
             f"{r['calibrated_model']} | {r['demonstration_s']:.1f} | "
-            f"{r['fine_tune_wall_s']:.0f} | {r['heldout_frames']} | {w['tool_cm_median']:.2f} / "
+            f"{_fine_tune_time(r)} | {r['heldout_frames']} | {w['tool_cm_median']:.2f} / "
             f"{a['tool_cm_median']:.2f} | {w['tool_cm_p95']:.2f} / {a['tool_cm_p95']:.2f} | "
             f"{w['joint_mae_mean_deg']:.2f} / {a['joint_mae_mean_deg']:.2f} | {w['cos_mean']:.3f} / "
             f"{a['cos_mean']:.3f} | {verdict} |")
     if results:
         r0 = results[0]
         lines += ["", f"Calibration actions (the longest set): {', '.join(max((r['actions'] for r in results), key=len))}; fine-tune steps: "
-                  f"{r0['fine_tune_steps'] or 'the job default'}; fine-tune loss: {r0['fine_tune_loss']}; base pairs "
+                  f"{r0['fine_tune_steps'] or 'the job default'}; share of each batch from the takes: "
+                  f"{r0.get('recording_fraction') or 'in proportion'}; fine-tune loss: {r0['fine_tune_loss']}; base pairs "
                   f"(data/operator_profile1.safetensors) {r0['base_pairs_hash']}. Demonstration: the calibration "
-                  "recordings' pairs at 40 Hz; fine-tune: the job's wall time (spawned process) on this machine."]
+                  "recordings' pairs at 40 Hz; fine-tune: from the job's creation to its end (wall) and the CPU time "
+                  "of its run in the spawned job process (the process start and imports not counted), on this machine."]
     return "\n".join(lines) + "\n"
 
 

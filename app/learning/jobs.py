@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import copy
 import hashlib
+import time
 from collections.abc import Callable
 from dataclasses import asdict, replace
 from pathlib import Path
@@ -34,6 +35,9 @@ from app.learning.input_ranges import of_metadata as ranges_of_metadata
 Report = Callable[[dict[str, Any]], None]
 TrainingKind = Literal["mapper", "full"]
 TRAINING_KINDS: Final[tuple[str, ...]] = get_args(TrainingKind)
+HOLDOUT_FRACTION = 0.15
+FINE_TUNE_LR = 3e-4
+DEFAULT_FINE_TUNE_STEPS = 3000
 
 
 class TrainingSpec(BaseModel):
@@ -50,6 +54,8 @@ class TrainingSpec(BaseModel):
     steps: int | None = Field(None, ge=1, description="mapper steps (default: the fast schedule)")
     vae_steps: int | None = Field(None, ge=1, description='VAE steps ("full" only)')
     out_dir: Path = Field(Path("."), description="where the new bundle is written")
+    lr: float | None = Field(None, gt=0.0, description=f'"mapper" only: the fine-tune\'s Adam learning rate '
+                             f"(default {FINE_TUNE_LR:g}, decaying to a tenth of it)")
     recording_fraction: float | None = Field(
         None, ge=0.0, le=1.0, description='"mapper" only: the share of each fine-tune batch drawn from the '
         "recordings' pairs, the rest from the base pairs (default: in proportion to their numbers)")
@@ -65,11 +71,10 @@ class TrainingSpec(BaseModel):
     def _fraction_for_a_fine_tune(self) -> TrainingSpec:
         if self.recording_fraction is not None and self.kind != "mapper":
             raise ValueError("recording_fraction weighs a mapper fine-tune's batches; kind 'full' takes none")
+        if self.lr is not None and self.kind != "mapper":
+            raise ValueError("lr is a mapper fine-tune's; kind 'full' keeps the method's schedule")
         return self
 
-HOLDOUT_FRACTION = 0.15
-FINE_TUNE_LR = 3e-4
-DEFAULT_FINE_TUNE_STEPS = 3000
 
 
 def _file_hash(path: Path) -> str:
@@ -189,6 +194,7 @@ def run_training_job(spec: TrainingSpec | dict[str, Any], report: Report, should
     )
 
     spec = TrainingSpec.model_validate(spec)
+    started_wall, started_cpu = time.perf_counter(), time.process_time()
     kind, out_dir, seed, steps = spec.kind, spec.out_dir, spec.seed, spec.steps
     torch.manual_seed(seed)
     report({"progress": 0.0, "step": 0, "loss": None, "val_loss": None, "phase": "loading"})
@@ -207,7 +213,8 @@ def run_training_job(spec: TrainingSpec | dict[str, Any], report: Report, should
 
     if kind == "mapper":
         vae, baseline = base.vae, base.baseline
-        t = MapperTraining(lr=FINE_TUNE_LR, lr_min=FINE_TUNE_LR / 10, eval_every=100)
+        lr = spec.lr or FINE_TUNE_LR
+        t = MapperTraining(lr=lr, lr_min=lr / 10, eval_every=100)
         mapper, info = train_mapper(pairs, vae, seed=seed, steps=int(steps or DEFAULT_FINE_TUNE_STEPS),
                                     training=t, init=copy.deepcopy(base.mapper), progress=False, report=report,
                                     should_stop=should_stop, progress_span=(0.0, 0.95), loss=method.loss,
@@ -233,6 +240,9 @@ def run_training_job(spec: TrainingSpec | dict[str, Any], report: Report, should
     if should_stop():
         raise Cancelled("stopped after training; nothing written")
     after = _evaluate(vae, mapper, pairs)
+    # the job's own time, loading and validation included (CPU: this process's, all its threads)
+    training["wall_s"] = round(time.perf_counter() - started_wall, 2)
+    training["cpu_s"] = round(time.process_time() - started_cpu, 2)
     metrics = dict(base.metadata.get("metrics") or {})
     metrics["retrain"] = {"before": before, "after": after}
     if kind == "full" and "test_joint_mae_deg" in training["vae"]:

@@ -6,7 +6,7 @@ gains, offsets and how the shoulder girdle and trunk share a motion (app.operato
 `CALIBRATION_ACTIONS` - one action for each human motion the mapping uses plus two multi-joint poses, about a
 minute in all - as demonstration takes, keeps each one as a recording named after the operator, and starts a
 mapper fine-tune (app.teleop.retrain) from the active bundle on those recordings plus the base pairs, with
-`CALIBRATION_RECORDING_FRACTION` of each batch drawn from the recordings.
+`CALIBRATION_RECORDING_FRACTION` of each batch drawn from the recordings, at `CALIBRATION_LR`.
 The new bundle is stored, not activated: the console offers it (or activates it when it is better and the
 operator asked for that). The service builds its `Calibrations` (`service.calibration`): one run at a time.
 """
@@ -34,6 +34,8 @@ CALIBRATION_MULTI: Final[tuple[str, ...]] = ("multi-joint-01", "multi-joint-02")
 #: the rest are the base pairs, which keep the mapper on the motions the takes do not show (docs/learning.md,
 #: "Other people after calibration", measures the choice).
 CALIBRATION_RECORDING_FRACTION: Final = 0.5
+#: The fine-tune's learning rate (`TrainingSpec.lr`): a few thousand steps on a new person's pairs.
+CALIBRATION_LR: Final = 1e-3
 
 
 def calibration_actions() -> tuple[str, ...]:
@@ -67,6 +69,7 @@ class Calibration:
     actions: tuple[str, ...] = field(default_factory=calibration_actions)
     steps: int | None = None  # fine-tune steps (None: the job's default)
     recording_fraction: float | None = CALIBRATION_RECORDING_FRACTION
+    lr: float | None = CALIBRATION_LR
     state: str = "idle"
     step: int = 0
     message: str = ""
@@ -91,7 +94,8 @@ class Calibration:
             self.state = "training"
             self.message = f"calibration takes recorded ({len(self.recordings)}); fine-tuning the mapper"
             self.job_id = self.service.retraining.start(self.recordings, kind="mapper", steps=self.steps,
-                                                        recording_fraction=self.recording_fraction).id
+                                                        recording_fraction=self.recording_fraction,
+                                                        lr=self.lr).id
             self.service.emit("calibration", f"calibration of {self.operator}: fine-tune job {self.job_id} started",
                               job=self.job_id, recordings=self.recordings)
             return self.job_id

@@ -34,9 +34,9 @@ class Retraining:
 
     def start(self, recordings: list[str], *, kind: TrainingKind = "mapper", steps: int | None = None,
               include_base_pairs: bool = True, seed: int = 0, base_model: str | None = None,
-              recording_fraction: float | None = None) -> TrainingJob:
+              recording_fraction: float | None = None, lr: float | None = None) -> TrainingJob:
         """Start a retrain from `base_model` (default: the active bundle) on `recordings` (ids or file names of
-        the service's stored recordings); `recording_fraction` as in `TrainingSpec`. `NoBaseModel` when there is
+        the service's stored recordings); `recording_fraction` and `lr` as in `TrainingSpec`. `NoBaseModel` when there is
         none; `KeyError` for an unknown model, `RecordingNotFound` (a KeyError) for an unknown recording, both
         naming the stored ones. The job validates on held-out pairs and leaves a new bundle, not an active one."""
         service = self.service
@@ -49,7 +49,7 @@ class Retraining:
         store = service.recordings.store
         spec = TrainingSpec(kind=kind, base_bundle=base, recordings=[store.path_of(r) for r in recordings],
                             include_base_pairs=include_base_pairs, steps=steps, seed=seed,
-                            recording_fraction=recording_fraction)
+                            recording_fraction=recording_fraction, lr=lr)
         job = service.training.start(spec)
         service.emit("training", f"job {job.id} started ({kind})", job=job.id, state=job.state)
         return job

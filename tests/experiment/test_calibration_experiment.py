@@ -110,10 +110,10 @@ class _Host:
 def test_the_calibration_flow_weights_its_takes_in_the_fine_tune():
     import asyncio
 
-    from app.teleop.calibration import CALIBRATION_RECORDING_FRACTION, Calibration
+    from app.teleop.calibration import CALIBRATION_LR, CALIBRATION_RECORDING_FRACTION, Calibration
 
     host = _Host()
     assert asyncio.run(Calibration(host, "p2", actions=(TAKE,)).run()) == "job1"
     assert host.started == [{"recordings": ["calib-p2-01.mcap"], "kind": "mapper", "steps": None,
-                             "recording_fraction": CALIBRATION_RECORDING_FRACTION}]
+                             "recording_fraction": CALIBRATION_RECORDING_FRACTION, "lr": CALIBRATION_LR}]
     assert 0.0 < CALIBRATION_RECORDING_FRACTION <= 1.0

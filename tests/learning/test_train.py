@@ -228,7 +228,7 @@ def test_recording_fraction_is_the_share_of_recorded_pairs_in_the_batches_the_lo
 
     monkeypatch.setattr(train_module, "_optimise", spy)
     spec = {"kind": "mapper", "base_bundle": str(base_bundle), "recordings": [str(recording)], "steps": 60,
-            "recording_fraction": fraction, "out_dir": str(tmp_path / "out")}
+            "recording_fraction": fraction, "lr": fraction and 1e-3, "out_dir": str(tmp_path / "out")}
     child = load_bundle(run_training_job(spec, lambda r: None, lambda: False))
     # the mapper's training rows: the recordings' train split first, then the base pairs' (jobs._gather_pairs)
     n_rec = int(np.sum(~_holdout(len(load_pairs_from_recordings([recording])[0]), 0)))
@@ -239,12 +239,15 @@ def test_recording_fraction_is_the_share_of_recorded_pairs_in_the_batches_the_lo
     else:
         assert share == pytest.approx(fraction, abs=0.04)
     assert child.metadata["training"]["job"]["recording_fraction"] == fraction
+    assert child.metadata["training"]["mapper"]["schedule"]["lr"] == (1e-3 if fraction else 3e-4)  # the job's lr
 
 
-def test_recording_fraction_is_a_fine_tunes_and_a_share(base_bundle):
+def test_recording_fraction_and_lr_are_a_fine_tunes(base_bundle):
     from app.learning.jobs import TrainingSpec
 
     with pytest.raises(ValueError, match="recording_fraction weighs a mapper fine-tune"):
         TrainingSpec(kind="full", base_bundle=base_bundle, recording_fraction=0.5)
+    with pytest.raises(ValueError, match="lr is a mapper fine-tune's"):
+        TrainingSpec(kind="full", base_bundle=base_bundle, lr=1e-3)
     with pytest.raises(ValueError, match="less than or equal to 1"):
         TrainingSpec(base_bundle=base_bundle, recording_fraction=1.5)
