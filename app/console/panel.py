@@ -78,7 +78,7 @@ class Panel:
             self.custom_btn = gui.add_button("Play custom take")
             self.demo_md = gui.add_markdown("")
             self.operator_name = gui.add_text("Operator", "operator")
-            self.calib_btn = gui.add_button("Calibrate this operator (8 takes)")
+            self.calib_btn = gui.add_button("Calibrate this operator (takes, then a fine-tune)")
             self.play_btn.on_click(click("play", lambda: {"action": self.action.value}))
             self.custom_btn.on_click(click("play_custom", lambda: {"poses": self.custom.value}))
             self.keep_btn.on_click(click("keep"))

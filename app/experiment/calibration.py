@@ -9,8 +9,8 @@ the job has finished, the base bundle and the calibrated one are measured on tha
 (app.learning.studies.person_heldout: the 86 actions' test split as the profile mimics it, less the calibration
 actions) through `FastPipeline`, as served.
 
-`--takes console` plays the console's own takes (`calibration_actions()`), `--takes longer` adds
-`LONGER_ACTIONS` to use more of the 2 minutes of demonstration issue 11 allows. Each profile's result is written
+`--takes console` plays the console's own takes (`calibration_actions()`: twenty, under the 2 minutes of
+demonstration issue 11 allows), `--takes short` their first eight. Each profile's result is written
 (atomically) as `calibration-profile<N>.json` in the output folder, and
 `calibration.md` is rendered from every such file there, so profiles run one command at a time add up to one
 report.
@@ -45,20 +45,15 @@ from app.teleop.calibration import Calibration, calibration_actions
 TARGET_TOOL_MEDIAN_CM: Final = 3.0  # issue 11: another person after calibration
 MAX_DEMONSTRATION_S: Final = 120.0  # issue 11: at most 2 minutes of demonstration
 FIGURES: Final = ("tool_cm_median", "tool_cm_p95", "joint_mae_mean_deg", "cos_mean")
-#: A longer calibration inside the 2 minutes: the console's eight takes, one more action per motion from the bent
-#: pose and six more multi-joint ones (all of the 86's training or validation split, none of its test actions).
-LONGER_ACTIONS: Final = ("shoulder-abduction-45@bent", "shoulder-flexion-20@bent", "internal-rotation-36@bent",
-                         "elbow-extension-30@bent", "pronation-47@bent", "wrist-flexion-48@bent", "multi-joint-03",
-                         "multi-joint-04", "multi-joint-05", "multi-joint-07", "multi-joint-09", "multi-joint-10")
-TAKE_SETS: Final = ("console", "longer")
+TAKE_SETS: Final = ("console", "short")
 
 
 def take_set(name: str) -> tuple[str, ...]:
-    """The calibration's actions: "console" (what the console's button plays) or "longer" (`LONGER_ACTIONS`
-    added)."""
+    """The calibration's actions: "console" (what the console's button plays: twenty takes) or "short" (its
+    first eight, the console's set before 2026-12-19)."""
     if name not in TAKE_SETS:
         raise ValueError(f"unknown take set {name!r}; sets: {', '.join(TAKE_SETS)}")
-    return calibration_actions() + (LONGER_ACTIONS if name == "longer" else ())
+    return calibration_actions(short=name == "short")
 
 
 def run_calibration(profile: int, model: Path, *, steps: int | None = None, actions: tuple[str, ...] | None = None,

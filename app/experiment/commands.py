@@ -28,8 +28,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                            "their held-out figures without and after it")
     calib.add_argument("--profiles", default="2,3,4", help="operator profiles, comma-separated")
     calib.add_argument("--steps", type=int, default=None, help="fine-tune steps (default: the job's)")
-    calib.add_argument("--takes", choices=("console", "longer"), default="console",
-                       help="console: the console's calibration takes; longer: more takes, inside 2 minutes")
+    calib.add_argument("--takes", choices=("console", "short"), default="console",
+                       help="console: the console's calibration takes (twenty, inside 2 minutes); short: their "
+                       "first eight")
     calib.add_argument("--seed", type=int, default=0)
     calib.add_argument("--model", default=None, help="bundle (default models/default.safetensors)")
     calib.add_argument("--out", default="reports/experiment")

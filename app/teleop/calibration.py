@@ -3,8 +3,8 @@ fine-tune on them for this person.
 
 The paper trains on one participant and names that as its main limitation; a new operator's arm differs in
 gains, offsets and how the shoulder girdle and trunk share a motion (app.operator.profiles). Calibration plays
-`CALIBRATION_ACTIONS` - one action for each human motion the mapping uses plus two multi-joint poses, about a
-minute in all - as demonstration takes, keeps each one as a recording named after the operator, and starts a
+`calibration_actions()` - one action for each human motion the mapping uses and two multi-joint poses, then
+`CALIBRATION_MORE`, under two minutes in all - as demonstration takes, keeps each one as a recording named after the operator, and starts a
 mapper fine-tune (app.teleop.retrain) from the active bundle on those recordings plus the base pairs, with
 `CALIBRATION_RECORDING_FRACTION` of each batch drawn from the recordings, at `CALIBRATION_LR`.
 The new bundle is stored, not activated: the console offers it (or activates it when it is better and the
@@ -38,15 +38,28 @@ CALIBRATION_RECORDING_FRACTION: Final = 0.5
 CALIBRATION_LR: Final = 1e-3
 
 
-def calibration_actions() -> tuple[str, ...]:
-    """One action per motion in `CALIBRATION_MOTIONS` from the 'forward' pose (the second of its amplitudes: a
-    clear but comfortable motion), then the multi-joint pairs: eight takes, about a minute."""
+#: The takes after the first eight: one more action per motion from the bent pose and six more multi-joint poses
+#: (all of the 86's training or validation split, none of its test actions). With them a calibration is twenty
+#: takes, 104-110 s of demonstration (inside issue 11's 2 minutes), and ends 0.8-2.6 cm closer than with the first
+#: eight alone (docs/learning.md, "The weighted fine-tune").
+CALIBRATION_MORE: Final[tuple[str, ...]] = (
+    "shoulder-abduction-45@bent", "shoulder-flexion-20@bent", "internal-rotation-36@bent", "elbow-extension-30@bent",
+    "pronation-47@bent", "wrist-flexion-48@bent", "multi-joint-03", "multi-joint-04", "multi-joint-05",
+    "multi-joint-07", "multi-joint-09", "multi-joint-10")
+
+
+def calibration_actions(short: bool = False) -> tuple[str, ...]:
+    """What the console's calibration plays: one action per motion in `CALIBRATION_MOTIONS` from the 'forward'
+    pose (the second of its amplitudes: a clear but comfortable motion), then the multi-joint pairs (eight takes,
+    about 40 s: all of it when `short`), then `CALIBRATION_MORE`: twenty takes, under two minutes."""
     chosen = []
     for motion in CALIBRATION_MOTIONS:
         names = [a.name for a in ACTIONS if a.motion == motion and a.name.endswith("@forward")]
         if names:
             chosen.append(names[min(1, len(names) - 1)])
     chosen += [n for n in CALIBRATION_MULTI if n in ACTION_NAMES]
+    if not short:
+        chosen += [n for n in CALIBRATION_MORE if n in ACTION_NAMES]
     return tuple(chosen)
 
 

@@ -10,13 +10,13 @@ import numpy as np
 import pytest
 
 from app.cli import main
-from app.experiment.calibration import LONGER_ACTIONS, report, run_calibration, take_set
+from app.experiment.calibration import MAX_DEMONSTRATION_S, report, run_calibration, take_set
 from app.learning.bundle import load_bundle
 from app.learning.operator_dataset import build_operator_dataset, split_actions
 from app.learning.studies import person_heldout
 from app.learning.train import method_of
-from app.operator.actions import get_action
-from app.teleop.calibration import calibration_actions
+from app.operator.actions import action_trajectory, get_action
+from app.teleop.calibration import CALIBRATION_MORE, calibration_actions
 from tests.live import require_default_bundle
 
 TAKE = "elbow-flexion-30@forward"
@@ -48,13 +48,14 @@ def test_one_take_calibration_runs_the_console_flow_and_measures_both_bundles(tm
     assert f"| 2 | console (1) | {base.id} -> {r['calibrated_model']} |" in text and ("PASS" in text or "MISS" in text)
 
 
-def test_the_longer_take_set_adds_training_actions_only():
-    longer = take_set("longer")
-    assert take_set("console") == calibration_actions() and longer[:len(calibration_actions())] == calibration_actions()
-    assert len(set(longer)) == len(longer) == len(calibration_actions()) + len(LONGER_ACTIONS)
-    assert all(split_actions(0)[get_action(a).id] != 2 for a in longer)  # none of the held-out test actions
+def test_the_consoles_takes_are_training_actions_inside_two_minutes():
+    console, short = take_set("console"), take_set("short")
+    assert console == calibration_actions() and short == calibration_actions(short=True) == console[:8]
+    assert len(set(console)) == len(console) == len(short) + len(CALIBRATION_MORE) == 20
+    assert all(split_actions(0)[get_action(a).id] != 2 for a in console)  # none of the held-out test actions
+    assert sum(action_trajectory(get_action(a), 40.0)[0][-1] for a in console) < MAX_DEMONSTRATION_S
     with pytest.raises(ValueError, match="unknown take set"):
-        take_set("all")
+        take_set("longer")
 
 
 def test_person_heldout_leaves_out_the_demonstrated_actions():
