@@ -76,7 +76,6 @@ class TrainingSpec(BaseModel):
         return self
 
 
-
 def _file_hash(path: Path) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as fh:

@@ -4,9 +4,9 @@ fine-tune on them for this person.
 The paper trains on one participant and names that as its main limitation; a new operator's arm differs in
 gains, offsets and how the shoulder girdle and trunk share a motion (app.operator.profiles). Calibration plays
 `calibration_actions()` - one action for each human motion the mapping uses and two multi-joint poses, then
-`CALIBRATION_MORE`, under two minutes in all - as demonstration takes, keeps each one as a recording named after the operator, and starts a
-mapper fine-tune (app.teleop.retrain) from the active bundle on those recordings plus the base pairs, with
-`CALIBRATION_RECORDING_FRACTION` of each batch drawn from the recordings, at `CALIBRATION_LR`.
+`CALIBRATION_MORE`, under two minutes in all - as demonstration takes, keeps each one as a recording named after
+the operator, and starts a mapper fine-tune (app.teleop.retrain) from the active bundle on those recordings plus
+the base pairs, with `CALIBRATION_RECORDING_FRACTION` of each batch drawn from the recordings, at `CALIBRATION_LR`.
 The new bundle is stored, not activated: the console offers it (or activates it when it is better and the
 operator asked for that). The service builds its `Calibrations` (`service.calibration`): one run at a time.
 """
@@ -50,8 +50,8 @@ CALIBRATION_MORE: Final[tuple[str, ...]] = (
 
 def calibration_actions(short: bool = False) -> tuple[str, ...]:
     """What the console's calibration plays: one action per motion in `CALIBRATION_MOTIONS` from the 'forward'
-    pose (the second of its amplitudes: a clear but comfortable motion), then the multi-joint pairs (eight takes,
-    about 40 s: all of it when `short`), then `CALIBRATION_MORE`: twenty takes, under two minutes."""
+    pose (the second of its amplitudes: a clear but comfortable motion) and the multi-joint pairs (eight takes,
+    about 40 s; only these when `short`), then `CALIBRATION_MORE`: twenty takes, under two minutes."""
     chosen = []
     for motion in CALIBRATION_MOTIONS:
         names = [a.name for a in ACTIONS if a.motion == motion and a.name.endswith("@forward")]
