@@ -119,9 +119,12 @@ def test_gravity_pulls_and_the_servo_torques_hold_it_as_pinocchio_predicts(arm, 
        st.integers(5, 200))
 def test_torques_stay_within_the_limits_and_joints_within_their_range(arm, gen3, jumps, hold_steps):
     """Whatever the targets (jumps of up to 1 rad per joint), no servo exceeds its torque limit and no joint
-    leaves its hard range."""
+    leaves its hard range. Each example starts from the arm at rest in its start pose: the arm is one for all
+    examples, and an example's outcome must not depend on where the one before left it (hypothesis calls that
+    flaky and cannot shrink it)."""
     limits = np.array([s.torque_limit for s in gen3_dynamics.SERVOS])
     lo, hi = gen3.limits()
+    arm.reset(gen3.start)
     for jump in jumps:
         arm.send_target(arm.read_state().q + np.array(jump))
         for _ in range(hold_steps // 5):
