@@ -73,9 +73,12 @@ def _paths(svc, texts: list[str]) -> dict[str, list[tuple[str, Callable[[int], o
 
 GAP_BLOCK = 100
 GAP_BLOCKS = 4
+#: s before the frame that the prewarm's rehearsal runs in the last gap mode (app/teleop/prewarm.py)
+REHEARSAL_LEAD_S = 0.0015
+REHEARSED = "sleeping, the hot path rehearsed 1.5 ms before the frame (the prewarm)"
 #: How each gap between frames is spent: (name, seconds of it spun at its end; the rest slept).
 GAP_MODES: tuple[tuple[str, float], ...] = (("sleeping", 0.0), ("sleeping 3 ms, then spinning 2 ms", 0.002),
-                                            ("spinning", COLD_GAP_S))
+                                            ("spinning", COLD_GAP_S), (REHEARSED, 0.0))
 
 
 def _sleep_or_spin(svc, texts: list[str], n: int) -> dict[tuple[str, str], list[float]]:
@@ -88,7 +91,11 @@ def _sleep_or_spin(svc, texts: list[str], n: int) -> dict[tuple[str, str], list[
     for _ in range(GAP_BLOCKS):
         for mode, spun in GAP_MODES:
             for i in range(block):
-                if spun < COLD_GAP_S:
+                if mode == REHEARSED:
+                    time.sleep(COLD_GAP_S - REHEARSAL_LEAD_S)
+                    svc.rehearse()
+                    time.sleep(REHEARSAL_LEAD_S)
+                elif spun < COLD_GAP_S:
                     time.sleep(COLD_GAP_S - spun)
                 end = time.perf_counter() + spun
                 while time.perf_counter() < end:
@@ -160,8 +167,10 @@ def run(quick: bool = False) -> str:
     rows.append(f"| **all five** | {cell(whole['current', 'warm'])} | {cell(whole['current', 'cold'])} | "
                 f"{cell(whole['previous', 'warm'])} | {cell(whole['previous', 'cold'])} |")
 
-    def ratio(kind: str) -> float:
-        return float(np.median(gaps["sleeping", kind][10:]) / np.median(gaps["spinning", kind][10:]))
+    def ratio(kind: str, other: str = "spinning") -> float:
+        return float(np.median(gaps["sleeping", kind][10:]) / np.median(gaps[other, kind][10:]))
+
+    slept, rehearsed = (float(np.median(gaps[m, "frame"][10:])) for m in ("sleeping", REHEARSED))
 
     cur, prev, svc_cold = (np.median(whole["current", "cold"][10:]), np.median(whole["previous", "cold"][10:]),
                            np.median(whole["service", "cold"][10:]))
@@ -188,9 +197,11 @@ def run(quick: bool = False) -> str:
         "- A stage's cold cost tracks how much code it touches more than its arithmetic: that is why each stage "
         "is one compiled call (app/core/jit.py).",
         "",
-        f"The gap between frames, slept or spun (`--busy-poll`, app/teleop/busy_poll.py): the service's entry point "
+        f"The gap between frames, slept, spun (`--busy-poll`, app/teleop/busy_poll.py) or slept with a rehearsal "
+        f"before the frame (the prewarm, app/teleop/prewarm.py): the service's entry point "
         f"after a {COLD_GAP_S * 1000:.0f} ms gap spent in `time.sleep`, in a loop of `sched_yield` (touching no "
-        f"memory, as the busy poller) or first one then the other, in blocks of {GAP_BLOCK} frames, the kinds "
+        f"memory, as the busy poller), first one then the other, or asleep but for `TeleopService.rehearse()` "
+        f"{REHEARSAL_LEAD_S * 1000:.1f} ms before the frame, in blocks of {GAP_BLOCK} frames, the kinds "
         f"taking turns {GAP_BLOCKS} times (the CPU's state follows its recent history, so they are not interleaved "
         "frame by frame); then the network alone, called right after each frame (warm code and data either way).",
         "",
@@ -199,9 +210,11 @@ def run(quick: bool = False) -> str:
         *[f"| {mode} | {cell(gaps[mode, 'frame'])} | {cell(gaps[mode, 'network'])} |" for mode, _ in GAP_MODES],
         "",
         f"- After sleeping the frame takes {ratio('frame'):.1f}x as long as after spinning, and the warm call after "
-        f"it {ratio('network'):.1f}x: when the second ratio is above 1 the CPU itself runs slower after idling (a "
-        "virtual CPU here), not only its caches are colder. Spinning keeps it awake, and only spinning the whole gap "
-        "does: a CPU that slept at all in the gap comes back slow (the middle row).",
+        f"it {ratio('network'):.1f}x: a second ratio above 1 says the CPU itself runs slower after idling (a "
+        "virtual CPU), not only that its caches are colder; a first ratio near 1 says spinning does not keep the "
+        "caches warm (whatever else runs in the gap evicts them either way).",
+        f"- Rehearsed {REHEARSAL_LEAD_S * 1000:.1f} ms before, the frame takes {rehearsed:.0f} us against "
+        f"{slept:.0f} us after a plain sleep ({rehearsed / slept:.2f}x): what the prewarm buys, in process.",
     ])
 
 

@@ -1,7 +1,7 @@
 """End-to-end loopback latency: frame sent on /ws/operator -> target received on /ws/robot.
 
 One client sends at 200 Hz for 20 s and at 1 kHz for 10 s, against the service (`embody serve --no-viser` in
-its own process: as it ships, on asyncio's event loop instead of uvloop (`EMBODY_EVENT_LOOP=asyncio`), with
+its own process: as it ships, without its prewarm (`EMBODY_PREWARM=false`), on asyncio's event loop instead of uvloop (`EMBODY_EVENT_LOOP=asyncio`), with
 collision checking off (`EMBODY_COLLISION=false`), with `--busy-poll`, with `--busy-poll --cpu N`, and on the
 physics arm, `--driver mujoco`) and, side by side in the same run, against a bare websockets relay
 (bench/relay.py: receive, forward, nothing else, on asyncio's loop and on uvloop), the floor of this machine and
@@ -225,7 +225,7 @@ def run(quick: bool = False) -> str:
     load_start = os.getloadavg()[0]
     # the default service (collision checking on), the same with it off, --busy-poll, --busy-poll --cpu N,
     # --driver mujoco
-    arms = ("svc", "aio", "nocol", "busy", "pin", "phys")
+    arms = ("svc", "nopre", "aio", "nocol", "busy", "pin", "phys")
     runs: dict[str, list[dict]] = {f"{k}{rate}": [] for k in ("relay", "relayuv", *arms) for rate in ("200", "1k")}
     busy_env = {"EMBODY_BUSY_POLL": "true"}
     pin_cpu = max(os.sched_getaffinity(0))  # the last CPU: the scheduler puts the client on the others
@@ -233,14 +233,15 @@ def run(quick: bool = False) -> str:
     phys_env = {"EMBODY_DRIVER": "mujoco"}  # the physics arm's 1 kHz thread beside the control path
     nocol_env = {"EMBODY_COLLISION": "false"}  # the safety filter without its collision and singularity guard
     aio_env = {"EMBODY_EVENT_LOOP": "asyncio"}  # asyncio's own event loop instead of uvloop
+    nopre_env = {"EMBODY_PREWARM": "false"}  # no rehearsal of the hot path before each frame (app/teleop/prewarm.py)
 
     def after_busy() -> None:
         time.sleep(HOLD_S + 0.3)  # the busy-polling server spins for HOLD_S after its last frame: let it stop
 
-    with relay() as rport, relay(uvloop=True) as uport, service() as sport, service(env=aio_env) as aport, \
-            service(env=nocol_env) as nport, service(env=busy_env) as bport, service(env=pin_env) as pport, \
+    with relay() as rport, relay(uvloop=True) as uport, service() as sport, service(env=nopre_env) as wport, \
+            service(env=aio_env) as aport, service(env=nocol_env) as nport, service(env=busy_env) as bport, service(env=pin_env) as pport, \
             service(env=phys_env) as mport:
-        ports = {"svc": sport, "aio": aport, "nocol": nport, "busy": bport, "pin": pport, "phys": mport}
+        ports = {"svc": sport, "nopre": wport, "aio": aport, "nocol": nport, "busy": bport, "pin": pport, "phys": mport}
         for _ in range(ROUNDS):
             for rate, seconds, tag in ((200, s200, "200"), (1000, s1k, "1k")):
                 runs["relay" + tag].append(asyncio.run(measure(rport, rate, seconds / ROUNDS)))
@@ -276,11 +277,13 @@ def run(quick: bool = False) -> str:
     rows.append(_row("relay (floor), 200 Hz", results["relay200"]))
     rows.append(_row("relay on uvloop, 200 Hz", results["relayuv200"]))
     rows.append(_row("service, 200 Hz", results["svc200"]))
+    rows.append(_row("service, no prewarm (EMBODY_PREWARM=false), 200 Hz", results["nopre200"]))
     rows.append(_row("service on asyncio's loop (EMBODY_EVENT_LOOP=asyncio), 200 Hz", results["aio200"]))
     rows.append(_row("service, collision checking off (EMBODY_COLLISION=false), 200 Hz", results["nocol200"]))
     rows.append(_row("relay (floor), 1 kHz", results["relay1k"]))
     rows.append(_row("relay on uvloop, 1 kHz", results["relayuv1k"]))
     rows.append(_row("service, 1 kHz", results["svc1k"]))
+    rows.append(_row("service, no prewarm (EMBODY_PREWARM=false), 1 kHz", results["nopre1k"]))
     rows.append(_row("service on asyncio's loop (EMBODY_EVENT_LOOP=asyncio), 1 kHz", results["aio1k"]))
     rows.append(_row("service, collision checking off (EMBODY_COLLISION=false), 1 kHz", results["nocol1k"]))
     rows.append(_row("service --busy-poll, 200 Hz", results["busy200"]))
@@ -300,6 +303,8 @@ def run(quick: bool = False) -> str:
     rows.append(_row("service --busy-poll + Viser scene, 200 Hz", results["busy200_viser"]))
     collision_cost = {rate: (results["svc" + rate]["server_p50_us"] - results["nocol" + rate]["server_p50_us"],
                              results["svc" + rate]["p50"] - results["nocol" + rate]["p50"]) for rate in ("200", "1k")}
+    prewarm_gain = {rate: (results["nopre" + rate]["server_p50_us"] - results["svc" + rate]["server_p50_us"],
+                           results["nopre" + rate]["p50"] - results["svc" + rate]["p50"]) for rate in ("200", "1k")}
     euro = results["svc200_euro"]["server_p50_us"] - results["svc200"]["server_p50_us"]
     deflate = (results["svc200_deflate"]["p50"] - results["svc200"]["p50"],
                results["relay200_deflate"]["p50"] - results["relay200"]["p50"])
@@ -336,10 +341,10 @@ def run(quick: bool = False) -> str:
         "service runs as `embody serve --no-viser` in its own process unless the row says the scene is on, with "
         "collision checking on (its default) unless the row says it is off, on uvloop (its default where "
         "installed) unless the row says asyncio. "
-        "Relay and service run side by side: both relays, the default service, the same on asyncio's loop, the "
-        "same with collision checking off, the service with `--busy-poll`, "
+        "Relay and service run side by side: both relays, the default service, the same without its prewarm, on "
+        "asyncio's loop, with collision checking off, the service with `--busy-poll`, "
         f"with `--busy-poll --cpu {pin_cpu}` and with `--driver mujoco` (MujocoGen3 instead of SimGen3) all up, the client taking turns between them in {ROUNDS} rounds "
-        f"(200 Hz, then 1 kHz, each round a third of the {s200:.3g} s / {s1k:.3g} s; after a busy-poll run a pause until it stops spinning); the first sixteen rows pool the "
+        f"(200 Hz, then 1 kHz, each round a third of the {s200:.3g} s / {s1k:.3g} s; after a busy-poll run a pause until it stops spinning); the first eighteen rows pool the "
         "rounds, and \"run p50s\" gives each round's own median; the rows after them run alone, 200 Hz for "
         f"{train_s:.3g} s with a retrain, {single:.3g} s otherwise (the deflate rounds {s200 / 3:.3g} s in all "
         "each). `latency_us` is the server's time from "
@@ -355,6 +360,7 @@ def run(quick: bool = False) -> str:
         "while frames stream, one core busy) and for `--busy-poll --cpu N` (app/teleop/cpu_pin.py: the loop "
         "pinned to the last CPU, training on the others); the relay neither spins nor is pinned:",
         *verdicts("default", "svc"),
+        *verdicts("no prewarm (EMBODY_PREWARM=false)", "nopre"),
         *verdicts("on asyncio's event loop (EMBODY_EVENT_LOOP=asyncio)", "aio"),
         *verdicts("--busy-poll", "busy"),
         *verdicts(f"--busy-poll --cpu {pin_cpu}", "pin"),
@@ -364,6 +370,10 @@ def run(quick: bool = False) -> str:
         f"{collision_cost['200'][1]:.3f} ms end to end at 200 Hz ({collision_cost['1k'][0]:.0f} us, "
         f"{collision_cost['1k'][1]:.3f} ms at 1 kHz): the default service's rows beside the ones with it off, "
         "the same rounds.",
+        f"- The prewarm (on by default; app/teleop/prewarm.py) takes {prewarm_gain['200'][0]:.0f} us off the "
+        f"server-side p50 and {prewarm_gain['200'][1]:.3f} ms off the end-to-end p50 at 200 Hz "
+        f"({prewarm_gain['1k'][0]:.0f} us, {prewarm_gain['1k'][1]:.3f} ms at 1 kHz, where it does not run: "
+        "streams above 500 Hz are left alone): the default service's rows beside the ones without it, the same rounds.",
         f"- One Euro smoothing adds {euro:.1f} us server-side at p50 (plus its filter lag on the motion).",
         f"- permessage-deflate (off by default in both) adds {deflate[0]:.3f} ms at p50 to the service and "
         f"{deflate[1]:.3f} ms to the relay (its own rounds, beside each other): the service's messages are larger.",

@@ -70,6 +70,9 @@ class Settings(BaseSettings):
     busy_poll: bool = Field(
         False, description="keep the event loop spinning while an operator streams (one core at 100 %): a frame "
         "is handled by a CPU that never slept (app/teleop/busy_poll.py; bench/RESULTS.md, latency)")
+    prewarm: bool = Field(
+        True, description="rehearse the hot path (no command sent, nothing changed) just before each frame is due, "
+        "so the frame runs from warm caches (streams of 500 Hz and slower; app/teleop/prewarm.py)")
     cpu: int | None = Field(
         None, ge=0, description="pin the event loop (and the threads it starts) to this CPU, training elsewhere; "
         "with busy_poll it keeps the spinning loop's CPU to itself (Linux; app/teleop/cpu_pin.py)")

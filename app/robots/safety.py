@@ -90,6 +90,10 @@ class SafetyConfig:
             raise ValueError(f"SafetyConfig.position_margin must be >= 0, got {self.position_margin}")
 
 
+#: rad added to every joint of the command the guard's rehearsal checks (`SafetyFilter.rehearse`).
+REHEARSAL_STEP = 1e-4
+
+
 class SafetyResult(NamedTuple):
     """Immutable (a NamedTuple: the hot path builds one per frame)."""
 
@@ -122,6 +126,7 @@ class SafetyFilter:
         self._state[safety_kernel.LAST] = np.clip(np.array(description.home, dtype=float), self.lower, self.upper)
         self._has_prev_goal = False  # False after arming or a hold: the goal's velocity is unknown
         self._clock = np.zeros(2)  # s: [last command (or arming), last target received (the watchdog's)]
+        self._rehearsal = (np.zeros_like(self._clock), np.zeros_like(self._state))  # `rehearse`'s copies
         # what `safety_kernel.step` takes after (target, now, clock, state, has_prev, refuse); all fixed objects
         self._step_tail = (self._limits, self._continuous, config.max_dt, MIN_DT, SOFT_START_DONE)
         self._armed = False
@@ -220,6 +225,24 @@ class SafetyFilter:
         self._holding = False
         self._streaming = True
         return SafetyResult(q, actions, True)
+
+    def rehearse(self, q_raw: np.ndarray, now: float) -> np.ndarray | None:
+        """The compiled calls `filter(q_raw, now)` makes (the joint law, then the collision guard's check), run on
+        copies of the filter's state: nothing of the filter, its guard or its clock changes. Returns the command
+        the joint law gives on the copies (None for a target the kernel does not take). The prewarmer runs it
+        between frames so the next `filter` finds its code and data in the caches (app/teleop/prewarm.py)."""
+        clock, state = self._rehearsal
+        clock[:] = self._clock
+        state[:] = self._state
+        try:
+            q, _, status = safety_kernel.step(q_raw, now, clock, state, self._has_prev_goal, False, *self._step_tail)
+        except (TypeError, ValueError):
+            return None
+        if status >= safety_kernel.REFUSED:
+            return None
+        if self.collision is not None:  # a step on every joint: a zero step would return before the distances
+            self.collision.rehearse(q + REHEARSAL_STEP)
+        return q
 
     def watchdog(self, now: float) -> SafetyResult | None:
         """A hold when targets were flowing and none came within `watchdog_timeout`; once per lapse."""

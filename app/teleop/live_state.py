@@ -39,17 +39,19 @@ class SourceStatus:
     errors: int = 0
     last_error: str | None = None
     last_frame_t: float | None = None  # perf_counter
-    _times: deque[float] = field(default_factory=lambda: deque(maxlen=120))
+    #: the receipt times of the recent frames (perf_counter, increasing; the prewarmer reads the period here)
+    times: deque[float] = field(default_factory=lambda: deque(maxlen=120))
 
     def frame(self, t: float) -> None:
         self.frames += 1
         self.last_frame_t = t
-        self._times.append(t)
+        self.times.append(t)
 
     def rate_hz(self) -> float:
-        if len(self._times) < 2 or self._times[-1] <= self._times[0]:
+        times = self.times
+        if len(times) < 2 or times[-1] <= times[0]:
             return 0.0
-        return (len(self._times) - 1) / (self._times[-1] - self._times[0])
+        return (len(times) - 1) / (times[-1] - times[0])
 
     def age_s(self, now: float | None = None) -> float | None:
         if self.last_frame_t is None:

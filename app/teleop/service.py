@@ -38,23 +38,43 @@ from app.teleop.live_state import LiveState, Snapshot
 from app.teleop.models_store import ActiveModel, ModelStore
 from app.teleop.operator_session import OperatorSession
 from app.teleop.operator_slot import OperatorSlot
+from app.teleop.prewarm import Prewarmer
 from app.teleop.realtime import Priority
 from app.teleop.recordings import RecordingManager
 from app.teleop.retrain import Retraining
 from app.teleop.smoothing import OneEuroFilter
 from app.teleop.taps import Taps
 from app.teleop.training import TrainingManager
-from app.wire.messages import OperatorFrame, event
+from app.wire.messages import OperatorFrame, event, parse_frame_fast
 
 log = logging.getLogger("embody.service")
 
 #: s between two events of the same collision/singularity kind
 GUARD_EVENT_INTERVAL = 0.5
+#: The frame `rehearse` parses (its values are not used: the parse's code is what it warms).
+REHEARSAL_FRAME = json.dumps({"type": "frame", "seq": 0, "t": 0.0, "angles": [0.0] * 12})
 
 
 def _frame_record(seq: int, t: float | None, angles_deg: list[float], recv_t: float) -> dict[str, Any]:
     """What recorders store of an operator frame (the `OperatorFrame` fields, plus the receipt time)."""
     return {"type": "frame", "seq": seq, "t": t, "angles": list(angles_deg), "recv_t": recv_t}
+
+
+def _target_message(seq: int, sent: np.ndarray, q_raw: np.ndarray, pose: np.ndarray, actions: tuple[str, ...],
+                    out_of_range: dict[str, float] | None) -> dict[str, Any]:
+    """An app.wire.messages.TargetMessage as a dict for orjson (tests/wire check the keys against the model),
+    before its measured-state fields and `latency_us`."""
+    p = pose.tolist()
+    return {
+        "type": "target",
+        "seq": seq,
+        "q": sent.tolist(),
+        "q_raw": q_raw.tolist(),
+        "tool": {"xyz": p[:3], "quat_wxyz": p[3:]},
+        "latency_us": 0,
+        "safety": list(actions),
+        "out_of_range": out_of_range or {},
+    }
 
 
 def _measured(state: RobotState) -> dict[str, Any]:
@@ -126,6 +146,8 @@ class TeleopService:
         self._watchdog_task: asyncio.Task | None = None
         self._busy_task: asyncio.Task | None = None
         self.busy_poller: BusyPoller | None = None  # settings.busy_poll: spins the loop while frames stream
+        self._prewarm_task: asyncio.Task | None = None
+        self.prewarmer: Prewarmer | None = None  # settings.prewarm: rehearses the hot path before each frame
         self.other_cpus: set[int] | None = None  # settings.cpu: the CPUs left to everything but the event loop
         self._switch_lock = asyncio.Lock()
 
@@ -149,6 +171,9 @@ class TeleopService:
         if self.settings.busy_poll:
             self.busy_poller = BusyPoller(lambda: self.live.source.last_frame_t)
             self._busy_task = asyncio.create_task(self.busy_poller.run(), name="embody-busy-poll")
+        if self.settings.prewarm:
+            self.prewarmer = Prewarmer(self.live.source.times, self.rehearse)
+            self._prewarm_task = asyncio.create_task(self.prewarmer.run(), name="embody-prewarm")
 
     @property
     def event_loop_name(self) -> str | None:
@@ -156,7 +181,7 @@ class TeleopService:
         return None if self._loop is None else type(self._loop).__module__.split(".")[0]
 
     async def stop(self) -> None:
-        for task in (self._watchdog_task, self._busy_task):
+        for task in (self._watchdog_task, self._busy_task, self._prewarm_task):
             if task:
                 task.cancel()
         self.recordings.stop_all()
@@ -223,6 +248,29 @@ class TeleopService:
             self._tap("/robot/target", {**msg, "recv_t": now})
         return msg
 
+    def rehearse(self, now: float | None = None) -> bool:
+        """Run the hot path's work once on the last frame and send, publish and change nothing: the parse (of a
+        fixed frame), the network, the safety filter's and the collision guard's compiled calls on copies of
+        their state (`SafetyFilter.rehearse`), the tool pose, the driver's state read and the target message's
+        serialisation. The prewarmer (app/teleop/prewarm.py) calls it just before the next frame is due, so
+        that frame runs from warm caches. `now`: the time the filter's rehearsal takes (default
+        `time.perf_counter()`). False (nothing run) without a model, a frame, an armed filter, or in
+        demonstration mode."""
+        active, snap = self.active, self.live.snapshot
+        if active is None or snap.angles is None or self.mode != "teleop" or not self.safety.armed \
+                or self.safety.estopped:
+            return False
+        parse_frame_fast(REHEARSAL_FRAME)
+        q_raw = active.pipeline(snap.angles)
+        out_of_range = active.pipeline.out_of_range(snap.angles)
+        q = self.safety.rehearse(q_raw, time.perf_counter() if now is None else now)
+        if q is None:
+            return False
+        msg = _target_message(snap.seq, q, q_raw, self.tool.pose(q), (), out_of_range)
+        msg.update(_measured(self.driver.read_state()))
+        orjson.dumps(msg).decode()
+        return True
+
     def _count_frame(self, now: float) -> None:
         self.live.source.frame(now)
         self.counters["frames"] += 1
@@ -242,18 +290,7 @@ class TeleopService:
         result = self.safety.filter(q_raw, now)
         sent = self.driver.send_target(result.q)
         pose = self.tool.pose(sent)  # (7,): xyz, then the quaternion w, x, y, z
-        p = pose.tolist()
-        # An app.wire.messages.TargetMessage, as a dict for orjson (tests/wire check the keys against the model).
-        msg: dict[str, Any] = {
-            "type": "target",
-            "seq": seq,
-            "q": sent.tolist(),
-            "q_raw": q_raw.tolist(),
-            "tool": {"xyz": p[:3], "quat_wxyz": p[3:]},
-            "latency_us": 0,
-            "safety": list(result.actions),
-            "out_of_range": out_of_range or {},
-        }
+        msg = _target_message(seq, sent, q_raw, pose, result.actions, out_of_range)
         if source:
             msg["source"] = source
         measured = self.driver.read_state()

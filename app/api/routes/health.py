@@ -35,4 +35,6 @@ def health(service: ServiceDep) -> dict:
         "event_loop": service.event_loop_name,
         # --busy-poll: None when off; else whether the loop spins now (frames within the last second)
         "busy_poll": None if service.busy_poller is None else {"spinning": service.busy_poller.spinning},
+        # the hot path's rehearsals before each frame (--no-prewarm: None): counts, the stream's period, the lead
+        "prewarm": None if service.prewarmer is None else service.prewarmer.public(),
     }
