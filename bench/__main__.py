@@ -42,6 +42,27 @@ def machine() -> str:
             f"torch {torch.__version__}, {platform.system()} {platform.release()}")
 
 
+def cpu_times() -> tuple[int, int] | None:
+    """(steal, wanted) jiffies of all CPUs since boot (Linux's /proc/stat), None elsewhere: steal is the time a
+    virtual machine's CPUs were ready to run but the host ran something else, wanted that plus the time they ran.
+    A run with much of it measured a contended host: its figures say more about the neighbours than the code."""
+    try:
+        fields = Path("/proc/stat").read_text().splitlines()[0].split()
+    except (OSError, IndexError):
+        return None
+    if fields[0] != "cpu" or len(fields) < 9:
+        return None
+    user, nice, system, _idle, _iowait, irq, softirq, steal = (int(v) for v in fields[1:9])
+    return steal, user + nice + system + irq + softirq + steal
+
+
+def steal_note(before: tuple[int, int] | None, after: tuple[int, int] | None) -> str:
+    if before is None or after is None or after[1] <= before[1]:
+        return ""
+    share = 100 * (after[0] - before[0]) / (after[1] - before[1])
+    return f"; of the CPU time the run wanted, the host took {share:.0f} % (steal)"
+
+
 def discover() -> list[str]:
     return sorted(p.stem.removeprefix("bench_") for p in HERE.glob("bench_*.py"))
 
@@ -71,10 +92,11 @@ def main(argv: list[str] | None = None) -> int:
     for name in names:
         module = importlib.import_module(f"bench.bench_{name}")
         print(f"== {name}", flush=True)
-        start = time.perf_counter()
+        start, cpu_before = time.perf_counter(), cpu_times()
         section = module.run(quick=args.quick)
         stamp = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
-        footer = f"\n\n_Measured {stamp} on {machine()}; {time.perf_counter() - start:.0f} s._\n"
+        footer = (f"\n\n_Measured {stamp} on {machine()}; {time.perf_counter() - start:.0f} s"
+                  f"{steal_note(cpu_before, cpu_times())}._\n")
         (RESULTS / f"{name}.md").write_text(section.strip() + footer)
         print(section)
     write_results()
