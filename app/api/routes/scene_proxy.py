@@ -42,6 +42,10 @@ _PASS_HEADERS = ("content-type", "content-encoding", "cache-control", "last-modi
 #: Bytes of the scene's messages read but not yet sent to one browser before the relay stops reading for it: a
 #: browser that reads slowly holds back its own scene, never the service's memory (Viser's backlog is ~1 MB).
 MAX_IN_FLIGHT = 8 << 20
+#: Bytes sent on to one browser before its task lets the event loop run what waits (an operator frame): a new
+#: browser's scene is about 1 MB in two large messages, and sending a batch of them back to back would hold
+#: the control path's loop for the whole batch (one socket write of ~1 MB per message).
+SEND_QUANTUM = 64 << 10
 
 
 def scene_port(app: Any) -> int | None:
@@ -254,6 +258,28 @@ async def _pump(upstream: _Upstream, channel: _Channel) -> None:
         channel.push(None)
 
 
+async def _forward(channel: _Channel, websocket: Any) -> None:
+    """On the service's loop: the scene's messages on to the browser until the stream ends, one loop pass after
+    every `SEND_QUANTUM` bytes so an operator frame never waits for more than about one message's write."""
+    while True:
+        items = await channel.get()
+        sent = 0
+        for item in items:
+            if item is None:
+                return
+            opcode, payload = item
+            if opcode == 2:
+                await websocket.send_bytes(payload)
+            else:
+                await websocket.send_text(payload.decode("utf-8"))
+            sent += len(payload)
+            if sent >= SEND_QUANTUM:
+                channel.sent(sent)
+                sent = 0
+                await asyncio.sleep(0)  # one loop pass: what came meanwhile (a frame) goes first
+        channel.sent(sent)
+
+
 @router.websocket("/scene")
 @router.websocket("/scene/")
 async def scene_socket(websocket: WebSocket) -> None:
@@ -273,21 +299,6 @@ async def scene_socket(websocket: WebSocket) -> None:
     channel = _Channel(asyncio.get_running_loop(), relay)
     pump = asyncio.run_coroutine_threadsafe(_pump(upstream, channel), relay.loop)
 
-    async def down() -> None:  # the scene -> the browser
-        while True:
-            items = await channel.get()
-            sent = 0
-            for item in items:
-                if item is None:
-                    return
-                opcode, payload = item
-                if opcode == 2:
-                    await websocket.send_bytes(payload)
-                else:
-                    await websocket.send_text(payload.decode("utf-8"))
-                sent += len(payload)
-            channel.sent(sent)
-
     async def up() -> None:  # the browser -> the scene
         while True:
             message = await websocket.receive()
@@ -298,7 +309,7 @@ async def scene_socket(websocket: WebSocket) -> None:
             elif message.get("text") is not None:
                 relay.call(upstream.send, 1, message["text"].encode("utf-8"))
 
-    tasks = [asyncio.create_task(down()), asyncio.create_task(up())]
+    tasks = [asyncio.create_task(_forward(channel, websocket)), asyncio.create_task(up())]
     try:
         await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
     finally:
