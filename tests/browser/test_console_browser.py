@@ -106,12 +106,13 @@ def test_console_scene_shows_the_robot_moving_when_frames_arrive(tmp_path):
                 time.sleep(1.5)  # the last frames rendered, and the scene's once-a-second report in
                 moved = _scene_pixels(page)
                 page.screenshot(path=str(tmp_path / "console.png"))
+                page.close()  # its scene keeps rendering in software: on a busy machine it starves the next page
 
                 # The plain page: the scene embedded, the model and the recording lists filled.
                 page2 = browser.new_page(viewport={"width": 1400, "height": 1000})
                 page2.goto(live.http_url + "/")
                 page2.wait_for_selector("#models tbody tr", timeout=60_000)
-                iframe_src = page2.get_attribute("#scene", "src")
+                iframe_src = page2.get_attribute("#scene", "src", timeout=60_000)
                 page2.screenshot(path=str(tmp_path / "page.png"))
                 requests_outside: list[str] = []
                 page2.on("request", lambda r: requests_outside.append(r.url)
