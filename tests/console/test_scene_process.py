@@ -83,7 +83,9 @@ async def _stream(port: int) -> tuple[np.ndarray, np.ndarray]:
                    "of the scene on its own thread it passed 13 of 21 runs on asyncio's loop at load 1.4-4.7 "
                    "(19:22-19:49 UTC, 2026-12-19) and 2 of 5 on uvloop at load 2.6-3.0 (19:50-19:54); the worst frames wait between the client's send and the service reading them (4-10 "
                    "ms against <= 1.8 ms quiet), not in the service's processing (latency_us ~0.3 ms), and clients "
-                   "straight to Viser's port stalled too: CPU the 2 cores share during a connect")
+                   "straight to Viser's port stalled too: CPU the 2 cores share during a connect. With the proxy "
+                   "yielding every 64 KB: 3 of 4 runs on uvloop on a quiet host (23:22 UTC, 0 % steal; the failing "
+                   "one +5.63 ms)")
 def test_scene_clients_connecting_mid_stream_add_no_stall_over_5_ms():
     with service(viser=True) as port:
         path = _wait_scene(port)
