@@ -4,7 +4,7 @@ Why: between two frames at 200 Hz the CPU does other work or sleeps for 5 ms, an
 (the kernel, other processes, on a virtual machine the host and its other guests) evicts the hot path's code and
 data from the caches. The frame that comes next then takes several times as long as one right after another:
 `python -m bench --only hot_path` shows it in process (about 400 us after a 5 ms gap against 60-80 us back to
-back on the AMD EPYC VM of bench/RESULTS.md), spinning the gap (`--busy-poll`) does not help, and running the
+back on the AMD EPYC VM of bench/RESULTS.md), spinning the gap (`--busy-poll`) helps little, and running the
 same work once shortly before the frame does: the frame then finds warm caches.
 
 What: the service's `rehearse()` runs the frame's work on the last frame without sending, publishing or
@@ -43,7 +43,8 @@ PERIOD_WINDOW: Final[int] = 16
 
 
 def period_of(times: Sequence[float]) -> float | None:
-    """The median of the last `PERIOD_WINDOW` intervals of `times` (s, increasing), None with fewer than two."""
+    """The median of the last `PERIOD_WINDOW` intervals of `times` (s, increasing); None with fewer than two
+    intervals."""
     n = len(times)
     if n < 3:
         return None
