@@ -13,6 +13,12 @@ same machine, the training process, the Viser thread waiting for the GIL) runs f
 latency grows (bench/RESULTS.md, latency). It costs one core at 100 % while an operator streams; `hold_s` after
 the last frame the loop blocks normally again.
 
+Spinning alone keeps the CPU awake but not its caches: whatever else runs on the machine evicts the hot path's
+code and data within a millisecond or so (bench/RESULTS.md, the hot path's last table). So the spin is put to use:
+given `rehearse` (the service's `TeleopService.rehearse`, with the prewarm on), the poller runs it every
+`rehearse_every_s` while it spins, and the frame, whenever it comes, finds the hot path warm. A frame that arrives
+during a rehearsal waits for it (a warm rehearsal takes tens of us); the period keeps that rare.
+
 Off by default: a laptop running the demo should not keep a core busy. Real-time deployments do the same at the
 OS level (C-states off, the `performance` governor, `isolcpus`); this is the part a process can do for itself,
 with no privileges.
@@ -32,26 +38,53 @@ HOLD_S: Final[float] = 1.0
 _sched_yield: Final[Callable[[], None]] = getattr(os, "sched_yield", lambda: None)
 #: How often an idle poller checks whether frames resumed (s): the first frames of a stream run as without it.
 IDLE_CHECK_S: Final[float] = 0.01
+#: s between two rehearsals while spinning (measured on the live socket, bench/RESULTS.md: 0.15-0.7 ms all halve
+#: the server-side time; 0.5 ms lowered the end-to-end p50 most).
+REHEARSE_EVERY_S: Final[float] = 0.0005
+#: Loop iterations between two reads of the stream's recency.
+BATCH: Final[int] = 1000
 
 
 class BusyPoller:
-    """Keeps the event loop spinning while `last_frame()` (a `time.perf_counter()` value or None) is recent."""
+    """Keeps the event loop spinning while `last_frame()` (a `time.perf_counter()` value or None) is recent,
+    calling `rehearse()` (returns whether it ran) every `rehearse_every_s` meanwhile when given."""
 
-    def __init__(self, last_frame: Callable[[], float | None], hold_s: float = HOLD_S) -> None:
+    def __init__(self, last_frame: Callable[[], float | None], hold_s: float = HOLD_S,
+                 rehearse: Callable[[], bool] | None = None, rehearse_every_s: float = REHEARSE_EVERY_S) -> None:
         self.last_frame = last_frame
         self.hold_s = hold_s
+        self.rehearse = rehearse
+        self.rehearse_every_s = rehearse_every_s
         self.spins = 0  # loop iterations spent spinning (for tests and the health view)
+        self.rehearsals = 0
         self.spinning = False
+        self._rehearsal_due = 0.0  # perf_counter s
 
     async def run(self) -> None:
         while True:
             last = self.last_frame()
             if last is not None and time.perf_counter() - last < self.hold_s:
                 self.spinning = True
-                for _ in range(1000):  # re-read the clock every 1000 iterations, not every one
-                    await asyncio.sleep(0)  # one loop iteration: a zero-timeout select, then the ready callbacks
-                    _sched_yield()  # another runnable thread or process on this CPU goes first (the GIL too)
-                self.spins += 1000
+                if self.rehearse is None:
+                    for _ in range(BATCH):
+                        await asyncio.sleep(0)  # one loop iteration: a zero-timeout select, the ready callbacks
+                        _sched_yield()  # another runnable thread or process on this CPU goes first (the GIL too)
+                else:
+                    await self._spin_rehearsing()
+                self.spins += BATCH
             else:
                 self.spinning = False
                 await asyncio.sleep(IDLE_CHECK_S)
+
+    async def _spin_rehearsing(self) -> None:
+        rehearse, every, clock = self.rehearse, self.rehearse_every_s, time.perf_counter
+        assert rehearse is not None
+        for _ in range(BATCH):
+            await asyncio.sleep(0)
+            _sched_yield()
+            if clock() >= self._rehearsal_due:
+                self.rehearsals += rehearse()
+                self._rehearsal_due = clock() + every
+
+    def public(self) -> dict[str, bool | int]:
+        return {"spinning": self.spinning, "rehearsals": self.rehearsals}

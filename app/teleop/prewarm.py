@@ -16,6 +16,8 @@ late, so the lead is set above that; a gap whose wake comes after its frame was 
 and a frame that comes while a rehearsal runs waits for it (`overlaps`).
 Streams faster than `min_period_s` apart are left alone: their gaps are short enough to stay warm, and one
 rehearsal per frame would double the work. It costs one rehearsal per frame (a few percent of a core at 200 Hz).
+While the loop busy-polls (`--busy-poll`), the poller rehearses far more often and this task stands by
+(`standby`).
 """
 
 from __future__ import annotations
@@ -56,12 +58,15 @@ class Prewarmer:
     """Calls `rehearse()` once per gap between frames, `lead_s` before the next is due.
 
     `times`: the recent frame receipt times (`time.perf_counter()`, increasing; the service's
-    `SourceStatus` ring, appended by the hot path); `rehearse`: returns whether it ran."""
+    `SourceStatus` ring, appended by the hot path); `rehearse`: returns whether it ran; `standby`: true while
+    something else keeps the hot path warm (no rehearsal is planned then)."""
 
     def __init__(self, times: Sequence[float], rehearse: Callable[[], bool], *, lead_s: float = LEAD_S,
-                 min_period_s: float = MIN_PERIOD_S, hold_s: float = HOLD_S) -> None:
+                 min_period_s: float = MIN_PERIOD_S, hold_s: float = HOLD_S,
+                 standby: Callable[[], bool] | None = None) -> None:
         self.times = times
         self.rehearse = rehearse
+        self.standby = standby
         self.lead_s = lead_s
         self.min_period_s = min_period_s
         self.hold_s = hold_s
@@ -89,6 +94,8 @@ class Prewarmer:
             return None
         if self._pending is not None and self._pending[0] == last:
             return None  # rehearsed in this gap already
+        if self.standby is not None and self.standby():
+            return None
         return last + period - self.lead_s
 
     def _settle(self, last: float) -> None:

@@ -168,11 +168,13 @@ class TeleopService:
         else:
             log.warning("no model at %s: targets are refused until one is activated", path)
         self._watchdog_task = asyncio.create_task(self._watchdog_loop(), name="embody-watchdog")
-        if self.settings.busy_poll:
-            self.busy_poller = BusyPoller(lambda: self.live.source.last_frame_t)
-            self._busy_task = asyncio.create_task(self.busy_poller.run(), name="embody-busy-poll")
+        if self.settings.busy_poll:  # with the prewarm, the spin rehearses too
+            poller = self.busy_poller = BusyPoller(lambda: self.live.source.last_frame_t,
+                                                   rehearse=self.rehearse if self.settings.prewarm else None)
+            self._busy_task = asyncio.create_task(poller.run(), name="embody-busy-poll")
         if self.settings.prewarm:
-            self.prewarmer = Prewarmer(self.live.source.times, self.rehearse)
+            standby = None if self.busy_poller is None else (lambda: poller.spinning)
+            self.prewarmer = Prewarmer(self.live.source.times, self.rehearse, standby=standby)
             self._prewarm_task = asyncio.create_task(self.prewarmer.run(), name="embody-prewarm")
 
     @property

@@ -35,9 +35,50 @@ def test_the_poller_spins_while_frames_are_recent_and_blocks_after_the_hold():
     assert switched
 
 
+def test_the_spin_rehearses_at_its_period_and_only_while_spinning():
+    async def scenario() -> tuple[list[float], int]:
+        last: list[float | None] = [None]
+        calls: list[float] = []
+
+        def rehearse() -> bool:
+            calls.append(time.perf_counter())
+            return True
+
+        poller = BusyPoller(lambda: last[0], hold_s=0.2, rehearse=rehearse, rehearse_every_s=0.002)
+        task = asyncio.create_task(poller.run())
+        await asyncio.sleep(0.05)
+        idle = len(calls)  # no frame yet: not spinning, no rehearsal
+        last[0] = time.perf_counter()
+        await asyncio.sleep(0.3)  # 0.2 s of spinning, then past the hold
+        spun = calls[idle:]
+        settled = len(calls)
+        await asyncio.sleep(0.1)
+        task.cancel()
+        assert idle == 0 and poller.rehearsals == len(calls)
+        return spun, len(calls) - settled, last[0]
+
+    spun, after, last = asyncio.run(scenario())
+    assert after == 0  # none once the hold passed
+    assert spun[-1] - last < 0.2 + 0.05  # the hold, and the batch of loop iterations it ends in
+    assert len(spun) >= 40  # 0.2 s at one per 2 ms: about 100
+    gaps = [b - a for a, b in zip(spun, spun[1:], strict=False)]
+    assert min(gaps) >= 0.002  # never more often than the period
+
+
+def test_without_rehearse_the_spin_rehearses_nothing():
+    async def scenario() -> int:
+        poller = BusyPoller(lambda: time.perf_counter(), hold_s=0.2)
+        task = asyncio.create_task(poller.run())
+        await asyncio.sleep(0.05)
+        task.cancel()
+        return poller.rehearsals
+
+    assert asyncio.run(scenario()) == 0
+
+
 def test_a_busy_polling_server_serves_frames_holds_on_the_watchdog_and_reports_it(make_server):
     with make_server(busy_poll=True) as live:
-        assert httpx.get(f"{live.http_url}/api/health").json()["busy_poll"] == {"spinning": False}
+        assert httpx.get(f"{live.http_url}/api/health").json()["busy_poll"] == {"spinning": False, "rehearsals": 0}
 
         async def scenario():
             async with websockets.connect(live.robot_url) as robot, websockets.connect(live.operator_url) as op:
@@ -56,11 +97,13 @@ def test_a_busy_polling_server_serves_frames_holds_on_the_watchdog_and_reports_i
                 return targets, spinning, hold["t"] - last_sent
 
         targets, spinning, hold_after = asyncio.run(asyncio.wait_for(scenario(), 60))
-        assert targets == list(range(20)) and spinning == {"spinning": True}
+        assert targets == list(range(20)) and spinning["spinning"] is True
+        assert spinning["rehearsals"] > 20  # the spin rehearses every 0.5 ms: more often than frames came (5 ms)
         assert 0.1 <= hold_after <= 0.35  # the watchdog task still runs on a spinning loop (0.2 s after the last frame)
         time.sleep(1.3)  # past the one-second hold: the loop blocks again
-        assert httpx.get(f"{live.http_url}/api/health").json()["busy_poll"] == {"spinning": False}
-        assert live.service.busy_poller.spins > 0
+        after = httpx.get(f"{live.http_url}/api/health").json()["busy_poll"]
+        assert after["spinning"] is False and live.service.busy_poller.spins > 0
+        assert live.service.prewarmer.rehearsals <= 2  # it stood by while the poller rehearsed
 
 
 def test_serve_has_the_flag_and_the_setting_defaults_off():

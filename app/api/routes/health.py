@@ -33,8 +33,9 @@ def health(service: ServiceDep) -> dict:
         "realtime": None if service.priority is None else service.priority.public(),
         # the control path's event loop: "uvloop" or "asyncio" (--event-loop)
         "event_loop": service.event_loop_name,
-        # --busy-poll: None when off; else whether the loop spins now (frames within the last second)
-        "busy_poll": None if service.busy_poller is None else {"spinning": service.busy_poller.spinning},
+        # --busy-poll: None when off; else whether the loop spins now (frames within the last second) and the
+        # rehearsals it ran while spinning (with the prewarm)
+        "busy_poll": None if service.busy_poller is None else service.busy_poller.public(),
         # the hot path's rehearsals before each frame (--no-prewarm: None): counts, the stream's period, the lead
         "prewarm": None if service.prewarmer is None else service.prewarmer.public(),
     }
