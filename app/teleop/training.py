@@ -86,12 +86,27 @@ def _reporter(conn: Connection) -> Report:
     return report
 
 
-def _child(spec: TrainingSpec, conn: Connection, cancel: Any, cpus: set[int] | None = None) -> None:  # spawned
-    move_to(cpus)  # off the pinned service's CPU (`--cpu`), if it has one
+def lower_priority() -> str:
+    """Let the calling process (a training job) run only on CPU time that nothing else wants: `SCHED_IDLE` where
+    the OS has it (Linux; any process may lower its own policy), else nice +10. The control path, the scene and
+    a browser on the same CPUs then preempt it at once instead of sharing their CPU with it. Returns which."""
+    idle = getattr(os, "SCHED_IDLE", None)
+    if idle is not None:
+        try:
+            os.sched_setscheduler(0, idle, os.sched_param(0))
+            return "idle"
+        except OSError:
+            pass
     try:
         os.nice(10)
+        return "nice"
     except OSError:
-        pass
+        return "normal"
+
+
+def _child(spec: TrainingSpec, conn: Connection, cancel: Any, cpus: set[int] | None = None) -> None:  # spawned
+    move_to(cpus)  # off the pinned service's CPU (`--cpu`), if it has one
+    lower_priority()
     report = _reporter(conn)
     try:
         import torch

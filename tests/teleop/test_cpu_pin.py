@@ -49,3 +49,22 @@ def test_the_loop_is_pinned_and_a_training_process_runs_on_the_other_cpus(make_s
             time.sleep(0.05)
         service.training.cancel(job.id)
         assert seen == others
+
+
+def test_a_training_process_runs_only_on_cpu_time_nothing_else_wants(make_server):
+    with make_server() as live:
+        service = live.service
+        job = service.training.start({"kind": "mapper", "base_bundle": str(service.active.path), "recordings": [],
+                                      "include_base_pairs": True, "steps": 2000, "seed": 0})
+        pid = service.training.pid(job.id)
+        policy = None
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and policy != os.SCHED_IDLE:
+            try:
+                policy = os.sched_getscheduler(pid)
+            except (ProcessLookupError, OSError):  # not started yet, or already gone
+                pass
+            time.sleep(0.05)
+        service.training.cancel(job.id)
+        assert policy == os.SCHED_IDLE  # fails with the nice +10 the jobs ran at before
+        assert os.sched_getscheduler(0) != os.SCHED_IDLE  # the service's own process keeps its policy
