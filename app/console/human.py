@@ -32,6 +32,7 @@ from typing import Any, Final
 
 import numpy as np
 
+from app.console.human_meshes import reduced_mesh
 from app.console.urdf_view import UrdfView, load_urdf
 from app.operator.angles import index
 from app.robots import workcell
@@ -88,7 +89,7 @@ class HumanView:
                                     "example-robot-data): the console shows the robot only")
         package = path.parents[3]  # .../share/example-robot-data: what `package://example-robot-data/` names
         self.frame = server.scene.add_frame(root, wxyz=WXYZ, position=POSITION, show_axes=False)
-        urdf = load_urdf(path, {"example-robot-data": package})
+        urdf = load_urdf(path, {"example-robot-data": package}, substitute=reduced_mesh)  # the shipped copies
         self.view = UrdfView(server, urdf, root, ARM_JOINTS)
         self.label = server.scene.add_label(f"{root}/label", "operator (incoming angles)",
                                             position=(0.0, 1.0, 0.0))

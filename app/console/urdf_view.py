@@ -32,17 +32,24 @@ def _quat_from_matrix(r: np.ndarray) -> np.ndarray:
     return np.asarray(tf.SO3.from_matrix(r).wxyz, dtype=float)
 
 
-def load_urdf(path: Path, package_dirs: dict[str, Path] | None = None) -> Any:
+def load_urdf(path: Path, package_dirs: dict[str, Path] | None = None,
+              substitute: Callable[[Path], Path | None] | None = None) -> Any:
     """yourdfpy URDF with meshes; `package://<pkg>/...` resolves through `package_dirs[pkg]`, else the file's
-    folder (as ViserUrdf does)."""
+    folder (as ViserUrdf does); `substitute(resolved)` may name another file to load in its place (a reduced
+    copy of the mesh)."""
     import yourdfpy
 
-    def handler(fname: str) -> str:
+    def resolve(fname: str) -> str:
         if fname.startswith("package://") and package_dirs:
             pkg, _, rest = fname[len("package://"):].partition("/")
             if pkg in package_dirs:
                 return str(Path(package_dirs[pkg]) / rest)
         return yourdfpy.filename_handler_magic(fname, dir=Path(path).parent)
+
+    def handler(fname: str) -> str:
+        resolved = resolve(fname)
+        other = substitute(Path(resolved)) if substitute is not None else None
+        return resolved if other is None else str(other)
 
     return yourdfpy.URDF.load(str(path), filename_handler=handler, build_scene_graph=True, load_meshes=True)
 

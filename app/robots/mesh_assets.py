@@ -11,6 +11,7 @@ Regenerate with `python -m app.robots.mesh_assets ../shared/assets/gen3/meshes` 
 from __future__ import annotations
 
 import sys
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Final
 
@@ -34,14 +35,16 @@ def mesh_path(link: str) -> Path:
     return GEN3_MESH_DIR / f"{link}.stl"
 
 
-def reduce_meshes(source_dir: Path, target_dir: Path = GEN3_MESH_DIR, faces: int = FACES_PER_LINK) -> dict[str, int]:
-    """Decimate Kinova's meshes from `source_dir` into `target_dir` (binary STL); returns faces per link."""
+def reduce_meshes(source_dir: Path, target_dir: Path = GEN3_MESH_DIR, faces: int = FACES_PER_LINK,
+                  sources: Mapping[str, str] = SOURCES) -> dict[str, int]:
+    """Decimate the meshes `sources` names (output stem -> file in `source_dir`; by default Kinova's, one per
+    link) into `target_dir` as `<stem>.stl` (binary STL) of about `faces` triangles; returns faces per stem."""
     import fast_simplification  # the optional `meshes` extra: only regenerating needs it
     import trimesh
 
     target_dir.mkdir(parents=True, exist_ok=True)
     out = {}
-    for link, name in SOURCES.items():
+    for link, name in sources.items():
         mesh = trimesh.load(source_dir / name, force="mesh")
         reduction = max(0.0, 1.0 - faces / len(mesh.faces))
         points, tris = fast_simplification.simplify(np.asarray(mesh.vertices, dtype=np.float32),

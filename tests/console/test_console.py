@@ -25,6 +25,33 @@ def test_example_robot_data_provides_the_human_figure():
     assert path is not None and path.read_text().lstrip().startswith("<")
 
 
+def test_the_figure_is_drawn_from_the_shipped_reduced_meshes_and_keeps_its_shape():
+    """Every mesh of the figure comes from the package's decimated copies (a fraction of the triangles, the same
+    extent), and the licence travels with them."""
+    from app.console.human_meshes import FACES_PER_MESH, HUMAN_ASSET_DIR, STEMS, reduced_mesh
+    from app.console.urdf_view import load_urdf
+
+    path = human_urdf_path()
+    loaded: list[str] = []
+
+    def substitute(resolved):
+        other = reduced_mesh(resolved)
+        loaded.append(str(other or resolved))
+        return other
+
+    reduced = load_urdf(path, {"example-robot-data": path.parents[3]}, substitute=substitute)
+    whole = load_urdf(path, {"example-robot-data": path.parents[3]})
+    assert loaded and all(name.startswith(str(HUMAN_ASSET_DIR)) for name in loaded)
+    assert {p.stem for p in (HUMAN_ASSET_DIR / "meshes").glob("*.stl")} == set(STEMS)
+    assert "BSD 2-Clause" in (HUMAN_ASSET_DIR / "LICENSE").read_text()
+    small, full = reduced.scene.geometry, whole.scene.geometry
+    assert sum(len(g.faces) for g in small.values()) <= 1.05 * FACES_PER_MESH * len(small)
+    assert sum(len(g.faces) for g in small.values()) < 0.25 * sum(len(g.faces) for g in full.values())
+    for name, geometry in full.items():  # the same body parts, the same size within 5 mm
+        assert np.allclose(small[name].bounds, geometry.bounds, atol=0.005)
+    assert reduced_mesh(path) is None  # a file with no reduced copy is loaded as it is
+
+
 def _angles(**named: float) -> np.ndarray:
     a = np.zeros(12)
     for k, v in named.items():
@@ -369,3 +396,10 @@ def test_custom_poses_are_parsed_or_refused_with_the_reason():
         parse_poses("0,90,0,-60,0,-30,0")
     with pytest.raises(ValueError, match="pose 1"):
         parse_poses("a,b; 1,2,3,4,5,6,7")
+
+
+def test_reducing_the_figure_needs_a_source_folder(capsys, tmp_path):
+    from app.console.human_meshes import main
+
+    assert main([str(tmp_path / "nowhere")]) == 2
+    assert capsys.readouterr().err.strip().startswith("usage: python -m app.console.human_meshes")
