@@ -93,7 +93,7 @@ def _render_tick(seconds: float) -> dict[str, float]:
             after = host.last_stats
             dt = time.perf_counter() - t0 - 1.2
             frames = after.frames - before.frames
-            return {"rate": frames / dt, "ms": after.mean_ms, "frames_in": int(seconds * 200),
+            return {"rate": frames / dt, "ms": after.mean_ms, "cpu_ms": after.cpu_ms, "frames_in": int(seconds * 200),
                     "lag_p50": after.lag_ms_p50, "lag_max": after.lag_ms_max}
 
 
@@ -139,7 +139,8 @@ def run(quick: bool) -> str:
         *rows,
         "",
         f"The scene's process while a client streams {tick['frames_in']} frames at 200 Hz: {tick['rate']:.1f} "
-        f"renders/s (target 30, independent of the input rate), {tick['ms']:.2f} ms per render (robot, ghost, "
+        f"renders/s (target 30, independent of the input rate), {tick['ms']:.2f} ms per render, "
+        f"{tick['cpu_ms']:.2f} ms of it the render thread's own CPU time (robot, ghost, "
         f"operator figure, trail and panel when theirs changed), lag behind the target p50 {tick['lag_p50']:.1f} ms, "
         f"max {tick['lag_max']:.1f} ms (target <= 50 ms).",
         "",

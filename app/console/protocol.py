@@ -75,11 +75,12 @@ COMMANDS: dict[str, str] = {
 class SceneStats(NamedTuple):
     frames: int  # scene updates rendered so far
     rate_hz: float  # over the last second
-    mean_ms: float  # cost of one render
+    mean_ms: float  # wall-clock time of one render (its CPU time plus any wait for the CPU or the GIL)
     robot_updates: int  # writes of the robot's joints (no write when nothing changed)
     lag_ms_p50: float  # rendered time minus the target's time, over the last renders
     lag_ms_p99: float
     lag_ms_max: float
+    cpu_ms: float = 0.0  # the render thread's own CPU time per render: its cost, whatever else runs
 
     def public(self) -> dict[str, float]:
         return {k: (round(v, 2) if isinstance(v, float) else v) for k, v in self._asdict().items()}

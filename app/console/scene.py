@@ -123,6 +123,7 @@ class Console:
         self.robot.set(desc.start)
         self.frames_rendered = 0
         self.render_seconds = 0.0
+        self.render_cpu_seconds = 0.0
         self._rendered_seq: int | None = None
         self._trail_shown: Any = None
         self._panel_shown: Any = None
@@ -188,7 +189,7 @@ class Console:
         while not self._stop.is_set():
             self.feed.changed.wait(0.25)
             self.feed.changed.clear()
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.thread_time()
             try:
                 rendered = self.render_once()
                 self._side_panels()
@@ -198,6 +199,7 @@ class Console:
             if rendered:
                 self.frames_rendered += 1
                 self.render_seconds += time.perf_counter() - t0
+                self.render_cpu_seconds += time.thread_time() - c0
                 # a burst of snapshots (a loaded machine catching up) is rendered at most at RENDER_HZ
                 self._stop.wait(max(0.0, t0 + 0.5 * period - time.perf_counter()))
 
@@ -209,7 +211,7 @@ class Console:
         lags = np.asarray(self._lags) * 1e3 if self._lags else np.zeros(1)
         return SceneStats(self.frames_rendered, float(len(recent)), 1000.0 * self.render_seconds / n,
                           self.robot.updates, float(np.median(lags)), float(np.percentile(lags, 99)),
-                          float(lags.max()))
+                          float(lags.max()), 1000.0 * self.render_cpu_seconds / n)
 
     def stop(self) -> None:
         self._stop.set()

@@ -280,7 +280,7 @@ def test_the_scene_runs_in_its_own_process_and_renders_at_its_own_rate(console_s
     assert 60 <= snapshots <= 110, snapshots  # 30 Hz over 3 s, not the 200 Hz input
     assert rendered >= 0.8 * snapshots, (rendered, snapshots)
     assert after.robot_updates - before.robot_updates <= rendered + 1
-    assert after.mean_ms < 15.0, after
+    assert after.cpu_ms < 15.0 and after.cpu_ms <= after.mean_ms + 0.5, after  # its own CPU per render
     assert after.lag_ms_p50 < 50.0, after  # the target for the scene's lag behind the target
 
 
