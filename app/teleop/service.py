@@ -148,6 +148,7 @@ class TeleopService:
         self.busy_poller: BusyPoller | None = None  # settings.busy_poll: spins the loop while frames stream
         self._prewarm_task: asyncio.Task | None = None
         self.prewarmer: Prewarmer | None = None  # settings.prewarm: rehearses the hot path before each frame
+        self.rehearsal_errors = 0  # rehearsals that raised (`rehearse`)
         self.other_cpus: set[int] | None = None  # settings.cpu: the CPUs left to everything but the event loop
         self._switch_lock = asyncio.Lock()
 
@@ -257,7 +258,18 @@ class TeleopService:
         serialisation. The prewarmer (app/teleop/prewarm.py) calls it just before the next frame is due, so
         that frame runs from warm caches. `now`: the time the filter's rehearsal takes (default
         `time.perf_counter()`). False (nothing run) without a model, a frame, an armed filter, or in
-        demonstration mode."""
+        demonstration mode, and when it fails: a rehearsal's error is counted (`rehearsal_errors` in health's
+        prewarm), the first one logged with its traceback, and never reaches the task that called it (the
+        frame itself runs and reports as without rehearsals)."""
+        try:
+            return self._rehearse(now)
+        except Exception:  # noqa: BLE001 - the busy poller and the prewarmer must go on
+            self.rehearsal_errors += 1
+            if self.rehearsal_errors == 1:
+                log.exception("the hot path's rehearsal failed (counted from now on, not logged again)")
+            return False
+
+    def _rehearse(self, now: float | None) -> bool:
         active, snap = self.active, self.live.snapshot
         if active is None or snap.angles is None or self.mode != "teleop" or not self.safety.armed \
                 or self.safety.estopped:

@@ -171,6 +171,39 @@ def test_a_streaming_server_rehearses_once_per_frame_gap_and_reports_it(make_ser
         assert 0 < report["lead_ms_p50"] < 5.0 and report["late"] + report["rehearsals"] <= 150
 
 
+def test_a_failing_rehearsal_is_counted_and_logged_once_and_the_frames_and_the_spin_go_on(make_server, caplog):
+    with make_server(busy_poll=True) as live:
+        calls = []
+
+        def broken(now):  # a rehearsal that raises: what the busy poller and the prewarmer call it through
+            calls.append(now)
+            raise RuntimeError("rehearsal broke")
+
+        live.service._rehearse = broken
+
+        async def stream() -> list[int]:
+            async with websockets.connect(live.robot_url) as robot, websockets.connect(live.operator_url) as op:
+                await recv_json(op)
+                for seq in range(40):
+                    await op.send(frame(seq, wave(seq)))
+                    await asyncio.sleep(0.005)
+                seqs: list[int] = []
+                while len(seqs) < 40:
+                    msg = await recv_json(robot)
+                    if msg["type"] == "target":
+                        seqs.append(msg["seq"])
+                return seqs
+
+        with caplog.at_level("ERROR", logger="embody.service"):
+            assert asyncio.run(asyncio.wait_for(stream(), 60)) == list(range(40))
+            health = httpx.get(f"{live.http_url}/api/health").json()
+        assert len(calls) > 40  # the spinning loop kept calling it (every 0.5 ms)
+        assert health["prewarm"]["rehearsal_errors"] > 40  # each one counted
+        assert health["busy_poll"]["spinning"] is True and health["busy_poll"]["rehearsals"] == 0
+        logged = [r for r in caplog.records if "rehearsal failed" in r.getMessage()]
+        assert len(logged) == 1 and logged[0].exc_info is not None
+
+
 def test_serve_has_the_flag_and_the_setting_defaults_on(tmp_path):
     import argparse
 

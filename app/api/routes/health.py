@@ -37,5 +37,6 @@ def health(service: ServiceDep) -> dict:
         # rehearsals it ran while spinning (with the prewarm)
         "busy_poll": None if service.busy_poller is None else service.busy_poller.public(),
         # the hot path's rehearsals before each frame (--no-prewarm: None): counts, the stream's period, the lead
-        "prewarm": None if service.prewarmer is None else service.prewarmer.public(),
+        "prewarm": None if service.prewarmer is None else {**service.prewarmer.public(),
+                                                           "rehearsal_errors": service.rehearsal_errors},
     }
