@@ -100,7 +100,9 @@ def test_console_scene_shows_the_robot_moving_when_frames_arrive(tmp_path):
                     still_a = still_b
                 updates_before = console.last_stats.robot_updates
                 # playwright's sync API owns this thread's event loop: stream from another thread
-                sender = threading.Thread(target=lambda: asyncio.run(_stream(live.operator_url, 120)))
+                # 4 s of frames at 60 Hz: a scene process starved to a third of its 30 Hz (a contended host)
+                # still writes the arm's joints more than the 20 times checked below
+                sender = threading.Thread(target=lambda: asyncio.run(_stream(live.operator_url, 240)))
                 sender.start()
                 sender.join(timeout=30)
                 time.sleep(1.5)  # the last frames rendered, and the scene's once-a-second report in

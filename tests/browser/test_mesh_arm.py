@@ -104,7 +104,9 @@ def test_mesh_arm_renders_fast_and_follows_frames(tmp_path):
                 q_before = live.service.driver.read_state().q
                 time.sleep(1.2)  # the scene reports once a second
                 updates_before = console.last_stats.robot_updates
-                sender = threading.Thread(target=lambda: asyncio.run(_stream(live.operator_url, 120)))
+                # 4 s of frames at 60 Hz: a scene process starved to a third of its 30 Hz (a contended host)
+                # still writes the arm's joints more than the 20 times checked below
+                sender = threading.Thread(target=lambda: asyncio.run(_stream(live.operator_url, 240)))
                 sender.start()
                 sender.join(timeout=30)
                 time.sleep(1.5)
