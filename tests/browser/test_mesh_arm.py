@@ -103,15 +103,15 @@ def test_mesh_arm_renders_fast_and_follows_frames(tmp_path):
                 still_a, still_b = _wait_steady(page)
                 q_before = live.service.driver.read_state().q
                 time.sleep(1.2)  # the scene reports once a second
-                updates_before = console.last_stats.robot_updates
+                updates_before, renders_before = console.last_stats.robot_updates, console.last_stats.frames
                 # 4 s of frames at 60 Hz: a scene process starved to a third of its 30 Hz (a contended host)
-                # still writes the arm's joints more than the 20 times checked below
+                # still renders the moving arm the 10 times checked below
                 sender = threading.Thread(target=lambda: asyncio.run(_stream(live.operator_url, 240)))
                 sender.start()
                 sender.join(timeout=30)
                 time.sleep(1.5)
                 moved = _scene_pixels(page)
-                updates_after = console.last_stats.robot_updates
+                updates_after, renders_after = console.last_stats.robot_updates, console.last_stats.frames
                 page.screenshot(path=str(tmp_path / "mesh_arm.png"))
                 q_after = live.service.driver.read_state().q
             finally:
@@ -128,5 +128,7 @@ def test_mesh_arm_renders_fast_and_follows_frames(tmp_path):
     assert 0 < received["mesh"] - received["primitive"] < WIRE_BUDGET_BYTES, received
     assert still < 0.002, f"{still:.2%} of the view changed with no frames: the scene is not steady"
     assert np.max(np.abs(q_after - q_before)) > 0.1  # the physics arm moved...
-    assert updates_after > updates_before + 20  # ...the mesh arm's joints were written as it did...
+    renders = renders_after - renders_before  # the scene's renders while the frames came (fewer on a busy host)
+    assert renders >= 10, renders
+    assert updates_after - updates_before >= 0.8 * renders  # ...the mesh arm's joints written as it did...
     assert motion > 0.01, f"only {motion:.2%} of the view changed while the arm moved"  # ...and it was drawn

@@ -47,10 +47,7 @@ def test_frames_become_safe_targets_for_subscribers(live_server):
         assert isinstance(t["safety"], list)
         assert _within_limits(live_server.service, t["q"])
     assert any("soft_start" in a for a in targets[0]["safety"])  # the first target ramps, it does not jump
-    # bench/RESULTS.md (latency, default service, 200 Hz): server p50 162 us, p99 502 us. These 20 frames come
-    # back to back on a shared machine: their median within about 6x the benchmark's p50, none beyond 20x its p99.
-    latencies = [t["latency_us"] for t in targets]
-    assert np.median(latencies) < 1_000 and max(latencies) < 10_000, latencies
+    # how long they take is the latency bench's to measure (bench/RESULTS.md), not a unit test's
 
 
 BAD_INPUTS = [

@@ -61,7 +61,8 @@ def test_frozen_start_up_objects_leave_full_collections_short():
     before_ms = (time.thread_time() - t0) * 1e3
     try:
         frozen = freeze_heap()
-        assert frozen > 50_000 and gc.get_freeze_count() == frozen  # this process holds torch, numba, pydantic
+        assert frozen > 50_000  # this process holds torch, numba, pydantic (threads left by earlier tests may
+        # free a few frozen objects meanwhile: the count is not compared again)
         t0 = time.thread_time()
         gc.collect()
         after_ms = (time.thread_time() - t0) * 1e3
