@@ -65,24 +65,18 @@ class BusyPoller:
             last = self.last_frame()
             if last is not None and time.perf_counter() - last < self.hold_s:
                 self.spinning = True
-                if self.rehearse is None:
-                    for _ in range(BATCH):
-                        await asyncio.sleep(0)  # one loop iteration: a zero-timeout select, the ready callbacks
-                        _sched_yield()  # another runnable thread or process on this CPU goes first (the GIL too)
-                else:
-                    await self._spin_rehearsing()
+                await self._spin()
                 self.spins += BATCH
             else:
                 self.spinning = False
                 await asyncio.sleep(IDLE_CHECK_S)
 
-    async def _spin_rehearsing(self) -> None:
+    async def _spin(self) -> None:
         rehearse, every, clock = self.rehearse, self.rehearse_every_s, time.perf_counter
-        assert rehearse is not None
         for _ in range(BATCH):
-            await asyncio.sleep(0)
-            _sched_yield()
-            if clock() >= self._rehearsal_due:
+            await asyncio.sleep(0)  # one loop iteration: a zero-timeout select, then the ready callbacks
+            _sched_yield()  # another runnable thread or process on this CPU goes first (the GIL too)
+            if rehearse is not None and clock() >= self._rehearsal_due:
                 self.rehearsals += rehearse()
                 self._rehearsal_due = clock() + every
 
