@@ -171,7 +171,10 @@ def test_a_streaming_server_rehearses_once_per_frame_gap_and_reports_it(make_ser
         assert report["rehearsals"] <= 150 and report["rehearsals"] + report["late"] >= 75
         assert report["rehearsals"] >= 10
         assert report["period_ms"] == pytest.approx(10.0, abs=2.0)
-        assert 0 < report["lead_ms_p50"] < 5.0 and report["late"] + report["rehearsals"] <= 150
+        # each rehearsal lies inside its gap, before the frame after it; where in the gap is the clocked tests'
+        # check (test_one_rehearsal_per_gap_lead_before_the_next_frame): live, a starved client's late frames
+        # stretch the measured lead (6.5 ms at 10 ms gaps in a contended CI run)
+        assert 0 < report["lead_ms_p50"] < report["period_ms"] and report["late"] + report["rehearsals"] <= 150
 
 
 def test_a_failing_rehearsal_is_counted_and_logged_once_and_the_frames_and_the_spin_go_on(make_server, caplog):
