@@ -20,13 +20,14 @@ from app.api.token_gate import TokenGate
 from app.api.warm_up import warm_up
 from app.console.host import start_console
 from app.console.targets import TARGETS
+from app.core import thread_priority
 from app.core.config import Settings
 from app.core.heap import freeze_heap
 from app.core.paths import static_dir
+from app.core.realtime import raise_priority
 from app.recording.foxglove import target_boxes
 from app.robots.driver import RobotDriver
 from app.teleop.demo_feed import run_demo_operator
-from app.teleop.realtime import raise_priority
 from app.teleop.service import TeleopService
 
 log = logging.getLogger("embody")
@@ -40,6 +41,7 @@ def create_app(settings: Settings | None = None, driver: RobotDriver | None = No
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         if settings.realtime:  # on the event loop's thread: the control path's
             service.priority = raise_priority()
+            thread_priority.grant(service.priority.policy, service.priority.value)  # its process's other threads
             log.info("control path priority: %s", service.priority)
         await service.start()
         await warm_up(app, settings.api_token)  # what the first requests would build, before anyone streams
@@ -66,6 +68,8 @@ def create_app(settings: Settings | None = None, driver: RobotDriver | None = No
             for hook in getattr(app.state, "shutdown_hooks", []):
                 hook()
             await service.stop()
+            if settings.realtime:
+                thread_priority.revoke()
 
     app = FastAPI(title="embody", version=__version__, lifespan=lifespan,
                   description="Teleoperate a redundant 7-DOF arm with a person's own arm. WebSockets: "

@@ -4,8 +4,11 @@
 the bare relay; `embody serve --no-viser`; `embody serve` (the scene in its own process) with no browser, with one
 and with three headless Chromium rendering `/scene/` (Debian's /usr/bin/chromium through Playwright; skipped
 rows say so), a browser that connects and reloads the scene during the stream, a recording on, a retrain running,
-and all of them at once; the same with `--realtime` (the control path at SCHED_FIFO); `--busy-poll --cpu N` with
-the console on and one browser. Issue 14's first target has rows of its own at 200 Hz and at 1 kHz, beside the
+and all of them at once; the same with `--realtime` (the control path at SCHED_FIFO, and the measuring client
+raised the same way, as `embody replay --realtime` raises a source on the service's machine; one row with the
+client at ordinary priority beside it); `--busy-poll --cpu N` with the console on and one browser. The browsers
+and the scene readers run in processes of their own (bench/scene_browsers.py, bench/scene_readers.py): nothing
+of theirs shares the measuring client's interpreter. Issue 14's first target has rows of its own at 200 Hz and at 1 kHz, beside the
 relay's and `--no-viser`'s at both rates: three scene clients that stay connected and read (bench/scene_readers.py,
 a process of their own, through `/scene/`, no rendering), a recording on and a retrain running, in the default
 mode. Each row also gives the scene's own rate and its lag behind the target, as the scene reports them in
@@ -24,11 +27,11 @@ import os
 import shutil
 import subprocess
 import sys
-import threading
 import time
 
 import httpx
 
+from app.core.realtime import raise_priority
 from bench.bench_latency import _row, _start_retrain, measure, relay, service
 
 CHROMIUM = os.environ.get("EMBODY_CHROMIUM", "/usr/bin/chromium")
@@ -38,8 +41,6 @@ CLIENTS_P99_MS = {200: 2.0, 1000: 5.0}
 CLIENTS_P50_OVER_RELAY_MS = 0.3
 CLIENTS_SERVER_P50_US = 150.0
 RATES = {200: "", 1000: ", 1 kHz"}  # the rows' labels say a rate other than 200 Hz
-ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-        "--disable-component-update", "--use-angle=swiftshader"]
 
 
 def _wait_scene(port: int, timeout: float = 120.0) -> None:
@@ -60,50 +61,34 @@ def _scene(port: int) -> str:
 
 
 class Browsers:
-    """`n` headless Chromium pages on `/scene/` in a thread of their own (Playwright's sync API owns its loop);
+    """`n` headless Chromium pages on `/scene/`, driven by bench/scene_browsers.py in a process of its own;
     `reload_every` > 0: the first page reloads the scene that often (a browser reconnecting mid-stream)."""
 
     def __init__(self, port: int, n: int, reload_every: float = 0.0) -> None:
-        self.port, self.n, self.reload_every = port, n, reload_every
-        self.ready = threading.Event()
-        self.stop = threading.Event()
+        self.args = [sys.executable, "-m", "bench.scene_browsers", str(port), str(n), str(reload_every)]
         self.error: str | None = None
         self.reloads = 0
-        self.thread = threading.Thread(target=self._run, daemon=True)
 
     def __enter__(self) -> Browsers:
-        self.thread.start()
-        self.ready.wait(180)
+        self.proc = subprocess.Popen(self.args, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+        first = self.proc.stdout.readline().strip()  # type: ignore[union-attr]
+        if first != "ready":  # what failed, as JSON (or nothing: the process died)
+            self.proc.kill()
+            self.proc.communicate()
+            self.error = json.loads(first)["error"] if first.startswith("{") else "the browsers' process died"
         return self
 
     def __exit__(self, *exc: object) -> None:
-        self.stop.set()
-        self.thread.join(60)
-
-    def _run(self) -> None:
+        if self.error is not None:
+            return
         try:
-            from playwright.sync_api import sync_playwright
-
-            with sync_playwright() as p:
-                browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
-                pages = []
-                for _ in range(self.n):
-                    page = browser.new_page(viewport={"width": 1200, "height": 800})
-                    page.goto(f"http://127.0.0.1:{self.port}/scene/")
-                    page.get_by_text("E-STOP").first.wait_for(timeout=120_000)
-                    pages.append(page)
-                time.sleep(3.0)  # the meshes drawn
-                self.ready.set()
-                next_reload = time.monotonic() + self.reload_every
-                while not self.stop.wait(0.1):
-                    if self.reload_every and time.monotonic() >= next_reload:
-                        pages[0].reload()
-                        self.reloads += 1
-                        next_reload = time.monotonic() + self.reload_every
-                browser.close()
-        except Exception as exc:  # noqa: BLE001 - reported in the row
-            self.error = f"{type(exc).__name__}: {exc}"
-            self.ready.set()
+            out, _ = self.proc.communicate(timeout=60)  # closing stdin ends them
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            out, _ = self.proc.communicate()
+        lines = out.strip().splitlines()
+        result = json.loads(lines[-1]) if lines else {"reloads": 0, "error": "the browsers' process printed nothing"}
+        self.reloads, self.error = result["reloads"], result["error"]
 
 
 class Readers:
@@ -130,6 +115,18 @@ class Readers:
 
 def _measure(port: int, seconds: float, rate: int = 200) -> dict:
     return asyncio.run(measure(port, rate, seconds))
+
+
+def _measure_raised(port: int, seconds: float, rate: int = 200) -> dict:
+    """`_measure` with this thread (the measuring client: the operator's sender and the robot's reader) raised as
+    `--realtime` raises the service's control path, and `embody replay --realtime` a source on its machine."""
+    raise_priority()
+    try:
+        return _measure(port, seconds, rate)
+    finally:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        with contextlib.suppress(OSError):
+            os.setpriority(os.PRIO_PROCESS, 0, 0)
 
 
 def _judge_clients(rate: int, r: dict, floor: dict) -> str:
@@ -166,22 +163,23 @@ def run(quick: bool = False) -> str:
         for rate, tag in RATES.items():
             row(f"service --no-viser{tag}", _measure(sport, seconds, rate))
     for label, env in (("", None), (" --realtime", {"EMBODY_REALTIME": "true"})):
+        measure_ = _measure_raised if label else _measure
         with service(viser=True, env=env) as port:
             _wait_scene(port)
             time.sleep(2.0)
-            row(f"service{label} + scene, no browser", _measure(port, seconds), port)
+            row(f"service{label} + scene, no browser", measure_(port, seconds), port)
             if not label:
                 job = _start_retrain(port)
                 time.sleep(3.0)
-                row("service + scene, a retrain running", _measure(port, seconds), port)
+                row("service + scene, a retrain running", measure_(port, seconds), port)
                 httpx.delete(f"http://127.0.0.1:{port}/api/training/{job}")
                 rec = httpx.post(f"http://127.0.0.1:{port}/api/recordings", json={"name": "bench"}).json()["id"]
-                row("service + scene, recording on", _measure(port, seconds), port)
+                row("service + scene, recording on", measure_(port, seconds), port)
                 job = _start_retrain(port)
                 time.sleep(3.0)
                 with Readers(port, 3) as readers:
                     for rate, tag in RATES.items():
-                        clients[rate] = _measure(port, seconds, rate)
+                        clients[rate] = measure_(port, seconds, rate)
                         row(f"service + scene, 3 reading scene clients, recording, retrain{tag}", clients[rate], port)
                 notes.append(f"- The 3 reading scene clients read {sum(readers.read) / 1e6:.1f} MB in all.")
                 httpx.delete(f"http://127.0.0.1:{port}/api/training/{job}")
@@ -190,20 +188,26 @@ def run(quick: bool = False) -> str:
                 continue
             for n in (1, 3):
                 with Browsers(port, n) as b:
-                    result = _measure(port, seconds)
+                    result = measure_(port, seconds)
                     row(f"service{label} + scene, {n} headless browser(s)" + (f" ({b.error})" if b.error else ""),
                         result, port)
                     if n == 1 and not b.error:
-                        browser_rows[label.strip() or "default priority"] = result
+                        browser_rows[label.strip() + " (the client too)" if label else "default priority"] = result
+            if label:
+                with Browsers(port, 1) as b:
+                    result = _measure(port, seconds)
+                    row(f"service{label} + scene, 1 headless browser, the client at ordinary priority", result, port)
+                    if not b.error:
+                        browser_rows[f"{label.strip()} (the client at ordinary priority)"] = result
             with Browsers(port, 1, reload_every=1.5) as b:
-                result = _measure(port, seconds)
-                row(f"service{label} + scene, a browser reloading the scene every 1.5 s ({b.reloads} reloads)",
-                    result, port)
+                result = measure_(port, seconds)
+            row(f"service{label} + scene, a browser reloading the scene every 1.5 s ({b.reloads} reloads)",
+                result, port)  # the count comes when the browsers' process ends
             job = _start_retrain(port)
             rec = httpx.post(f"http://127.0.0.1:{port}/api/recordings", json={"name": "bench-all"}).json()["id"]
             time.sleep(3.0)
             with Browsers(port, 3) as b:
-                row(f"service{label} + scene, all at once (3 browsers, recording, retrain)", _measure(port, seconds),
+                row(f"service{label} + scene, all at once (3 browsers, recording, retrain)", measure_(port, seconds),
                     port)
             httpx.post(f"http://127.0.0.1:{port}/api/recordings/{rec}/stop")
             httpx.delete(f"http://127.0.0.1:{port}/api/training/{job}")
@@ -227,8 +231,11 @@ def run(quick: bool = False) -> str:
         "",
         f"Command: `python -m bench --only console_latency{' --quick' if quick else ''}` ({seconds:.0f} s per row). "
         "The scene runs in its own process (app/console/scene_process.py); the browsers render `/scene/` "
-        "(the app's proxy) with software GL, on the same machine as the service. Scene: its own render rate and "
-        "its lag behind the target, from `/api/health`.",
+        "(the app's proxy) with software GL, on the same machine as the service, driven from a process of their "
+        "own. The `--realtime` rows raise the measuring client (the operator's sender, the robot's reader) as the "
+        "service's control path is raised, as `embody replay --realtime` would a source on this machine, except "
+        "the one row that says otherwise. Scene: its own render rate and its lag behind the target, from "
+        "`/api/health`.",
         f"Load average at the start: {load_start[0]:.2f} (1 min), {load_start[1]:.2f} (5 min); at the end: "
         f"{load_end[0]:.2f}; the whole run took {time.monotonic() - t_start:.0f} s. On a machine this loaded, the "
         "rows measure the machine as much as the service: they are the figures of one run, to be rerun when quiet.",

@@ -47,7 +47,7 @@ from typing import Any
 
 import numpy as np
 
-from app.teleop.realtime import raise_priority
+from app.core.realtime import raise_priority
 
 ROOT = Path(__file__).resolve().parents[1]
 NEUTRAL = [0.0, 0.0, 0.0, 10.0, 0.0, 80.0, 5.0, 10.0, 70.0, 0.0, 0.0, 0.0]

@@ -40,6 +40,7 @@ from app.console.protocol import (
     Workcell,
 )
 from app.core.paths import ROOT
+from app.core.thread_priority import followed
 from app.teleop.service import TeleopService
 
 log = logging.getLogger("embody.console")
@@ -64,7 +65,7 @@ class ConsoleHost:
                 pass_fds=[theirs.fileno()], cwd=ROOT)
         self._conn = Connection(ours.detach())
         self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True, name="console-feeder")
+        self._thread = threading.Thread(target=followed(self._run), daemon=True, name="console-feeder")
         self._thread.start()
 
     def wait_ready(self, timeout: float = 60.0) -> bool:

@@ -78,7 +78,7 @@ class Settings(BaseSettings):
         "with busy_poll it keeps the spinning loop's CPU to itself (Linux; app/teleop/cpu_pin.py)")
     realtime: bool = Field(
         False, description="raise the control path's thread to SCHED_FIFO (else nice -10) where the system permits "
-        "it; refused: one warning, ordinary priority (app/teleop/realtime.py)")
+        "it; refused: one warning, ordinary priority (app/core/realtime.py)")
     max_frame_rate_hz: float = Field(2000.0, gt=0, description="frames beyond this rate are refused (flood)")
     subscriber_queue: int = Field(256, ge=1, description="messages a slow /ws/robot subscriber may fall behind")
 

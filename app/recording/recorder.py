@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 
 from app.core.errors import EmbodyError
+from app.core.thread_priority import followed
 from app.operator.angles import ANGLE_NAMES
 from app.recording import topics
 from app.recording.foxglove import FoxgloveScene
@@ -123,7 +124,7 @@ class Recorder:
         self._writer = Writer(self._fh, chunk_size=256 * 1024, compression=CompressionType.NONE)
         self._writer.start(profile="", library="embody")
         self._channels: dict[str, int] = {}
-        self._thread = threading.Thread(target=self._run, daemon=True, name=f"recorder-{self.id}")
+        self._thread = threading.Thread(target=followed(self._run), daemon=True, name=f"recorder-{self.id}")
         self._stop = threading.Event()
         self._angles: list[float] | None = None  # the newest operator frame's, for /tf
         self._tf_ns = 0  # log time of the last /tf

@@ -18,6 +18,9 @@ def _connection_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--url", default=DEFAULT_URL, help=f"the service's operator socket (default {DEFAULT_URL})")
     p.add_argument("--token", default=None, help="API token, when the service is bound beyond loopback")
     p.add_argument("--takeover", action="store_true", help="take over from an operator who is driving now")
+    p.add_argument("--realtime", action="store_true",
+                   help="send at a raised scheduling priority (SCHED_FIFO, else nice -10; as `embody serve "
+                        "--realtime`): for a source on the service's machine beside a browser or a retrain")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

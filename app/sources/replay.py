@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from app.core.errors import FormatError
+from app.core.realtime import raise_priority
 from app.sources.formats import read_motion_file
 from app.sources.track import MotionTrack
 from app.sources.ws_client import ClientStats, OperatorClient, OperatorConnectError, monotonic, summary_lines
@@ -163,6 +164,8 @@ def cli_main(args: argparse.Namespace) -> int:
     print(f"{track.source}: {track.duration:.2f} s" + (f" from {args.start:g} s on" if args.start else ""))
     for note in track.notes:
         print(f"note: {note}")
+    if args.realtime:  # this thread runs the sending loop
+        print(f"priority: {raise_priority().policy}")
     try:
         return asyncio.run(_run(args, track))
     except OperatorConnectError as exc:

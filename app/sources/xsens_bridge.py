@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from app.core.realtime import raise_priority
 from app.sources.ws_client import OperatorClient, OperatorConnectError, monotonic, summary_lines
 from app.sources.xsens_protocol import SampleAssembler
 
@@ -152,6 +153,8 @@ async def _run(args: argparse.Namespace) -> int:
 
 def cli_main(args: argparse.Namespace) -> int:
     """Handler of `embody bridge xsens` (argparse declared in app/sources/commands.py)."""
+    if args.realtime:  # this thread runs the sending loop
+        print(f"priority: {raise_priority().policy}")
     try:
         return asyncio.run(_run(args))
     except OperatorConnectError as exc:

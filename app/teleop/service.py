@@ -20,6 +20,7 @@ import numpy as np
 import orjson
 
 from app.core.config import Settings
+from app.core.realtime import Priority
 from app.recording.foxglove import Box
 from app.robots.collision_guard import CollisionConfig, make_guard
 from app.robots.description import get_robot
@@ -39,7 +40,6 @@ from app.teleop.models_store import ActiveModel, ModelStore
 from app.teleop.operator_session import OperatorSession
 from app.teleop.operator_slot import OperatorSlot
 from app.teleop.prewarm import Prewarmer
-from app.teleop.realtime import Priority
 from app.teleop.recordings import RecordingManager
 from app.teleop.retrain import Retraining
 from app.teleop.smoothing import OneEuroFilter

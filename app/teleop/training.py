@@ -26,6 +26,7 @@ from multiprocessing.process import BaseProcess
 from pathlib import Path
 from typing import Any, Literal
 
+from app.core.thread_priority import followed
 from app.learning.jobs import Report, TrainingKind, TrainingSpec, run_training_job
 from app.teleop.cpu_pin import move_to
 
@@ -194,7 +195,7 @@ class TrainingManager:
             self._runs[job_id] = run
             self._pids[job_id] = proc.pid
         job.state = "running"
-        threading.Thread(target=self._watch, args=(job_id, run), daemon=True, name=f"train-watch-{job_id}").start()
+        threading.Thread(target=followed(self._watch), args=(job_id, run), daemon=True, name=f"train-watch-{job_id}").start()
         return job
 
     def _follow(self, job: TrainingJob, run: _Run) -> dict[str, Any]:

@@ -87,3 +87,23 @@ def test_looping_replay_stops_on_ctrl_c_with_its_summary(operator_server, tmp_pa
     assert "stopped early: interrupted" in out and "loops)" in out
     seqs = [f["seq"] for _, f in operator_server.frames]
     assert seqs == list(range(len(seqs))) and len(seqs) >= 45
+
+
+def test_replay_with_realtime_sends_from_a_raised_thread(operator_server, tmp_path):
+    """`--realtime` (a source on the service's machine): the sending loop's thread raised as `embody serve
+    --realtime` raises the control path's, in its own process so this test's thread stays ordinary."""
+    path = _csv(tmp_path / "take.csv")
+    out = subprocess.run([sys.executable, "-m", "app.cli", "replay", str(path), "--url", operator_server.url,
+                          "--no-progress", "--realtime"], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    policy = re.search(r"^priority: (\w+)$", out.stdout, re.M)
+    assert policy is not None, out.stdout
+    try:  # what this machine permits: a thread of our own tries FIFO the way raise_priority does
+        os.sched_setscheduler(0, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(1))
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        permitted = "fifo"
+    except PermissionError:
+        permitted = None
+    if permitted:
+        assert policy.group(1) == "fifo"
+    assert len(operator_server.frames) == 12

@@ -11,7 +11,7 @@ import threading
 
 import pytest
 
-from app.teleop import realtime
+from app.core import realtime, thread_priority
 
 pytestmark = pytest.mark.skipif(not hasattr(os, "sched_setscheduler"), reason="Linux scheduling API")
 
@@ -22,6 +22,10 @@ def _in_thread(fn):
     t.start()
     t.join(10)
     return out[0]
+
+
+def _policy(tid: int) -> tuple[int, int]:
+    return os.sched_getscheduler(tid) & ~getattr(os, "SCHED_RESET_ON_FORK", 0), os.sched_getparam(tid).sched_priority
 
 
 def _granted_fifo() -> bool:
@@ -89,6 +93,83 @@ def test_the_service_reports_its_priority_in_health(tmp_path):
         health = httpx.get(live.http_url + "/api/health").json()
         assert health["realtime"]["policy"] in ("fifo", "nice", "normal")
         if _granted_fifo():
-            assert health["realtime"] == {"policy": "fifo", "value": realtime.FIFO_PRIORITY, "detail": ""}
+            assert {k: health["realtime"][k] for k in ("policy", "value", "detail")} == {
+                "policy": "fifo", "value": realtime.FIFO_PRIORITY, "detail": ""}
+            # the simulated arm's thread (the control path waits on its lock) runs raised with the loop's
+            assert "SimGen3-control" in health["realtime"]["threads"]
+            driver = next(t for t in threading.enumerate() if t.name == "SimGen3-control")
+            assert _policy(driver.native_id) == (os.SCHED_FIFO, realtime.FIFO_PRIORITY)
+        driver = next(t for t in threading.enumerate() if t.name == "SimGen3-control")
+    assert not driver.is_alive() or _policy(driver.native_id)[0] == os.SCHED_OTHER  # revoked with the service
+    assert thread_priority.followers() == [] or "SimGen3-control" not in thread_priority.followers()
     with run_server(server_settings(tmp_path)) as live:
         assert httpx.get(live.http_url + "/api/health").json()["realtime"] is None
+
+
+def test_followers_run_at_the_granted_priority_from_the_grant_or_their_start_and_ordinary_after():
+    if not _granted_fifo():
+        pytest.skip("SCHED_FIFO is not permitted here")
+    entered, go, leave, seen = threading.Event(), threading.Event(), threading.Event(), {}
+
+    def early():  # follows from before the grant
+        with thread_priority.following():
+            entered.set()
+            go.wait(10)
+            seen["early"] = _policy(0)
+            seen["its_thread"] = _in_thread(lambda: _policy(0))  # what a follower starts is ordinary
+            leave.wait(10)
+        seen["left"] = _policy(0)
+
+    def late():
+        with thread_priority.following():
+            seen["late"] = _policy(0)
+            seen["names"] = thread_priority.followers()
+
+    first = threading.Thread(target=early, name="early-follower")
+    first.start()
+    entered.wait(10)
+    assert _policy(first.native_id)[0] == os.SCHED_OTHER  # nothing granted yet
+    try:
+        thread_priority.grant("fifo", realtime.FIFO_PRIORITY)
+        go.set()
+        second = threading.Thread(target=thread_priority.followed(late), name="late-follower")
+        second.start()
+        second.join(10)
+        assert seen["late"] == (os.SCHED_FIFO, realtime.FIFO_PRIORITY)
+        assert "early-follower" in seen["names"] and "late-follower" in seen["names"]
+        leave.set()
+        first.join(10)
+        assert seen["early"] == (os.SCHED_FIFO, realtime.FIFO_PRIORITY)
+        assert seen["its_thread"][0] == os.SCHED_OTHER and seen["left"][0] == os.SCHED_OTHER
+        assert thread_priority.followers() == []
+        assert _policy(0)[0] == os.SCHED_OTHER  # the granting thread itself was never touched
+    finally:
+        thread_priority.revoke()
+        go.set()
+        leave.set()
+
+
+def test_revoke_returns_the_followers_to_ordinary_priority():
+    if not _granted_fifo():
+        pytest.skip("SCHED_FIFO is not permitted here")
+    inside, done, seen = threading.Event(), threading.Event(), {}
+
+    def follower():
+        with thread_priority.following():
+            inside.set()
+            done.wait(10)
+            seen["after_revoke"] = _policy(0)
+
+    t = threading.Thread(target=follower)
+    try:
+        thread_priority.grant("fifo", realtime.FIFO_PRIORITY)
+        t.start()
+        inside.wait(10)
+        assert _policy(t.native_id) == (os.SCHED_FIFO, realtime.FIFO_PRIORITY)
+        thread_priority.revoke()
+        done.set()
+        t.join(10)
+        assert seen["after_revoke"][0] == os.SCHED_OTHER
+    finally:
+        thread_priority.revoke()
+        done.set()

@@ -6,6 +6,7 @@ from fastapi import APIRouter
 
 from app import __version__
 from app.api.deps import ServiceDep
+from app.core import thread_priority
 
 router = APIRouter(prefix="/api", tags=["health"])
 
@@ -30,7 +31,8 @@ def health(service: ServiceDep) -> dict:
         "scene": service.scene_stats,
         "token_required": service.settings.api_token is not None,  # every route but this one needs it then
         # --realtime: the control path's scheduling policy ({"policy": "fifo" | "nice" | "normal", ...})
-        "realtime": None if service.priority is None else service.priority.public(),
+        "realtime": None if service.priority is None else {**service.priority.public(),
+                                                            "threads": thread_priority.followers()},
         # the control path's event loop: "uvloop" or "asyncio" (--event-loop)
         "event_loop": service.event_loop_name,
         # --busy-poll: None when off; else whether the loop spins now (frames within the last second) and the

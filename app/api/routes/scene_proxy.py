@@ -31,6 +31,8 @@ from fastapi import APIRouter, Request, WebSocket
 from fastapi.responses import RedirectResponse, Response
 from starlette.websockets import WebSocketDisconnect
 
+from app.core.thread_priority import followed
+
 log = logging.getLogger("embody.scene")
 router = APIRouter(include_in_schema=False)
 
@@ -171,7 +173,7 @@ class _RelayLoop:
 
     def __init__(self) -> None:
         self.loop = asyncio.new_event_loop()
-        self.thread = threading.Thread(target=self.loop.run_forever, name="embody-scene-relay", daemon=True)
+        self.thread = threading.Thread(target=followed(self.loop.run_forever), name="embody-scene-relay", daemon=True)
         self.thread.start()
 
     @classmethod
