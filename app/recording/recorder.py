@@ -20,7 +20,6 @@ A recording file is created exclusively (`open(..., "xb")`): an existing file is
 
 from __future__ import annotations
 
-import json
 import logging
 import os
 import queue
@@ -34,6 +33,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import orjson
 
 from app.core.errors import EmbodyError
 from app.core.thread_priority import followed
@@ -51,6 +51,8 @@ FLUSH_S = 0.25
 STATE_PERIOD_S = 0.02
 #: Seconds between two `/scene` messages.
 SCENE_PERIOD_S = 1.0
+#: Seconds between the writer's wakes: it drains what the taps enqueued since.
+DRAIN_S = 0.01
 
 
 class RecordingError(EmbodyError):
@@ -72,7 +74,9 @@ def _default(o: Any) -> Any:
 
 
 def dumps(msg: Any) -> bytes:
-    return json.dumps(msg, default=_default, allow_nan=False).encode()
+    """One message as compact JSON (orjson: a tenth of `json.dumps`'s time, on the writer thread that shares the
+    control path's interpreter; numpy arrays and scalars as lists and numbers; a non-finite float as null)."""
+    return orjson.dumps(msg, default=_default, option=orjson.OPT_SERIALIZE_NUMPY)
 
 
 def validate_name(name: str) -> str:
@@ -194,16 +198,22 @@ class Recorder:
         next_state = time.monotonic()
         next_scene = next_state + SCENE_PERIOD_S
         try:
-            while True:
+            ending = False
+            while not ending:
+                # Wake on a clock, never on a message: a tap only enqueues, so the writer's work neither follows
+                # each frame into the control path's interpreter nor wakes this thread 400 times a second.
                 now = time.monotonic()
-                timeout = max(0.0, min(next_flush, next_state if self.state_fn else next_flush) - now)
-                try:
-                    item = self._queue.get(timeout=timeout)
-                except queue.Empty:
-                    item = ()  # type: ignore[assignment]
-                if item is None:
-                    break
-                if item:
+                wake = min(now + DRAIN_S, next_flush, next_state if self.state_fn else next_flush)
+                if wake > now:
+                    time.sleep(wake - now)
+                while True:
+                    try:
+                        item = self._queue.get_nowait()
+                    except queue.Empty:
+                        break
+                    if item is None:
+                        ending = True
+                        break
                     topic, log_ns, msg = item
                     try:
                         self._write(topic, log_ns, msg)
