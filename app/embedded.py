@@ -15,6 +15,7 @@ from typing import Any
 
 import uvicorn
 
+from app.api.socket_handoff import HandoffProtocol
 from app.core.config import Settings
 from app.main import create_app
 
@@ -47,7 +48,7 @@ def run_server(settings: Settings, driver: Any = None, timeout: float = 30.0) ->
     app = create_app(settings, driver=driver)
     config = uvicorn.Config(app, host="127.0.0.1", port=settings.port, log_level="warning", lifespan="on",
                             loop=settings.event_loop,
-                            ws_max_size=1 << 20, ws_ping_interval=None,
+                            ws=HandoffProtocol, ws_max_size=1 << 20, ws_ping_interval=None,
                             ws_per_message_deflate=settings.ws_compression)
     server = uvicorn.Server(config)
     thread = threading.Thread(target=server.run, daemon=True, name="embody-uvicorn")

@@ -11,6 +11,7 @@ import sys
 import uvicorn
 from pydantic import ValidationError
 
+from app.api.socket_handoff import HandoffProtocol
 from app.core.config import Settings
 from app.core.errors import EmbodyError
 from app.core.settings_args import overrides, validation_message
@@ -64,7 +65,7 @@ def cli_main(args: argparse.Namespace) -> int:
           f"/scene/  docs http://{settings.host}:{settings.port}/docs", flush=True)
     config = uvicorn.Config(app, host=settings.host, port=settings.port, log_level=args.log_level,
                             loop=settings.event_loop,
-                            ws_max_size=1 << 20, ws_ping_interval=20, ws_ping_timeout=20,
+                            ws=HandoffProtocol, ws_max_size=1 << 20, ws_ping_interval=20, ws_ping_timeout=20,
                             ws_per_message_deflate=settings.ws_compression)
     uvicorn.Server(config).run(sockets=[sock])
     return 0

@@ -10,6 +10,8 @@ for the scene's commands and runs them (`PanelActions`). The control path never 
 scene's Viser server, its serialisation, its browsers and its GUI callbacks run in the other interpreter.
 `service.console_port` is set once the scene answers `Ready` (the `/scene/` proxy and `/api/health` use it), and
 `service.scene_stats` follows the scene's `SceneStats` (render rate, lag behind the target, as `public()`).
+A second pair, of Unix datagram sockets, carries browsers' scene sockets to the scene's process
+(`service.scene_handoff` = `hand_off`, for `app/api/routes/scene_proxy.py`; app/console/socket_splice.py there).
 """
 
 from __future__ import annotations
@@ -58,11 +60,22 @@ class ConsoleHost:
         self.last_stats: SceneStats | None = None
         self.sent = {"snapshots": 0, "trails": 0, "panels": 0, "workcells": 0, "notifications": 0, "downloads": 0}
         ours, theirs = socket.socketpair()
+        args = [sys.executable, "-m", "app.console.scene_process", "--fd", str(theirs.fileno()), "--robot",
+                service.settings.robot, "--port", str(port), "--visual", service.settings.robot_visual]
+        fds = [theirs.fileno()]
+        # Browsers' scene sockets go to the scene's process over a datagram pair (where descriptors can be passed)
+        self._handoff: socket.socket | None = None
+        handoff_theirs: socket.socket | None = None
+        if service.settings.scene_handoff and hasattr(socket, "send_fds") and hasattr(socket, "AF_UNIX"):
+            self._handoff, handoff_theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_DGRAM)
+            self._handoff.setblocking(False)  # a full queue refuses at once: that socket is proxied instead
+            args += ["--handoff-fd", str(handoff_theirs.fileno())]
+            fds.append(handoff_theirs.fileno())
+        self._handoff_lock = threading.Lock()
         with theirs:
-            self.process = subprocess.Popen(
-                [sys.executable, "-m", "app.console.scene_process", "--fd", str(theirs.fileno()), "--robot",
-                 service.settings.robot, "--port", str(port), "--visual", service.settings.robot_visual],
-                pass_fds=[theirs.fileno()], cwd=ROOT)
+            self.process = subprocess.Popen(args, pass_fds=fds, cwd=ROOT)
+        if handoff_theirs is not None:
+            handoff_theirs.close()
         self._conn = Connection(ours.detach())
         self._stop = threading.Event()
         self._thread = threading.Thread(target=followed(self._run), daemon=True, name="console-feeder")
@@ -70,6 +83,19 @@ class ConsoleHost:
 
     def wait_ready(self, timeout: float = 60.0) -> bool:
         return self.ready.wait(timeout)
+
+    def hand_off(self, fd: int, request: bytes) -> bool:
+        """Give the scene's process a browser's scene socket (`fd`, duplicated into it; the caller closes its
+        own) and its upgrade request (app/console/socket_splice.py); False when it cannot take it now."""
+        if self._handoff is None or not self.ready.is_set():
+            return False
+        try:
+            with self._handoff_lock:
+                socket.send_fds(self._handoff, [request], [fd])
+        except OSError as exc:  # the queue is full, the process is gone: the caller proxies
+            log.warning("a scene socket could not be handed to the scene's process (%s): proxied", exc)
+            return False
+        return True
 
     def stats(self) -> dict[str, Any]:
         """The scene's last report (rate, render cost, lag behind the target); {} before the first one."""
@@ -87,6 +113,8 @@ class ConsoleHost:
         elif isinstance(message, Ready):
             self.port = message.port
             self.service.console_port = message.port
+            if self._handoff is not None:
+                self.service.scene_handoff = self.hand_off
             self.ready.set()
             log.info("scene at http://127.0.0.1:%d (proxied at /scene/)", message.port)
 
@@ -151,6 +179,7 @@ class ConsoleHost:
             log.exception("console feeder failed; the service goes on without the scene")
         finally:
             self.service.console_port = None
+            self.service.scene_handoff = None
             self.ready.clear()
 
     def stop(self) -> None:
@@ -166,6 +195,8 @@ class ConsoleHost:
             self.process.terminate()
             self.process.wait(2)
         self._conn.close()
+        if self._handoff is not None:
+            self._handoff.close()
         self.actions.stop()
 
 

@@ -1,9 +1,11 @@
 """The scene's process: Viser, the 3D view and the panel, fed through a pipe by the service's process.
 
-`python -m app.console.scene_process --fd N --robot NAME --port P [--visual mesh|primitive]`
-(`app/console/host.py` starts it; N: its end of a socket pair, read as a `multiprocessing` connection): `main(conn, robot, port)` builds the `Console`, answers `Ready(port)`, then reads the pipe until `Stop` or until the pipe closes (the
-service went away), keeping only the latest of each kind of message in the `SceneFeed`. Once a second it sends
-`SceneStats`. Clicks in the panel go back as `Command`s.
+`python -m app.console.scene_process --fd N --robot NAME --port P [--visual mesh|primitive] [--handoff-fd H]`
+(`app/console/host.py` starts it; N: its end of a socket pair, read as a `multiprocessing` connection; H: its end
+of a datagram pair that browsers' scene sockets come over, spliced to Viser by app/console/socket_splice.py):
+`main(conn, robot, port)` builds the `Console`, answers `Ready(port)`, then reads the pipe until `Stop` or until
+the pipe closes (the service went away), keeping only the latest of each kind of message in the `SceneFeed`. Once
+a second it sends `SceneStats`. Clicks in the panel go back as `Command`s.
 
 The process runs at nice `SCENE_NICE`: on a machine whose cores it shares with the service, the scene's bursts
 (serialising the whole scene for each browser that connects, rendering) wait for the control path instead of
@@ -17,6 +19,7 @@ from __future__ import annotations
 import argparse
 import logging
 import os
+import socket
 import threading
 import time
 from typing import Any
@@ -33,6 +36,7 @@ from app.console.protocol import (
     Workcell,
 )
 from app.console.scene import Console, SceneFeed
+from app.console.socket_splice import Splicer
 from app.core.heap import freeze_heap
 from app.robots.description import get_robot
 
@@ -42,7 +46,7 @@ STATS_PERIOD_S = 1.0
 SCENE_NICE = 5  # added to the service's own nice value (training jobs: 10)
 
 
-def main(conn: Any, robot: str, port: int, visual: str = "mesh") -> None:
+def main(conn: Any, robot: str, port: int, visual: str = "mesh", handoff: socket.socket | None = None) -> None:
     logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     try:
         os.nice(SCENE_NICE)
@@ -62,13 +66,16 @@ def main(conn: Any, robot: str, port: int, visual: str = "mesh") -> None:
 
     feed = SceneFeed()
     console = Console(feed, port, get_robot(robot), send=command, visual=visual)
+    # browsers' scene sockets, handed over by the service, spliced to Viser here (app/console/socket_splice.py)
+    splicer = Splicer(handoff, console.port) if handoff is not None else None
     freeze_heap()  # Viser's, trimesh's and the meshes' objects out of full collections (app/core/heap.py)
     send(Ready(console.port))
     stop = threading.Event()
 
     def report() -> None:
         while not stop.wait(STATS_PERIOD_S):
-            send(console.stats())
+            stats = console.stats()
+            send(stats if splicer is None else stats._replace(browsers=splicer.open))
 
     threading.Thread(target=report, daemon=True, name="console-stats").start()
     try:
@@ -99,6 +106,8 @@ def main(conn: Any, robot: str, port: int, visual: str = "mesh") -> None:
         stop.set()
         t0 = time.perf_counter()
         console.stop()
+        if splicer is not None:
+            splicer.stop()
         log.debug("scene stopped in %.2f s", time.perf_counter() - t0)
 
 
@@ -110,5 +119,8 @@ if __name__ == "__main__":
     parser.add_argument("--robot", default="gen3")
     parser.add_argument("--port", type=int, default=8080, help="Viser's port on 127.0.0.1 (0: a free one)")
     parser.add_argument("--visual", default="mesh", choices=("mesh", "primitive"))
+    parser.add_argument("--handoff-fd", type=int, default=None,
+                        help="this end of the service's datagram pair that browsers' scene sockets come over")
     args = parser.parse_args()
-    main(Connection(args.fd), args.robot, args.port, args.visual)
+    handoff = None if args.handoff_fd is None else socket.socket(fileno=args.handoff_fd)
+    main(Connection(args.fd), args.robot, args.port, args.visual, handoff)

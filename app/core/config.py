@@ -39,6 +39,10 @@ class Settings(BaseSettings):
                         "app.robots.factory lists the kinds")
     robot_visual: Literal["mesh", "primitive"] = Field(
         "mesh", description="how the console draws the arm: mesh (Kinova's meshes) or primitive (cylinders)")
+    scene_handoff: bool = Field(
+        True, description="give each browser's scene socket, once checked, to the scene's process (Unix): the "
+        "scene's bytes never pass through the control path's process; off: they are relayed through it "
+        "(app/api/routes/scene_proxy.py)")
     pipeline: Literal["vae", "baseline"] = Field(
         "vae", description="vae: mapper + VAE decoder (the paper's method); baseline: the direct network")
     demo: bool = Field(False, description="start the looping synthetic operator (profile 1) on /ws/operator")

@@ -125,6 +125,10 @@ class TeleopService:
         self.scene_targets = scene_targets
         self.console_port: int | None = None  # the Viser scene's port while the console runs
         self.scene_stats: dict[str, float] | None = None  # its render rate and lag (SceneStats.public()), likewise
+        #: While the scene runs: gives it a browser's scene socket (descriptor, upgrade request) -> taken
+        #: (app/console/host.py, app/api/routes/scene_proxy.py); and how each scene socket was served.
+        self.scene_handoff: Callable[[int, bytes], bool] | None = None
+        self.scene_sockets = {"handed_off": 0, "proxied": 0}
         self.priority: Priority | None = None  # the control path's scheduling, when `realtime` raised it
         self.smoother = (OneEuroFilter(settings.one_euro_min_cutoff, settings.one_euro_beta)
                          if settings.smoothing == "one_euro" else None)

@@ -29,6 +29,7 @@ def health(service: ServiceDep) -> dict:
         "scene_path": "/scene/" if service.console_port else None,  # the scene on this port
         # the scene's process: renders/s, render cost, lag behind the latest target (ms); None: not running
         "scene": service.scene_stats,
+        "scene_sockets": service.scene_sockets,  # handed to the scene's process / proxied here, since the start
         "token_required": service.settings.api_token is not None,  # every route but this one needs it then
         # --realtime: the control path's scheduling policy ({"policy": "fifo" | "nice" | "normal", ...})
         "realtime": None if service.priority is None else {**service.priority.public(),

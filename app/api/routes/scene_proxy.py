@@ -1,17 +1,23 @@
-"""The Viser scene through the app's own port, at `/scene/`: its page and its WebSocket, proxied.
+"""The Viser scene through the app's own port, at `/scene/`: its page served, its WebSocket handed over or relayed.
 
 Viser listens on loopback only (`service.console_port`); beyond loopback, this is the one way to the scene, and
 the token rule of `app/api/token_gate.py` guards it like every other route. The page (one self-contained
 `index.html`, as Viser's client is built) is fetched once per port and served from memory, compressed as Viser
-compressed it. The WebSocket is relayed message by message in both directions, with the subprotocol the browser
-offered (Viser's version check) and no compression; the client derives its socket's URL from the page's
-(`/scene/` -> `ws://host/scene`), so both `/scene` and `/scene/` accept it.
+compressed it. The client derives its socket's URL from the page's (`/scene/` -> `ws://host/scene`), so both
+`/scene` and `/scene/` accept it.
 
 The service's event loop is the control path's, and a browser that connects is sent the whole scene (about 1 MB)
-at once. So the scene's side of every socket lives on the relay's own thread and event loop (`_RelayLoop`, one
-per app): connecting to Viser, reading its bytes, parsing its frames as raw WebSocket frames (`_Upstream`) and
-assembling its messages all happen there. The service's loop only sends the whole messages on to the browser,
-woken once per batch of them (`_Channel`), and hands the browser's messages to the relay's loop.
+at once, then every update. So a socket that passed the token rule is handed to the scene's process whole
+(`_hand_off`): its descriptor goes over a Unix socket with its upgrade request (app/api/socket_handoff.py takes it
+from uvicorn, app/console/socket_splice.py splices it to Viser there), and from then on no byte of it passes
+through this process. Where that cannot be (no descriptor passing, `--no-scene-handoff`, a server without the
+extension, the scene's process not taking it) the socket is relayed here, message by message in both
+directions, with the subprotocol the browser offered (Viser's version check) and no compression; the scene's side
+of every relayed socket lives on the relay's own thread and event loop (`_RelayLoop`, one per app): connecting to
+Viser, reading its bytes, parsing its frames as raw WebSocket frames (`_Upstream`) and assembling its messages all
+happen there. The service's loop only sends the whole messages on to the browser, woken once per batch of them
+(`_Channel`), and hands the browser's messages to the relay's loop. `GET /api/health` counts both
+(`scene_sockets`).
 """
 
 from __future__ import annotations
@@ -31,6 +37,7 @@ from fastapi import APIRouter, Request, WebSocket
 from fastapi.responses import RedirectResponse, Response
 from starlette.websockets import WebSocketDisconnect
 
+from app.api.socket_handoff import HANDOFF
 from app.core.thread_priority import followed
 
 log = logging.getLogger("embody.scene")
@@ -282,6 +289,34 @@ async def _forward(channel: _Channel, websocket: Any) -> None:
         channel.sent(sent)
 
 
+def upgrade_request(scope: dict[str, Any]) -> bytes:
+    """The browser's upgrade request as Viser is to receive it: its headers (its WebSocket key, version and
+    subprotocols), for the path `/` (the query, with any token, stays here)."""
+    head = [b"GET / HTTP/1.1"] + [name + b": " + value for name, value in scope.get("headers") or ()]
+    return b"\r\n".join(head) + b"\r\n\r\n"
+
+
+def _hand_off(websocket: WebSocket, service: Any) -> bool:
+    """Give the browser's connection to the scene's process (app/console/socket_splice.py), when both this
+    server (app/api/socket_handoff.py) and the scene can: Viser then answers the handshake and sends the scene
+    from there, and no byte of it passes through this process. False: proxy it here instead (nothing was sent)."""
+    handoff = (websocket.scope.get("extensions") or {}).get(HANDOFF)
+    give = service.scene_handoff
+    if handoff is None or give is None:
+        return False
+    try:
+        fd = handoff.duplicate()
+    except OSError:
+        return False
+    try:
+        if not give(fd, upgrade_request(websocket.scope)):
+            return False
+    finally:
+        os.close(fd)  # the scene's process holds its own now
+    handoff.release()
+    return True
+
+
 @router.websocket("/scene")
 @router.websocket("/scene/")
 async def scene_socket(websocket: WebSocket) -> None:
@@ -289,6 +324,11 @@ async def scene_socket(websocket: WebSocket) -> None:
     if port is None:
         await websocket.close(code=CLOSE_NO_SCENE, reason="the scene is not running")
         return
+    service = websocket.app.state.service
+    if _hand_off(websocket, service):
+        service.scene_sockets["handed_off"] += 1
+        return
+    service.scene_sockets["proxied"] += 1
     offered = list(websocket.scope.get("subprotocols") or [])
     relay = _RelayLoop.of(websocket.app)
     try:
