@@ -2,8 +2,8 @@
 
 `embody serve` (the scene on, in its own process) runs as its own process; this test streams 200 frames/s and
 times every target on `/ws/robot`, while three scene clients in a third process connect through `/scene` at
-once and receive the whole scene (the meshes: about 1 MB each, relayed by the app's proxy), in `ROUNDS`
-rounds. On a shared machine the latency is never flat, so the bound compares like with like and ignores a
+once and receive the whole scene (the meshes: about 0.3 MB each, their sockets handed by the app to the
+scene's process), in `ROUNDS` rounds. On a shared machine the latency is never flat, so the bound compares like with like and ignores a
 single spike of the machine's own: the median over the rounds of the worst frame while they connect may exceed
 the median worst frame of equally long quiet stretches between the rounds by at most 5 ms.
 """
@@ -85,7 +85,10 @@ async def _stream(port: int) -> tuple[np.ndarray, np.ndarray]:
                    "ms against <= 1.8 ms quiet), not in the service's processing (latency_us ~0.3 ms), and clients "
                    "straight to Viser's port stalled too: CPU the 2 cores share during a connect. With the proxy "
                    "yielding every 64 KB: 3 of 4 runs on uvloop on a quiet host (23:22 UTC, 0 % steal; the failing "
-                   "one +5.63 ms)")
+                   "one +5.63 ms). With the sockets handed to the scene's process (no scene byte through the "
+                   "service's), 4 of 5 runs at 06:57-07:02 UTC, 2026-12-20 (the failing one +6.07 ms), the stall "
+                   "+6.55, +4.29, +4.70 and +0.80 ms in four more against +2.83, +16.40, +3.56 and +4.89 ms "
+                   "relayed: what remains is the CPU the scene's and the clients' processes take during a connect")
 def test_scene_clients_connecting_mid_stream_add_no_stall_over_5_ms():
     with service(viser=True) as port:
         path = _wait_scene(port)
