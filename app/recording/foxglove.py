@@ -37,6 +37,7 @@ from pathlib import Path
 from typing import Any, Final
 
 import numpy as np
+import pinocchio as pin
 
 from app.operator.angles import index
 from app.robots import workcell
@@ -141,21 +142,22 @@ def _rz(a: float) -> np.ndarray:
 def matrix_to_wxyz(r: np.ndarray) -> tuple[float, float, float, float]:
     """A rotation matrix as a unit quaternion (w, x, y, z), w >= 0 (Shepperd's method: the largest of the four
     computed from the diagonal, the rest from the off-diagonal terms)."""
-    m = np.asarray(r, dtype=float)
-    tr = m[0, 0] + m[1, 1] + m[2, 2]
+    # On Python floats: the recorder's writer calls this for every link of every /tf, and numpy's per-element
+    # indexing costs several times the arithmetic (the same IEEE operations either way).
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = np.asarray(r, dtype=float).tolist()
+    tr = m00 + m11 + m22
     if tr > 0.0:
-        s = 2.0 * np.sqrt(tr + 1.0)
-        q = (0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s)
-    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-        s = 2.0 * np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
-        q = ((m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s)
-    elif m[1, 1] > m[2, 2]:
-        s = 2.0 * np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
-        q = ((m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s)
+        s = 2.0 * math.sqrt(tr + 1.0)
+        w, x, y, z = 0.25 * s, (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s
+    elif m00 > m11 and m00 > m22:
+        s = 2.0 * math.sqrt(1.0 + m00 - m11 - m22)
+        w, x, y, z = (m21 - m12) / s, 0.25 * s, (m01 + m10) / s, (m02 + m20) / s
+    elif m11 > m22:
+        s = 2.0 * math.sqrt(1.0 + m11 - m00 - m22)
+        w, x, y, z = (m02 - m20) / s, (m01 + m10) / s, 0.25 * s, (m12 + m21) / s
     else:
-        s = 2.0 * np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
-        q = ((m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s)
-    w, x, y, z = (float(v) for v in q)
+        s = 2.0 * math.sqrt(1.0 + m22 - m00 - m11)
+        w, x, y, z = (m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s
     if w < 0:
         w, x, y, z = -w, -x, -y, -z
     n = (w * w + x * x + y * y + z * z) ** 0.5
@@ -166,6 +168,19 @@ def joint_rotation(angles_deg: np.ndarray, joint: str, x_sign: float) -> np.ndar
     """The rotation of a segment relative to its parent from its joint's Xsens angles (Euler ZXY)."""
     x, y, z = (np.deg2rad(float(angles_deg[index(f"{joint}_{a}")])) for a in "xyz")
     return _rz(z) @ _rx(x_sign * x) @ _ry(y)
+
+
+def euler_zxy_wxyz(x_deg: float, y_deg: float, z_deg: float, x_sign: float) -> tuple[float, float, float, float]:
+    """`joint_rotation`'s rotation as a unit quaternion (w, x, y, z), w >= 0, from the angles themselves: the
+    product of the three axis quaternions, Rz(z) Rx(x_sign x) Ry(y), on Python floats."""
+    hx, hy, hz = math.radians(x_sign * x_deg) / 2, math.radians(y_deg) / 2, math.radians(z_deg) / 2
+    cx, sx, cy, sy, cz, sz = math.cos(hx), math.sin(hx), math.cos(hy), math.sin(hy), math.cos(hz), math.sin(hz)
+    # (cz + sz k)(cx + sx i) = cz cx + cz sx i + sz sx j + sz cx k; then times (cy + sy j)
+    aw, ax, ay, az = cz * cx, cz * sx, sz * sx, sz * cx
+    w, x, y, z = aw * cy - ay * sy, ax * cy - az * sy, aw * sy + ay * cy, az * cy + ax * sy
+    if w < 0:
+        w, x, y, z = -w, -x, -y, -z
+    return (w, x, y, z)
 
 
 def _z_to(d: np.ndarray) -> tuple[float, float, float, float]:
@@ -269,6 +284,8 @@ class FoxgloveScene:
         self.kin = Kinematics(description)
         self.base = description.base_frame
         self.links = tuple(name for name in self.kin.link_frames if name != self.base)
+        self._link_ids = tuple((name, self.kin.model.getFrameId(name)) for name in self.links)
+        self._segment_angles = tuple(tuple(index(f"{seg.joint}_{a}") for a in "xyz") for seg in SEGMENTS)
         self.targets = tuple(targets)
         self.cell = cell
         self._drawn: set[str] = set()  # the workcell entities of the last scene message
@@ -287,15 +304,16 @@ class FoxgloveScene:
         (their rest pose until the first operator frame)."""
         out = []
         if q is not None:
-            for name, pose in self.kin.link_poses(np.asarray(q, dtype=float)).items():
-                if name != self.base:
-                    out.append(_transform(log_ns, self.base, name, pose.translation,
-                                          matrix_to_wxyz(pose.rotation)))
+            model, data = self.kin.model, self.kin.data
+            pin.framesForwardKinematics(model, data, np.asarray(q, dtype=float))
+            for name, fid in self._link_ids:
+                pose = data.oMf[fid]
+                out.append(_transform(log_ns, self.base, name, pose.translation, matrix_to_wxyz(pose.rotation)))
         out.append(_transform(log_ns, self.base, OPERATOR_FRAME, CHEST, ISB_TO_BASE_WXYZ))
-        angles = np.zeros(12) if angles_deg is None else np.asarray(angles_deg, dtype=float)
-        for seg in SEGMENTS:
+        angles = [0.0] * 12 if angles_deg is None else [float(a) for a in angles_deg]
+        for seg, (ix, iy, iz) in zip(SEGMENTS, self._segment_angles, strict=True):
             out.append(_transform(log_ns, seg.parent, seg.frame, seg.origin,
-                                  matrix_to_wxyz(joint_rotation(angles, seg.joint, seg.x_sign))))
+                                  euler_zxy_wxyz(angles[ix], angles[iy], angles[iz], seg.x_sign)))
         return {"transforms": out}
 
     def scene(self, log_ns: int) -> dict[str, Any]:

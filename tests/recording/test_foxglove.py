@@ -21,8 +21,12 @@ from app.recording.foxglove import (
     SCENE_UPDATE,
     SCHEMA_DIR,
     TABLE_COLOR,
+    SEGMENTS,
     FoxgloveScene,
+    euler_zxy_wxyz,
     foxglove_schema,
+    joint_rotation,
+    matrix_to_wxyz,
     target_boxes,
 )
 from app.recording.store import read_messages
@@ -93,6 +97,19 @@ def test_transforms_follow_the_schema_and_place_every_link_by_forward_kinematics
     del broken["transforms"][0]["rotation"]
     with pytest.raises(jsonschema.ValidationError):
         v.validate(broken)
+
+
+def test_each_segments_quaternion_is_its_joint_rotation(rng):
+    """/tf's operator segments take their quaternion straight from the Xsens angles: the same rotation as the
+    composed matrices, w >= 0, over every angle and both signs of x."""
+    for _ in range(500):
+        angles = rng.uniform(-180, 180, 12)
+        for seg in SEGMENTS:
+            for x_sign in (seg.x_sign, -seg.x_sign):
+                got = euler_zxy_wxyz(*(angles[index(f"{seg.joint}_{a}")] for a in "xyz"), x_sign)
+                np.testing.assert_allclose(got, matrix_to_wxyz(joint_rotation(angles, seg.joint, x_sign)),
+                                           atol=1e-12)
+                assert got[0] >= 0 and abs(np.linalg.norm(got) - 1) < 1e-12
 
 
 def _hand_end(scene, angles) -> np.ndarray:
