@@ -4,7 +4,7 @@ A browser opens the scene's WebSocket on the app's port (`/scene`); once the ser
 rule), it gives the connection itself to this process: the socket's file descriptor, passed over a Unix datagram
 socket (`SCM_RIGHTS`) with the browser's upgrade request (`app/api/routes/scene_proxy.py`, `ConsoleHost.hand_off`).
 Here the request is replayed to Viser on loopback and from then on bytes go both ways unread: Viser answers the
-browser's handshake itself, and every message of the scene (about 0.3 MB for a browser that connects, then its
+browser's handshake itself, and every message of the scene (0.3-1.1 MB for a browser that connects, then its
 updates) goes from this process to the browser without passing through the service's process, where the control
 path runs. One thread, one event loop, two pumps per browser.
 

@@ -6,7 +6,7 @@ the token rule of `app/api/token_gate.py` guards it like every other route. The 
 compressed it. The client derives its socket's URL from the page's (`/scene/` -> `ws://host/scene`), so both
 `/scene` and `/scene/` accept it.
 
-The service's event loop is the control path's, and a browser that connects is sent the whole scene (about 0.3 MB)
+The service's event loop is the control path's, and a browser that connects is sent the whole scene (0.3-1.1 MB)
 at once, then every update. So a socket that passed the token rule is handed to the scene's process whole
 (`_hand_off`): its descriptor goes over a Unix socket with its upgrade request (app/api/socket_handoff.py takes it
 from uvicorn, app/console/socket_splice.py splices it to Viser there), and from then on no byte of it passes
