@@ -43,6 +43,7 @@ from app.console.protocol import (
 )
 from app.core.paths import ROOT
 from app.core.thread_priority import followed
+from app.teleop.cpu_pin import starting_on
 from app.teleop.service import TeleopService
 
 log = logging.getLogger("embody.console")
@@ -72,7 +73,8 @@ class ConsoleHost:
             args += ["--handoff-fd", str(handoff_theirs.fileno())]
             fds.append(handoff_theirs.fileno())
         self._handoff_lock = threading.Lock()
-        with theirs:
+        # Off the pinned loop's CPU (`--cpu`), which a spinning loop would otherwise share with every render
+        with theirs, starting_on(service.other_cpus):
             self.process = subprocess.Popen(args, pass_fds=fds, cwd=ROOT)
         if handoff_theirs is not None:
             handoff_theirs.close()

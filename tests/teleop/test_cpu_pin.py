@@ -51,6 +51,27 @@ def test_the_loop_is_pinned_and_a_training_process_runs_on_the_other_cpus(make_s
         assert seen == others
 
 
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs two CPUs to tell the loop's from the others")
+def test_the_scenes_process_and_its_threads_run_on_the_other_cpus(make_server):
+    pytest.importorskip("viser")
+    allowed = os.sched_getaffinity(0)
+    cpu = max(allowed)
+    others = allowed - {cpu}
+    with make_server(cpu=cpu, viser=True, viser_port=0) as live:
+        console = live.app.state.console
+        assert console.ready.wait(60), "the scene's process never answered"
+        pid = console.process.pid
+        threads = os.listdir(f"/proc/{pid}/task")
+        assert len(threads) > 1  # Viser's server and the stats thread are up: each started after the process did
+        assert {tid: os.sched_getaffinity(int(tid)) for tid in threads} == {tid: others for tid in threads}
+
+        async def loop_affinity() -> set[int]:
+            return os.sched_getaffinity(0)
+
+        # starting it gave the loop's thread back its pin
+        assert asyncio.run_coroutine_threadsafe(loop_affinity(), live.service._loop).result(10) == {cpu}
+
+
 def test_a_training_process_runs_only_on_cpu_time_nothing_else_wants(make_server):
     with make_server() as live:
         service = live.service
