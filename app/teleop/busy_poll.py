@@ -19,6 +19,13 @@ given `rehearse` (the service's `TeleopService.rehearse`, with the prewarm on), 
 `rehearse_every_s` while it spins, and the frame, whenever it comes, finds the hot path warm. A frame that arrives
 during a rehearsal waits for it (a warm rehearsal takes tens of us); the period keeps that rare.
 
+The spin needs a CPU to itself and leaves the others to everything else. Given `pause` (the service passes one
+on a machine of two CPUs or fewer: "a training job is running"), the poller does not spin while it says so and
+the loop blocks between frames as without `--busy-poll` (the prewarm, if on, rehearses once per gap meanwhile):
+with the spin on one CPU and a retrain on the other nothing is left for the client, the scene or the OS, and the
+2-core VM of bench/RESULTS.md then stalls a waking process for ~100 ms now and then (bench/results/latency.notes.md,
+2026-12-22; the same with no service at all).
+
 Off by default: a laptop running the demo should not keep a core busy. Real-time deployments do the same at the
 OS level (C-states off, the `performance` governor, `isolcpus`); this is the part a process can do for itself,
 with no privileges.
@@ -43,27 +50,36 @@ IDLE_CHECK_S: Final[float] = 0.01
 REHEARSE_EVERY_S: Final[float] = 0.0005
 #: Loop iterations between two reads of the stream's recency.
 BATCH: Final[int] = 1000
+#: The fewest CPUs on which the spin goes on while a training job runs: one for the loop, one for the job, one
+#: for everything else (the service passes a `pause` below that).
+MIN_CPUS_TO_SPIN_BESIDE_TRAINING: Final[int] = 3
 
 
 class BusyPoller:
-    """Keeps the event loop spinning while `last_frame()` (a `time.perf_counter()` value or None) is recent,
-    calling `rehearse()` (returns whether it ran) every `rehearse_every_s` meanwhile when given."""
+    """Keeps the event loop spinning while `last_frame()` (a `time.perf_counter()` value or None) is recent and
+    `pause()` (when given) is false, calling `rehearse()` (returns whether it ran) every `rehearse_every_s`
+    meanwhile when given."""
 
     def __init__(self, last_frame: Callable[[], float | None], hold_s: float = HOLD_S,
-                 rehearse: Callable[[], bool] | None = None, rehearse_every_s: float = REHEARSE_EVERY_S) -> None:
+                 rehearse: Callable[[], bool] | None = None, rehearse_every_s: float = REHEARSE_EVERY_S,
+                 pause: Callable[[], bool] | None = None) -> None:
         self.last_frame = last_frame
         self.hold_s = hold_s
         self.rehearse = rehearse
         self.rehearse_every_s = rehearse_every_s
+        self.pause = pause
         self.spins = 0  # loop iterations spent spinning (for tests and the health view)
         self.rehearsals = 0
         self.spinning = False
+        self.paused = False  # frames are streaming but `pause()` holds the spin off
         self._rehearsal_due = 0.0  # perf_counter s
 
     async def run(self) -> None:
         while True:
             last = self.last_frame()
-            if last is not None and time.perf_counter() - last < self.hold_s:
+            streaming = last is not None and time.perf_counter() - last < self.hold_s
+            self.paused = streaming and self.pause is not None and self.pause()
+            if streaming and not self.paused:
                 self.spinning = True
                 await self._spin()
                 self.spins += BATCH
@@ -81,4 +97,4 @@ class BusyPoller:
                 self._rehearsal_due = clock() + every
 
     def public(self) -> dict[str, bool | int]:
-        return {"spinning": self.spinning, "rehearsals": self.rehearsals}
+        return {"spinning": self.spinning, "rehearsals": self.rehearsals, "paused": self.paused}

@@ -30,9 +30,9 @@ from app.robots.fast_kinematics import ToolPoseKernel
 from app.robots.kinematics import Kinematics
 from app.robots.safety import SafetyConfig, SafetyFilter
 from app.robots.workcell import Scene, default_scene, load_scene, save_scene
-from app.teleop.busy_poll import BusyPoller
+from app.teleop.busy_poll import MIN_CPUS_TO_SPIN_BESIDE_TRAINING, BusyPoller
 from app.teleop.calibration import Calibrations
-from app.teleop.cpu_pin import pin_loop_thread
+from app.teleop.cpu_pin import pin_loop_thread, usable_cpus
 from app.teleop.demonstration import DemonstrationSession
 from app.teleop.hub import Hub
 from app.teleop.live_state import LiveState, Snapshot
@@ -160,6 +160,7 @@ class TeleopService:
     async def start(self) -> None:
         self._loop = asyncio.get_running_loop()
         self._loop_thread = threading.get_ident()
+        cpus = usable_cpus()  # before the pin below
         if self.settings.cpu is not None:  # first: the threads started below inherit the pin
             self.other_cpus = pin_loop_thread(self.settings.cpu)
             self.training.cpus = self.other_cpus
@@ -174,8 +175,11 @@ class TeleopService:
             log.warning("no model at %s: targets are refused until one is activated", path)
         self._watchdog_task = asyncio.create_task(self._watchdog_loop(), name="embody-watchdog")
         if self.settings.busy_poll:  # with the prewarm, the spin rehearses too
+            # with no CPU to spare, the spin stops while a training job runs (app/teleop/busy_poll.py)
+            pause = (lambda: self.training.running() > 0) if cpus < MIN_CPUS_TO_SPIN_BESIDE_TRAINING else None
             poller = self.busy_poller = BusyPoller(lambda: self.live.source.last_frame_t,
-                                                   rehearse=self.rehearse if self.settings.prewarm else None)
+                                                   rehearse=self.rehearse if self.settings.prewarm else None,
+                                                   pause=pause)
             self._busy_task = asyncio.create_task(poller.run(), name="embody-busy-poll")
         if self.settings.prewarm:
             standby = None if self.busy_poller is None else (lambda: poller.spinning)

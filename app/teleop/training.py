@@ -284,6 +284,10 @@ class TrainingManager:
                 run.signal()
         return job
 
+    def running(self) -> int:
+        """How many jobs' processes are running now (started, not yet ended and released)."""
+        return len(self._runs)
+
     def pid(self, job_id: str) -> int | None:
         return self._pids.get(job_id)
 

@@ -6,9 +6,11 @@ import asyncio
 import time
 
 import httpx
+import pytest
 import websockets
 
-from app.teleop.busy_poll import BusyPoller
+from app.teleop.busy_poll import MIN_CPUS_TO_SPIN_BESIDE_TRAINING, BusyPoller
+from app.teleop.cpu_pin import usable_cpus
 from tests.teleop.helpers import frame, recv_json, recv_until, wave
 
 
@@ -33,6 +35,27 @@ def test_the_poller_spins_while_frames_are_recent_and_blocks_after_the_hold():
     assert idle == 0 and after == 0
     assert streaming >= 1000  # thousands of loop iterations in 0.1 s: the loop never blocked
     assert switched
+
+
+def test_the_poller_does_not_spin_while_paused_and_spins_again_after():
+    async def scenario() -> tuple[int, bool, int, bool]:
+        last: list[float | None] = [None]
+        pause = [True]
+        poller = BusyPoller(lambda: last[0], hold_s=5.0, pause=lambda: pause[0])
+        task = asyncio.create_task(poller.run())
+        last[0] = time.perf_counter()
+        await asyncio.sleep(0.1)
+        paused_spins, paused = poller.spins, poller.paused and not poller.spinning
+        pause[0] = False
+        await asyncio.sleep(0.1)
+        resumed = poller.spins - paused_spins
+        spinning = poller.spinning and not poller.paused
+        task.cancel()
+        return paused_spins, paused, resumed, spinning
+
+    paused_spins, paused, resumed, spinning = asyncio.run(scenario())
+    assert paused_spins == 0 and paused  # frames recent, but held off: the loop blocked
+    assert resumed >= 1000 and spinning
 
 
 def test_the_spin_rehearses_at_its_period_and_only_while_spinning():
@@ -78,7 +101,8 @@ def test_without_rehearse_the_spin_rehearses_nothing():
 
 def test_a_busy_polling_server_serves_frames_holds_on_the_watchdog_and_reports_it(make_server):
     with make_server(busy_poll=True) as live:
-        assert httpx.get(f"{live.http_url}/api/health").json()["busy_poll"] == {"spinning": False, "rehearsals": 0}
+        assert httpx.get(f"{live.http_url}/api/health").json()["busy_poll"] == {
+            "spinning": False, "rehearsals": 0, "paused": False}
 
         async def scenario():
             async with websockets.connect(live.robot_url) as robot, websockets.connect(live.operator_url) as op:
@@ -118,3 +142,41 @@ def test_serve_has_the_flag_and_the_setting_defaults_off():
     register(parser.add_subparsers())
     assert parser.parse_args(["serve", "--busy-poll"]).busy_poll is True
     assert parser.parse_args(["serve"]).busy_poll is None  # the setting (or EMBODY_BUSY_POLL) decides
+
+
+@pytest.mark.skipif(usable_cpus() >= MIN_CPUS_TO_SPIN_BESIDE_TRAINING, reason="the pause is for machines of 1-2 CPUs")
+def test_on_two_cpus_the_spin_pauses_while_a_retrain_runs_and_frames_still_flow(make_server):
+    with make_server(busy_poll=True) as live:
+        service = live.service
+
+        async def stream(op, robot, first: int, n: int) -> list[int]:
+            seqs = []
+            for seq in range(first, first + n):
+                await op.send(frame(seq, wave(seq)))
+                await asyncio.sleep(0.005)
+            while len(seqs) < n:
+                msg = await recv_json(robot)
+                if msg["type"] == "target":
+                    seqs.append(msg["seq"])
+            return seqs
+
+        async def scenario():
+            async with websockets.connect(live.robot_url) as robot, websockets.connect(live.operator_url) as op:
+                await recv_json(op)
+                before = await stream(op, robot, 0, 20)
+                spun = service.busy_poller.spinning
+                job = await asyncio.to_thread(service.training.start, {
+                    "kind": "mapper", "base_bundle": str(service.active.path), "recordings": [],
+                    "include_base_pairs": True, "steps": 200_000, "seed": 0})
+                during = await stream(op, robot, 20, 40)
+                health = (await asyncio.to_thread(httpx.get, f"{live.http_url}/api/health")).json()["busy_poll"]
+                spins = service.busy_poller.spins
+                more = await stream(op, robot, 60, 20)
+                held = service.busy_poller.spins == spins
+                await asyncio.to_thread(service.training.cancel, job.id)
+                return before, spun, during + more, health, held
+
+        before, spun, during, health, held = asyncio.run(asyncio.wait_for(scenario(), 120))
+        assert before == list(range(20)) and spun  # streaming, no retrain: it spins
+        assert during == list(range(20, 80))  # every frame served while it holds the spin off
+        assert health["paused"] is True and health["spinning"] is False and held
