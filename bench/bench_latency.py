@@ -259,7 +259,10 @@ def run(quick: bool = False) -> str:
             time.sleep(3.0)  # let the training process get going
             results[arm + "200_train"] = asyncio.run(measure(ports[arm], 200, train_s))
             state = httpx.get(f"http://127.0.0.1:{ports[arm]}/api/training/{job}").json()
-            results[arm + "200_train_state"] = f"{state['state']}, step {state['step']}"
+            poll = httpx.get(f"http://127.0.0.1:{ports[arm]}/api/health").json().get("busy_poll") or {}
+            # on two CPUs or fewer the spin pauses while a job runs (app/teleop/busy_poll.py): say so
+            paused = ", the spin paused" if poll.get("paused") else ""
+            results[arm + "200_train_state"] = f"{state['state']}, step {state['step']}{paused}"
             httpx.delete(f"http://127.0.0.1:{ports[arm]}/api/training/{job}")
             after_busy()
     with relay(compression=True) as rport, service(env={"EMBODY_WS_COMPRESSION": "true"}) as sport:
