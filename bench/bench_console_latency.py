@@ -54,10 +54,15 @@ def _wait_scene(port: int, timeout: float = 120.0) -> None:
 
 
 def _scene(port: int) -> str:
-    scene = httpx.get(f"http://127.0.0.1:{port}/api/health", timeout=5).json().get("scene") or {}
+    """The scene column: its rate and lag, and whether a busy-polling service's spin was paused (on two CPUs or
+    fewer it pauses while a retrain runs or a browser here has the scene open: app/teleop/busy_poll.py)."""
+    health = httpx.get(f"http://127.0.0.1:{port}/api/health", timeout=5).json()
+    scene = health.get("scene") or {}
     if not scene:
         return "-"
-    return f"{scene['rate_hz']:.0f} Hz, lag p50 {scene['lag_ms_p50']:.0f} / max {scene['lag_ms_max']:.0f} ms"
+    paused = "; the spin paused" if (health.get("busy_poll") or {}).get("paused") else ""
+    return (f"{scene['rate_hz']:.0f} Hz, lag p50 {scene['lag_ms_p50']:.0f} / max {scene['lag_ms_max']:.0f} ms"
+            f"{paused}")
 
 
 class Browsers:

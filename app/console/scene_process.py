@@ -75,7 +75,7 @@ def main(conn: Any, robot: str, port: int, visual: str = "mesh", handoff: socket
     def report() -> None:
         while not stop.wait(STATS_PERIOD_S):
             stats = console.stats()
-            send(stats if splicer is None else stats._replace(browsers=splicer.open))
+            send(stats if splicer is None else stats._replace(browsers=splicer.open, local_browsers=splicer.local))
 
     threading.Thread(target=report, daemon=True, name="console-stats").start()
     try:

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import ipaddress
 import logging
 import socket
 import threading
@@ -43,6 +44,22 @@ def check_request(request: bytes) -> None:
         raise HandoffError("not a WebSocket upgrade")
 
 
+def is_loopback_peer(sock: socket.socket) -> bool:
+    """Whether `sock`'s peer is on this machine (a loopback address; False when it has none to tell)."""
+    try:
+        peer = sock.getpeername()
+    except OSError:
+        return False
+    if not isinstance(peer, tuple) or not peer:
+        return sock.family == socket.AF_UNIX
+    try:
+        address = ipaddress.ip_address(peer[0])
+    except ValueError:
+        return False
+    mapped = getattr(address, "ipv4_mapped", None)  # ::ffff:127.0.0.1 from a dual-stack socket
+    return (mapped or address).is_loopback
+
+
 async def _pump(reader: asyncio.StreamReader, writer: asyncio.StreamWriter,
                 counted: Callable[[int], None] | None = None) -> None:
     """Copy `reader` to `writer` until end of stream or an error on either, telling `counted` each chunk's size."""
@@ -62,6 +79,7 @@ class Splicer:
     def __init__(self, channel: socket.socket, port: int) -> None:
         self.channel, self.port = channel, port
         self.open = 0  # browsers spliced now
+        self.local = 0  # of those, the ones whose peer is a loopback address (a browser on this machine)
         self.spliced = 0  # since the start
         self.refused = 0  # handovers dropped (bad datagram, Viser unreachable)
         self.bytes_to_browsers = 0
@@ -114,8 +132,10 @@ class Splicer:
             log.warning("a handed-over scene socket was dropped: Viser is not reachable (%s)", exc)
             browser.close()
             return
+        local = is_loopback_peer(browser)
         b_reader, b_writer = await asyncio.open_connection(sock=browser)
         self.open += 1
+        self.local += local
         self.spliced += 1
         up_writer.write(request)
         # Either side's end ends both: a WebSocket has no use for half a connection (what was read is written
@@ -126,6 +146,7 @@ class Splicer:
             await asyncio.wait(pumps, return_when=asyncio.FIRST_COMPLETED)
         finally:
             self.open -= 1
+            self.local -= local
             for pump in pumps:
                 pump.cancel()
             for w in (b_writer, up_writer):
@@ -135,7 +156,7 @@ class Splicer:
         self.bytes_to_browsers += n
 
     def public(self) -> dict[str, int]:
-        return {"open": self.open, "spliced": self.spliced, "refused": self.refused,
+        return {"open": self.open, "local": self.local, "spliced": self.spliced, "refused": self.refused,
                 "bytes_to_browsers": self.bytes_to_browsers}
 
     async def _shutdown(self) -> None:

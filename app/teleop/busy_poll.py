@@ -20,11 +20,12 @@ given `rehearse` (the service's `TeleopService.rehearse`, with the prewarm on), 
 during a rehearsal waits for it (a warm rehearsal takes tens of us); the period keeps that rare.
 
 The spin needs a CPU to itself and leaves the others to everything else. Given `pause` (the service passes one
-on a machine of two CPUs or fewer: "a training job is running"), the poller does not spin while it says so and
-the loop blocks between frames as without `--busy-poll` (the prewarm, if on, rehearses once per gap meanwhile):
-with the spin on one CPU and a retrain on the other nothing is left for the client, the scene or the OS, and the
-2-core VM of bench/RESULTS.md then stalls a waking process for ~100 ms now and then (bench/results/latency.notes.md,
-2026-12-22; the same with no service at all).
+on a machine of two CPUs or fewer: "a training job is running, or a browser on this machine has the scene open"),
+the poller does not spin while it says so and the loop blocks between frames as without `--busy-poll` (the
+prewarm, if on, rehearses once per gap meanwhile): with the spin on one CPU and a retrain or a rendering browser on
+the other nothing is left for the client, the scene or the OS, and the 2-core VM of bench/RESULTS.md then stalls a
+waking process for ~100 ms now and then (bench/results/latency.notes.md, 2026-12-22; the same with no service at
+all).
 
 Off by default: a laptop running the demo should not keep a core busy. Real-time deployments do the same at the
 OS level (C-states off, the `performance` governor, `isolcpus`); this is the part a process can do for itself,
@@ -50,9 +51,9 @@ IDLE_CHECK_S: Final[float] = 0.01
 REHEARSE_EVERY_S: Final[float] = 0.0005
 #: Loop iterations between two reads of the stream's recency.
 BATCH: Final[int] = 1000
-#: The fewest CPUs on which the spin goes on while a training job runs: one for the loop, one for the job, one
-#: for everything else (the service passes a `pause` below that).
-MIN_CPUS_TO_SPIN_BESIDE_TRAINING: Final[int] = 3
+#: The fewest CPUs on which the spin goes on while a training job runs or a browser renders the scene on the same
+#: machine: one for the loop, one for that load, one for everything else (the service passes a `pause` below it).
+MIN_CPUS_TO_SPIN_BESIDE_LOAD: Final[int] = 3
 
 
 class BusyPoller:

@@ -30,7 +30,7 @@ from app.robots.fast_kinematics import ToolPoseKernel
 from app.robots.kinematics import Kinematics
 from app.robots.safety import SafetyConfig, SafetyFilter
 from app.robots.workcell import Scene, default_scene, load_scene, save_scene
-from app.teleop.busy_poll import MIN_CPUS_TO_SPIN_BESIDE_TRAINING, BusyPoller
+from app.teleop.busy_poll import MIN_CPUS_TO_SPIN_BESIDE_LOAD, BusyPoller
 from app.teleop.calibration import Calibrations
 from app.teleop.cpu_pin import pin_loop_thread, usable_cpus
 from app.teleop.demonstration import DemonstrationSession
@@ -175,8 +175,9 @@ class TeleopService:
             log.warning("no model at %s: targets are refused until one is activated", path)
         self._watchdog_task = asyncio.create_task(self._watchdog_loop(), name="embody-watchdog")
         if self.settings.busy_poll:  # with the prewarm, the spin rehearses too
-            # with no CPU to spare, the spin stops while a training job runs (app/teleop/busy_poll.py)
-            pause = (lambda: self.training.running() > 0) if cpus < MIN_CPUS_TO_SPIN_BESIDE_TRAINING else None
+            # with no CPU to spare, the spin stops while a training job runs or a browser here renders the scene
+            # (app/teleop/busy_poll.py)
+            pause = self._no_cpu_to_spin if cpus < MIN_CPUS_TO_SPIN_BESIDE_LOAD else None
             poller = self.busy_poller = BusyPoller(lambda: self.live.source.last_frame_t,
                                                    rehearse=self.rehearse if self.settings.prewarm else None,
                                                    pause=pause)
@@ -185,6 +186,10 @@ class TeleopService:
             standby = None if self.busy_poller is None else (lambda: poller.spinning)
             self.prewarmer = Prewarmer(self.live.source.times, self.rehearse, standby=standby)
             self._prewarm_task = asyncio.create_task(self.prewarmer.run(), name="embody-prewarm")
+
+    def _no_cpu_to_spin(self) -> bool:
+        """A training job runs, or a browser on this machine has the scene open (the scene's last report)."""
+        return self.training.running() > 0 or bool((self.scene_stats or {}).get("local_browsers"))
 
     @property
     def event_loop_name(self) -> str | None:

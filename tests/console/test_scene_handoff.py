@@ -64,7 +64,10 @@ def test_the_scene_counts_the_browsers_it_serves(console):
 
     from bench.scene_readers import SUBPROTOCOL
 
-    async def scenario() -> tuple[int, int]:
+    def seen(h: dict) -> tuple[int, int]:
+        return h["scene"]["browsers"], h["scene"]["local_browsers"]
+
+    async def scenario() -> tuple[tuple[int, int], tuple[int, int]]:
         async with connect(url, subprotocols=[SUBPROTOCOL], max_size=None) as a, \
                 connect(url, subprotocols=[SUBPROTOCOL], max_size=None) as b:
             assert a.subprotocol == b.subprotocol == SUBPROTOCOL  # Viser's own answer to the handshake
@@ -72,9 +75,9 @@ def test_the_scene_counts_the_browsers_it_serves(console):
             await b.recv()
             during = await asyncio.to_thread(_wait, console, lambda h: (h["scene"] or {}).get("browsers") == 2, 10)
         after = await asyncio.to_thread(_wait, console, lambda h: (h["scene"] or {}).get("browsers") == 0, 10)
-        return during["scene"]["browsers"], after["scene"]["browsers"]
+        return seen(during), seen(after)
 
-    assert asyncio.run(scenario()) == (2, 0)
+    assert asyncio.run(scenario()) == ((2, 2), (0, 0))  # both from loopback: browsers on this machine
 
 
 @pytest.mark.parametrize("console", [{"scene_handoff": False}], indirect=True)

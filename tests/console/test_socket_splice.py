@@ -10,7 +10,7 @@ import time
 
 import pytest
 
-from app.console.socket_splice import HandoffError, Splicer, check_request
+from app.console.socket_splice import HandoffError, Splicer, check_request, is_loopback_peer
 
 REQUEST = (b"GET / HTTP/1.1\r\nHost: 127.0.0.1\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
            b"Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n\r\n")
@@ -97,11 +97,34 @@ def test_a_handed_over_socket_is_spliced_to_the_upstream_both_ways(splice):
     browser.sendall(b"\x81\x05hello")  # the browser's bytes reach the upstream unread
     assert _wait(lambda: upstream.conns and _peek(upstream.conns[0]) == b"\x81\x05hello")
     assert splicer.public()["open"] == 1 and splicer.public()["bytes_to_browsers"] == len(reply)
+    assert splicer.public()["local"] == 1  # its peer is on loopback: a browser on this machine
     upstream.conns[0].close()  # Viser ends the socket: the browser sees the end
     browser.settimeout(10)
     assert browser.recv(1) == b""
-    assert _wait(lambda: splicer.public()["open"] == 0)
+    assert _wait(lambda: splicer.public()["open"] == 0 and splicer.public()["local"] == 0)
     browser.close()
+
+
+class _Peer:
+    """Stands in for a socket whose peer is `address` (a remote peer cannot be made on loopback)."""
+
+    family = socket.AF_INET6
+
+    def __init__(self, address: object) -> None:
+        self.address = address
+
+    def getpeername(self) -> object:
+        if isinstance(self.address, OSError):
+            raise self.address
+        return self.address
+
+
+@pytest.mark.parametrize(("peer", "local"), [
+    (("127.0.0.1", 5000), True), (("::1", 5000, 0, 0), True), (("::ffff:127.0.0.1", 5000, 0, 0), True),
+    (("192.0.2.7", 5000), False), (("2001:db8::7", 5000, 0, 0), False), (("::ffff:192.0.2.7", 5000, 0, 0), False),
+    (OSError("not connected"), False)])
+def test_a_peer_is_local_only_on_a_loopback_address(peer, local):
+    assert is_loopback_peer(_Peer(peer)) is local  # type: ignore[arg-type]
 
 
 def _peek(conn: socket.socket) -> bytes:

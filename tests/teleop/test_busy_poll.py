@@ -9,7 +9,7 @@ import httpx
 import pytest
 import websockets
 
-from app.teleop.busy_poll import MIN_CPUS_TO_SPIN_BESIDE_TRAINING, BusyPoller
+from app.teleop.busy_poll import MIN_CPUS_TO_SPIN_BESIDE_LOAD, BusyPoller
 from app.teleop.cpu_pin import usable_cpus
 from tests.teleop.helpers import frame, recv_json, recv_until, wave
 
@@ -144,7 +144,7 @@ def test_serve_has_the_flag_and_the_setting_defaults_off():
     assert parser.parse_args(["serve"]).busy_poll is None  # the setting (or EMBODY_BUSY_POLL) decides
 
 
-@pytest.mark.skipif(usable_cpus() >= MIN_CPUS_TO_SPIN_BESIDE_TRAINING, reason="the pause is for machines of 1-2 CPUs")
+@pytest.mark.skipif(usable_cpus() >= MIN_CPUS_TO_SPIN_BESIDE_LOAD, reason="the pause is for machines of 1-2 CPUs")
 def test_on_two_cpus_the_spin_pauses_while_a_retrain_runs_and_frames_still_flow(make_server):
     with make_server(busy_poll=True) as live:
         service = live.service
@@ -180,3 +180,25 @@ def test_on_two_cpus_the_spin_pauses_while_a_retrain_runs_and_frames_still_flow(
         assert before == list(range(20)) and spun  # streaming, no retrain: it spins
         assert during == list(range(20, 80))  # every frame served while it holds the spin off
         assert health["paused"] is True and health["spinning"] is False and held
+
+
+@pytest.mark.skipif(usable_cpus() >= MIN_CPUS_TO_SPIN_BESIDE_LOAD, reason="the pause is for machines of 1-2 CPUs")
+def test_on_two_cpus_the_spin_pauses_while_a_browser_on_this_machine_has_the_scene_open(make_server):
+    with make_server(busy_poll=True) as live:
+        service = live.service
+
+        async def scenario() -> list[tuple[bool, bool]]:
+            seen = []
+            async with websockets.connect(live.robot_url), websockets.connect(live.operator_url) as op:
+                await recv_json(op)
+                # the scene's reports as the console host stores them: none, a local browser, a remote one only
+                for stats in (None, {"browsers": 1, "local_browsers": 1}, {"browsers": 1, "local_browsers": 0}):
+                    service.scene_stats = stats
+                    for seq in range(len(seen) * 20, len(seen) * 20 + 20):
+                        await op.send(frame(seq, wave(seq)))
+                        await asyncio.sleep(0.005)
+                    seen.append((service.busy_poller.spinning, service.busy_poller.paused))
+            return seen
+
+        seen = asyncio.run(asyncio.wait_for(scenario(), 60))
+        assert seen == [(True, False), (False, True), (True, False)]
