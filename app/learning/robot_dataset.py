@@ -20,7 +20,6 @@ from __future__ import annotations
 import argparse
 import math
 import multiprocessing as mp
-import os
 import sys
 import time
 from dataclasses import dataclass, field
@@ -29,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from app.core.cpus import usable_cpus
 from app.core.errors import DatasetError
 from app.core.paths import data_dir
 from app.learning.dataset_io import load_dataset, save_dataset
@@ -154,10 +154,7 @@ def _trajectory(job: tuple[str, int, int, float]) -> tuple[int, np.ndarray, np.n
 # -- the whole set ---------------------------------------------------------------------------------------------------
 def _worker_count(workers: int, n: int) -> int:
     if workers <= 0:
-        try:
-            workers = len(os.sched_getaffinity(0))
-        except AttributeError:  # not on Linux
-            workers = os.cpu_count() or 1
+        workers = usable_cpus()
     return max(1, min(workers, n))
 
 

@@ -18,13 +18,6 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 
 
-def usable_cpus() -> int:
-    """How many CPUs the calling thread may run on (all of the machine's where the OS has no affinity)."""
-    if hasattr(os, "sched_getaffinity"):
-        return len(os.sched_getaffinity(0))
-    return os.cpu_count() or 1
-
-
 def pin_loop_thread(cpu: int) -> set[int]:
     """Pin the calling thread to `cpu` (the settings checked it is ours); returns the CPUs left for everything
     else: the ones this thread could use, less `cpu` (`{cpu}` on a 1-CPU machine)."""

@@ -20,6 +20,7 @@ import numpy as np
 import orjson
 
 from app.core.config import Settings
+from app.core.cpus import usable_cpus
 from app.core.realtime import Priority
 from app.recording.foxglove import Box
 from app.robots.collision_guard import CollisionConfig, make_guard
@@ -32,7 +33,7 @@ from app.robots.safety import SafetyConfig, SafetyFilter
 from app.robots.workcell import Scene, default_scene, load_scene, save_scene
 from app.teleop.busy_poll import MIN_CPUS_TO_SPIN_BESIDE_LOAD, BusyPoller
 from app.teleop.calibration import Calibrations
-from app.teleop.cpu_pin import pin_loop_thread, usable_cpus
+from app.teleop.cpu_pin import pin_loop_thread
 from app.teleop.demonstration import DemonstrationSession
 from app.teleop.hub import Hub
 from app.teleop.live_state import LiveState, Snapshot

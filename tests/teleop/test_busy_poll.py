@@ -9,8 +9,8 @@ import httpx
 import pytest
 import websockets
 
+from app.core.cpus import usable_cpus
 from app.teleop.busy_poll import MIN_CPUS_TO_SPIN_BESIDE_LOAD, BusyPoller
-from app.teleop.cpu_pin import usable_cpus
 from tests.teleop.helpers import frame, recv_json, recv_until, wave
 
 
