@@ -20,7 +20,7 @@ from app.api.token_gate import TokenGate
 from app.api.warm_up import warm_up
 from app.console.host import start_console
 from app.console.targets import TARGETS
-from app.core import thread_priority
+from app.core import sched_slice, thread_priority
 from app.core.config import Settings
 from app.core.heap import freeze_heap
 from app.core.paths import static_dir
@@ -43,6 +43,11 @@ def create_app(settings: Settings | None = None, driver: RobotDriver | None = No
             service.priority = raise_priority()
             thread_priority.grant(service.priority.policy, service.priority.value)  # its process's other threads
             log.info("control path priority: %s", service.priority)
+        if settings.control_slice_us:  # on the event loop's thread too; its followers' likewise
+            service.slice = sched_slice.request(settings.control_slice_us * 1000)
+            if service.slice.custom:
+                thread_priority.grant_slice(settings.control_slice_us * 1000)
+            log.debug("control path slice: %s", service.slice)
         await service.start()
         await warm_up(app, settings.api_token)  # what the first requests would build, before anyone streams
         console = None
@@ -70,6 +75,7 @@ def create_app(settings: Settings | None = None, driver: RobotDriver | None = No
             await service.stop()
             if settings.realtime:
                 thread_priority.revoke()
+            thread_priority.grant_slice(0)
 
     app = FastAPI(title="embody", version=__version__, lifespan=lifespan,
                   description="Teleoperate a redundant 7-DOF arm with a person's own arm. WebSockets: "

@@ -14,6 +14,10 @@ priority is granted (`grant`, called once the control path's thread got it) the 
 A thread that enters before the grant is raised by it; `revoke` (the service stopping) returns every follower to
 ordinary priority. Threads and processes the followers start begin at ordinary priority
 (`SCHED_RESET_ON_FORK`), as the control path's own children do.
+
+The same threads follow the control path's scheduler slice (`app.core.sched_slice`, asked for by default):
+`grant_slice(ns)` gives every follower, now and until `grant_slice(0)`, that slice, so a follower holding the
+interpreter's lock is not kept off a busy CPU any longer than the control path would be.
 """
 
 from __future__ import annotations
@@ -25,11 +29,14 @@ import threading
 from collections.abc import Callable, Iterator
 from typing import Any
 
+from app.core import sched_slice
+
 log = logging.getLogger("embody.realtime")
 
 _lock = threading.Lock()
 _granted: tuple[str, int] | None = None  # ("fifo", priority) or ("nice", value)
 _followers: dict[int, str] = {}  # native thread id -> thread name
+_slice_ns = 0  # the followers' scheduler slice; 0: the kernel's default
 
 
 def _apply(tid: int, granted: tuple[str, int] | None) -> None:
@@ -68,6 +75,18 @@ def revoke() -> None:
             _apply(tid, None)
 
 
+def grant_slice(slice_ns: int) -> None:
+    """Every follower, now and until `grant_slice(0)`, asks for a scheduler slice of `slice_ns` (0: back to the
+    kernel's default; `app.core.sched_slice`)."""
+    global _slice_ns
+    with _lock:
+        if slice_ns == _slice_ns:
+            return
+        _slice_ns = slice_ns
+        for tid in _followers:
+            sched_slice.request(slice_ns, tid)
+
+
 def followers() -> list[str]:
     """The names of the threads following the control path's priority now."""
     with _lock:
@@ -87,6 +106,8 @@ def following() -> Iterator[None]:
         _followers[tid] = threading.current_thread().name
         if _granted is not None:
             _apply(tid, _granted)
+        if _slice_ns:
+            sched_slice.request(_slice_ns, tid)
     if nested:  # the outer `following()` keeps and ends it
         yield
         return
@@ -97,6 +118,8 @@ def following() -> Iterator[None]:
             del _followers[tid]
             if _granted is not None:
                 _apply(tid, None)
+            if _slice_ns:
+                sched_slice.request(0, tid)
 
 
 def followed(target: Callable[..., Any]) -> Callable[..., None]:

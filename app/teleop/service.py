@@ -22,6 +22,7 @@ import orjson
 from app.core.config import Settings
 from app.core.cpus import usable_cpus
 from app.core.realtime import Priority
+from app.core.sched_slice import Slice
 from app.recording.foxglove import Box
 from app.robots.collision_guard import CollisionConfig, make_guard
 from app.robots.description import get_robot
@@ -131,6 +132,7 @@ class TeleopService:
         self.scene_handoff: Callable[[int, bytes], bool] | None = None
         self.scene_sockets = {"handed_off": 0, "proxied": 0}
         self.priority: Priority | None = None  # the control path's scheduling, when `realtime` raised it
+        self.slice: Slice | None = None  # the control path's scheduler slice, once its thread asked for one
         self.smoother = (OneEuroFilter(settings.one_euro_min_cutoff, settings.one_euro_beta)
                          if settings.smoothing == "one_euro" else None)
         self.counters = {"frames": 0, "targets": 0, "errors": 0, "held": 0}

@@ -34,6 +34,9 @@ def health(service: ServiceDep) -> dict:
         # --realtime: the control path's scheduling policy ({"policy": "fifo" | "nice" | "normal", ...})
         "realtime": None if service.priority is None else {**service.priority.public(),
                                                             "threads": thread_priority.followers()},
+        # the control path's scheduler slice (--control-slice-us; app/core/sched_slice.py): {"slice_us": what the
+        # kernel reports, "custom": whether it is the one asked for, "detail"}; None: none asked for
+        "control_slice": None if service.slice is None else service.slice.public(),
         # the control path's event loop: "uvloop" or "asyncio" (--event-loop)
         "event_loop": service.event_loop_name,
         # --busy-poll: None when off; else whether the loop spins now (frames within the last second) and the
