@@ -7,10 +7,12 @@ of a datagram pair that browsers' scene sockets come over, spliced to Viser by a
 the pipe closes (the service went away), keeping only the latest of each kind of message in the `SceneFeed`. Once
 a second it sends `SceneStats`. Clicks in the panel go back as `Command`s.
 
-The process runs at nice `SCENE_NICE`: on a machine whose cores it shares with the service, the scene's bursts
-(serialising the whole scene for each browser that connects, rendering) wait for the control path instead of
-delaying it; its steady work (30 renders/s) still gets the CPU it needs whenever the control path sleeps. Once
-the scene is built its objects are frozen out of the garbage collector's full collections (`freeze_heap`), each of
+The process runs at nice `SCENE_NICE` and under `SCHED_BATCH`: on a machine whose cores it shares with the
+service, the scene's bursts (serialising the whole scene for each browser that connects, rendering) wait for the
+control path instead of delaying it, and its threads waking (a browser's socket handed over, a snapshot from the
+pipe) never preempt the thread running, the control path's least of all (a batch thread waits for the running one
+to finish its slice); its steady work (30 renders/s) still gets the CPU it needs whenever the control path
+sleeps. Once the scene is built its objects are frozen out of the garbage collector's full collections (`freeze_heap`), each of
 which would otherwise pause the renders for one walk over every object the scene's libraries loaded.
 """
 
@@ -52,6 +54,11 @@ def main(conn: Any, robot: str, port: int, visual: str = "mesh", handoff: socket
         os.nice(SCENE_NICE)
     except OSError:  # (a larger nice value is always permitted; kept so the scene never fails to start)
         pass
+    if hasattr(os, "SCHED_BATCH"):  # before any thread starts: they all inherit it
+        try:
+            os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
+        except OSError:
+            pass
     lock = threading.Lock()
 
     def send(message: Any) -> None:
