@@ -89,6 +89,7 @@ def create_app(settings: Settings | None = None, driver: RobotDriver | None = No
     app.include_router(ws.router)
     app.include_router(scene_proxy.router)
     app.add_middleware(TokenGate, expected=lambda: service.settings.api_token)
+    app.add_middleware(scene_proxy.HandOffFirst)  # outside the gate: it applies the same rule itself
 
     static = static_dir()
     if (static / "index.html").exists():

@@ -69,6 +69,17 @@ def cookie_header(token: str, secure: bool = False) -> bytes:
     return (f"{TOKEN_COOKIE}={token}; Path=/; HttpOnly; SameSite=Strict" + ("; Secure" if secure else "")).encode()
 
 
+def _supplied(scope: Scope) -> tuple[str | None, str]:
+    raw = scope.get("headers") or []
+    return supplied_token(_Headers(raw), _Query(scope.get("query_string", b"")), _cookies(raw))
+
+
+def admits(scope: Scope, expected: str | None) -> bool:
+    """Whether the token rule lets this HTTP request or WebSocket handshake through (`expected`: the service's
+    token, None: nothing is gated)."""
+    return expected is None or is_open(scope.get("path", "")) or token_ok(expected, _supplied(scope)[0])
+
+
 class TokenGate:
     """`TokenGate(app, expected)`: `expected()` gives the service's API token (None: nothing is gated)."""
 
@@ -82,9 +93,8 @@ class TokenGate:
         if expected is None or is_open(scope.get("path", "")):
             await self.app(scope, receive, send)
             return
-        raw = scope.get("headers") or []
-        token, where = supplied_token(_Headers(raw), _Query(scope.get("query_string", b"")), _cookies(raw))
-        if not token_ok(expected, token):
+        token, where = _supplied(scope)
+        if not token_ok(expected, token):  # (`admits`, with where the token came from kept for the cookie)
             await (self._deny_http(send) if kind == "http" else self._deny_websocket(scope, receive, send))
             return
         if where != "query" or kind != "http":

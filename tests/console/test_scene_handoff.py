@@ -5,6 +5,7 @@ counts it, and where the handoff is off or the scene cannot take a socket, the s
 from __future__ import annotations
 
 import asyncio
+import os
 import time
 
 import httpx
@@ -102,3 +103,49 @@ def test_a_socket_the_scene_cannot_take_is_relayed_instead(console):
     # what the scene would have been given: the browser's upgrade, for Viser's root path, without the query
     assert offered[0].startswith(b"GET / HTTP/1.1\r\n") and offered[0].endswith(b"\r\n\r\n")
     assert b"sec-websocket-key: " in offered[0].lower()
+
+
+TOKEN = "s3cret-scene"
+
+
+@pytest.mark.parametrize("console", [{"api_token": TOKEN}], indirect=True)
+def test_with_a_token_the_scene_socket_is_handed_off_only_with_the_token(console):
+    import websockets
+    from websockets.asyncio.client import connect
+
+    from bench.scene_readers import SUBPROTOCOL, replay_done
+
+    url = console.http_url.replace("http", "ws") + "/scene"
+
+    async def whole(target: str, **kwargs) -> bool:
+        async with connect(target, subprotocols=[SUBPROTOCOL], max_size=None, **kwargs) as ws:
+            while True:
+                message = await asyncio.wait_for(ws.recv(), 10)
+                if isinstance(message, bytes) and replay_done(message):
+                    return True
+
+    async def scenario() -> list[int]:
+        refused = []
+        for target in (url, url + "/?token=wrong"):
+            with pytest.raises(websockets.InvalidStatus) as caught:
+                await whole(target)
+            refused.append(caught.value.response.status_code)
+        assert await whole(url + f"?token={TOKEN}")
+        assert await whole(url + "/", additional_headers={"Authorization": f"Bearer {TOKEN}"})
+        assert await whole(url, additional_headers={"Cookie": f"embody_token={TOKEN}"})
+        return refused
+
+    assert asyncio.run(scenario()) == [401, 401]
+    assert _health(console)["scene_sockets"] == {"handed_off": 3, "proxied": 0}
+
+
+@pytest.mark.skipif(not hasattr(os, "SCHED_BATCH"), reason="SCHED_BATCH is Linux's")
+def test_the_scenes_process_runs_every_thread_at_batch_policy_and_a_lower_priority(console):
+    from app.console.scene_process import SCENE_NICE
+
+    pid = console.app.state.console.process.pid
+    threads = [int(tid) for tid in os.listdir(f"/proc/{pid}/task")]
+    assert len(threads) > 2  # Viser's server, the renders, the splicer, the stats: each inherits the policy
+    assert {tid: os.sched_getscheduler(tid) for tid in threads} == dict.fromkeys(threads, os.SCHED_BATCH)
+    own = os.getpriority(os.PRIO_PROCESS, 0)
+    assert {os.getpriority(os.PRIO_PROCESS, tid) for tid in threads} == {min(own + SCENE_NICE, 19)}

@@ -10,7 +10,8 @@ The service's event loop is the control path's, and a browser that connects is s
 at once, then every update. So a socket that passed the token rule is handed to the scene's process whole
 (`_hand_off`): its descriptor goes over a Unix socket with its upgrade request (app/api/socket_handoff.py takes it
 from uvicorn, app/console/socket_splice.py splices it to Viser there), and from then on no byte of it passes
-through this process. Where that cannot be (no descriptor passing, `--no-scene-handoff`, a server without the
+through this process; `HandOffFirst`, the app's outermost middleware, does that before the app's routing runs.
+Where that cannot be (no descriptor passing, `--no-scene-handoff`, a server without the
 extension, the scene's process not taking it) the socket is relayed here, message by message in both
 directions, with the subprotocol the browser offered (Viser's version check) and no compression; the scene's side
 of every relayed socket lives on the relay's own thread and event loop (`_RelayLoop`, one per app): connecting to
@@ -38,12 +39,14 @@ from fastapi.responses import RedirectResponse, Response
 from starlette.websockets import WebSocketDisconnect
 
 from app.api.socket_handoff import HANDOFF
+from app.api.token_gate import admits
 from app.core.thread_priority import followed
 
 log = logging.getLogger("embody.scene")
 router = APIRouter(include_in_schema=False)
 
 SCENE_PATH = "/scene/"
+SCENE_SOCKET_PATHS = ("/scene", "/scene/")  # the scene's WebSocket, as Viser's client derives it from the page
 CLOSE_NO_SCENE = 1013  # try again later: the scene's process is not (yet) running
 #: Responses kept in memory per (path, gzip): Viser's client is a single page; a few entries cover it.
 CACHE_ENTRIES = 16
@@ -296,11 +299,11 @@ def upgrade_request(scope: dict[str, Any]) -> bytes:
     return b"\r\n".join(head) + b"\r\n\r\n"
 
 
-def _hand_off(websocket: WebSocket, service: Any) -> bool:
+def _hand_off(scope: dict[str, Any], service: Any) -> bool:
     """Give the browser's connection to the scene's process (app/console/socket_splice.py), when both this
     server (app/api/socket_handoff.py) and the scene can: Viser then answers the handshake and sends the scene
     from there, and no byte of it passes through this process. False: proxy it here instead (nothing was sent)."""
-    handoff = (websocket.scope.get("extensions") or {}).get(HANDOFF)
+    handoff = (scope.get("extensions") or {}).get(HANDOFF)
     give = service.scene_handoff
     if handoff is None or give is None:
         return False
@@ -309,12 +312,36 @@ def _hand_off(websocket: WebSocket, service: Any) -> bool:
     except OSError:
         return False
     try:
-        if not give(fd, upgrade_request(websocket.scope)):
+        if not give(fd, upgrade_request(scope)):
             return False
     finally:
         os.close(fd)  # the scene's process holds its own now
     handoff.release()
     return True
+
+
+class HandOffFirst:
+    """The scene's sockets handed to the scene's process before the app's routing runs (ASGI middleware).
+
+    The handshake of every socket arrives on the service's event loop, the control path's, and three browsers
+    connecting at once would hold it for the app's whole stack three times over (the token gate, the router
+    matching every route, the route's session) before each handoff. This middleware, the app's outermost, takes
+    a WebSocket handshake for `/scene` or `/scene/` that the token rule admits (`token_gate.admits`, the rule's
+    one definition) and hands it off (`_hand_off`) right there. Everything else, and a scene socket it cannot
+    hand off (the scene not running, no descriptor passing, the scene's process not taking it, a wrong token),
+    goes on through the app, whose gate refuses a wrong token and whose route relays the rest."""
+
+    def __init__(self, app: Any) -> None:
+        self.app = app
+
+    async def __call__(self, scope: Any, receive: Any, send: Any) -> None:
+        if scope["type"] == "websocket" and scope.get("path") in SCENE_SOCKET_PATHS:
+            service = scope["app"].state.service
+            if service.console_port is not None and admits(scope, service.settings.api_token) \
+                    and _hand_off(scope, service):
+                service.scene_sockets["handed_off"] += 1
+                return
+        await self.app(scope, receive, send)
 
 
 @router.websocket("/scene")
@@ -325,10 +352,7 @@ async def scene_socket(websocket: WebSocket) -> None:
         await websocket.close(code=CLOSE_NO_SCENE, reason="the scene is not running")
         return
     service = websocket.app.state.service
-    if _hand_off(websocket, service):
-        service.scene_sockets["handed_off"] += 1
-        return
-    service.scene_sockets["proxied"] += 1
+    service.scene_sockets["proxied"] += 1  # (HandOffFirst hands off what it can before the route runs)
     offered = list(websocket.scope.get("subprotocols") or [])
     relay = _RelayLoop.of(websocket.app)
     try:
