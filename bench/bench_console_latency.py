@@ -6,7 +6,9 @@ and with three headless Chromium rendering `/scene/` (Debian's /usr/bin/chromium
 rows say so), a browser that connects and reloads the scene during the stream, a recording on, a retrain running,
 and all of them at once; the same with `--realtime` (the control path at SCHED_FIFO, and the measuring client
 raised the same way, as `embody replay --realtime` raises a source on the service's machine; one row with the
-client at ordinary priority beside it); `--busy-poll --cpu N` with the console on and one browser. The browsers
+client at ordinary priority beside it); the first target's rows, one browser and the reloading browser again with
+`--control-slice-us 0` (the control path at the kernel's own scheduler slice instead of the default's 0.2 ms,
+app/core/sched_slice.py); `--busy-poll --cpu N` with the console on and one browser. The browsers
 and the scene readers run in processes of their own (bench/scene_browsers.py, bench/scene_readers.py): nothing
 of theirs shares the measuring client's interpreter. Issue 14's first target has rows of its own at 200 Hz and at 1 kHz, beside the
 relay's and `--no-viser`'s at both rates: three scene clients that stay connected and read (bench/scene_readers.py,
@@ -216,6 +218,27 @@ def run(quick: bool = False) -> str:
                     port)
             httpx.post(f"http://127.0.0.1:{port}/api/recordings/{rec}/stop")
             httpx.delete(f"http://127.0.0.1:{port}/api/training/{job}")
+    # The same first target and browsers with the kernel's own scheduler slice for the control path, beside the
+    # default's short one (app/core/sched_slice.py)
+    with service(viser=True, env={"EMBODY_CONTROL_SLICE_US": "0"}) as port:
+        _wait_scene(port)
+        time.sleep(2.0)
+        rec = httpx.post(f"http://127.0.0.1:{port}/api/recordings", json={"name": "bench-slice"}).json()["id"]
+        job = _start_retrain(port)
+        time.sleep(3.0)
+        with Readers(port, 3):
+            for rate, tag in RATES.items():
+                row(f"service --control-slice-us 0 + scene, 3 reading scene clients, recording, retrain{tag}",
+                    _measure(port, seconds, rate), port)
+        httpx.delete(f"http://127.0.0.1:{port}/api/training/{job}")
+        httpx.post(f"http://127.0.0.1:{port}/api/recordings/{rec}/stop")
+        if have_browser:
+            with Browsers(port, 1):
+                row("service --control-slice-us 0 + scene, 1 headless browser", _measure(port, seconds), port)
+            with Browsers(port, 1, reload_every=1.5) as b:
+                result = _measure(port, seconds)
+            row(f"service --control-slice-us 0 + scene, a browser reloading the scene every 1.5 s ({b.reloads} "
+                "reloads)", result, port)
     pin_cpu = max(os.sched_getaffinity(0))
     with service(viser=True, env={"EMBODY_BUSY_POLL": "true", "EMBODY_CPU": str(pin_cpu)}) as port:
         _wait_scene(port)
