@@ -88,7 +88,10 @@ async def _stream(port: int) -> tuple[np.ndarray, np.ndarray]:
                    "one +5.63 ms). With the sockets handed to the scene's process (no scene byte through the "
                    "service's), 4 of 5 runs at 06:57-07:02 UTC, 2026-12-20 (the failing one +6.07 ms), the stall "
                    "+6.55, +4.29, +4.70 and +0.80 ms in four more against +2.83, +16.40, +3.56 and +4.89 ms "
-                   "relayed: what remains is the CPU the scene's and the clients' processes take during a connect")
+                   "relayed: what remains is the CPU the scene's and the clients' processes take during a connect. "
+                   "With the control path's short scheduler slice, the scene's process at SCHED_BATCH and the "
+                   "handoff before the app's routing, +1.06 to +2.31 ms in 5 runs on a quiet host (13:26 UTC, "
+                   "2026-12-22); not yet seen through CI runs on busier hosts, where it failed at +5.6 to +6.6 ms")
 def test_scene_clients_connecting_mid_stream_add_no_stall_over_5_ms():
     with service(viser=True) as port:
         path = _wait_scene(port)
