@@ -7,7 +7,7 @@ rows say so), a browser that connects and reloads the scene during the stream, a
 and all of them at once; the same with `--realtime` (the control path at SCHED_FIFO, and the measuring client
 raised the same way, as `embody replay --realtime` raises a source on the service's machine; one row with the
 client at ordinary priority beside it); the first target's rows, one browser and the reloading browser again with
-`--control-slice-us 0` (the control path at the kernel's own scheduler slice instead of the default's 0.2 ms,
+`--control-slice-us 0` (the control path at the kernel's own scheduler slice instead of the default's 0.5 ms,
 app/core/sched_slice.py); `--busy-poll --cpu N` with the console on and one browser. The browsers
 and the scene readers run in processes of their own (bench/scene_browsers.py, bench/scene_readers.py): nothing
 of theirs shares the measuring client's interpreter. Issue 14's first target has rows of its own at 200 Hz and at 1 kHz, beside the

@@ -84,7 +84,7 @@ class Settings(BaseSettings):
         False, description="raise the control path's thread to SCHED_FIFO (else nice -10) where the system permits "
         "it; refused: one warning, ordinary priority (app/core/realtime.py)")
     control_slice_us: int = Field(
-        200, ge=0, le=100_000, description="us: the scheduler slice the control path's threads ask for (Linux "
+        500, ge=0, le=100_000, description="us: the scheduler slice the control path's threads ask for (Linux "
         "6.12+, no privilege needed): a shorter one wakes them sooner on a busy CPU; 0: the kernel's default "
         "(app/core/sched_slice.py)")
     max_frame_rate_hz: float = Field(2000.0, gt=0, description="frames beyond this rate are refused (flood)")

@@ -8,6 +8,10 @@ thread's slice. That is what the control path does 200-1000 times a second, whil
 scene, the scene's own process or a retrain keep both CPUs of a small machine busy (the time the event loop's
 thread waits on the run queue, with and without: bench/results/console_latency.notes.md).
 
+The slice also bounds how long the thread runs before another runnable thread may take its CPU, so one shorter
+than the control path's work for a frame would cut frames in the middle; the default (`control_slice_us`)
+leaves a frame inside one slice.
+
 The thread's share of the CPU is unchanged (that is its nice value's), only when it gets it: unlike a real-time
 policy or a negative nice value this needs no capability, so the service asks for it by default
 (`control_slice_us`, 0: the kernel's default). The request keeps the thread's policy and nice value and sets

@@ -119,15 +119,17 @@ def _follow(fn):
 
 @needs_custom_slices
 def test_the_service_asks_for_its_slice_by_default_and_reports_it_in_health(tmp_path):
+    from app.core.config import Settings
     from tests.live import run_server, server_settings
     from tests.recording.bundles import ensure_bundle
 
+    default_us = Settings.model_fields["control_slice_us"].default
     ensure_bundle(tmp_path / "models")
     with run_server(server_settings(tmp_path)) as live:
         health = httpx.get(live.http_url + "/api/health").json()
-        assert health["control_slice"] == {"slice_us": 200.0, "custom": True, "detail": ""}
+        assert health["control_slice"] == {"slice_us": float(default_us), "custom": True, "detail": ""}
         driver = next(t for t in threading.enumerate() if t.name == "SimGen3-control")
-        assert sched_slice.current(driver.native_id).ns == 200_000  # the arm's thread follows it
-    assert sched_slice.current(driver.native_id).ns != 200_000 or not driver.is_alive()  # given back at the stop
+        assert sched_slice.current(driver.native_id).ns == default_us * 1000  # the arm's thread follows it
+    assert sched_slice.current(driver.native_id).ns != default_us * 1000 or not driver.is_alive()  # given back
     with run_server(server_settings(tmp_path, control_slice_us=0)) as live:
         assert httpx.get(live.http_url + "/api/health").json()["control_slice"] is None
