@@ -74,10 +74,18 @@ def _supplied(scope: Scope) -> tuple[str | None, str]:
     return supplied_token(_Headers(raw), _Query(scope.get("query_string", b"")), _cookies(raw))
 
 
+def _admission(scope: Scope, expected: str | None) -> tuple[bool, str | None, str]:
+    """The token rule for one HTTP request or WebSocket handshake (`expected`: the service's token, None: nothing
+    is gated): whether it may pass, the token it supplied and where from (None, "" when none was needed)."""
+    if expected is None or is_open(scope.get("path", "")):
+        return True, None, ""
+    token, where = _supplied(scope)
+    return token_ok(expected, token), token, where
+
+
 def admits(scope: Scope, expected: str | None) -> bool:
-    """Whether the token rule lets this HTTP request or WebSocket handshake through (`expected`: the service's
-    token, None: nothing is gated)."""
-    return expected is None or is_open(scope.get("path", "")) or token_ok(expected, _supplied(scope)[0])
+    """Whether the token rule lets this HTTP request or WebSocket handshake through."""
+    return _admission(scope, expected)[0]
 
 
 class TokenGate:
@@ -90,11 +98,8 @@ class TokenGate:
     async def __call__(self, scope: Scope, receive: Any, send: Any) -> None:
         kind = scope["type"]
         expected = self.expected() if kind in ("http", "websocket") else None
-        if expected is None or is_open(scope.get("path", "")):
-            await self.app(scope, receive, send)
-            return
-        token, where = _supplied(scope)
-        if not token_ok(expected, token):  # (`admits`, with where the token came from kept for the cookie)
+        admitted, token, where = _admission(scope, expected)
+        if not admitted:
             await (self._deny_http(send) if kind == "http" else self._deny_websocket(scope, receive, send))
             return
         if where != "query" or kind != "http":

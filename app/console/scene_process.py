@@ -12,8 +12,9 @@ service, the scene's bursts (serialising the whole scene for each browser that c
 control path instead of delaying it, and its threads waking (a browser's socket handed over, a snapshot from the
 pipe) never preempt the thread running, the control path's least of all (a batch thread waits for the running one
 to finish its slice); its steady work (30 renders/s) still gets the CPU it needs whenever the control path
-sleeps. Once the scene is built its objects are frozen out of the garbage collector's full collections (`freeze_heap`), each of
-which would otherwise pause the renders for one walk over every object the scene's libraries loaded.
+sleeps. Once the scene is built its objects are frozen out of the garbage collector's full collections
+(`freeze_heap`), each of which would otherwise pause the renders for one walk over every object the scene's
+libraries loaded.
 """
 
 from __future__ import annotations

@@ -24,6 +24,7 @@ left as it is.
 from __future__ import annotations
 
 import ctypes
+import functools
 import os
 import platform
 from dataclasses import dataclass
@@ -65,9 +66,13 @@ def _syscalls() -> tuple[int, int] | None:
     return _SYSCALLS.get(platform.machine())
 
 
+@functools.cache
+def _libc() -> ctypes.CDLL:
+    return ctypes.CDLL(None, use_errno=True)
+
+
 def _call(number: int, *args: int | ctypes._Pointer) -> int:
-    libc = ctypes.CDLL(None, use_errno=True)
-    if libc.syscall(number, *args) != 0:
+    if _libc().syscall(number, *args) != 0:
         return ctypes.get_errno()
     return 0
 

@@ -337,7 +337,7 @@ class HandOffFirst:
     async def __call__(self, scope: Any, receive: Any, send: Any) -> None:
         if scope["type"] == "websocket" and scope.get("path") in SCENE_SOCKET_PATHS:
             service = scope["app"].state.service
-            if service.console_port is not None and admits(scope, service.settings.api_token) \
+            if scene_port(scope["app"]) is not None and admits(scope, service.settings.api_token) \
                     and _hand_off(scope, service):
                 service.scene_sockets["handed_off"] += 1
                 return
