@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -43,7 +44,7 @@ def test_embody_experiment_reach_runs_one_trial_through_the_service_and_writes_i
     report and its JSON written. The closed loop runs in wall-clock time, so whether the tip passes through a
     surface within the time allowed depends on the machine's load (a touch came 19 s after its start once, a
     target was missed at 4.3 cm in another run); the closest approach does not, and is asserted for every
-    target (seen 1.9-5.3 cm over seeds 0-2)."""
+    target (seen 1.9-5.3 cm over seeds 0-2; a touch near the area's edge is farther from the centre)."""
     from app.cli import main
 
     out = tmp_path / "experiment"
@@ -54,7 +55,13 @@ def test_embody_experiment_reach_runs_one_trial_through_the_service_and_writes_i
     contacts = json.loads((out / "reach.json").read_text())["vae"]
     assert [c["target"] for c in contacts] == [t.name for t in TARGETS]
     assert all(c["participant"] == 1 for c in contacts), contacts
-    assert all(c["distance_cm"] < 6.0 for c in contacts), contacts  # at contact, or at the closest approach
+    # A miss's closest approach comes within 6 cm of the centre. A touch passed through the target's square area,
+    # anywhere in it: its distance (the tip's, at the first sample behind the surface) is within the area's
+    # half-diagonal of the centre, plus the tip's travel in one sample.
+    half_size = {t.name: t.half_size for t in TARGETS}
+    for c in contacts:
+        bound = 100 * math.hypot(half_size[c["target"]], half_size[c["target"]]) + 0.5 if c["touched"] else 6.0
+        assert c["distance_cm"] < bound, (bound, c)
     assert any(c["touched"] for c in contacts), contacts
     assert np.median([c["cosine"] for c in contacts]) > 0.8, contacts
     text = (out / "reach.md").read_text()
