@@ -20,13 +20,10 @@ from app.sources.replay import replay
 from app.sources.ws_client import OperatorClient, OperatorConnectError
 from app.sources.xsens_bridge import XsensBridge
 from app.sources.xsens_protocol import build_datagram, right_arm_items
+from tests.sources.replay_timing import NEVER_SKIP_S
 
 pytestmark = pytest.mark.timeout(120)
 
-# These tests check that the server handles every frame it is sent (safe, none lost), so the replay sends
-# every frame however late: a stall in this process (the server runs in it) must not turn into skipped frames.
-# Skipping late frames is the replay's own policy, tested in test_replay_and_bridge.py.
-_NEVER_SKIP = 60.0
 
 
 async def _collect_targets(url: str, into: list[dict], ready: asyncio.Event) -> None:
@@ -73,7 +70,7 @@ def test_bvh_from_another_skeleton_drives_the_robot_smoothly_within_limits(live_
 
     async def body():
         async with OperatorClient(live_server.operator_url, name="test bvh replay") as client:
-            summary = await replay(track, client, loop=True, max_loops=2, max_lag_s=_NEVER_SKIP)
+            summary = await replay(track, client, loop=True, max_loops=2, max_lag_s=NEVER_SKIP_S)
         return summary, client.stats
 
     (summary, stats), targets = asyncio.run(_with_robot_subscriber(live_server, body))
@@ -91,7 +88,7 @@ def test_mvnx_replay_reaches_the_robot(live_server, shared_data):
 
     async def body():
         async with OperatorClient(live_server.operator_url) as client:
-            return await replay(track, client, rate=2.0, max_lag_s=_NEVER_SKIP)
+            return await replay(track, client, rate=2.0, max_lag_s=NEVER_SKIP_S)
 
     summary, targets = asyncio.run(_with_robot_subscriber(live_server, body))
     assert summary.sent == len(track) and summary.server_errors == 0

@@ -14,10 +14,7 @@ from app.sources.track import MotionTrack
 from app.sources.ws_client import OperatorClient, OperatorConnectError
 from app.sources.xsens_bridge import XsensBridge
 from app.sources.xsens_protocol import build_datagram, right_arm_items
-
-# Tests that count frames sent, where skipping late frames is not the point, send every frame however late: a
-# stall in this process must not turn into skipped frames (the skip-late policy has its own test below).
-_NEVER_SKIP = 60.0
+from tests.sources.replay_timing import NEVER_SKIP_S
 
 
 def _track(n: int = 30, rate: float = 100.0) -> MotionTrack:
@@ -81,7 +78,7 @@ def test_frames_outside_the_contract_are_refused_before_sending(operator_server)
 
     async def go():
         async with OperatorClient(operator_server.url) as client:
-            s = await replay(bad, client, max_lag_s=_NEVER_SKIP)
+            s = await replay(bad, client, max_lag_s=NEVER_SKIP_S)
             return s, client.stats
 
     summary, stats = asyncio.run(go())
@@ -98,7 +95,7 @@ def test_server_errors_are_collected_in_the_summary(operator_server):
 
     async def go():
         async with OperatorClient(operator_server.url) as client:
-            s = await replay(MotionTrack(track.t, angles, 100.0, "x"), client, max_lag_s=_NEVER_SKIP)
+            s = await replay(MotionTrack(track.t, angles, 100.0, "x"), client, max_lag_s=NEVER_SKIP_S)
             return s, client.stats
 
     summary, stats = asyncio.run(go())
@@ -112,7 +109,7 @@ def test_client_reconnects_after_the_server_drops_it(operator_server):
 
     async def go():
         async with OperatorClient(operator_server.url) as client:
-            task = asyncio.create_task(replay(track, client, max_lag_s=_NEVER_SKIP))
+            task = asyncio.create_task(replay(track, client, max_lag_s=NEVER_SKIP_S))
             await asyncio.sleep(0.2)
             await asyncio.to_thread(operator_server.drop_connections)
             s = await task
