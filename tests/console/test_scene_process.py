@@ -25,7 +25,7 @@ from bench.bench_latency import _angles, service
 
 RATE = 200.0
 CONNECT_AT = 1.5  # s into the stream
-ROUNDS = 3
+ROUNDS = 5  # the median of five: two rounds that meet spikes of the machine's own cannot decide it
 PERIOD_S = 4.0  # between rounds: a round takes 0.3-1.5 s (more on a loaded machine), a quiet stretch follows it
 SECONDS = CONNECT_AT + ROUNDS * PERIOD_S + 0.5
 STALL_BOUND_MS = 5.0
@@ -79,19 +79,6 @@ async def _stream(port: int) -> tuple[np.ndarray, np.ndarray]:
 
 @pytest.mark.slow
 @pytest.mark.timeout(300)
-@pytest.mark.xfail(strict=False, reason="issue 14's connect target is not met reliably yet: with the proxy's reading "
-                   "of the scene on its own thread it passed 13 of 21 runs on asyncio's loop at load 1.4-4.7 "
-                   "(19:22-19:49 UTC, 2026-12-19) and 2 of 5 on uvloop at load 2.6-3.0 (19:50-19:54); the worst frames wait between the client's send and the service reading them (4-10 "
-                   "ms against <= 1.8 ms quiet), not in the service's processing (latency_us ~0.3 ms), and clients "
-                   "straight to Viser's port stalled too: CPU the 2 cores share during a connect. With the proxy "
-                   "yielding every 64 KB: 3 of 4 runs on uvloop on a quiet host (23:22 UTC, 0 % steal; the failing "
-                   "one +5.63 ms). With the sockets handed to the scene's process (no scene byte through the "
-                   "service's), 4 of 5 runs at 06:57-07:02 UTC, 2026-12-20 (the failing one +6.07 ms), the stall "
-                   "+6.55, +4.29, +4.70 and +0.80 ms in four more against +2.83, +16.40, +3.56 and +4.89 ms "
-                   "relayed: what remains is the CPU the scene's and the clients' processes take during a connect. "
-                   "With the control path's short scheduler slice, the scene's process at SCHED_BATCH and the "
-                   "handoff before the app's routing, +1.06 to +2.31 ms in 5 runs on a quiet host (13:26 UTC, "
-                   "2026-12-22); not yet seen through CI runs on busier hosts, where it failed at +5.6 to +6.6 ms")
 def test_scene_clients_connecting_mid_stream_add_no_stall_over_5_ms():
     with service(viser=True) as port:
         path = _wait_scene(port)
