@@ -13,8 +13,8 @@ and the scene readers run in processes of their own (bench/scene_browsers.py, be
 of theirs shares the measuring client's interpreter. Issue 14's first target has rows of its own at 200 Hz and at 1 kHz, beside the
 relay's and `--no-viser`'s at both rates: three scene clients that stay connected and read (bench/scene_readers.py,
 a process of their own, through `/scene/`, no rendering), a recording on and a retrain running, in the default
-mode. Each row also gives the scene's own rate and its lag behind the target, as the scene reports them in
-`/api/health`. Below the table, the two targets judged: that one (p99 <= 2 ms at 200 Hz and <= 5 ms at 1 kHz, p50
+mode. Each row also gives the scene's own rate and its lag behind the target (p50, p99 and max over its last 300
+renders, 10 s at 30 Hz), as the scene reports them in `/api/health`. Below the table, the two targets judged: that one (p99 <= 2 ms at 200 Hz and <= 5 ms at 1 kHz, p50
 <= the relay's + 0.3 ms, server-side latency_us p50 <= 150 us, no frame lost), and the browser target (one
 headless Chromium rendering the scene on the same machine: p99 <= 5 ms at 200 Hz, no frame lost) for the default
 priority and for `--realtime`.
@@ -63,8 +63,8 @@ def _scene(port: int) -> str:
     if not scene:
         return "-"
     paused = "; the spin paused" if (health.get("busy_poll") or {}).get("paused") else ""
-    return (f"{scene['rate_hz']:.0f} Hz, lag p50 {scene['lag_ms_p50']:.0f} / max {scene['lag_ms_max']:.0f} ms"
-            f"{paused}")
+    return (f"{scene['rate_hz']:.0f} Hz, lag p50 {scene['lag_ms_p50']:.0f} / p99 {scene['lag_ms_p99']:.0f} / "
+            f"max {scene['lag_ms_max']:.0f} ms{paused}")
 
 
 class Browsers:
