@@ -30,6 +30,7 @@ import shutil
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 
 import httpx
 
@@ -136,6 +137,23 @@ def _measure_raised(port: int, seconds: float, rate: int = 200) -> dict:
             os.setpriority(os.PRIO_PROCESS, 0, 0)
 
 
+@contextlib.contextmanager
+def _first_target_load(port: int, name: str) -> Iterator[Readers]:
+    """Issue 14's first target's load on a running service with the scene: a recording (called `name`), a retrain
+    and three scene clients that stay connected and read; yields the clients (their `read` is set once they leave)
+    and stops the recording and the retrain after."""
+    base = f"http://127.0.0.1:{port}"
+    rec = httpx.post(f"{base}/api/recordings", json={"name": name}).json()["id"]
+    job = _start_retrain(port)
+    try:
+        time.sleep(3.0)  # the retrain past its start-up
+        with Readers(port, 3) as readers:
+            yield readers
+    finally:
+        httpx.delete(f"{base}/api/training/{job}")
+        httpx.post(f"{base}/api/recordings/{rec}/stop")
+
+
 def _judge_clients(rate: int, r: dict, floor: dict) -> str:
     """Issue 14's first target for one rate: each part, then met or what missed."""
     p50_limit = floor["p50"] + CLIENTS_P50_OVER_RELAY_MS
@@ -182,15 +200,12 @@ def run(quick: bool = False) -> str:
                 httpx.delete(f"http://127.0.0.1:{port}/api/training/{job}")
                 rec = httpx.post(f"http://127.0.0.1:{port}/api/recordings", json={"name": "bench"}).json()["id"]
                 row("service + scene, recording on", measure_(port, seconds), port)
-                job = _start_retrain(port)
-                time.sleep(3.0)
-                with Readers(port, 3) as readers:
+                httpx.post(f"http://127.0.0.1:{port}/api/recordings/{rec}/stop")
+                with _first_target_load(port, "bench-clients") as readers:
                     for rate, tag in RATES.items():
                         clients[rate] = measure_(port, seconds, rate)
                         row(f"service + scene, 3 reading scene clients, recording, retrain{tag}", clients[rate], port)
                 notes.append(f"- The 3 reading scene clients read {sum(readers.read) / 1e6:.1f} MB in all.")
-                httpx.delete(f"http://127.0.0.1:{port}/api/training/{job}")
-                httpx.post(f"http://127.0.0.1:{port}/api/recordings/{rec}/stop")
             if not have_browser:
                 continue
             for n in (1, 3):
@@ -223,15 +238,10 @@ def run(quick: bool = False) -> str:
     with service(viser=True, env={"EMBODY_CONTROL_SLICE_US": "0"}) as port:
         _wait_scene(port)
         time.sleep(2.0)
-        rec = httpx.post(f"http://127.0.0.1:{port}/api/recordings", json={"name": "bench-slice"}).json()["id"]
-        job = _start_retrain(port)
-        time.sleep(3.0)
-        with Readers(port, 3):
+        with _first_target_load(port, "bench-slice"):
             for rate, tag in RATES.items():
                 row(f"service --control-slice-us 0 + scene, 3 reading scene clients, recording, retrain{tag}",
                     _measure(port, seconds, rate), port)
-        httpx.delete(f"http://127.0.0.1:{port}/api/training/{job}")
-        httpx.post(f"http://127.0.0.1:{port}/api/recordings/{rec}/stop")
         if have_browser:
             with Browsers(port, 1):
                 row("service --control-slice-us 0 + scene, 1 headless browser", _measure(port, seconds), port)
