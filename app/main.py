@@ -15,7 +15,7 @@ from fastapi.staticfiles import StaticFiles
 from app import __version__
 from app.api import ws
 from app.api.openapi import document_messages
-from app.api.routes import health, models, recordings, robot, scene, scene_proxy, training
+from app.api.routes import health, models, recordings, robot, scene, scene_proxy, status, training
 from app.api.token_gate import TokenGate
 from app.api.warm_up import warm_up
 from app.console.host import start_console
@@ -79,12 +79,13 @@ def create_app(settings: Settings | None = None, driver: RobotDriver | None = No
 
     app = FastAPI(title="embody", version=__version__, lifespan=lifespan,
                   description="Teleoperate a redundant 7-DOF arm with a person's own arm. WebSockets: "
-                  "`/ws/operator` (frames in) and `/ws/robot` (targets and events out); their messages' schemas "
-                  "are among the components (`OperatorFrame`, `TargetMessage`, ...).")
+                  "`/ws/operator` (frames in), `/ws/robot` (targets and events out) and `/ws/status` (the page's "
+                  "status, pushed); their messages' schemas are among the components (`OperatorFrame`, "
+                  "`TargetMessage`, `StatusMessage`, ...).")
     document_messages(app)
     app.state.service = service
     app.state.shutdown_hooks = []
-    for module in (health, robot, models, training, recordings, scene):
+    for module in (health, robot, models, training, recordings, scene, status):
         app.include_router(module.router)
     app.include_router(ws.router)
     app.include_router(scene_proxy.router)

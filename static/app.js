@@ -91,14 +91,18 @@ async function refreshHealth() {
   try {
     const h = await api("GET", "/api/health");
     await ensureToken(h.token_required);
-    const s = $("#status");
-    const src = h.operator || {};
-    if (h.estopped) { s.textContent = "E-STOP latched"; s.className = "pill bad"; }
-    else if (!h.model) { s.textContent = "no model active"; s.className = "pill warn"; }
-    else if (!src.connected) { s.textContent = `model ${h.model} - no operator`; s.className = "pill warn"; }
-    else { s.textContent = `model ${h.model} - operator ${src.rate_hz} frames/s`; s.className = "pill ok"; }
-    setScene(h.scene_path);
+    showHealth(h);
   } catch (e) { $("#status").textContent = "server unreachable"; $("#status").className = "pill bad"; }
+}
+
+function showHealth(h) {
+  const s = $("#status");
+  const src = h.operator || {};
+  if (h.estopped) { s.textContent = "E-STOP latched"; s.className = "pill bad"; }
+  else if (!h.model) { s.textContent = "no model active"; s.className = "pill warn"; }
+  else if (!src.connected) { s.textContent = `model ${h.model} - no operator`; s.className = "pill warn"; }
+  else { s.textContent = `model ${h.model} - operator ${src.rate_hz} frames/s`; s.className = "pill ok"; }
+  setScene(h.scene_path);
 }
 
 let sceneUrl = null;
@@ -112,8 +116,9 @@ function setScene(path) {
   $("#scene-link").href = url;
 }
 
-async function refreshModels() {
-  const models = await api("GET", "/api/models");
+async function refreshModels() { showModels(await api("GET", "/api/models")); }
+
+function showModels(models) {
   const tbody = $("#models tbody");
   tbody.replaceChildren();
   for (const m of models) {
@@ -134,8 +139,9 @@ async function refreshModels() {
   }
 }
 
-async function refreshRecordings() {
-  const recs = await api("GET", "/api/recordings");
+async function refreshRecordings() { showRecordings(await api("GET", "/api/recordings")); }
+
+function showRecordings(recs) {
   const tbody = $("#recordings tbody");
   tbody.replaceChildren();
   for (const r of recs) {
@@ -160,8 +166,9 @@ async function refreshRecordings() {
   }
 }
 
-async function refreshJobs() {
-  const jobs = await api("GET", "/api/training");
+async function refreshJobs() { showJobs(await api("GET", "/api/training")); }
+
+function showJobs(jobs) {
   const tbody = $("#jobs tbody");
   tbody.replaceChildren();
   for (const j of jobs) {
@@ -185,8 +192,42 @@ async function act(what, fn) {
   refreshAll();
 }
 
+// The status comes pushed on /ws/status (one message every 2 s: health, and each list when it changed); while
+// that socket is down the page polls the four routes every 2 s and tries the socket again every 5 s.
+let statusSocket = null;
+let pollTimer = null;
+
 async function refreshAll() {
+  if (statusSocket) { statusSocket.send(JSON.stringify({ type: "refresh" })); return; }
   await Promise.allSettled([refreshHealth(), refreshModels(), refreshRecordings(), refreshJobs()]);
+}
+
+function showStatus(m) {
+  showHealth(m.health);
+  if (m.models) showModels(m.models);
+  if (m.recordings) showRecordings(m.recordings);
+  if (m.training) showJobs(m.training);
+}
+
+function poll(on) {
+  if (on && pollTimer === null) pollTimer = setInterval(refreshAll, 2000);
+  if (!on && pollTimer !== null) { clearInterval(pollTimer); pollTimer = null; }
+}
+
+function openStatus() {
+  const query = tokenInput.value ? `?token=${encodeURIComponent(tokenInput.value)}` : "";
+  const ws = new WebSocket(`${location.protocol === "https:" ? "wss" : "ws"}://${location.host}/ws/status${query}`);
+  ws.onopen = () => { statusSocket = ws; poll(false); };
+  ws.onmessage = (ev) => {
+    const m = JSON.parse(ev.data);
+    if (m.type === "status") showStatus(m);
+    else if (m.type === "error") toast(`status: ${m.detail}`, true);
+  };
+  ws.onclose = () => {
+    if (statusSocket === ws) statusSocket = null;
+    poll(true);
+    setTimeout(openStatus, 5000);
+  };
 }
 
 $("#estop").addEventListener("click", () => act("e-stop", () => api("POST", "/api/robot/estop")));
@@ -208,4 +249,4 @@ $("#record").addEventListener("submit", (ev) => {
   act("start recording", () => api("POST", "/api/recordings", { name: $("#rec-name").value, kind: $("#rec-kind").value }));
 });
 
-refreshHealth().finally(() => { refreshAll(); setInterval(refreshAll, 2000); });  // the token first, once
+refreshHealth().finally(() => { refreshAll(); openStatus(); });  // the token first, once

@@ -1,5 +1,6 @@
 """The OpenAPI document, with the WebSocket messages (app.wire.messages) among its component schemas: OpenAPI
-has no words for a WebSocket, so clients of `/ws/operator` and `/ws/robot` find the messages' schemas there."""
+has no words for a WebSocket, so clients of `/ws/operator`, `/ws/robot` and `/ws/status` find the messages' schemas
+there."""
 
 from __future__ import annotations
 

@@ -7,7 +7,8 @@ files under `/static/` (the page asks for the token and sends it with every call
 or the `embody_token` cookie; a valid `?token=` sets that cookie (HttpOnly, SameSite=Strict), so a browser that
 opened `/scene/?token=...` once keeps the scene's WebSocket authorised without the token in its URL. Wrong or
 missing: 401 (WebSocket handshakes too, where the server offers the denial response; else a close, 1008).
-`/ws/operator` and `/ws/robot` check the token themselves (header or `?token=`), as before.
+`/ws/operator` and `/ws/robot` check the token themselves (header or `?token=`), as before; `/ws/status` (the page's
+status) is a read like any other.
 """
 
 from __future__ import annotations

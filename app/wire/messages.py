@@ -12,6 +12,10 @@ server -> client on `/ws/operator`:
 `/ws/robot` (any number of subscribers), server -> client:
     `TargetMessage` {"type": "target", "seq", "q", "q_raw", "tool": {"xyz", "quat_wxyz"}, "latency_us", "safety", "out_of_range"}
     `EventMessage`  {"type": "event", "kind": "estop" | "reset" | "watchdog_hold" | "model_switch" | ..., ...}
+`/ws/status` (the operator page's status, pushed), server -> client:
+    `StatusMessage` {"type": "status", "t", "health", "models", "recordings", "training"} (a list left null: unchanged)
+client -> server on `/ws/status`:
+    `Refresh`       {"type": "refresh"}: send a whole status now
 
 Each message serialises with `to_json` (the fields that were set, `type` always): a field is sent only by the
 sender that fills it, as `Welcome` shows.
@@ -243,10 +247,36 @@ class EventMessage(Message):
     t: float | None = Field(default=None, description="server wall clock, s")
 
 
+class StatusMessage(Message):
+    """`/ws/status`: what the operator page shows, pushed every `interval_s` instead of four polls. `health` is
+    what `GET /api/health` answers; each list is what its route answers (`GET /api/models`, `/api/recordings`,
+    `/api/training`), sent in the socket's first message, after a `Refresh` and whenever it changed since the
+    socket's last message, and null otherwise."""
+
+    type: Literal["status"] = "status"
+    t: float = Field(description="server wall clock, s")
+    health: dict[str, Any] = Field(description="GET /api/health's answer")
+    models: list[dict[str, Any]] | None = Field(default=None, description="GET /api/models's answer (null: "
+                                                "unchanged since this socket's last status)")
+    recordings: list[dict[str, Any]] | None = Field(default=None, description="GET /api/recordings's answer "
+                                                    "(null: unchanged)")
+    training: list[dict[str, Any]] | None = Field(default=None, description="GET /api/training's answer (null: "
+                                                  "unchanged)")
+
+
+class Refresh(Message):
+    """`/ws/status`, client -> server: send a whole `StatusMessage` now (every list in it), as after an action."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+    type: Literal["refresh"] = "refresh"
+
+
 #: Every message of the contract, by its `type`.
 MESSAGES: Final[dict[str, type[Message]]] = {
     m.model_fields["type"].default: m
-    for m in (OperatorFrame, Hello, Welcome, ErrorMessage, Pong, TargetMessage, EventMessage)}
+    for m in (OperatorFrame, Hello, Welcome, ErrorMessage, Pong, TargetMessage, EventMessage, StatusMessage,
+              Refresh)}
 #: The keys of a target message, in order: what the hot path's dict holds.
 TARGET_KEYS: Final = tuple(TargetMessage.model_fields)
 

@@ -13,6 +13,7 @@ import threading
 import time
 from pathlib import Path
 
+import httpx
 import numpy as np
 import pytest
 import websockets
@@ -121,6 +122,16 @@ def test_console_scene_shows_the_robot_moving_when_frames_arrive(tmp_path):
                          if not r.url.startswith(("http://127.0.0.1", "ws://127.0.0.1", "data:", "blob:")) else None)
                 page2.reload(wait_until="domcontentloaded")  # the embedded scene keeps loading meshes
                 page2.wait_for_selector("#models tbody tr", timeout=60_000)
+
+                # The status comes pushed on /ws/status: once its socket is open the page polls no route, and a
+                # recording started elsewhere shows up in its list.
+                page2.wait_for_function("() => statusSocket !== null", timeout=30_000)
+                polls: list[str] = []
+                page2.on("request", lambda r: polls.append(r.url) if "/api/" in r.url else None)
+                rec = httpx.post(live.http_url + "/api/recordings", json={"name": "seen-by-the-page"}).json()["id"]
+                page2.wait_for_selector(f"#recordings tbody tr:has-text('{rec}')", timeout=30_000)
+                time.sleep(4.5)  # two of the old polling's periods
+                httpx.post(f"{live.http_url}/api/recordings/{rec}/stop")
             finally:
                 browser.close()
         stats = console.stats()
@@ -133,4 +144,5 @@ def test_console_scene_shows_the_robot_moving_when_frames_arrive(tmp_path):
     assert updates_after > updates_before + 20  # the joint nodes were written as targets came in
     assert iframe_src == "/scene/"  # the scene through the app's own port
     assert requests_outside == []  # nothing from a CDN or the internet
+    assert polls == []  # the pushed status replaced the page's four polls every 2 s
     assert stats["cpu_ms"] < 15.0, stats  # a render's own CPU time (its wall clock waits for the browser's CPU)

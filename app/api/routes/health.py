@@ -7,6 +7,7 @@ from fastapi import APIRouter
 from app import __version__
 from app.api.deps import ServiceDep
 from app.core import thread_priority
+from app.teleop.service import TeleopService
 
 router = APIRouter(prefix="/api", tags=["health"])
 
@@ -14,6 +15,11 @@ router = APIRouter(prefix="/api", tags=["health"])
 @router.get("/health")
 def health(service: ServiceDep) -> dict:
     """Liveness and a one-look summary: model, operator, subscribers, safety."""
+    return health_summary(service)
+
+
+def health_summary(service: TeleopService) -> dict:
+    """What `GET /api/health` answers (and `/ws/status` pushes)."""
     return {
         "status": "ok",
         "version": __version__,

@@ -7,6 +7,7 @@ from app.api.deps import ServiceDep, TokenDep
 from app.api.errors import responses
 from app.core.errors import BundleError
 from app.teleop.models_store import DuplicateModelError, ModelNotFoundError
+from app.teleop.service import TeleopService
 
 router = APIRouter(prefix="/api/models", tags=["models"])
 
@@ -22,6 +23,11 @@ def _active_info(service) -> dict:
 @router.get("")
 def list_models(service: ServiceDep) -> list[dict]:
     """Stored bundles for this robot, newest first; `active` marks the one driving the robot."""
+    return model_list(service)
+
+
+def model_list(service: TeleopService) -> list[dict]:
+    """What `GET /api/models` answers (and `/ws/status` pushes)."""
     active = service.active.id if service.active else None
     return [{**m, "active": m["id"] == active} for m in service.models.list()]
 

@@ -70,6 +70,11 @@ def stop_recording(rec_id: str, service: ServiceDep) -> dict:
 @router.get("")
 def list_recordings(service: ServiceDep) -> list[dict]:
     """Stored recordings, newest first; `recording` marks those in progress."""
+    return recording_list(service)
+
+
+def recording_list(service: TeleopService) -> list[dict]:
+    """What `GET /api/recordings` answers (and `/ws/status` pushes)."""
     active = _manager(service).active
     out = []
     for summary in _store(service).list():

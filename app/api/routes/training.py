@@ -7,6 +7,7 @@ from app.api.deps import ServiceDep, TokenDep
 from app.api.errors import responses
 from app.learning.jobs import TrainingKind
 from app.teleop.retrain import NoBaseModel
+from app.teleop.service import TeleopService
 
 router = APIRouter(prefix="/api/training", tags=["training"])
 
@@ -36,6 +37,12 @@ def start_training(request: TrainingRequest, service: ServiceDep) -> dict:
 
 @router.get("")
 def list_jobs(service: ServiceDep) -> list[dict]:
+    """Recent training jobs, with their state and progress."""
+    return job_list(service)
+
+
+def job_list(service: TeleopService) -> list[dict]:
+    """What `GET /api/training` answers (and `/ws/status` pushes)."""
     return [job.public() for job in service.training.recent()]
 
 
