@@ -1,23 +1,25 @@
-"""End-to-end latency with the console in use, side by side in one run with the bare relay and the no-scene service.
+"""End-to-end latency with the console in use, side by side in one run with the bare relay and the no-scene
+service.
 
-`python -m bench --only console_latency [--quick]`. 200 frames/s from one client (bench_latency.measure), against:
-the bare relay; `embody serve --no-viser`; `embody serve` (the scene in its own process) with no browser, with one
-and with three headless Chromium rendering `/scene/` (Debian's /usr/bin/chromium through Playwright; skipped
-rows say so), a browser that connects and reloads the scene during the stream, a recording on, a retrain running,
-and all of them at once; the same with `--realtime` (the control path at SCHED_FIFO, and the measuring client
-raised the same way, as `embody replay --realtime` raises a source on the service's machine; one row with the
-client at ordinary priority beside it); the first target's rows, one browser and the reloading browser again with
-`--control-slice-us 0` (the control path at the kernel's own scheduler slice instead of the default's 0.5 ms,
-app/core/sched_slice.py); `--busy-poll --cpu N` with the console on and one browser. The browsers
-and the scene readers run in processes of their own (bench/scene_browsers.py, bench/scene_readers.py): nothing
-of theirs shares the measuring client's interpreter. Issue 14's first target has rows of its own at 200 Hz and at 1 kHz, beside the
-relay's and `--no-viser`'s at both rates: three scene clients that stay connected and read (bench/scene_readers.py,
-a process of their own, through `/scene/`, no rendering), a recording on and a retrain running, in the default
-mode. Each row also gives the scene's own rate and its lag behind the target (p50, p99 and max over its last 300
-renders, 10 s at 30 Hz), as the scene reports them in `/api/health`. Below the table, the two targets judged: that one (p99 <= 2 ms at 200 Hz and <= 5 ms at 1 kHz, p50
-<= the relay's + 0.3 ms, server-side latency_us p50 <= 150 us, no frame lost), and the browser target (one
-headless Chromium rendering the scene on the same machine: p99 <= 5 ms at 200 Hz, no frame lost) for the default
-priority and for `--realtime`.
+`python -m bench --only console_latency [--quick]`. 200 frames/s from one client (bench_latency.measure),
+against: the bare relay; `embody serve --no-viser`; `embody serve` (the scene in its own process) with no
+browser, with one and with three headless Chromium rendering `/scene/` (Debian's /usr/bin/chromium through
+Playwright; skipped rows say so), a browser that connects and reloads the scene during the stream, a recording
+on, a retrain running, and all of them at once; the same with `--realtime` (the control path at SCHED_FIFO,
+and the measuring client raised the same way, as `embody replay --realtime` raises a source on the service's
+machine; one row with the client at ordinary priority beside it); the first target's rows, one browser and the
+reloading browser again with `--control-slice-us 0` (the control path at the kernel's own scheduler slice
+instead of the default's 0.5 ms, app/core/sched_slice.py); `--busy-poll --cpu N` with the console on and one
+browser. The browsers and the scene readers run in processes of their own (bench/scene_browsers.py,
+bench/scene_readers.py): nothing of theirs shares the measuring client's interpreter. Issue 14's first target
+has rows of its own at 200 Hz and at 1 kHz, beside the relay's and `--no-viser`'s at both rates: three scene
+clients that stay connected and read (bench/scene_readers.py, a process of their own, through `/scene/`, no
+rendering), a recording on and a retrain running, in the default mode. Each row also gives the scene's own
+rate and its lag behind the target (p50, p99 and max over its last 300 renders, 10 s at 30 Hz), as the scene
+reports them in `/api/health`. Below the table, the two targets judged: that one (p99 <= 2 ms at 200 Hz and <=
+5 ms at 1 kHz, p50 <= the relay's + 0.3 ms, server-side latency_us p50 <= 150 us, no frame lost), and the
+browser target (one headless Chromium rendering the scene on the same machine: p99 <= 5 ms at 200 Hz, no frame
+lost) for the default priority and for `--realtime`.
 """
 
 from __future__ import annotations

@@ -25,7 +25,6 @@ from tests.sources.replay_timing import NEVER_SKIP_S
 pytestmark = pytest.mark.timeout(120)
 
 
-
 async def _collect_targets(url: str, into: list[dict], ready: asyncio.Event) -> None:
     from websockets.asyncio.client import connect
 
