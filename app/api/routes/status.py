@@ -6,13 +6,15 @@ requests every 2 s, each 1.4-1.7 ms of the control path's loop in the app's midd
 `interval_s` (`?interval_s=`, default 2, 0.25-60): `health` always, each list in the first message, after a
 `{"type": "refresh"}` from the client and when it changed since the socket's last message, else null. The
 message is built and serialised on a worker thread (the lists read the stores' folders), so the loop only sends
-it. A bad `interval_s` or a bad client message gets an `ErrorMessage` and the socket stays open. The token rule
-is the reads' (app/api/token_gate.py: header, `?token=` or the cookie).
+it. A bad `interval_s` or a bad client message gets an `ErrorMessage` and the socket stays open; a list that
+cannot be built gets one in that message's place. At most `MAX_SOCKETS` are open at once: one more is told so and
+closed (1013). The token rule is the reads' (app/api/token_gate.py: header, `?token=` or the cookie).
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import math
 import time
@@ -35,6 +37,10 @@ router = APIRouter(tags=["status"])
 
 DEFAULT_INTERVAL_S = 2.0
 INTERVAL_RANGE_S = (0.25, 60.0)
+#: Open status sockets at most, per service: each costs about 1.2 ms of CPU per message (one page needs one).
+MAX_SOCKETS = 16
+#: The close code for a socket over `MAX_SOCKETS` ("try again later").
+CLOSE_TOO_MANY = 1013
 #: The largest client message read; a refresh is 19 bytes.
 MAX_CLIENT_MESSAGE = 1024
 LISTS = {"models": model_list, "recordings": recording_list, "training": job_list}
@@ -65,15 +71,16 @@ class StatusFeed:
     def next_text(self, full: bool = False) -> str:
         """The next `StatusMessage` as JSON text; `full`: every list, changed or not."""
         msg: dict[str, Any] = {"type": "status", "t": time.time(), "health": health_summary(self.service)}
+        sent: dict[str, bytes] = {}
         for name, build in LISTS.items():
             value = build(self.service)
             encoded = orjson.dumps(value)
-            if full or self._sent.get(name) != encoded:
-                self._sent[name] = encoded
-                msg[name] = value
-            else:
-                msg[name] = None
-        return orjson.dumps(msg).decode()
+            changed = full or self._sent.get(name) != encoded
+            msg[name] = value if changed else None
+            sent[name] = encoded
+        text = orjson.dumps(msg).decode()
+        self._sent = sent  # only once the whole message is built: a failed one sent nothing
+        return text
 
 
 def _client_problem(message: dict[str, Any]) -> str | None:
@@ -94,6 +101,22 @@ def _client_problem(message: dict[str, Any]) -> str | None:
 async def status_socket(websocket: WebSocket) -> None:
     service: TeleopService = websocket.app.state.service
     await websocket.accept()
+    state = websocket.app.state
+    open_now = getattr(state, "status_sockets", 0)
+    if open_now >= MAX_SOCKETS:
+        with contextlib.suppress(WebSocketDisconnect, RuntimeError, OSError):  # it may have left already
+            await websocket.send_text(ErrorMessage(seq=None, detail=f"{open_now} status sockets are open, the "
+                                                   "most this service serves; closing").to_json())
+            await websocket.close(code=CLOSE_TOO_MANY, reason="too many status sockets")
+        return
+    state.status_sockets = open_now + 1
+    try:
+        await _serve(websocket, service)
+    finally:
+        state.status_sockets -= 1
+
+
+async def _serve(websocket: WebSocket, service: TeleopService) -> None:
     interval, problem = parse_interval(websocket.query_params.get("interval_s"))
     feed = StatusFeed(service)
     refresh = asyncio.Event()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import time
 
 import pytest
@@ -101,3 +102,41 @@ def test_with_a_token_the_socket_needs_it(tmp_path):
             assert _status(ws)["health"]["token_required"] is True
         with c.websocket_connect("/ws/status", headers={"Authorization": "Bearer s3cret"}) as ws:
             assert _status(ws)["models"] is not None
+
+
+def test_sockets_over_the_cap_are_told_and_closed_and_a_place_frees_on_close(client):
+    from starlette.websockets import WebSocketDisconnect
+
+    from app.api.routes import status
+
+    with contextlib.ExitStack() as stack:
+        for _ in range(status.MAX_SOCKETS):
+            _status(stack.enter_context(client.websocket_connect("/ws/status")))
+        with client.websocket_connect("/ws/status") as extra:
+            error = ErrorMessage.model_validate(extra.receive_json())
+            assert "status sockets are open" in error.detail
+            with pytest.raises(WebSocketDisconnect) as closed:
+                extra.receive_json()
+            assert closed.value.code == status.CLOSE_TOO_MANY
+    with client.websocket_connect("/ws/status") as ws:  # all closed: room again
+        assert _status(ws)["models"] is not None
+
+
+def test_a_list_that_cannot_be_built_is_an_error_and_the_socket_goes_on(client, monkeypatch):
+    from app.api.routes import status
+
+    calls = {"n": 0}
+    build = status.LISTS["recordings"]
+
+    def flaky(service):
+        calls["n"] += 1
+        if calls["n"] == 1:
+            raise OSError("recordings folder unreadable")
+        return build(service)
+
+    monkeypatch.setitem(status.LISTS, "recordings", flaky)  # the second list: the models were built before it
+    with client.websocket_connect("/ws/status?interval_s=0.25") as ws:
+        error = ErrorMessage.model_validate(ws.receive_json())
+        assert "recordings folder unreadable" in error.detail
+        after = _status(ws)  # whole: the failed message sent nothing, the models included
+        assert after["models"] is not None and after["recordings"] == []
