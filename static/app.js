@@ -198,7 +198,10 @@ let statusSocket = null;
 let pollTimer = null;
 
 async function refreshAll() {
-  if (statusSocket) { statusSocket.send(JSON.stringify({ type: "refresh" })); return; }
+  if (statusSocket && statusSocket.readyState === WebSocket.OPEN) {
+    statusSocket.send(JSON.stringify({ type: "refresh" }));
+    return;
+  }
   await Promise.allSettled([refreshHealth(), refreshModels(), refreshRecordings(), refreshJobs()]);
 }
 
