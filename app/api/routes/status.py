@@ -1,14 +1,14 @@
 """`/ws/status`: the operator page's status, pushed instead of polled.
 
-The page at `/` shows the health summary and the model, recording and training lists. Polled, that was four HTTP
-requests every 2 s, each 1.4-1.7 ms of the control path's loop in the app's middleware and routing
-(bench/results/console_latency.notes.md). Here one socket gets one `StatusMessage` (app/wire/messages.py) every
-`interval_s` (`?interval_s=`, default 2, 0.25-60): `health` always, each list in the first message, after a
-`{"type": "refresh"}` from the client and when it changed since the socket's last message, else null. The
-message is built and serialised on a worker thread (the lists read the stores' folders), so the loop only sends
-it. A bad `interval_s` or a bad client message gets an `ErrorMessage` and the socket stays open; a list that
-cannot be built gets one in that message's place. At most `MAX_SOCKETS` are open at once: one more is told so and
-closed (1013). The token rule is the reads' (app/api/token_gate.py: header, `?token=` or the cookie).
+The page at `/` shows the health summary and the model, recording and training lists. Here one socket gets one
+`StatusMessage` (app/wire/messages.py) every `interval_s` (`?interval_s=`, default 2, 0.25-60): `health` always,
+each list in the first message, after a `{"type": "refresh"}` from the client and when it changed since the
+socket's last message, else null. The message is built and serialised on a worker thread (the lists read the
+stores' folders), so the control path's loop only sends it; what that saves against the four routes polled is in
+bench/results/console_latency.notes.md. A bad `interval_s` or a bad client message gets an `ErrorMessage` and the
+socket stays open; a list that cannot be built gets one in that message's place. At most `MAX_SOCKETS` are open
+at once: one more is told so and closed (1013). The token rule is the reads' (app/api/token_gate.py: header,
+`?token=` or the cookie).
 """
 
 from __future__ import annotations
@@ -37,7 +37,7 @@ router = APIRouter(tags=["status"])
 
 DEFAULT_INTERVAL_S = 2.0
 INTERVAL_RANGE_S = (0.25, 60.0)
-#: Open status sockets at most, per service: each costs about 1.2 ms of CPU per message (one page needs one).
+#: Open status sockets at most, per service: each builds its own messages (one page needs one).
 MAX_SOCKETS = 16
 #: The close code for a socket over `MAX_SOCKETS` ("try again later").
 CLOSE_TOO_MANY = 1013
@@ -73,10 +73,9 @@ class StatusFeed:
         msg: dict[str, Any] = {"type": "status", "t": time.time(), "health": health_summary(self.service)}
         sent: dict[str, bytes] = {}
         for name, build in LISTS.items():
-            value = build(self.service)
-            encoded = orjson.dumps(value)
+            encoded = orjson.dumps(build(self.service))  # once: compared, and put in the message as it is
             changed = full or self._sent.get(name) != encoded
-            msg[name] = value if changed else None
+            msg[name] = orjson.Fragment(encoded) if changed else None
             sent[name] = encoded
         text = orjson.dumps(msg).decode()
         self._sent = sent  # only once the whole message is built: a failed one sent nothing
