@@ -15,6 +15,7 @@ from fastapi.staticfiles import StaticFiles
 from app import __version__
 from app.api import ws
 from app.api.openapi import document_messages
+from app.api.origin_guard import OriginGuard, OriginRules
 from app.api.routes import health, models, recordings, robot, scene, scene_proxy, status, training
 from app.api.token_gate import TokenGate
 from app.api.warm_up import warm_up
@@ -91,6 +92,7 @@ def create_app(settings: Settings | None = None, driver: RobotDriver | None = No
     app.include_router(scene_proxy.router)
     app.add_middleware(TokenGate, expected=lambda: service.settings.api_token)
     app.add_middleware(scene_proxy.HandOffFirst)  # outside the gate: it applies the same rule itself
+    app.add_middleware(OriginGuard, rules=OriginRules(settings))  # outermost: no other site's page gets in
 
     static = static_dir()
     if (static / "index.html").exists():

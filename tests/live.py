@@ -31,6 +31,8 @@ def server_settings(tmp_path: Path, **overrides: Any) -> Any:
         shutil.copy(require_default_bundle(), models / "default.safetensors")
     recordings = tmp_path / "recordings"
     recordings.mkdir(exist_ok=True)
-    values = {"port": 0, "viser": False, "models_dir": models, "recordings_dir": recordings}
+    # "testserver": the Host that Starlette's TestClient sends (app/api/origin_guard.py answers only own names)
+    values = {"port": 0, "viser": False, "models_dir": models, "recordings_dir": recordings,
+              "allowed_hosts": "testserver"}
     values.update(overrides)
     return Settings(**values)

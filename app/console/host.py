@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import importlib.util
 import logging
+import os
 import socket
 import subprocess
 import sys
@@ -41,6 +42,7 @@ from app.console.protocol import (
     Trail,
     Workcell,
 )
+from app.console.scene_secret import SECRET_ENV, SECRET_HEADER, new_secret
 from app.core.paths import ROOT
 from app.core.thread_priority import followed
 from app.teleop.cpu_pin import starting_on
@@ -74,8 +76,11 @@ class ConsoleHost:
             fds.append(handoff_theirs.fileno())
         self._handoff_lock = threading.Lock()
         # Off the pinned loop's CPU (`--cpu`), which a spinning loop would otherwise share with every render
+        # Viser's port answers only requests that carry this secret (app/console/scene_secret.py)
+        secret = new_secret()
+        self._scene_headers = {SECRET_HEADER: secret}
         with theirs, starting_on(service.other_cpus):
-            self.process = subprocess.Popen(args, pass_fds=fds, cwd=ROOT)
+            self.process = subprocess.Popen(args, pass_fds=fds, cwd=ROOT, env={**os.environ, SECRET_ENV: secret})
         if handoff_theirs is not None:
             handoff_theirs.close()
         self._conn = Connection(ours.detach())
@@ -114,6 +119,7 @@ class ConsoleHost:
             self.service.scene_stats = message.public()
         elif isinstance(message, Ready):
             self.port = message.port
+            self.service.scene_headers = self._scene_headers
             self.service.console_port = message.port
             if self._handoff is not None:
                 self.service.scene_handoff = self.hand_off

@@ -39,6 +39,7 @@ from app.console.protocol import (
     Workcell,
 )
 from app.console.scene import Console, SceneFeed
+from app.console.scene_secret import SECRET_ENV, require_secret, take_secret
 from app.console.socket_splice import Splicer
 from app.core.heap import freeze_heap
 from app.robots.description import get_robot
@@ -72,6 +73,10 @@ def main(conn: Any, robot: str, port: int, visual: str = "mesh", handoff: socket
     def command(cmd: Command) -> None:
         send(cmd)
 
+    secret = take_secret()
+    if secret is None:  # never an open Viser port: the service always passes one
+        raise SystemExit(f"the scene's process needs its secret in {SECRET_ENV}")
+    require_secret(secret)
     feed = SceneFeed()
     console = Console(feed, port, get_robot(robot), send=command, visual=visual)
     # browsers' scene sockets, handed over by the service, spliced to Viser here (app/console/socket_splice.py)

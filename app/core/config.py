@@ -46,7 +46,14 @@ class Settings(BaseSettings):
     pipeline: Literal["vae", "baseline"] = Field(
         "vae", description="vae: mapper + VAE decoder (the paper's method); baseline: the direct network")
     demo: bool = Field(False, description="start the looping synthetic operator (profile 1) on /ws/operator")
-    api_token: str | None = Field(None, description="required when bound beyond loopback")
+    api_token: str | None = Field(None, description="required when bound beyond loopback; on loopback too when set "
+                                  "(a shared machine, several users)")
+    allowed_hosts: str = Field(
+        "", description="comma-separated Host names the service answers to beyond loopback names and the bound host "
+        "(a reverse proxy's public name); '*': any (no DNS-rebinding protection)")
+    allowed_origins: str = Field(
+        "", description="comma-separated browser origins beyond the service's own whose pages may use its sockets and "
+        "routes (a reverse proxy's, e.g. https://robot.lab.example); '*': any")
 
     # safety
     watchdog_timeout: float = Field(0.2, gt=0, le=5.0, description="s without a frame before the robot holds")

@@ -126,6 +126,8 @@ class TeleopService:
         self.recordings = RecordingManager(self, settings.recordings_dir)
         self.scene_targets = scene_targets
         self.console_port: int | None = None  # the Viser scene's port while the console runs
+        #: the headers every request to that port must carry (its secret: app/console/scene_secret.py)
+        self.scene_headers: dict[str, str] = {}
         self.scene_stats: dict[str, float] | None = None  # its render rate and lag (SceneStats.public()), likewise
         #: While the scene runs: gives it a browser's scene socket (descriptor, upgrade request) -> taken
         #: (app/console/host.py, app/api/routes/scene_proxy.py); and how each scene socket was served.

@@ -1,6 +1,6 @@
-"""The scene through the app's port at `/scene/`: 401 without the token (page and socket), the scene with it
-(a Viser client's handshake and its first messages, and a real Chromium rendering it inside the page at `/`),
-and Viser's own port listening on loopback only."""
+"""The scene through the app's port at `/scene/`: 401 without the token (page and socket), 403 from a foreign
+origin, the scene with it (a Viser client's handshake and its first messages, and a real Chromium rendering it
+inside the page at `/`), and Viser's own port listening on loopback only and answering only the service."""
 
 from __future__ import annotations
 
@@ -65,6 +65,42 @@ def test_viser_listens_on_loopback_only(gated_scene):
     port = httpx.get(gated_scene.http_url + "/api/health").json()["viser_port"]
     addresses = _listening_addresses(port)
     assert addresses == {"0100007F"}, addresses  # 127.0.0.1, nothing on 0.0.0.0 or another interface
+
+
+def test_visers_own_port_answers_only_the_service(gated_scene):
+    """Any page can reach loopback: Viser's port refuses every request without the scene's secret, which only the
+    service's `/scene/` route (behind the Host, Origin and token rules) adds."""
+    port = httpx.get(gated_scene.http_url + "/api/health").json()["viser_port"]
+    assert httpx.get(f"http://127.0.0.1:{port}/").status_code == 403
+    assert httpx.get(f"http://127.0.0.1:{port}/", headers={"X-Embody-Scene-Secret": "guess"}).status_code == 403
+    assert httpx.get(f"http://127.0.0.1:{port}/", headers=gated_scene.service.scene_headers).status_code == 200
+
+    async def handshake(**kw) -> int:
+        try:
+            async with websockets.connect(f"ws://127.0.0.1:{port}/", subprotocols=[_subprotocol()], **kw):
+                return 101
+        except websockets.InvalidStatus as exc:
+            return exc.response.status_code
+
+    assert asyncio.run(handshake()) == 403
+    assert asyncio.run(handshake(origin=f"http://127.0.0.1:{port}")) == 403
+    assert asyncio.run(handshake(additional_headers=gated_scene.service.scene_headers)) == 101
+
+
+def test_the_scene_socket_refuses_a_foreign_origin_even_with_the_token(gated_scene):
+    ws_url = gated_scene.http_url.replace("http", "ws") + "/scene"
+
+    async def handshake(origin: str) -> int:
+        try:
+            async with websockets.connect(ws_url, subprotocols=[_subprotocol()], origin=origin,
+                                          additional_headers={"Cookie": f"embody_token={TOKEN}"}):
+                return 101
+        except websockets.InvalidStatus as exc:
+            return exc.response.status_code
+
+    assert asyncio.run(handshake("http://evil.example")) == 403
+    assert asyncio.run(handshake(f"http://127.0.0.1:{gated_scene.port + 1}")) == 403
+    assert asyncio.run(handshake(gated_scene.http_url)) == 101
 
 
 def test_the_scene_page_needs_the_token_and_is_served_with_it(gated_scene):

@@ -81,7 +81,7 @@ async def scene_page(path: str, request: Request) -> Response:
     key = (port, path, gzip)
     hit = cache.get(key)
     if hit is None:
-        headers = {"accept-encoding": "gzip" if gzip else "identity"}
+        headers = {"accept-encoding": "gzip" if gzip else "identity", **request.app.state.service.scene_headers}
         async with httpx.AsyncClient(timeout=10.0) as client, \
                 client.stream("GET", f"http://127.0.0.1:{port}/{path}", headers=headers) as upstream:
             body = b"".join([chunk async for chunk in upstream.aiter_raw()])
@@ -100,11 +100,13 @@ class _Upstream:
         self.reader, self.writer, self.subprotocol = reader, writer, subprotocol
 
     @classmethod
-    async def open(cls, port: int, subprotocols: list[str]) -> _Upstream:
+    async def open(cls, port: int, subprotocols: list[str], headers: dict[str, str]) -> _Upstream:
+        """`headers`: what every request to the scene's port carries (`service.scene_headers`)."""
         reader, writer = await asyncio.wait_for(asyncio.open_connection("127.0.0.1", port, limit=1 << 22), 10)
         key = base64.b64encode(os.urandom(16)).decode()
         lines = ["GET / HTTP/1.1", f"Host: 127.0.0.1:{port}", "Upgrade: websocket", "Connection: Upgrade",
-                 f"Sec-WebSocket-Key: {key}", "Sec-WebSocket-Version: 13"]
+                 f"Sec-WebSocket-Key: {key}", "Sec-WebSocket-Version: 13",
+                 *(f"{name}: {value}" for name, value in headers.items())]
         if subprotocols:
             lines.append(f"Sec-WebSocket-Protocol: {', '.join(subprotocols)}")
         writer.write(("\r\n".join(lines) + "\r\n\r\n").encode())
@@ -292,10 +294,14 @@ async def _forward(channel: _Channel, websocket: Any) -> None:
         channel.sent(sent)
 
 
-def upgrade_request(scope: dict[str, Any]) -> bytes:
+def upgrade_request(scope: dict[str, Any], extra: dict[str, str]) -> bytes:
     """The browser's upgrade request as Viser is to receive it: its headers (its WebSocket key, version and
-    subprotocols), for the path `/` (the query, with any token, stays here)."""
-    head = [b"GET / HTTP/1.1"] + [name + b": " + value for name, value in scope.get("headers") or ()]
+    subprotocols) and `extra` (the scene's secret, `service.scene_headers`), for the path `/` (the query, with
+    any token, stays here)."""
+    own = {name.lower().encode() for name in extra}
+    head = [b"GET / HTTP/1.1"] + [name + b": " + value for name, value in scope.get("headers") or ()
+                                  if name not in own]
+    head += [f"{name}: {value}".encode("latin-1") for name, value in extra.items()]
     return b"\r\n".join(head) + b"\r\n\r\n"
 
 
@@ -312,7 +318,7 @@ def _hand_off(scope: dict[str, Any], service: Any) -> bool:
     except OSError:
         return False
     try:
-        if not give(fd, upgrade_request(scope)):
+        if not give(fd, upgrade_request(scope, service.scene_headers)):
             return False
     finally:
         os.close(fd)  # the scene's process holds its own now
@@ -356,7 +362,7 @@ async def scene_socket(websocket: WebSocket) -> None:
     offered = list(websocket.scope.get("subprotocols") or [])
     relay = _RelayLoop.of(websocket.app)
     try:
-        upstream = await relay.run(_Upstream.open(port, offered))
+        upstream = await relay.run(_Upstream.open(port, offered, service.scene_headers))
     except (OSError, TimeoutError, ConnectionError, asyncio.IncompleteReadError) as exc:
         log.warning("scene proxy: the scene's socket refused: %s", exc)
         await websocket.close(code=CLOSE_NO_SCENE, reason="the scene is not reachable")

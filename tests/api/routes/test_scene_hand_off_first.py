@@ -45,7 +45,8 @@ def _run(scope: dict, *, api_token: str | None = TOKEN, console_port: int | None
         return takes
 
     service = SimpleNamespace(console_port=console_port, settings=SimpleNamespace(api_token=api_token),
-                              scene_handoff=give, scene_sockets={"handed_off": 0, "proxied": 0})
+                              scene_handoff=give, scene_sockets={"handed_off": 0, "proxied": 0},
+                              scene_headers={"X-Embody-Scene-Secret": "s"})
     scope["app"] = SimpleNamespace(state=SimpleNamespace(service=service))
     called = []
 
