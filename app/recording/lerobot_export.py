@@ -24,16 +24,14 @@ plus LeRobot's own `timestamp` (s from the episode's start), `frame_index`, `epi
 The dataset is written into a temporary folder beside `out` and renamed into place at the end, so a failed
 export leaves nothing in `out`; an `out` that exists and is not empty is refused (nothing is overwritten).
 A recording that is empty, still being written or cut short by a crash, of another kind, or of another robot
-than the dataset's is refused with an `ExportError` naming it, before anything is written.
+than the dataset's is refused with an `ExportError` naming it, before anything is written (the rules every
+export shares are in app.recording.export).
 """
 
 from __future__ import annotations
 
 import json
 import math
-import os
-import shutil
-import struct
 import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -43,11 +41,22 @@ from typing import Any, Final
 import numpy as np
 
 from app import __version__
-from app.core.errors import EmbodyError, UnknownRobotError
 from app.core.paths import recordings_dir
 from app.operator.angles import ANGLE_NAMES, N_ANGLES
 from app.recording import topics
-from app.recording.store import RecordingNotFound, RecordingStore, is_complete, is_mcap, read_messages
+from app.recording.export import (
+    ExportError,
+    archive_folder,
+    check_archive,
+    check_names,
+    check_out,
+    check_recording,
+    recording_robot,
+    require_meta,
+    resolve_recording,
+    write_folder,
+)
+from app.recording.store import read_messages
 from app.robots.description import get_robot
 
 CODEBASE_VERSION: Final = "v3.0"
@@ -62,10 +71,6 @@ EPISODES_PATH: Final = "meta/episodes/chunk-000/file-000.parquet"
 CHUNKS_SIZE: Final = 1000
 DATA_FILES_SIZE_MB: Final = 100
 VIDEO_FILES_SIZE_MB: Final = 200
-
-
-class ExportError(EmbodyError, ValueError):
-    """A recording that cannot become an episode, or an output folder that cannot be written."""
 
 
 @dataclass
@@ -91,16 +96,6 @@ class Episode:
         return len(self.action)
 
 
-def _footer_has_summary(path: Path) -> bool:
-    """Whether a complete MCAP file ends with a summary: a recorder that stopped writes one; the repair of a
-    recording cut by a crash (app.recording.store.repair) appends a footer without one."""
-    with open(path, "rb") as fh:
-        fh.seek(max(0, path.stat().st_size - 8 - 29))
-        tail = fh.read()
-    (summary_start,) = struct.unpack_from("<Q", tail, 9)
-    return summary_start != 0
-
-
 def _vector(value: Any, n: int, where: str, name: str) -> list[float]:
     if not (isinstance(value, list) and len(value) == n
             and all(isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) for v in value)):
@@ -115,20 +110,7 @@ def load_episode(path: str | Path, fps: int = DEFAULT_FPS, task: str | None = No
     name = path.stem
     if fps < 1 or fps > 1000:
         raise ExportError(f"fps must be 1..1000, got {fps}")
-    if not path.is_file():
-        raise ExportError(f"{path}: no such recording")
-    if not is_mcap(path):
-        raise ExportError(f"{name}: not an MCAP recording (no MCAP magic bytes)")
-    partial = False
-    if not is_complete(path):
-        raise ExportError(f"{name}: the recording is incomplete (no MCAP footer): it is still being written, or the "
-                          "server writing it stopped without closing it (a crash); the server repairs such a file "
-                          "when it next starts")
-    if not _footer_has_summary(path):
-        if not allow_partial:
-            raise ExportError(f"{name}: the recording was cut short by a crash (repaired, without its last moments "
-                              "and summary); export it anyway with --allow-partial")
-        partial = True
+    partial = check_recording(path, allow_partial)
     meta: dict[str, Any] | None = None
     targets: list[tuple[int, dict[str, Any]]] = []
     frames: list[tuple[int, dict[str, Any]]] = []
@@ -139,20 +121,12 @@ def load_episode(path: str | Path, fps: int = DEFAULT_FPS, task: str | None = No
             targets.append((log_ns, msg))
         elif topic == topics.OPERATOR_FRAME:
             frames.append((log_ns, msg))
-    if meta is None:
-        raise ExportError(f"{name}: no {topics.META} record: not a recording made by embody")
+    meta = require_meta(name, meta)
     kind = meta.get("kind")
     if kind not in EPISODE_KINDS:
         raise ExportError(f"{name}: a {kind!r} recording; only {' and '.join(EPISODE_KINDS)} recordings are "
                           "episodes")
-    rec_robot = meta.get("robot")
-    if robot is not None and rec_robot != robot:
-        raise ExportError(f"{name}: a recording of robot {rec_robot!r}, the dataset is of {robot!r}: one dataset "
-                          "holds one robot")
-    try:
-        desc = get_robot(str(rec_robot))
-    except UnknownRobotError as exc:
-        raise ExportError(f"{name}: {exc}") from None
+    desc = recording_robot(name, meta, robot, "dataset")
     if not targets or not frames:
         raise ExportError(f"{name}: the recording is empty: {len(targets)} robot targets and {len(frames)} "
                           "operator frames (an episode needs both)")
@@ -283,11 +257,6 @@ def _episodes_table(rows: list[dict[str, Any]]):
     return pa.table(columns)
 
 
-def _check_out(out: Path) -> None:
-    if out.exists() and (not out.is_dir() or any(out.iterdir())):
-        raise ExportError(f"{out} exists and is not an empty folder: choose another --out (nothing is overwritten)")
-
-
 def export_lerobot(recordings: Sequence[str | Path], out: str | Path, fps: int = DEFAULT_FPS,
                    task: str | None = None, robot: str | None = None, allow_partial: bool = False) -> dict[str, Any]:
     """Write the recordings (MCAP paths) as one LeRobot v3.0 dataset at `out`; returns its summary."""
@@ -296,7 +265,7 @@ def export_lerobot(recordings: Sequence[str | Path], out: str | Path, fps: int =
     out = Path(out)
     if not recordings:
         raise ExportError("no recordings to export")
-    _check_out(out)
+    check_out(out)
     episodes: list[Episode] = []
     for path in recordings:
         ep = load_episode(path, fps=fps, task=task, robot=robot, allow_partial=allow_partial)
@@ -304,8 +273,7 @@ def export_lerobot(recordings: Sequence[str | Path], out: str | Path, fps: int =
         episodes.append(ep)
     desc = get_robot(str(robot))
     names = [e.recording for e in episodes]
-    if len(set(names)) != len(names):
-        raise ExportError(f"a recording is named twice: {', '.join(sorted({n for n in names if names.count(n) > 1}))}")
+    check_names(names)
     tasks: list[str] = []
     for ep in episodes:
         if ep.task not in tasks:
@@ -345,9 +313,7 @@ def export_lerobot(recordings: Sequence[str | Path], out: str | Path, fps: int =
                    "resampling": "each frame holds the newest message at or before its time"},
     }
 
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".part", dir=out.parent))
-    try:
+    def fill(tmp: Path) -> None:
         (tmp / "meta" / "episodes" / "chunk-000").mkdir(parents=True)
         (tmp / "data" / "chunk-000").mkdir(parents=True)
         pq.write_table(_table(merged), tmp / DATA_PATH.format(chunk_index=0, file_index=0))
@@ -355,29 +321,12 @@ def export_lerobot(recordings: Sequence[str | Path], out: str | Path, fps: int =
         pq.write_table(_tasks_table(tasks), tmp / "meta" / "tasks.parquet")
         (tmp / "meta" / "info.json").write_text(json.dumps(info, indent=2) + "\n")
         (tmp / "meta" / "stats.json").write_text(json.dumps(stats, indent=2) + "\n")
-        os.chmod(tmp, 0o755)
-        _check_out(out)
-        if out.is_dir():
-            out.rmdir()
-        os.rename(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+
+    write_folder(out, fill)
     return {"out": str(out), "fps": fps, "robot_type": desc.name, "episodes": len(episodes), "frames": first,
             "tasks": tasks, "bundle_ids": bundle_ids,
             "per_episode": [{"recording": ep.recording, "frames": ep.length, "task": ep.task, "partial": ep.partial}
                             for ep in episodes]}
-
-
-def resolve_recording(ref: str, directory: Path) -> Path:
-    """A recording's id (a file stem in `directory`, `.mcap` optional) or an MCAP file's path."""
-    path = Path(ref)
-    if path.suffix == ".mcap" and path.is_file():
-        return path
-    try:
-        return RecordingStore(directory).path_of(ref)
-    except RecordingNotFound:
-        raise ExportError(f"{ref}: no such MCAP file, and no recording of that id in {directory}") from None
 
 
 def cli_main(args: Any) -> int:
@@ -403,29 +352,12 @@ def cli_main(args: Any) -> int:
     return 0
 
 
-ARCHIVE_FORMATS: Final = {"zip": "application/zip", "tar.gz": "application/gzip"}
-
-
 def export_archive(recordings: Sequence[str | Path], name: str, archive: str = "zip", **options: Any
                    ) -> tuple[bytes, str]:
     """The dataset as an archive holding one folder `name/`: (its bytes, its file name). `options` are those of
     `export_lerobot`; everything is written in a temporary folder that is removed afterwards."""
-    import io
-    import tarfile
-    import zipfile
-
-    if archive not in ARCHIVE_FORMATS:
-        raise ExportError(f"archive {archive!r} is unknown; archives: {', '.join(ARCHIVE_FORMATS)}")
+    check_archive(archive)
     with tempfile.TemporaryDirectory(prefix="embody-export-") as tmp:
         root = Path(tmp) / name
         export_lerobot(recordings, root, **options)
-        files = sorted(p for p in root.rglob("*") if p.is_file())
-        buf = io.BytesIO()
-        if archive == "zip":
-            with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as zf:
-                for p in files:
-                    zf.write(p, f"{name}/{p.relative_to(root).as_posix()}")
-        else:
-            with tarfile.open(fileobj=buf, mode="w:gz") as tf:
-                tf.add(root, arcname=name)
-        return buf.getvalue(), f"{name}.{archive}"
+        return archive_folder(root, name, archive), f"{name}.{archive}"

@@ -10,7 +10,8 @@ from pydantic import BaseModel, Field
 
 from app.api.deps import ServiceDep, TokenDep
 from app.api.errors import responses
-from app.recording.lerobot_export import ARCHIVE_FORMATS, ExportError, export_archive
+from app.recording.export import ARCHIVE_FORMATS, ExportError
+from app.recording.lerobot_export import export_archive
 from app.recording.recorder import RecordingConflict, RecordingError
 from app.recording.store import RecordingNotFound, RecordingStore
 from app.recording.topics import RecordingKind
