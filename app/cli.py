@@ -7,7 +7,7 @@
     embody replay, embody bridge      app/sources/commands.py
     embody experiment reach           app/experiment/commands.py
     embody robot ...                  app/robots/commands.py
-    embody export lerobot             app/recording/commands.py
+    embody export lerobot|ros2bag     app/recording/commands.py
 
 A `commands` module defines `register(subparsers)`, which adds parsers whose `func(args) -> int` does the
 work through `app.core.lazy.lazy`, so `embody --help` imports no torch, pinocchio or FastAPI.

@@ -13,6 +13,7 @@ one step, and the archive the API and the console answer with.
 from __future__ import annotations
 
 import io
+import math
 import os
 import shutil
 import struct
@@ -84,6 +85,14 @@ def recording_robot(name: str, meta: dict[str, Any], robot: str | None, what: st
         return get_robot(str(rec_robot))
     except UnknownRobotError as exc:
         raise ExportError(f"{name}: {exc}") from None
+
+
+def vector(value: Any, n: int, where: str, name: str) -> list[float]:
+    """A message's field that must be `n` finite numbers, as floats; refused naming the message and field."""
+    if not (isinstance(value, list) and len(value) == n
+            and all(isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) for v in value)):
+        raise ExportError(f"{where}: field {name!r} must be {n} finite numbers, got {value!r:.80}")
+    return [float(v) for v in value]
 
 
 def check_names(names: Sequence[str]) -> None:

@@ -31,7 +31,6 @@ export shares are in app.recording.export).
 from __future__ import annotations
 
 import json
-import math
 import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -54,6 +53,7 @@ from app.recording.export import (
     recording_robot,
     require_meta,
     resolve_recording,
+    vector,
     write_folder,
 )
 from app.recording.store import read_messages
@@ -94,13 +94,6 @@ class Episode:
     @property
     def length(self) -> int:
         return len(self.action)
-
-
-def _vector(value: Any, n: int, where: str, name: str) -> list[float]:
-    if not (isinstance(value, list) and len(value) == n
-            and all(isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) for v in value)):
-        raise ExportError(f"{where}: field {name!r} must be {n} finite numbers, got {value!r:.80}")
-    return [float(v) for v in value]
 
 
 def load_episode(path: str | Path, fps: int = DEFAULT_FPS, task: str | None = None, robot: str | None = None,
@@ -152,15 +145,15 @@ def load_episode(path: str | Path, fps: int = DEFAULT_FPS, task: str | None = No
     for k, i in enumerate(it):
         msg = targets[i][1]
         where = f"{name}: {topics.ROBOT_TARGET} message {i}"
-        action[k] = _vector(msg.get("q"), dof, where, "q")
+        action[k] = vector(msg.get("q"), dof, where, "q")
         measured = msg.get("q_measured")
-        state[k] = action[k] if measured is None else _vector(measured, dof, where, "q_measured")
+        state[k] = action[k] if measured is None else vector(measured, dof, where, "q_measured")
         key = "tool_measured" if isinstance(msg.get("tool_measured"), dict) else "tool"
         pose = msg.get(key) if isinstance(msg.get(key), dict) else {}
-        tool[k, :3] = _vector(pose.get("xyz"), 3, where, f"{key}.xyz")
-        tool[k, 3:] = _vector(pose.get("quat_wxyz"), 4, where, f"{key}.quat_wxyz")
+        tool[k, :3] = vector(pose.get("xyz"), 3, where, f"{key}.xyz")
+        tool[k, 3:] = vector(pose.get("quat_wxyz"), 4, where, f"{key}.quat_wxyz")
     for k, j in enumerate(jf):
-        operator[k] = _vector(frames[j][1].get("angles"), N_ANGLES, f"{name}: {topics.OPERATOR_FRAME} message {j}",
+        operator[k] = vector(frames[j][1].get("angles"), N_ANGLES, f"{name}: {topics.OPERATOR_FRAME} message {j}",
                               "angles")
     if task is None:
         task = f"demonstration: {meta['action']}" if kind == "demonstration" and meta.get("action") else (

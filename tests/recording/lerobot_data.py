@@ -1,4 +1,5 @@
-"""Recordings with known content for the LeRobot export tests: written by the real recorder, at chosen log times."""
+"""Recordings with known content for the export tests (LeRobot, ROS 2 bags): written by the real recorder, at
+chosen log times."""
 
 from __future__ import annotations
 
@@ -15,11 +16,13 @@ T0_NS = 1_760_000_000_000_000_000
 
 def make_recording(directory: Path, name: str, *, kind: str = "teleop", robot: str = "gen3", n: int = 400,
                    rate_hz: float = 200.0, dof: int = 7, measured: bool = False, frame_lag_ns: int = 0,
-                   extra_meta: dict | None = None, seed: int = 0, crash_after: int | None = None
-                   ) -> tuple[Path, dict]:
+                   extra_meta: dict | None = None, seed: int = 0, crash_after: int | None = None,
+                   dynamics: bool = False) -> tuple[Path, dict]:
     """A stopped recording of `n` targets and `n` operator frames at `rate_hz`; returns its path and what it
-    holds: log times (ns) and values per stream. With `crash_after`, also the file's bytes as a crash would have
-    left them once that many pairs were written and flushed ("crashed")."""
+    holds: log times (ns) and values per stream. With `measured`, each target carries the measured pose beside
+    the sent one, and with `dynamics` (and `measured`) the measured velocities and torques too. With
+    `crash_after`, also the file's bytes as a crash would have left them once that many pairs were written and
+    flushed ("crashed")."""
     rng = np.random.default_rng(seed)
     path = directory / f"{name}-20260101T000000Z.mcap"
     rec = Recorder(path, name=name, kind=kind, meta={"robot": robot, "model_id": f"bundle-{name}",
@@ -34,6 +37,8 @@ def make_recording(directory: Path, name: str, *, kind: str = "teleop", robot: s
     quat = rng.normal(size=(n, 4))
     quat /= np.linalg.norm(quat, axis=1, keepdims=True)
     xyz_measured = xyz + 0.002 if measured else xyz
+    dq_measured = rng.normal(0, 0.1, (n, dof))
+    tau = rng.normal(0, 5.0, (n, dof))
     crashed = None
     for i in range(n):
         if i == crash_after:
@@ -49,10 +54,13 @@ def make_recording(directory: Path, name: str, *, kind: str = "teleop", robot: s
         if measured:  # as the service sends them: the measured pose beside the commanded one
             msg["q_measured"] = q_measured[i].tolist()
             msg["tool_measured"] = {"xyz": xyz_measured[i].tolist(), "quat_wxyz": quat[i].tolist()}
+            if dynamics:
+                msg["dq_measured"], msg["tau"] = dq_measured[i].tolist(), tau[i].tolist()
         rec.add(topics.ROBOT_TARGET, msg, int(t_target[i]))
     rec.stop()
     return path, {"t_target": t_target, "t_frame": t_frame, "q": q, "q_measured": q_measured, "angles": angles,
-                  "tool": np.hstack([xyz_measured, quat]), "crashed": crashed}
+                  "tool": np.hstack([xyz_measured, quat]), "dq_measured": dq_measured, "tau": tau,
+                  "crashed": crashed}
 
 
 def expected_frames(data: dict[str, np.ndarray], fps: int) -> dict[str, np.ndarray]:
