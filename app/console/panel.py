@@ -67,6 +67,11 @@ class Panel:
                                              hint="the newest teleoperation or demonstration recording, downloaded "
                                                   "as a zip (POST /api/recordings/{id}/export)")
             self.export_btn.on_click(click("export"))
+            self.export_bag_btn = gui.add_button("Export newest as ROS 2 bag",
+                                                 hint="the newest recording of any kind, downloaded as a zip of a "
+                                                      "ROS 2 bag for ros2 bag play and RViz (POST "
+                                                      "/api/recordings/{id}/export with format ros2bag)")
+            self.export_bag_btn.on_click(click("export", lambda: {"format": "ros2bag"}))
         with gui.add_folder("Demonstration", expand_by_default=False):
             self.action = gui.add_dropdown("Action", ACTION_NAMES, initial_value=ACTION_NAMES[0])
             self.play_btn = gui.add_button("Play take", color="blue")

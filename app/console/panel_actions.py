@@ -19,8 +19,7 @@ from typing import Any
 
 from app.console.protocol import COMMANDS, Command, Download, Notify, PanelState, RecordingChoice
 from app.operator.angles import MOTION_NAMES
-from app.recording import topics
-from app.recording.lerobot_export import EPISODE_KINDS, export_archive
+from app.recording import lerobot_export, ros2bag_export, topics
 from app.robots.workcell import SCENE_ADAPTER, Scene, load_scene
 from app.teleop.service import TeleopService
 
@@ -103,7 +102,7 @@ class PanelActions:
             return
         try:
             if command.name == "export":
-                self.export(command.client_id)
+                self.export(command.client_id, **command.args)
             else:
                 getattr(self, handler)(**command.args)
         except Exception as exc:  # noqa: BLE001 - shown in the browser, the service goes on
@@ -136,14 +135,23 @@ class PanelActions:
             rec = self.recordings.start(self.recordings.unused_name(name), kind)
             self.recording_id = rec.id
 
-    def export(self, client_id: int | None) -> None:
-        """The newest stopped teleoperation or demonstration recording as a LeRobot dataset, for that browser."""
+    def export(self, client_id: int | None, format: str = "lerobot") -> None:
+        """For that browser: the newest stopped teleoperation or demonstration recording as a LeRobot dataset, or
+        (`format` "ros2bag") the newest stopped recording of any kind as a ROS 2 bag, each a zip."""
+        if format not in ("lerobot", "ros2bag"):
+            raise ValueError(f"export format {format!r} is unknown; formats: lerobot, ros2bag")
+        kinds = lerobot_export.EPISODE_KINDS if format == "lerobot" else ros2bag_export.BAG_KINDS
         newest = next((r for r in self.recordings.store.list()
-                       if r["kind"] in EPISODE_KINDS and r["id"] not in self.recordings.active), None)
+                       if r["kind"] in kinds and r["id"] not in self.recordings.active), None)
         if newest is None:
-            raise ValueError("no stopped teleoperation or demonstration recording to export")
+            raise ValueError("no stopped teleoperation or demonstration recording to export" if format == "lerobot"
+                             else "no stopped recording to export")
         path = self.recordings.store.path_of(newest["id"])
-        data, filename = export_archive([path], f"{newest['id']}-lerobot", robot=self.service.description.name)
+        robot = self.service.description.name
+        if format == "ros2bag":
+            data, filename = ros2bag_export.export_archive(path, f"{newest['id']}-ros2bag", robot=robot)
+        else:
+            data, filename = lerobot_export.export_archive([path], f"{newest['id']}-lerobot", robot=robot)
         if client_id is not None:
             self.downloads.append(Download(client_id, filename, data))
         self.notify("exported", f"{filename}: {len(data) // 1024} KiB")

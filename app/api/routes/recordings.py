@@ -6,13 +6,15 @@ from typing import Literal
 
 from fastapi import APIRouter, HTTPException, status
 from fastapi.responses import FileResponse, Response
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, Field, model_validator
 
 from app.api.deps import ServiceDep, TokenDep
 from app.api.errors import responses
 from app.recording.export import ARCHIVE_FORMATS, ExportError
-from app.recording.lerobot_export import export_archive
+from app.recording.lerobot_export import export_archive as lerobot_archive
 from app.recording.recorder import RecordingConflict, RecordingError
+from app.recording.ros2bag_export import DEFAULT_TICKS, TICKS_RANGE
+from app.recording.ros2bag_export import export_archive as ros2bag_archive
 from app.recording.store import RecordingNotFound, RecordingStore
 from app.recording.topics import RecordingKind
 from app.teleop.recordings import RecordingManager
@@ -26,12 +28,30 @@ class StartRecording(BaseModel):
     kind: RecordingKind = "teleop"
 
 
+#: The fields of an export request that belong to one format only.
+_FORMAT_FIELDS = {"lerobot": ("fps", "task"), "ros2bag": ("ticks",)}
+
+
 class ExportRecording(BaseModel):
-    format: Literal["lerobot"] = "lerobot"
-    fps: int = Field(30, ge=1, le=1000, description="frames per second of the dataset")
-    task: str | None = Field(None, max_length=500, description="the episode's task text (default: the kind's)")
+    format: Literal["lerobot", "ros2bag"] = Field(
+        "lerobot", description="lerobot: a LeRobot v3.0 dataset of one episode, resampled at `fps`; ros2bag: a "
+                               "ROS 2 bag (MCAP storage, ROS 2 Jazzy's types) with every message at its recorded "
+                               "time")
+    fps: int = Field(30, ge=1, le=1000, description="lerobot: frames per second of the dataset")
+    task: str | None = Field(None, max_length=500,
+                             description="lerobot: the episode's task text (default: the kind's)")
+    ticks: float = Field(DEFAULT_TICKS, ge=TICKS_RANGE[0], le=TICKS_RANGE[1],
+                         description="ros2bag: a trajectory point's time_from_start, in command periods")
     archive: Literal["zip", "tar.gz"] = "zip"
     allow_partial: bool = Field(False, description="also export a recording cut short by a crash")
+
+    @model_validator(mode="after")
+    def _fields_of_its_format(self) -> ExportRecording:
+        other = [f for fmt, fields in _FORMAT_FIELDS.items() if fmt != self.format for f in fields
+                 if f in self.model_fields_set]
+        if other:
+            raise ValueError(f"{', '.join(other)}: not an option of the {self.format} export")
+        return self
 
 
 def _manager(service: TeleopService) -> RecordingManager:
@@ -117,12 +137,15 @@ def delete_recording(rec_id: str, service: ServiceDep) -> dict:
 
 @router.post("/{rec_id}/export", dependencies=[TokenDep], responses={
     **responses(400, 401, 404, 409),
-    200: {"content": {m: {} for m in ARCHIVE_FORMATS.values()}, "description": "the dataset, as an archive"}},
+    200: {"content": {m: {} for m in ARCHIVE_FORMATS.values()},
+          "description": "the dataset or the bag, as an archive holding its folder"}},
     response_class=Response)
 def export_recording(rec_id: str, service: ServiceDep, body: ExportRecording | None = None
                      ) -> Response:
-    """The recording as a LeRobot v3.0 dataset (one episode), answered as an archive holding the dataset's
-    folder. A recording in progress, empty, cut short by a crash or of another robot is refused."""
+    """The recording as a LeRobot v3.0 dataset (one episode; the default) or, with `"format": "ros2bag"`, as a
+    ROS 2 bag (a teleoperation, demonstration or calibration recording), answered as an archive holding the
+    dataset's or the bag's folder, `<id>-lerobot/` or `<id>-ros2bag/`. A recording in progress, empty, cut short
+    by a crash or of another robot is refused."""
     body = body or ExportRecording()
     try:
         path = _store(service).path_of(rec_id)
@@ -131,9 +154,13 @@ def export_recording(rec_id: str, service: ServiceDep, body: ExportRecording | N
     if path.stem in _manager(service).active:
         raise HTTPException(status.HTTP_409_CONFLICT, f"recording {rec_id!r} is in progress: stop it first")
     try:
-        data, filename = export_archive([path], f"{path.stem}-lerobot", body.archive, fps=body.fps,
-                                        task=body.task, robot=service.description.name,
-                                        allow_partial=body.allow_partial)
+        if body.format == "ros2bag":
+            data, filename = ros2bag_archive(path, f"{path.stem}-ros2bag", body.archive, ticks=body.ticks,
+                                             robot=service.description.name, allow_partial=body.allow_partial)
+        else:
+            data, filename = lerobot_archive([path], f"{path.stem}-lerobot", body.archive, fps=body.fps,
+                                             task=body.task, robot=service.description.name,
+                                             allow_partial=body.allow_partial)
     except ExportError as exc:
         raise HTTPException(status.HTTP_400_BAD_REQUEST, str(exc)) from exc
     return Response(data, media_type=ARCHIVE_FORMATS[body.archive],
