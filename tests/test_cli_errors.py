@@ -33,6 +33,7 @@ CASES: list[tuple[list[str], str]] = [
     (["robot", "info", "--robot", "nosuch"], "unknown robot 'nosuch'"),
     (["robot", "urdf", "--out", "no/such/folder/gen3.urdf"], "No such file or directory"),
     (["export", "lerobot", "missing", "--out", "dataset"], "missing: no such MCAP file"),
+    (["export", "ros2bag", "missing", "--out", "bags"], "missing: no such MCAP file"),
     (["frobnicate"], "invalid choice: 'frobnicate'"),
 ]
 

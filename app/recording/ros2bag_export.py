@@ -3,24 +3,27 @@ and the rest of ROS 2's tools.
 
 Each recording (teleoperation, demonstration or calibration) becomes one bag, written with `rosbags`: MCAP
 storage, a `metadata.yaml` (rosbag2 metadata version 9, as ROS 2 Jazzy writes it) and ROS 2 Jazzy's message
-definitions (rosbags' typestore, with their type hashes). Topics, one message per recorded message:
+definitions (rosbags' typestore, with their type hashes). One message per recorded message:
 
-| topic                                           | type                              | from each                   |
-|-------------------------------------------------|-----------------------------------|-----------------------------|
-| `/joint_states`                                 | sensor_msgs/msg/JointState        | /robot/target: the measured arm (`q_measured`, else `q`; velocity `dq_measured` and effort `tau` when recorded) |
-| `/tf`                                           | tf2_msgs/msg/TFMessage            | /robot/target: every link of that measured arm, each from its URDF parent (what robot_state_publisher would send) |
-| `/joint_trajectory_controller/joint_trajectory` | trajectory_msgs/msg/JointTrajectory | /robot/target: the sent `q` as one point, `time_from_start` `ticks` command periods |
-| `/operator/joint_states`                        | sensor_msgs/msg/JointState        | /operator/frame: the 12 angles (app.operator.angles names), rad |
+- `/joint_states` (sensor_msgs/msg/JointState), from each /robot/target: the measured arm (`q_measured`, else
+  `q`; velocity `dq_measured` and effort `tau` when recorded);
+- `/tf` (tf2_msgs/msg/TFMessage), from each /robot/target: every link of that measured arm, each in its URDF
+  parent's frame (the transforms robot_state_publisher computes from those joint states);
+- `/joint_trajectory_controller/joint_trajectory` (trajectory_msgs/msg/JointTrajectory), from each
+  /robot/target: the sent `q` as a ROS 2 driver sends it to joint_trajectory_controller, one point with the
+  joint names and positions only, reached `ticks` command periods (1 to 2) after it was sent;
+- `/operator/joint_states` (sensor_msgs/msg/JointState), from each /operator/frame: the 12 angles, named as in
+  app.operator.angles, in radians.
 
-The joint names are the robot description's (`joint_1`..`joint_7` on the Gen3, as ros2_kortex names them).
-Every message is stamped with its recorded log time (the server's wall clock), both its header stamp and the
-bag's timestamp. The trajectories are those a ROS 2 driver sends joint_trajectory_controller (one point, the
-joint names, reached after one to two command periods), stamped with when they were sent: the controller drops
-a trajectory that ended in the past, so a bag played beside a running controller does not move the arm.
+The joint names are the robot description's (`joint_1`..`joint_7` on the Gen3, as ros2_kortex names them). The
+command period is the median interval between the recording's targets. Every message carries its recorded log
+time (the server's wall clock) as its header stamp and as the bag's timestamp. joint_trajectory_controller
+ignores a trajectory whose non-zero stamp plus `time_from_start` lies before its clock's now, so a bag played
+beside a running controller does not move the arm.
 
-The command period is the median interval between the recording's targets. The recording's other channels
-(/robot/state, /events, /demo/pair, Foxglove's /tf and /scene) are not in the bag. Refusals and the output folder
-follow app.recording.export: `out` holds one bag per recording, `out/<recording id>/`, all written or none.
+The recording's other channels (/robot/state, /events, /demo/pair, Foxglove's /tf and /scene) are not in the bag.
+Refusals and the output folder follow app.recording.export: `out` holds one bag per recording,
+`out/<recording id>/`, all written or none.
 """
 
 from __future__ import annotations
@@ -28,12 +31,13 @@ from __future__ import annotations
 import heapq
 import tempfile
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
 from typing import Any, Final
 
 import numpy as np
+import pinocchio as pin
 
 from app import __version__
 from app.core.paths import recordings_dir
@@ -52,6 +56,7 @@ from app.recording.export import (
     vector,
     write_folder,
 )
+from app.recording.foxglove import FoxgloveScene
 from app.recording.store import read_messages
 from app.robots.description import RobotDescription
 
@@ -79,7 +84,8 @@ FALLBACK_TICK_NS: Final = 10_000_000
 
 @cache
 def typestore() -> Any:
-    """rosbags' typestore of ROS 2 Jazzy's message definitions."""
+    """rosbags' typestore of ROS 2 Jazzy's message definitions (rosbags is imported on the first export, not
+    with the API that imports this module)."""
     from rosbags.typesys import Stores, get_typestore
 
     return get_typestore(Stores.ROS2_JAZZY)
@@ -107,7 +113,6 @@ class BagRecording:
     targets: list[Target]
     frames: list[tuple[int, list[float]]]  # (log ns, the 12 angles in deg)
     partial: bool = False
-    notes: list[str] = field(default_factory=list)
 
     @property
     def tick_ns(self) -> int:
@@ -197,8 +202,6 @@ class ArmFrames:
     bag's /joint_states agrees with the bag's /tf."""
 
     def __init__(self, description: RobotDescription) -> None:
-        from app.recording.foxglove import FoxgloveScene
-
         self.scene = FoxgloveScene(description)
         self.base = self.scene.base
         self.links = self.scene.links
@@ -244,8 +247,6 @@ def relative(parent: Pose, child: Pose) -> Pose:
 def link_parents(model: Any, base: str, links: Sequence[str]) -> dict[str, str]:
     """Each link's parent link in the URDF's tree (the nearest body frame above it, through its joint and any
     fixed frames between); `base` for a link with none above it."""
-    import pinocchio as pin
-
     out = {}
     for link in links:
         fid, parent = model.getFrameId(link), base
