@@ -35,16 +35,15 @@ import math
 import numpy as np
 import torch
 
-from app.core.jit import kernel
 from app.learning.bundle import ModelBundle, numpy_state
 from app.learning.features import human_features
-from app.learning.input_ranges import InputRanges, flag, of_metadata
+from app.learning.folded import GRU, MAX_WIDTH, N_ANGLES, OUT, SELU, FoldedPipeline, vector
+from app.learning.input_ranges import InputRanges, of_metadata
 from app.learning.mapper import LatentMapper
 from app.learning.vae import GRUVAE, features_to_angles
 
 SELU_LAMBDA = 1.0507009873554804934193349852946
 SELU_ALPHA = 1.6732632423543772848170429916717
-N_ANGLES = 12
 
 
 def _check(angles: np.ndarray, batch: bool) -> np.ndarray:
@@ -64,13 +63,6 @@ def _bounds(bundle: ModelBundle, ranges: InputRanges | None, clamp: bool) -> tup
     if clamp:
         return r, r.low.copy(), r.high.copy()
     return r, np.full(N_ANGLES, -np.inf), np.full(N_ANGLES, np.inf)
-
-
-def _vector(angles_deg: np.ndarray) -> np.ndarray:
-    a = np.ascontiguousarray(angles_deg, dtype=np.float64)
-    if a.shape != (N_ANGLES,):
-        raise ValueError(f"expected ({N_ANGLES},) operator angles in degrees, got shape {a.shape}")
-    return a
 
 
 class TorchPipeline:
@@ -103,7 +95,7 @@ class TorchPipeline:
         return self.batch(_check(angles_deg, batch=False)[None])[0]
 
     def out_of_range(self, angles_deg: np.ndarray) -> dict[str, float]:
-        return self.ranges.out_of_range(_vector(angles_deg))
+        return self.ranges.out_of_range(vector(angles_deg))
 
 
 def _selu_folded(layers: list[tuple[np.ndarray, np.ndarray]]) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -116,76 +108,7 @@ def _selu_folded(layers: list[tuple[np.ndarray, np.ndarray]]) -> list[tuple[np.n
     return out
 
 
-_SELU, _GRU, _OUT = 0, 1, 2
-_MAX_WIDTH = 256  # values in a layer's input or output (the paper's widest is 84)
-
-
-@kernel("float64[::1](float64[::1], float64[::1], float64[::1])")
-def _excess_kernel(angles_deg: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
-    """Signed degrees beyond [low, high] per angle, (12,); an empty array when every angle is inside."""
-    n = angles_deg.shape[0]
-    if low.shape[0] != n or high.shape[0] != n:
-        raise ValueError("wrong number of operator angles")
-    inside = True
-    for i in range(n):
-        if angles_deg[i] < low[i] or angles_deg[i] > high[i]:
-            inside = False
-    if inside:
-        return np.empty(0)
-    out = np.zeros(n)
-    for i in range(n):
-        if angles_deg[i] > high[i]:
-            out[i] = angles_deg[i] - high[i]
-        elif angles_deg[i] < low[i]:
-            out[i] = angles_deg[i] - low[i]
-    return out
-
-
-@kernel("float64[::1](float64[::1], float64[::1], int64[:, ::1], float64, float64[::1], float64[::1])")
-def _pipeline_kernel(angles_deg: np.ndarray, params: np.ndarray, layout: np.ndarray, ln_alpha: float,
-                     low: np.ndarray, high: np.ndarray) -> np.ndarray:
-    """The folded network of `FastPipeline` for one frame (see `FastPipeline._pack` for the layout), each angle
-    clamped into [low, high] first."""
-    if 2 * angles_deg.shape[0] != layout[0, 2] or low.shape[0] != angles_deg.shape[0] \
-            or high.shape[0] != angles_deg.shape[0]:
-        raise ValueError("wrong number of operator angles")
-    x = np.empty(_MAX_WIDTH)  # the current layer's input
-    y = np.empty(_MAX_WIDTH)  # its affine output
-    n_in = angles_deg.shape[0]
-    for i in range(n_in):
-        r = min(max(angles_deg[i], low[i]), high[i]) * (math.pi / 180.0)
-        x[i] = math.cos(r)
-        x[n_in + i] = math.sin(r)
-    out = np.empty(0)
-    for li in range(layout.shape[0]):
-        kind, rows, cols, o = layout[li, 0], layout[li, 1], layout[li, 2], layout[li, 3]
-        b = o + rows * cols
-        for r in range(rows):
-            acc = 0.0
-            w = o + r * cols
-            for c in range(cols):
-                acc += params[w + c] * x[c]
-            y[r] = acc + params[b + r]
-        if kind == _SELU:  # folded SELU: the next layer sees max(h, 0) + exp(min(h, 0) + ln alpha)
-            for r in range(rows):
-                h = y[r]
-                x[r] = max(h, 0.0) + math.exp(min(h, 0.0) + ln_alpha)
-        elif kind == _GRU:  # halved r, u gates (sigmoid via tanh); hands over 2h, the 0.5 folded downstream
-            hd = rows // 3
-            c = b + rows
-            for k in range(hd):
-                t_r = math.tanh(y[k])
-                t_u = math.tanh(y[hd + k])
-                x[k] = (1.0 - t_u) * math.tanh(y[2 * hd + k] + t_r * params[c + k])
-        else:  # (cos, sin) pairs -> angles
-            half = rows // 2
-            out = np.empty(half)
-            for k in range(half):
-                out[k] = math.atan2(y[half + k], y[k])
-    return out
-
-
-class FastPipeline:
+class FastPipeline(FoldedPipeline):
     """The folded float64 pipeline as one compiled call, same function as `TorchPipeline` (see the module
     docstring); `batch` is the numpy form for many frames at once. `ranges` and `clamp` as in `TorchPipeline`."""
 
@@ -195,8 +118,7 @@ class FastPipeline:
         if net is None:
             raise ValueError(f"bundle {bundle.id} has no {'baseline' if use_baseline else 'mapper'}")
         self.use_baseline = use_baseline
-        self.ranges, self._low, self._high = _bounds(bundle, ranges, clamp)
-        self._range_low, self._range_high = self.ranges.low, self.ranges.high
+        input_ranges, low, high = _bounds(bundle, ranges, clamp)
         s = numpy_state(net)
         lin = [i for i, m in enumerate(net.net) if isinstance(m, torch.nn.Linear)]
         layers = [(s[f"net.{i}.weight"], s[f"net.{i}.bias"]) for i in lin]
@@ -239,10 +161,13 @@ class FastPipeline:
             b_o = b_o * v["feature_std"] + v["feature_mean"]
             self._out = (np.ascontiguousarray(w_o), b_o + 0.0)  # + 0.0: no -0.0 bias, so atan2 never gives -pi
         self._hdim = self._gru[0][2].shape[0] if self._gru else 0
-        self._ln_alpha = math.log(SELU_ALPHA)
-        self._pack()
+        super().__init__(*self._pack(), math.log(SELU_ALPHA), low, high, input_ranges)
 
-    def _pack(self) -> None:
+    def folded(self) -> FoldedPipeline:
+        """The same function as a plain `FoldedPipeline` (numpy arrays only, no torch: for the servo's process)."""
+        return FoldedPipeline(self._params, self._layout, self._ln_alpha, self._low, self._high, self.ranges)
+
+    def _pack(self) -> tuple[np.ndarray, np.ndarray]:
         """Every folded layer in one flat float64 array, described by rows of (kind, rows, cols, offset):
         kind 0 = affine + SELU, 1 = GRU step from h0 = 0 (weights, bias, then the r * b_hn term), 2 = the
         output affine + atan2 over (cos, sin) pairs. The kernel walks them in order."""
@@ -261,31 +186,13 @@ class FastPipeline:
                 offset += extra.shape[0]
 
         for w, b in self._hidden:
-            add(_SELU, w, b)
+            add(SELU, w, b)
         for w, b, c in self._gru:
-            add(_GRU, w, b, c)
-        add(_OUT, *self._out)
-        self._params = np.ascontiguousarray(np.concatenate(parts))
-        self._layout = np.ascontiguousarray(np.array(layout, dtype=np.int64))
-        if max(max(r, c) for _, r, c, _ in layout) > _MAX_WIDTH:
-            raise ValueError(f"a layer is wider than the kernel's {_MAX_WIDTH} values")
-
-    def __call__(self, angles_deg: np.ndarray) -> np.ndarray:
-        """(12,) degrees -> (7,) radians in (-pi, pi], a new array; one compiled call."""
-        try:  # a contiguous float64 vector goes straight in (no checks in Python: see app/core/jit.py)
-            return _pipeline_kernel(angles_deg, self._params, self._layout, self._ln_alpha, self._low, self._high)
-        except (TypeError, ValueError):  # another type, dtype or layout (numba's dispatcher), or length
-            a = _vector(angles_deg)
-            return _pipeline_kernel(a, self._params, self._layout, self._ln_alpha, self._low, self._high)
-
-    def out_of_range(self, angles_deg: np.ndarray) -> dict[str, float]:
-        """{angle name: signed degrees beyond the bundle's range} for the angles outside it, {} when none is
-        (one compiled call; the dict is built only for a frame outside)."""
-        try:
-            e = _excess_kernel(angles_deg, self._range_low, self._range_high)
-        except (TypeError, ValueError):
-            e = _excess_kernel(_vector(angles_deg), self._range_low, self._range_high)
-        return flag(e) if e.shape[0] else {}
+            add(GRU, w, b, c)
+        add(OUT, *self._out)
+        if max(max(r, c) for _, r, c, _ in layout) > MAX_WIDTH:
+            raise ValueError(f"a layer is wider than the kernel's {MAX_WIDTH} values")
+        return np.concatenate(parts), np.array(layout, dtype=np.int64)
 
     def batch(self, angles_deg: np.ndarray) -> np.ndarray:
         """(N, 12) degrees -> (N, 7) radians in (-pi, pi]."""

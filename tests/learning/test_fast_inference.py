@@ -150,7 +150,7 @@ def test_compiled_kernel_equals_its_python_source(untrained, use_baseline):
     """The numba kernel and the same source run by the interpreter give the same numbers (to the last bits
     that libm's tanh/exp may differ in), so the kernel's code is the specification one can read and step."""
     from app.core.jit import interpreted
-    from app.learning.fast_inference import _pipeline_kernel
+    from app.learning.folded import _pipeline_kernel
 
     fast = FastPipeline(untrained, use_baseline=use_baseline)
     py = interpreted(_pipeline_kernel)
