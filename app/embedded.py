@@ -15,7 +15,6 @@ from typing import Any
 
 import uvicorn
 
-from app.api.socket_handoff import HandoffProtocol
 from app.core.config import Settings
 from app.main import create_app
 
@@ -43,12 +42,12 @@ class EmbeddedServer:
 
 
 @contextlib.contextmanager
-def run_server(settings: Settings, driver: Any = None, timeout: float = 30.0) -> Iterator[EmbeddedServer]:
+def run_server(settings: Settings, timeout: float = 60.0) -> Iterator[EmbeddedServer]:
     """Start `create_app(settings)` under uvicorn on 127.0.0.1 (port 0: a free one); stop it on exit."""
-    app = create_app(settings, driver=driver)
+    app = create_app(settings)
     config = uvicorn.Config(app, host="127.0.0.1", port=settings.port, log_level="warning", lifespan="on",
                             loop=settings.event_loop,
-                            ws=HandoffProtocol, ws_max_size=1 << 20, ws_ping_interval=None,
+                            ws="websockets-sansio", ws_max_size=1 << 20, ws_ping_interval=None,
                             ws_per_message_deflate=settings.ws_compression)
     server = uvicorn.Server(config)
     thread = threading.Thread(target=server.run, daemon=True, name="embody-uvicorn")

@@ -1,5 +1,5 @@
-"""Wire the FastAPI app: the service, the routes, the sockets, the plain page at `/`, the Viser console (proxied
-at `/scene/`), the token rule for reads and the control path's priority."""
+"""Wire the FastAPI app: the service (and with it the servo loop's process), the routes, the sockets, the plain
+page at `/`, the Viser console (proxied at `/scene/`), the Host and Origin rules and the token rule."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ import contextlib
 import logging
 from collections.abc import AsyncIterator
 
-from fastapi import FastAPI
-from fastapi.responses import FileResponse
+from fastapi import FastAPI, Request
+from fastapi.responses import FileResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 
 from app import __version__
@@ -18,39 +18,25 @@ from app.api.openapi import document_messages
 from app.api.origin_guard import OriginGuard, OriginRules
 from app.api.routes import health, models, recordings, robot, scene, scene_proxy, status, training
 from app.api.token_gate import TokenGate
-from app.api.warm_up import warm_up
 from app.console.host import start_console
 from app.console.targets import TARGETS
-from app.core import sched_slice, thread_priority
 from app.core.config import Settings
-from app.core.heap import freeze_heap
 from app.core.paths import static_dir
-from app.core.realtime import raise_priority
 from app.recording.foxglove import target_boxes
-from app.robots.driver import RobotDriver
 from app.teleop.demo_feed import run_demo_operator
 from app.teleop.service import TeleopService
+from app.teleop.servo_link import ServoDown
 
 log = logging.getLogger("embody")
 
 
-def create_app(settings: Settings | None = None, driver: RobotDriver | None = None) -> FastAPI:
+def create_app(settings: Settings | None = None) -> FastAPI:
     settings = settings or Settings()
-    service = TeleopService(settings, driver=driver, scene_targets=target_boxes(TARGETS))
+    service = TeleopService(settings, scene_targets=target_boxes(TARGETS))
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        if settings.realtime:  # on the event loop's thread: the control path's
-            service.priority = raise_priority()
-            thread_priority.grant(service.priority.policy, service.priority.value)  # its process's other threads
-            log.info("control path priority: %s", service.priority)
-        if settings.control_slice_us:  # on the event loop's thread too; its followers' likewise
-            service.slice = sched_slice.request(settings.control_slice_us * 1000)
-            if service.slice.custom:
-                thread_priority.grant_slice(settings.control_slice_us * 1000)
-            log.debug("control path slice: %s", service.slice)
-        await service.start()
-        await warm_up(app, settings.api_token)  # what the first requests would build, before anyone streams
+        await service.start()  # the servo loop's process, with the model
         console = None
         if settings.viser:
             try:
@@ -62,8 +48,6 @@ def create_app(settings: Settings | None = None, driver: RobotDriver | None = No
             url = f"ws://127.0.0.1:{settings.port}/ws/operator"
             demo_task = asyncio.create_task(run_demo_operator(url, settings.api_token), name="embody-demo")
         app.state.console = console
-        if getattr(app.state, "freeze_heap", False):  # `embody serve`: its process is the service's alone
-            log.debug("%d start-up objects frozen", freeze_heap())
         try:
             yield
         finally:
@@ -71,12 +55,7 @@ def create_app(settings: Settings | None = None, driver: RobotDriver | None = No
                 demo_task.cancel()
             if console is not None:
                 console.stop()
-            for hook in getattr(app.state, "shutdown_hooks", []):
-                hook()
             await service.stop()
-            if settings.realtime:
-                thread_priority.revoke()
-            thread_priority.grant_slice(0)
 
     app = FastAPI(title="embody", version=__version__, lifespan=lifespan,
                   description="Teleoperate a redundant 7-DOF arm with a person's own arm. WebSockets: "
@@ -84,14 +63,17 @@ def create_app(settings: Settings | None = None, driver: RobotDriver | None = No
                   "status, pushed); their messages' schemas are among the components (`OperatorFrame`, "
                   "`TargetMessage`, `StatusMessage`, ...).")
     document_messages(app)
+
+    @app.exception_handler(ServoDown)
+    async def servo_down(request: Request, exc: ServoDown) -> JSONResponse:  # a command the loop could not take
+        return JSONResponse({"detail": str(exc)}, status_code=503)
+
     app.state.service = service
-    app.state.shutdown_hooks = []
     for module in (health, robot, models, training, recordings, scene, status):
         app.include_router(module.router)
     app.include_router(ws.router)
     app.include_router(scene_proxy.router)
     app.add_middleware(TokenGate, expected=lambda: service.settings.api_token)
-    app.add_middleware(scene_proxy.HandOffFirst)  # outside the gate: it applies the same rule itself
     app.add_middleware(OriginGuard, rules=OriginRules(settings))  # outermost: no other site's page gets in
 
     static = static_dir()

@@ -11,7 +11,6 @@ import sys
 import uvicorn
 from pydantic import ValidationError
 
-from app.api.socket_handoff import HandoffProtocol
 from app.core.config import Settings
 from app.core.errors import EmbodyError
 from app.core.settings_args import overrides, validation_message
@@ -60,12 +59,11 @@ def cli_main(args: argparse.Namespace) -> int:
         sock.close()
         print(f"embody serve: {exc}", file=sys.stderr)
         return 2
-    app.state.freeze_heap = True  # start-up's objects out of the garbage collector's walks (app/core/heap.py)
     print(f"embody: console http://{settings.host}:{settings.port}  scene http://{settings.host}:{settings.port}"
           f"/scene/  docs http://{settings.host}:{settings.port}/docs", flush=True)
     config = uvicorn.Config(app, host=settings.host, port=settings.port, log_level=args.log_level,
                             loop=settings.event_loop,
-                            ws=HandoffProtocol, ws_max_size=1 << 20, ws_ping_interval=20, ws_ping_timeout=20,
+                            ws="websockets-sansio", ws_max_size=1 << 20, ws_ping_interval=20, ws_ping_timeout=20,
                             ws_per_message_deflate=settings.ws_compression)
     uvicorn.Server(config).run(sockets=[sock])
     return 0

@@ -47,11 +47,12 @@ def shared_data() -> Path:
 
 @pytest.fixture
 def make_server(tmp_path):
-    """Start real servers with custom settings: `with make_server(watchdog_timeout=0.1) as live: ...`."""
+    """Start real servers with custom settings: `with make_server(watchdog_timeout=0.1) as live: ...` (the physics
+    arm: `make_server(driver="mujoco")`)."""
     from tests.live import run_server, server_settings
 
-    def start(driver=None, **overrides):
-        return run_server(server_settings(tmp_path, **overrides), driver=driver)
+    def start(**overrides):
+        return run_server(server_settings(tmp_path, **overrides))
 
     return start
 

@@ -36,3 +36,18 @@ def server_settings(tmp_path: Path, **overrides: Any) -> Any:
               "allowed_hosts": "testserver"}
     values.update(overrides)
     return Settings(**values)
+
+
+def fresh_status(service: Any, timeout: float = 5.0) -> Any:
+    """The servo loop's next status after now (its state as the loop holds it, not as the web process last
+    assumed): waits for a status of a later tick than the one seen at the call."""
+    import time
+
+    seen = service.arm.status.tick if service.arm.status is not None else -1
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        status = service.arm.status
+        if status is not None and status.tick > seen:
+            return status
+        time.sleep(0.005)
+    raise AssertionError(f"no status from the servo loop within {timeout} s")

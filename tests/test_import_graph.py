@@ -16,6 +16,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("app.wire",),
     ("app.recording",),
     ("app.learning",),
+    ("app.servo",),
     ("app.teleop",),
     ("app.api", "app.console"),
     ("app.main",),

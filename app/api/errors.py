@@ -12,7 +12,7 @@ class ErrorDetail(BaseModel):
 
 
 _TEXT = {400: "Invalid content", 401: "Missing or wrong API token", 404: "Not found", 409: "Conflict",
-         413: "Too large"}
+         413: "Too large", 503: "The servo loop is restarting"}
 
 
 def responses(*codes: int) -> dict[int | str, dict[str, Any]]:

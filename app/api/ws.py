@@ -143,15 +143,13 @@ async def _handle_text(service: TeleopService, link: OperatorLink, websocket: We
 
 
 def _drive(service: TeleopService, seq: int, t: float | None, angles: list[float], recv_ns: int) -> str | None:
-    """A valid frame from the active operator, within the rate limit: drive the robot with it. Plain function
-    (the hot path: no coroutine of its own); returns what to answer when the robot could not be driven."""
+    """A valid frame from the active operator, within the rate limit: on to the servo loop. Plain function (no
+    coroutine of its own); returns what to answer when the robot could not be driven with it."""
     try:
-        if service.handle_values(seq, t, angles, recv_ns) is None:
-            return "no model is active: activate one (POST /api/models/{id}/activate); the robot holds"
-    except Exception as exc:  # a model or driver fault: report it, hold, keep serving
+        return service.drive(seq, t, angles, recv_ns)
+    except Exception as exc:  # a fault here: report it, the robot holds (the loop's watchdog), keep serving
         log.exception("frame %s failed", seq)
         return f"internal error on this frame, robot holds: {exc}"
-    return None
 
 
 async def _error(session: OperatorSession, websocket: WebSocket, seq: int | None, detail: str) -> None:

@@ -1,17 +1,14 @@
-"""The console as the service's process sees it: the scene's process, and one feeder thread that talks to it.
+"""The console as the web process sees it: the scene's process, and one feeder thread that talks to it.
 
 `ConsoleHost(service, port)` starts `python -m app.console.scene_process` (a fresh interpreter: none of this
 process's threads or locks, and unlike multiprocessing's `spawn` it never re-runs the caller's main script),
 connected by a socket pair wrapped as a `multiprocessing` connection, and one daemon thread here that, at
-`FEED_HZ`, takes
-`service.live.snapshot` (one reference the hot path replaces per frame; never a lock) and sends it when it
-changed, the trail at `TRAIL_HZ` and the panel's `PanelState` at `PANEL_HZ`; between ticks it waits on the pipe
-for the scene's commands and runs them (`PanelActions`). The control path never waits for any of it: the
-scene's Viser server, its serialisation, its browsers and its GUI callbacks run in the other interpreter.
-`service.console_port` is set once the scene answers `Ready` (the `/scene/` proxy and `/api/health` use it), and
+`FEED_HZ`, takes `service.live.snapshot` (one reference replaced per target) and sends it when it changed, the
+trail at `TRAIL_HZ` and the panel's `PanelState` at `PANEL_HZ`; between ticks it waits on the pipe for the
+scene's commands and runs them (`PanelActions`). The scene's Viser server, its serialisation, its browsers and
+its GUI callbacks run in the other interpreter; browsers reach it through the app's `/scene/`
+(app/api/routes/scene_proxy.py). `service.console_port` is set once the scene answers `Ready`, and
 `service.scene_stats` follows the scene's `SceneStats` (render rate, lag behind the target, as `public()`).
-A second pair, of Unix datagram sockets, carries browsers' scene sockets to the scene's process
-(`service.scene_handoff` = `hand_off`, for `app/api/routes/scene_proxy.py`; app/console/socket_splice.py there).
 """
 
 from __future__ import annotations
@@ -44,8 +41,6 @@ from app.console.protocol import (
 )
 from app.console.scene_secret import SECRET_ENV, SECRET_HEADER, new_secret
 from app.core.paths import ROOT
-from app.core.thread_priority import followed
-from app.teleop.cpu_pin import starting_on
 from app.teleop.service import TeleopService
 
 log = logging.getLogger("embody.console")
@@ -65,44 +60,19 @@ class ConsoleHost:
         ours, theirs = socket.socketpair()
         args = [sys.executable, "-m", "app.console.scene_process", "--fd", str(theirs.fileno()), "--robot",
                 service.settings.robot, "--port", str(port), "--visual", service.settings.robot_visual]
-        fds = [theirs.fileno()]
-        # Browsers' scene sockets go to the scene's process over a datagram pair (where descriptors can be passed)
-        self._handoff: socket.socket | None = None
-        handoff_theirs: socket.socket | None = None
-        if service.settings.scene_handoff and hasattr(socket, "send_fds") and hasattr(socket, "AF_UNIX"):
-            self._handoff, handoff_theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_DGRAM)
-            self._handoff.setblocking(False)  # a full queue refuses at once: that socket is proxied instead
-            args += ["--handoff-fd", str(handoff_theirs.fileno())]
-            fds.append(handoff_theirs.fileno())
-        self._handoff_lock = threading.Lock()
-        # Off the pinned loop's CPU (`--cpu`), which a spinning loop would otherwise share with every render
         # Viser's port answers only requests that carry this secret (app/console/scene_secret.py)
         secret = new_secret()
         self._scene_headers = {SECRET_HEADER: secret}
-        with theirs, starting_on(service.other_cpus):
-            self.process = subprocess.Popen(args, pass_fds=fds, cwd=ROOT, env={**os.environ, SECRET_ENV: secret})
-        if handoff_theirs is not None:
-            handoff_theirs.close()
+        with theirs:
+            self.process = subprocess.Popen(args, pass_fds=[theirs.fileno()], cwd=ROOT,
+                                            env={**os.environ, SECRET_ENV: secret})
         self._conn = Connection(ours.detach())
         self._stop = threading.Event()
-        self._thread = threading.Thread(target=followed(self._run), daemon=True, name="console-feeder")
+        self._thread = threading.Thread(target=self._run, daemon=True, name="console-feeder")
         self._thread.start()
 
     def wait_ready(self, timeout: float = 60.0) -> bool:
         return self.ready.wait(timeout)
-
-    def hand_off(self, fd: int, request: bytes) -> bool:
-        """Give the scene's process a browser's scene socket (`fd`, duplicated into it; the caller closes its
-        own) and its upgrade request (app/console/socket_splice.py); False when it cannot take it now."""
-        if self._handoff is None or not self.ready.is_set():
-            return False
-        try:
-            with self._handoff_lock:
-                socket.send_fds(self._handoff, [request], [fd])
-        except OSError as exc:  # the queue is full, the process is gone: the caller proxies
-            log.warning("a scene socket could not be handed to the scene's process (%s): proxied", exc)
-            return False
-        return True
 
     def stats(self) -> dict[str, Any]:
         """The scene's last report (rate, render cost, lag behind the target); {} before the first one."""
@@ -121,8 +91,6 @@ class ConsoleHost:
             self.port = message.port
             self.service.scene_headers = self._scene_headers
             self.service.console_port = message.port
-            if self._handoff is not None:
-                self.service.scene_handoff = self.hand_off
             self.ready.set()
             log.info("scene at http://127.0.0.1:%d (proxied at /scene/)", message.port)
 
@@ -187,7 +155,6 @@ class ConsoleHost:
             log.exception("console feeder failed; the service goes on without the scene")
         finally:
             self.service.console_port = None
-            self.service.scene_handoff = None
             self.ready.clear()
 
     def stop(self) -> None:
@@ -203,8 +170,6 @@ class ConsoleHost:
             self.process.terminate()
             self.process.wait(2)
         self._conn.close()
-        if self._handoff is not None:
-            self._handoff.close()
         self.actions.stop()
 
 

@@ -112,7 +112,9 @@ class PanelActions:
         self._on_loop(self.service.estop, "console")
 
     def reset(self) -> None:
-        self._on_loop(self.service.reset)
+        future = self._coro(self.service.reset())
+        if future is not None:
+            future.add_done_callback(lambda f: f.exception() and self._error("reset refused", f.exception()))
 
     def activate(self, model_id: str) -> None:
         future = self._coro(self.service.activate(model_id))
@@ -281,10 +283,10 @@ class PanelActions:
     # -- what the panel shows ---------------------------------------------------------------------------------
     def state(self) -> PanelState:
         s = self.service
-        safety = s.safety
+        arm = s.arm
         active = s.active
         st = PanelState()
-        run_state = "E-STOP LATCHED" if safety.estopped else ("holding" if safety.holding else "running")
+        run_state = "E-STOP LATCHED" if arm.estopped else ("holding" if arm.holding else "running")
         st.status_md = (f"**{run_state}** - mode *{s.mode}* - model `{active.id if active else 'none'}`"
                         + range_text(s.live.snapshot.out_of_range))
         src = s.live.source

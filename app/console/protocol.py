@@ -81,8 +81,6 @@ class SceneStats(NamedTuple):
     lag_ms_p99: float
     lag_ms_max: float
     cpu_ms: float = 0.0  # the render thread's own CPU time per render: its cost, whatever else runs
-    browsers: int = 0  # scene sockets the service handed over, spliced to Viser now (app/console/socket_splice.py)
-    local_browsers: int = 0  # of those, the ones from this machine (a loopback peer): a browser rendering here
 
     def public(self) -> dict[str, float]:
         return {k: (round(v, 2) if isinstance(v, float) else v) for k, v in self._asdict().items()}

@@ -1,20 +1,14 @@
-"""The scene's process: Viser, the 3D view and the panel, fed through a pipe by the service's process.
+"""The scene's process: Viser, the 3D view and the panel, fed through a pipe by the web process.
 
-`python -m app.console.scene_process --fd N --robot NAME --port P [--visual mesh|primitive] [--handoff-fd H]`
-(`app/console/host.py` starts it; N: its end of a socket pair, read as a `multiprocessing` connection; H: its end
-of a datagram pair that browsers' scene sockets come over, spliced to Viser by app/console/socket_splice.py):
+`python -m app.console.scene_process --fd N --robot NAME --port P [--visual mesh|primitive]`
+(`app/console/host.py` starts it; N: its end of a socket pair, read as a `multiprocessing` connection):
 `main(conn, robot, port)` builds the `Console`, answers `Ready(port)`, then reads the pipe until `Stop` or until
-the pipe closes (the service went away), keeping only the latest of each kind of message in the `SceneFeed`. Once
-a second it sends `SceneStats`. Clicks in the panel go back as `Command`s.
+the pipe closes (the web process went away), keeping only the latest of each kind of message in the
+`SceneFeed`. Once a second it sends `SceneStats`. Clicks in the panel go back as `Command`s. Viser answers only
+requests that carry the secret the web process passed (app/console/scene_secret.py).
 
-The process runs at nice `SCENE_NICE` and under `SCHED_BATCH`: on a machine whose cores it shares with the
-service, the scene's bursts (serialising the whole scene for each browser that connects, rendering) wait for the
-control path instead of delaying it, and its threads waking (a browser's socket handed over, a snapshot from the
-pipe) never preempt the thread running, the control path's least of all (a batch thread waits for the running one
-to finish its slice); its steady work (30 renders/s) still gets the CPU it needs whenever the control path
-sleeps. Once the scene is built its objects are frozen out of the garbage collector's full collections
-(`freeze_heap`), each of which would otherwise pause the renders for one walk over every object the scene's
-libraries loaded.
+The process runs at nice `SCENE_NICE`: on a machine whose cores it shares with the servo loop and the web
+process, its bursts (serialising the whole scene for each browser that connects, rendering) wait for them.
 """
 
 from __future__ import annotations
@@ -22,7 +16,6 @@ from __future__ import annotations
 import argparse
 import logging
 import os
-import socket
 import threading
 import time
 from typing import Any
@@ -40,8 +33,6 @@ from app.console.protocol import (
 )
 from app.console.scene import Console, SceneFeed
 from app.console.scene_secret import SECRET_ENV, require_secret, take_secret
-from app.console.socket_splice import Splicer
-from app.core.heap import freeze_heap
 from app.robots.description import get_robot
 
 log = logging.getLogger("embody.console")
@@ -50,17 +41,12 @@ STATS_PERIOD_S = 1.0
 SCENE_NICE = 5  # added to the service's own nice value (training jobs: 10)
 
 
-def main(conn: Any, robot: str, port: int, visual: str = "mesh", handoff: socket.socket | None = None) -> None:
+def main(conn: Any, robot: str, port: int, visual: str = "mesh") -> None:
     logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     try:
         os.nice(SCENE_NICE)
     except OSError:  # (a larger nice value is always permitted; kept so the scene never fails to start)
         pass
-    if hasattr(os, "SCHED_BATCH"):  # before any thread starts: they all inherit it
-        try:
-            os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
-        except OSError:
-            pass
     lock = threading.Lock()
 
     def send(message: Any) -> None:
@@ -79,16 +65,12 @@ def main(conn: Any, robot: str, port: int, visual: str = "mesh", handoff: socket
     require_secret(secret)
     feed = SceneFeed()
     console = Console(feed, port, get_robot(robot), send=command, visual=visual)
-    # browsers' scene sockets, handed over by the service, spliced to Viser here (app/console/socket_splice.py)
-    splicer = Splicer(handoff, console.port) if handoff is not None else None
-    freeze_heap()  # Viser's, trimesh's and the meshes' objects out of full collections (app/core/heap.py)
     send(Ready(console.port))
     stop = threading.Event()
 
     def report() -> None:
         while not stop.wait(STATS_PERIOD_S):
-            stats = console.stats()
-            send(stats if splicer is None else stats._replace(browsers=splicer.open, local_browsers=splicer.local))
+            send(console.stats())
 
     threading.Thread(target=report, daemon=True, name="console-stats").start()
     try:
@@ -119,8 +101,6 @@ def main(conn: Any, robot: str, port: int, visual: str = "mesh", handoff: socket
         stop.set()
         t0 = time.perf_counter()
         console.stop()
-        if splicer is not None:
-            splicer.stop()
         log.debug("scene stopped in %.2f s", time.perf_counter() - t0)
 
 
@@ -132,8 +112,5 @@ if __name__ == "__main__":
     parser.add_argument("--robot", default="gen3")
     parser.add_argument("--port", type=int, default=8080, help="Viser's port on 127.0.0.1 (0: a free one)")
     parser.add_argument("--visual", default="mesh", choices=("mesh", "primitive"))
-    parser.add_argument("--handoff-fd", type=int, default=None,
-                        help="this end of the service's datagram pair that browsers' scene sockets come over")
     args = parser.parse_args()
-    handoff = None if args.handoff_fd is None else socket.socket(fileno=args.handoff_fd)
-    main(Connection(args.fd), args.robot, args.port, args.visual, handoff)
+    main(Connection(args.fd), args.robot, args.port, args.visual)

@@ -6,7 +6,6 @@ Every field can be set as `EMBODY_<NAME>` (for example `EMBODY_API_TOKEN`, `EMBO
 from __future__ import annotations
 
 import ipaddress
-import os
 from pathlib import Path
 from typing import Literal
 
@@ -39,10 +38,6 @@ class Settings(BaseSettings):
                         "app.robots.factory lists the kinds")
     robot_visual: Literal["mesh", "primitive"] = Field(
         "mesh", description="how the console draws the arm: mesh (Kinova's meshes) or primitive (cylinders)")
-    scene_handoff: bool = Field(
-        True, description="give each browser's scene socket, once checked, to the scene's process (Unix): the "
-        "scene's bytes never pass through the control path's process; off: they are relayed through it "
-        "(app/api/routes/scene_proxy.py)")
     pipeline: Literal["vae", "baseline"] = Field(
         "vae", description="vae: mapper + VAE decoder (the paper's method); baseline: the direct network")
     demo: bool = Field(False, description="start the looping synthetic operator (profile 1) on /ws/operator")
@@ -78,22 +73,12 @@ class Settings(BaseSettings):
     event_loop: Literal["auto", "uvloop", "asyncio"] = Field(
         "auto", description="the event loop the service runs on: auto takes uvloop where it is installed (a "
         "dependency off Windows; bench/RESULTS.md, latency, measures both), else asyncio's")
-    busy_poll: bool = Field(
-        False, description="keep the event loop spinning while an operator streams (one core at 100 %): a frame "
-        "is handled by a CPU that never slept (app/teleop/busy_poll.py; bench/RESULTS.md, latency)")
-    prewarm: bool = Field(
-        True, description="rehearse the hot path (no command sent, nothing changed) just before each frame is due, "
-        "so the frame runs from warm caches (streams of 500 Hz and slower; app/teleop/prewarm.py)")
-    cpu: int | None = Field(
-        None, ge=0, description="pin the event loop (and the threads it starts) to this CPU, training elsewhere; "
-        "with busy_poll it keeps the spinning loop's CPU to itself (Linux; app/teleop/cpu_pin.py)")
     realtime: bool = Field(
-        False, description="raise the control path's thread to SCHED_FIFO (else nice -10) where the system permits "
-        "it; refused: one warning, ordinary priority (app/core/realtime.py)")
-    control_slice_us: int = Field(
-        500, ge=0, le=100_000, description="us: the scheduler slice the control path's threads ask for (Linux "
-        "6.12+, no privilege needed): a shorter one wakes them sooner on a busy CPU; 0: the kernel's default "
-        "(app/core/sched_slice.py)")
+        True, description="run the servo loop's process at SCHED_FIFO priority (else nice -10) where the system "
+        "permits it; refused: one warning, ordinary priority (app/core/realtime.py); --no-realtime: never ask")
+    servo_rate: float | None = Field(
+        None, gt=0, le=4000, description="Hz: the servo loop's fixed tick rate (unset: the driver's own, e.g. 250 "
+        "for sim, 1000 for mujoco)")
     max_frame_rate_hz: float = Field(2000.0, gt=0, description="frames beyond this rate are refused (flood)")
     subscriber_queue: int = Field(256, ge=1, description="messages a slow /ws/robot subscriber may fall behind")
 
@@ -121,16 +106,6 @@ class Settings(BaseSettings):
         if not self.singularity_slowdown < self.singularity_stop:
             raise ValueError(f"singularity_slowdown ({self.singularity_slowdown}) must be below singularity_stop "
                              f"({self.singularity_stop})")
-        return self
-
-    @model_validator(mode="after")
-    def _cpu_is_ours(self) -> Settings:
-        if self.cpu is not None:
-            if not hasattr(os, "sched_getaffinity"):
-                raise ValueError("--cpu needs Linux (os.sched_setaffinity); leave it unset here")
-            allowed = os.sched_getaffinity(0)
-            if self.cpu not in allowed:
-                raise ValueError(f"--cpu {self.cpu}: this process may run on CPUs {sorted(allowed)}")
         return self
 
     def model_path(self) -> Path:

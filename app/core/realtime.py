@@ -1,31 +1,25 @@
-"""A raised scheduling priority for the control path's thread (`--realtime`, `EMBODY_REALTIME`).
+"""Real-time priority for the servo loop's process (on by default; `--no-realtime` opts out).
 
-The control path (operator socket -> model -> safety -> driver -> subscribers) runs on the event loop's thread.
-`raise_priority()`, called on that thread, asks Linux for the first of these that it grants:
+`raise_process()`, called on the loop's thread once everything is built and loaded, asks Linux for the first of
+these that it grants, for that thread and every other thread of the process but the ones excluded:
 
 1. `SCHED_FIFO` at `FIFO_PRIORITY` (needs root, `CAP_SYS_NICE` or an `RLIMIT_RTPRIO` >= that priority, e.g.
-   `ulimit -r 10` / `@realtime - rtprio 10` in limits.conf): the thread runs before every ordinary thread the
-   moment it is runnable, so a browser's GPU process or a retrain can no longer delay a frame.
+   `ulimit -r 10` / `@realtime - rtprio 10` in limits.conf): the loop runs before every ordinary thread the
+   moment its tick is due, so a browser rendering the scene or a retrain no longer delays it;
 2. nice `NICE_VALUE` (needs `CAP_SYS_NICE` or an `RLIMIT_NICE`, `ulimit -e 30`): a larger share of the CPU, but
    still time-shared with everything else.
 
-Both ask for `SCHED_RESET_ON_FORK`: every process and thread this thread starts afterwards (training, the
-scene's process, the route handlers' worker threads, the recorder's writer) begins at ordinary priority, so only
-the control path runs raised.
-When neither is permitted, one warning names what is missing and the service goes on at ordinary priority.
-
-The cost: a SCHED_FIFO thread that never sleeps starves every ordinary thread of its CPU (the kernel's RT
-throttling still leaves them 5 %: `/proc/sys/kernel/sched_rt_runtime_us`). With `--busy-poll` the loop spins
-while frames stream, so combine the two only with `--cpu N` on a machine with a CPU to spare.
+Both ask for `SCHED_RESET_ON_FORK`: a process or thread started afterwards begins at ordinary priority. The loop
+sleeps between ticks, so a FIFO loop costs the machine only its ticks. When neither is permitted the caller says
+so once and the loop runs at ordinary priority.
 """
 
 from __future__ import annotations
 
-import logging
 import os
+import threading
+from collections.abc import Iterable
 from dataclasses import dataclass
-
-log = logging.getLogger("embody.realtime")
 
 FIFO_PRIORITY = 10  # of 1-99: above ordinary threads, below the kernel's own (threaded IRQs run at 50)
 NICE_VALUE = -10
@@ -33,7 +27,7 @@ NICE_VALUE = -10
 
 @dataclass(frozen=True)
 class Priority:
-    """What the control path's thread got: `policy` "fifo", "nice" or "normal" (nothing was granted)."""
+    """What the loop's threads got: `policy` "fifo", "nice" or "normal" (nothing was granted)."""
 
     policy: str
     value: int  # the FIFO priority, the nice value, or 0
@@ -54,26 +48,50 @@ def current() -> Priority:
     return Priority("nice" if nice < 0 else "normal", nice)
 
 
-def raise_priority(fifo_priority: int = FIFO_PRIORITY, nice: int = NICE_VALUE) -> Priority:
-    """Raise the calling thread's priority as far as permitted (see the module's docstring); never raises."""
-    if not hasattr(os, "sched_setscheduler"):
-        log.warning("--realtime: scheduling priorities need Linux; running at ordinary priority")
-        return Priority("normal", 0, "not Linux")
+def _apply(tid: int, priority: Priority) -> None:
     reset = getattr(os, "SCHED_RESET_ON_FORK", 0)
+    if priority.policy == "fifo":
+        os.sched_setscheduler(tid, os.SCHED_FIFO | reset, os.sched_param(priority.value))
+    elif priority.policy == "nice":
+        os.setpriority(os.PRIO_PROCESS, tid, priority.value)  # on Linux: that thread alone
+
+
+def _threads() -> list[int]:
     try:
-        os.sched_setscheduler(0, os.SCHED_FIFO | reset, os.sched_param(fifo_priority))
+        return [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:
+        return [t.native_id for t in threading.enumerate() if t.native_id is not None]
+
+
+def raise_priority(fifo_priority: int = FIFO_PRIORITY, nice: int = NICE_VALUE) -> Priority:
+    """Raise the calling thread as far as permitted (the module's docstring); never raises."""
+    if not hasattr(os, "sched_setscheduler"):
+        return Priority("normal", 0, "scheduling priorities need Linux")
+    try:
+        _apply(0, Priority("fifo", fifo_priority))
         return Priority("fifo", fifo_priority)
     except (OSError, ValueError) as exc:
         fifo_error = str(exc)
     try:
-        os.setpriority(os.PRIO_PROCESS, 0, nice)
-        try:  # let children start again at nice 0 (an unprivileged thread may set this flag)
-            os.sched_setscheduler(0, os.SCHED_OTHER | reset, os.sched_param(0))
-        except (OSError, ValueError):
-            pass
+        _apply(0, Priority("nice", nice))
         return Priority("nice", nice, f"SCHED_FIFO refused ({fifo_error})")
     except (OSError, ValueError) as exc:
-        log.warning("--realtime refused: SCHED_FIFO (%s) and nice %d (%s) need root, CAP_SYS_NICE or "
-                    "RLIMIT_RTPRIO / RLIMIT_NICE (ulimit -r / -e); the control path runs at ordinary priority",
-                    fifo_error, nice, exc)
-        return Priority("normal", 0, f"refused: {fifo_error}; {exc}")
+        return Priority("normal", 0, f"SCHED_FIFO refused ({fifo_error}); nice {nice} refused ({exc}): needs "
+                        "root, CAP_SYS_NICE or RLIMIT_RTPRIO / RLIMIT_NICE (ulimit -r / -e)")
+
+
+def raise_process(exclude: Iterable[int | None] = (), fifo_priority: int = FIFO_PRIORITY,
+                  nice: int = NICE_VALUE) -> Priority:
+    """`raise_priority` for the calling thread, then the same for every other thread of this process (native
+    thread ids) but `exclude`."""
+    granted = raise_priority(fifo_priority, nice)
+    if granted.policy == "normal":
+        return granted
+    skip = {threading.get_native_id(), *exclude}
+    for tid in _threads():
+        if tid not in skip:
+            try:
+                _apply(tid, granted)
+            except (OSError, ValueError):  # a thread that ended meanwhile
+                pass
+    return granted

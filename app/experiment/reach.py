@@ -40,6 +40,7 @@ from app.embedded import run_server
 from app.experiment.participant import SimulatedParticipant
 from app.operator.profiles import get_profile
 from app.robots.factory import driver_kinds
+from app.robots.kinematics import Kinematics
 
 PAPER = {"all_distance_cm": (2.73, 0.95), "all_cosine": (0.98, 0.00),
          "participants": {1: 57.39, 2: 55.96, 3: 186.66, 4: 138.58}}
@@ -127,7 +128,7 @@ async def _run_participants(server: Any, profiles: list[int], trials: int, timeo
     import websockets
 
     logs: list[TrialLog] = []
-    kin = server.service.kin
+    kin = Kinematics(server.service.description)
     latest: dict[str, Any] = {}
     async with websockets.connect(server.robot_url, max_queue=None) as robot, \
             websockets.connect(server.operator_url) as op:

@@ -36,7 +36,6 @@ import numpy as np
 import orjson
 
 from app.core.errors import EmbodyError
-from app.core.thread_priority import followed
 from app.operator.angles import ANGLE_NAMES
 from app.recording import topics
 from app.recording.foxglove import FoxgloveScene
@@ -106,7 +105,7 @@ class Recorder:
     name: str
     kind: str
     meta: dict[str, Any]
-    state_fn: Callable[[], dict[str, Any]] | None = None  # /robot/state sampler (None: not recorded)
+    state_fn: Callable[[], dict[str, Any] | None] | None = None  # /robot/state sampler (None: not recorded)
     flush_s: float = FLUSH_S
     foxglove: FoxgloveScene | None = None  # /tf and /scene (None: not written)
     max_queue: int = 200_000
@@ -128,7 +127,7 @@ class Recorder:
         self._writer = Writer(self._fh, chunk_size=256 * 1024, compression=CompressionType.NONE)
         self._writer.start(profile="", library="embody")
         self._channels: dict[str, int] = {}
-        self._thread = threading.Thread(target=followed(self._run), daemon=True, name=f"recorder-{self.id}")
+        self._thread = threading.Thread(target=self._run, daemon=True, name=f"recorder-{self.id}")
         self._stop = threading.Event()
         self._angles: list[float] | None = None  # the newest operator frame's, for /tf
         self._tf_ns = 0  # log time of the last /tf
@@ -223,7 +222,9 @@ class Recorder:
                 if self.state_fn is not None and now >= next_state:
                     next_state = now + STATE_PERIOD_S
                     try:
-                        self._write(topics.ROBOT_STATE, time.time_ns(), self.state_fn())
+                        state = self.state_fn()
+                        if state is not None:  # (none before the arm's first measurement)
+                            self._write(topics.ROBOT_STATE, time.time_ns(), state)
                     except Exception as exc:  # noqa: BLE001 - a failing sampler must not end the recording
                         log.warning("recording %s: robot state not sampled: %s", self.id, exc)
                 if self.foxglove is not None and now >= next_scene:

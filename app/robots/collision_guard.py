@@ -21,7 +21,7 @@ which is harmless for joint-position commands; the translational one rises only 
 folded singularities, where the tool can no longer move in some direction.
 
 Names in reports: self pairs by their links, scene entries as `<link>/<object>`. Not thread-safe: the safety
-filter's owner calls it; `set_scene` from the same thread (the service's event loop).
+filter's owner calls it; `set_scene` from the same thread (the servo loop's tick).
 """
 
 from __future__ import annotations
@@ -101,10 +101,7 @@ class CollisionGuard:
         self.d_last, self.d_new = d_last, np.zeros(e)
         self.stack = np.zeros((self.config.max_evaluations + 2, e))
         self.bound = np.zeros(e)
-        # `rehearse`'s own copies of every array `guard` writes (one tuple: swapped with the scene)
-        self._rehearsal = (np.zeros_like(self.q_last), np.zeros(e), np.zeros(e), np.zeros(2),
-                           np.zeros_like(self.frames), np.zeros_like(self.world), np.zeros_like(self.stack),
-                           np.zeros(e), np.zeros(4))
+
 
     def set_scene(self, scene: Scene) -> None:
         """Check against `scene` from the next command on (distances at the last command recomputed)."""
@@ -124,18 +121,6 @@ class CollisionGuard:
         return ck.guard(self.chain, self.capsules, self.hulls, self.hull_ranges, self.pairs, self.scene_capsules,
                         self.objects, self.reach, self.tool, self._config, self.q_last, q, self.d_last, self.d_new,
                         self.cond, self.frames, self.world, self.stack, self.bound, self.info)
-
-    def rehearse(self, q: np.ndarray) -> int:
-        """`check(q)` on copies of the guard's state: the same compiled call over the same model and scene, and
-        nothing of the guard changed (`q` is written, as `check` writes it). The prewarmer runs it between frames
-        so the next `check` finds its code and data in the caches (app/teleop/prewarm.py)."""
-        q_last, d_last, d_new, cond, frames, world, stack, bound, info = self._rehearsal
-        q_last[:] = self.q_last
-        d_last[:] = self.d_last
-        cond[:] = self.cond
-        return ck.guard(self.chain, self.capsules, self.hulls, self.hull_ranges, self.pairs, self.scene_capsules,
-                        self.objects, self.reach, self.tool, self._config, q_last, q, d_last, d_new, cond, frames,
-                        world, stack, bound, info)
 
     @property
     def scale(self) -> float:

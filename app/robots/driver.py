@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from types import TracebackType
 from typing import Any
 
@@ -60,10 +60,28 @@ class RobotState:
                 "tool": {"xyz": list(self.tool.xyz), "quat_wxyz": list(self.tool.quat_wxyz)}}
 
 
+@dataclass(frozen=True)
+class DriverEvent:
+    """Something the driver noticed on its own (a link's stale state, a following error): the servo loop
+    publishes it as the event `kind`; `latch` makes it latch the e-stop with that reason."""
+
+    kind: str
+    detail: str
+    latch: bool = False
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
 class RobotDriver(ABC):
-    """A robot arm. Use as a context manager: `with SimGen3() as robot: ...`."""
+    """A robot arm. Use as a context manager: `with SimGen3() as robot: ...`.
+
+    The servo loop (app/servo/loop.py) calls, every tick: `take_events()`, then, when `ready()` and the e-stop
+    is not latched, `send_target(filtered q)`; `read_state()` for what it publishes. On an e-stop it calls
+    `hold()` once and sends nothing more; on a reset `clear()`, then it re-arms from `read_state().q` (a soft
+    start from the measured pose) only if `ready()`."""
 
     description: RobotDescription
+    #: Hz: the servo loop's tick rate for this driver unless `--servo-rate` says otherwise
+    servo_rate_hz: float = 250.0
 
     @abstractmethod
     def connect(self) -> None:
@@ -85,6 +103,28 @@ class RobotDriver(ABC):
     def send_target(self, q: np.ndarray) -> np.ndarray:
         """Command joint positions (rad); returns what was actually sent to the arm (after the driver's own
         clipping to its hard limits). Raises `DeviceNotConnectedError` when not connected."""
+
+    def ready(self) -> bool:
+        """Whether the arm's state is known, so commands may be sent (a link driver: False until its first
+        fresh state, and while it is stale)."""
+        return self.is_connected
+
+    def link_status(self) -> dict[str, Any] | None:
+        """A driver with a link to a real controller: its health (JSON-ready) for `GET /api/health` and the
+        console; None: no link."""
+        return None
+
+    def take_events(self) -> list[DriverEvent]:
+        """The events since the last call, oldest first."""
+        return []
+
+    def hold(self) -> np.ndarray:
+        """The e-stop: hold the arm where it is now; returns the position held. Simulated arms hold their
+        last target (what the safety filter last sent); a link driver holds where the arm is measured."""
+        return self.send_target(self.read_state().q_target)
+
+    def clear(self) -> None:  # noqa: B027 - nothing to clear unless the driver has a link
+        """The operator's reset: clear a latched link fault so commands may flow again once the state is fresh."""
 
     def prepare_scene(self, scene: Scene) -> Callable[[], None]:
         """Make ready to take `scene` (the workcell) as the arm's surroundings and return what swaps it in

@@ -34,6 +34,8 @@ def _mujoco(robot: str, scene: Any = None, **kw: Any) -> RobotDriver:
 
 
 DRIVERS: dict[str, Callable[..., RobotDriver]] = {"sim": _sim, "mujoco": _mujoco}
+#: The kinds whose arm lives in the driver itself: a new driver takes `initial_q` (where the last one left it).
+SIMULATED_DRIVERS = frozenset({"sim", "mujoco"})
 
 
 def driver_kinds() -> tuple[str, ...]:

@@ -65,6 +65,7 @@ class MujocoGen3(SimulatedArm):
     catch_up_steps = MAX_CATCH_UP_STEPS
     after_stall_steps = MAX_CATCH_UP_STEPS
     thread_name = "MujocoGen3-physics"
+    servo_rate_hz = 1000.0  # its physics steps at 1 kHz
 
     def __init__(
         self,

@@ -46,7 +46,7 @@ Every decision is reported in `SafetyResult.actions` (empty: the target was sent
     singularity_slowdown:<cond>   the step was slowed: the tool Jacobian's condition number is rising past 17
     singularity_stop:<cond>       the step would take it past 30: held (not sent)
 
-Not thread-safe: one owner calls it (the service calls it from its event loop only).
+Not thread-safe: one owner calls it (the servo loop, from its tick thread only).
 """
 
 from __future__ import annotations
@@ -90,10 +90,6 @@ class SafetyConfig:
             raise ValueError(f"SafetyConfig.position_margin must be >= 0, got {self.position_margin}")
 
 
-#: rad added to every joint of the command the guard's rehearsal checks (`SafetyFilter.rehearse`).
-REHEARSAL_STEP = 1e-4
-
-
 class SafetyResult(NamedTuple):
     """Immutable (a NamedTuple: the hot path builds one per frame)."""
 
@@ -126,7 +122,6 @@ class SafetyFilter:
         self._state[safety_kernel.LAST] = np.clip(np.array(description.home, dtype=float), self.lower, self.upper)
         self._has_prev_goal = False  # False after arming or a hold: the goal's velocity is unknown
         self._clock = np.zeros(2)  # s: [last command (or arming), last target received (the watchdog's)]
-        self._rehearsal = (np.zeros_like(self._clock), np.zeros_like(self._state))  # `rehearse`'s copies
         # what `safety_kernel.step` takes after (target, now, clock, state, has_prev, refuse); all fixed objects
         self._step_tail = (self._limits, self._continuous, config.max_dt, MIN_DT, SOFT_START_DONE)
         self._armed = False
@@ -186,8 +181,11 @@ class SafetyFilter:
         self._estopped = False
 
     # -- the filter ----------------------------------------------------------------------------------------------
-    def filter(self, q_raw: np.ndarray, now: float) -> SafetyResult:
-        """The safe command for target `q_raw` (rad) received at `now` (s, a monotonic clock)."""
+    def filter(self, q_raw: np.ndarray, now: float, *, fresh: bool = True) -> SafetyResult:
+        """The safe command for target `q_raw` (rad) received at `now` (s, a monotonic clock). `fresh=False`:
+        the target is the one given before, held between inputs (the servo loop's ticks between frames): the
+        command moves toward it as usual, but the watchdog still counts from the last fresh one."""
+        t_target = self._clock[safety_kernel.T_TARGET]
         # One compiled call: the clock, the shape and finiteness checks and the per-joint law
         # (app.robots.safety_kernel). A target the kernel's signature does not take (a list, another dtype, a
         # strided view, an empty list; numba's dispatcher raises TypeError or ValueError) is converted first;
@@ -207,6 +205,8 @@ class SafetyFilter:
                 target = np.empty(0)  # the kernel refuses it (wrong shape) after updating the clock
             q, flags, status = safety_kernel.step(target, now, self._clock, self._state, self._has_prev_goal, refuse,
                                                   *self._step_tail)
+        if not fresh:
+            self._clock[safety_kernel.T_TARGET] = t_target
         if status >= safety_kernel.REFUSED:
             return self._refuse("refused_unarmed" if not self._armed else "refused_estop" if self._estopped
                                 else "refused_shape" if status & safety_kernel.WRONG_SHAPE else "refused_nonfinite")
@@ -226,23 +226,14 @@ class SafetyFilter:
         self._streaming = True
         return SafetyResult(q, actions, True)
 
-    def rehearse(self, q_raw: np.ndarray, now: float) -> np.ndarray | None:
-        """The compiled calls `filter(q_raw, now)` makes (the joint law, then the collision guard's check), run on
-        copies of the filter's state: nothing of the filter, its guard or its clock changes. Returns the command
-        the joint law gives on the copies (None for a target the kernel does not take). The prewarmer runs it
-        between frames so the next `filter` finds its code and data in the caches (app/teleop/prewarm.py)."""
-        clock, state = self._rehearsal
-        clock[:] = self._clock
-        state[:] = self._state
-        try:
-            q, _, status = safety_kernel.step(q_raw, now, clock, state, self._has_prev_goal, False, *self._step_tail)
-        except (TypeError, ValueError):
-            return None
-        if status >= safety_kernel.REFUSED:
-            return None
-        if self.collision is not None:  # a step on every joint: a zero step would return before the distances
-            self.collision.rehearse(q + REHEARSAL_STEP)
-        return q
+    def keep(self, now: float) -> np.ndarray:
+        """The command stays where it is, at rest, through `now` (the servo loop's ticks with no target to
+        follow); returns it. The clamps of the next target count from `now`, so a target after a long hold
+        still moves at most one step's worth."""
+        self._clock[safety_kernel.T_LAST] = max(self._clock[safety_kernel.T_LAST], float(now))
+        self._state[safety_kernel.VELOCITY] = 0.0
+        self._has_prev_goal = False
+        return self.last_command
 
     def watchdog(self, now: float) -> SafetyResult | None:
         """A hold when targets were flowing and none came within `watchdog_timeout`; once per lapse."""

@@ -108,6 +108,7 @@ class SimGen3(SimulatedArm):
         super().__init__(description if description is not None else get_robot("gen3"), step_rate_hz=rate,
                          wake_rate_hz=rate, realtime=realtime)
         self.control_rate_hz = rate
+        self.servo_rate_hz = rate  # a tick per control step: faster ticks would wait for the arm's next step
         self._vmax = np.array(self.description.velocity_limits, dtype=float)
         self._amax = np.array(self.description.acceleration_limits, dtype=float)
         self._pose_into = ToolPoseKernel(Kinematics(self.description)).pose_into  # stateless: any thread

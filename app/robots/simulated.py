@@ -24,7 +24,6 @@ from abc import abstractmethod
 import numpy as np
 
 from app.core.errors import DeviceNotConnectedError, EmbodyError
-from app.core.thread_priority import followed
 from app.robots.description import RobotDescription
 from app.robots.driver import RobotDriver, RobotState, ToolPose
 
@@ -75,7 +74,7 @@ class SimulatedArm(RobotDriver):
             self._start_clock(time.monotonic() if self.realtime else self._steps * self.dt)
         if self.realtime:
             self._stop.clear()
-            self._thread = threading.Thread(target=followed(self._run), name=self.thread_name, daemon=True)
+            self._thread = threading.Thread(target=self._run, name=self.thread_name, daemon=True)
             self._thread.start()
 
     def disconnect(self) -> None:

@@ -33,7 +33,7 @@ from app.operator.actions import get_action, plan_through
 from app.recording import topics
 from app.robots.description import RobotDescription
 from app.robots.planning import plan_joint_trajectory, resample
-from app.robots.safety import SafetyFilter
+from app.teleop.arm_view import ArmView
 from app.teleop.models_store import ActiveModel
 from app.teleop.recordings import RecordingManager
 from app.teleop.taps import Tap, Taps
@@ -108,13 +108,13 @@ class DemonstrationHost(Protocol):
     """What a take uses of the service (`TeleopService` is one; it builds its session, `service.demonstrations`)."""
 
     description: RobotDescription
-    safety: SafetyFilter
+    arm: ArmView
     taps: Taps
     recordings: RecordingManager
     active: ActiveModel | None
     mode: str  # "teleop" | "demonstration"
 
-    def command_direct(self, q: np.ndarray, source: str = "demonstration") -> dict[str, Any]: ...
+    def command_direct(self, q: np.ndarray, source: str = "demonstration") -> bool: ...
 
     def emit(self, kind: str, detail: str | None = None, **extra: Any) -> None: ...  # from any thread
 
@@ -152,7 +152,7 @@ class DemonstrationSession:
         start, end[, ...]; played there and back). Raises ValueError for a bad request."""
         if self.state == "playing":
             raise ValueError("a take is playing: wait for it to finish")
-        if self.service.safety.estopped:
+        if self.service.arm.estopped:
             raise ValueError("the e-stop is latched: reset before a demonstration")
         if action is not None:
             act = get_action(action)  # KeyError lists the valid names
@@ -194,7 +194,7 @@ class DemonstrationSession:
                 delay = start + k * period - time.perf_counter()
                 if delay > 0:
                     await asyncio.sleep(delay)
-                if service.safety.estopped:
+                if service.arm.estopped:
                     raise RuntimeError("e-stop during the take")
                 service.command_direct(q)
             take.finished = True
@@ -216,7 +216,8 @@ class DemonstrationSession:
 
     async def _approach(self, q_start: np.ndarray) -> None:
         """Bring the robot to the take's start pose first (through the filter) and settle there."""
-        q_now = np.asarray(self.service.safety.last_command, dtype=float)
+        arm = self.service.arm
+        q_now = np.asarray(arm.last_command if arm.last_command is not None else arm.measured["q"], dtype=float)
         if np.max(np.abs(q_now - q_start)) < 1e-3:
             return
         desc = self.service.description

@@ -39,7 +39,7 @@ class SourceStatus:
     errors: int = 0
     last_error: str | None = None
     last_frame_t: float | None = None  # perf_counter
-    #: the receipt times of the recent frames (perf_counter, increasing; the prewarmer reads the period here)
+    #: the receipt times of the recent frames (perf_counter, increasing): the stream's rate
     times: deque[float] = field(default_factory=lambda: deque(maxlen=120))
 
     def frame(self, t: float) -> None:

@@ -25,7 +25,6 @@ from app.recording.recorder import (
 )
 from app.recording.store import RecordingStore
 from app.robots.description import RobotDescription
-from app.robots.driver import RobotDriver
 from app.robots.workcell import Scene
 from app.teleop.models_store import ActiveModel
 from app.teleop.taps import Taps
@@ -37,11 +36,12 @@ class RecordingHost(Protocol):
     """What recordings read of the service (`TeleopService` is one)."""
 
     description: RobotDescription
-    driver: RobotDriver
     active: ActiveModel | None
     scene: Scene
     scene_targets: tuple[Box, ...]
     taps: Taps
+
+    def measured_record(self) -> dict[str, Any] | None: ...  # the arm as last measured: t, q, dq, tool
 
 
 class RecordingManager:
@@ -55,8 +55,8 @@ class RecordingManager:
 
         self.store = RecordingStore(self.directory)
 
-    def _state(self) -> dict[str, Any]:
-        return self.service.driver.read_state().record()
+    def _state(self) -> dict[str, Any] | None:
+        return self.service.measured_record()
 
     def start(self, name: str, kind: str = "teleop", *, taps: bool = True, robot_state: bool = True,
               extra_meta: dict[str, Any] | None = None) -> Recorder:

@@ -26,9 +26,7 @@ from multiprocessing.process import BaseProcess
 from pathlib import Path
 from typing import Any, Literal
 
-from app.core.thread_priority import followed
 from app.learning.jobs import Report, TrainingKind, TrainingSpec, run_training_job
-from app.teleop.cpu_pin import move_to
 
 JobState = Literal["queued", "running", "succeeded", "failed", "cancelled"]
 
@@ -105,8 +103,7 @@ def lower_priority() -> str:
         return "normal"
 
 
-def _child(spec: TrainingSpec, conn: Connection, cancel: Any, cpus: set[int] | None = None) -> None:  # spawned
-    move_to(cpus)  # off the pinned service's CPU (`--cpu`), if it has one
+def _child(spec: TrainingSpec, conn: Connection, cancel: Any) -> None:  # spawned
     lower_priority()
     report = _reporter(conn)
     try:
@@ -171,7 +168,6 @@ class TrainingManager:
         self._ctx = mp.get_context("spawn")
         self._on_event = on_event  # callable(kind, detail, **extra), thread-safe
         self._lock = threading.Lock()
-        self.cpus: set[int] | None = None  # where training processes run (set when the service is pinned: --cpu)
 
     def start(self, spec: TrainingSpec | dict[str, Any]) -> TrainingJob:
         """Start `spec` (a `TrainingSpec`, or its fields) with this manager's folder as `out_dir`."""
@@ -180,7 +176,7 @@ class TrainingManager:
         job = TrainingJob(id=job_id, kind=spec.kind, spec=spec)
         reader, writer = self._ctx.Pipe(duplex=False)
         cancel = self._ctx.Event()
-        proc = self._ctx.Process(target=_child, args=(spec, writer, cancel, self.cpus), name=f"embody-train-{job_id}",
+        proc = self._ctx.Process(target=_child, args=(spec, writer, cancel), name=f"embody-train-{job_id}",
                                  daemon=True)
         try:
             proc.start()
@@ -195,7 +191,7 @@ class TrainingManager:
             self._runs[job_id] = run
             self._pids[job_id] = proc.pid
         job.state = "running"
-        threading.Thread(target=followed(self._watch), args=(job_id, run), daemon=True, name=f"train-watch-{job_id}").start()
+        threading.Thread(target=self._watch, args=(job_id, run), daemon=True, name=f"train-watch-{job_id}").start()
         return job
 
     def _follow(self, job: TrainingJob, run: _Run) -> dict[str, Any]:

@@ -234,6 +234,11 @@ class TargetMessage(Message):
     tool_measured: ToolPoseMessage | None = Field(default=None, description="tool pose of the measured joints")
     contacts: list[ContactMessage] | None = Field(default=None, description="the arm's contacts with its work "
                                                   "cell (null: a driver that senses none)")
+    # The servo loop's tick that sent it (the loop commands the arm at a fixed rate: app/servo/loop.py)
+    tick: int | None = Field(default=None, description="the servo loop's tick counter when this target was sent")
+    late_us: int | None = Field(default=None, description="how late that tick ran against its due time, us")
+    superseded: list[int] | None = Field(default=None, description="the seqs of frames that arrived in the same "
+                                         "tick before this one: a newer frame replaced them, none was mapped")
 
 
 class EventMessage(Message):
@@ -277,12 +282,13 @@ MESSAGES: Final[dict[str, type[Message]]] = {
     m.model_fields["type"].default: m
     for m in (OperatorFrame, Hello, Welcome, ErrorMessage, Pong, TargetMessage, EventMessage, StatusMessage,
               Refresh)}
-#: The keys of a target message, in order: what the hot path's dict holds.
+#: The keys of a target message, in order: what the servo loop's dict holds.
 TARGET_KEYS: Final = tuple(TargetMessage.model_fields)
 
 
 EVENT_KINDS = ("estop", "reset", "watchdog_hold", "model_switch", "operator", "training", "recording", "source",
-               "collision_slowdown", "collision_stop", "singularity_slowdown", "singularity_stop", "scene")
+               "collision_slowdown", "collision_stop", "singularity_slowdown", "singularity_stop", "scene",
+               "servo_down", "servo_up")
 
 
 def event(kind: str, detail: str | None = None, **extra: Any) -> dict[str, Any]:

@@ -13,7 +13,7 @@ import httpx
 import pytest
 import websockets
 
-from tests.live import run_server, server_settings
+from tests.live import fresh_status, run_server, server_settings
 
 EVIL = "http://evil.example"
 SOCKETS = ("/ws/operator", "/ws/robot", "/ws/status")
@@ -79,7 +79,7 @@ def test_refused_requests_change_nothing_and_the_own_origin_goes_through(live):
     with httpx.Client(base_url=live.http_url) as http:
         own = {"Origin": f"http://127.0.0.1:{live.port}"}
         assert http.post("/api/robot/estop", headers=own).status_code == 200
-        assert service.safety.estopped
+        assert fresh_status(service).estopped
         hostile = ({"Origin": EVIL}, {"Origin": f"http://127.0.0.1:{live.port + 1}"}, {"Origin": "null"},
                    {"Sec-Fetch-Site": "cross-site", "Content-Type": "text/plain"}, {"Host": "evil.example"})
         for headers in hostile:
@@ -88,7 +88,7 @@ def test_refused_requests_change_nothing_and_the_own_origin_goes_through(live):
             assert http.post("/api/models/rollback", headers=headers).status_code == 403
             assert http.post("/api/recordings", headers=headers, json={}).status_code == 403
             assert http.post("/api/training", headers=headers, json={"kind": "mapper"}).status_code == 403
-        assert service.safety.estopped  # still latched
+        assert fresh_status(service).estopped  # still latched, as the servo loop holds it
         assert service.active.id == model
         assert http.get("/api/recordings").json() == []  # no recording started
         assert http.get("/api/training").json() == []  # no job created
@@ -97,7 +97,7 @@ def test_refused_requests_change_nothing_and_the_own_origin_goes_through(live):
             assert http.post("/api/robot/estop", headers={"Origin": origin}).status_code == 200
         assert http.post("/api/robot/reset", headers={"Origin": f"http://localhost:{live.port}",
                                                       "Sec-Fetch-Site": "same-origin"}).status_code == 200
-        assert not service.safety.estopped
+        assert not fresh_status(service).estopped
         assert http.post("/api/robot/estop").status_code == 200
         assert http.post("/api/robot/reset", headers={"Host": f"localhost:{live.port}"}).status_code == 200
 

@@ -16,7 +16,7 @@ import pytest
 import websockets
 
 from tests.browser.test_console_browser import ARGS, CHROMIUM, _require_browser
-from tests.live import run_server, server_settings
+from tests.live import fresh_status, run_server, server_settings
 from tests.recording.bundles import ensure_bundle
 from tests.teleop.helpers import NEUTRAL, frame
 
@@ -139,7 +139,7 @@ def test_a_page_of_another_origin_can_drive_reset_and_read_nothing(tmp_path):
             bridge.join(10)
         recordings = httpx.get(live.http_url + "/api/recordings").json()
         jobs = httpx.get(live.http_url + "/api/training").json()
-        estopped, active, operator = service.safety.estopped, service.active.id, service.operator.current
+        estopped, active, operator = fresh_status(service).estopped, service.active.id, service.operator.current
 
     # drove nothing, reset nothing: the latch holds, the model, the recordings, the jobs and the operator are as
     # they were

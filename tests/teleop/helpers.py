@@ -58,3 +58,24 @@ def perturbed_bundle(source: Path, dest: Path, scale: float = 0.05, seed: int = 
     bundle.metadata.pop("id", None)
     save_bundle(bundle, dest)
     return load_bundle(dest).id
+
+
+def covered(targets: list[dict[str, Any]]) -> list[int]:
+    """The frames a stream of targets accounts for, in order: each target's own seq and those it superseded
+    (frames that arrived in the same servo tick before it: only the newest of a tick is mapped)."""
+    out: list[int] = []
+    for t in targets:
+        out.extend(t.get("superseded") or ())
+        out.append(t["seq"])
+    return out
+
+
+async def send_paced(op: Any, frames: list[str], rate_hz: float) -> None:
+    """Send `frames` at `rate_hz`, on an absolute schedule (a sensor's own rate)."""
+    loop = asyncio.get_running_loop()
+    t0 = loop.time()
+    for k, text in enumerate(frames):
+        delay = t0 + k / rate_hz - loop.time()
+        if delay > 0:
+            await asyncio.sleep(delay)
+        await op.send(text)

@@ -17,7 +17,7 @@ from app.operator.angles import PLAUSIBLE_HIGH_DEG, PLAUSIBLE_LOW_DEG
 from app.robots.kinematics import Kinematics
 from tests.live import server_settings
 from tests.robots.collision_oracle import CoalOracle
-from tests.teleop.helpers import recv_json
+from tests.teleop.helpers import recv_json, send_paced
 
 
 def _operator_angles(rng: np.random.Generator, n: int) -> list[list[float]]:
@@ -39,9 +39,10 @@ def _operator_angles(rng: np.random.Generator, n: int) -> list[list[float]]:
 
 
 def test_random_and_edge_of_range_operator_motion_never_yields_a_target_in_contact(make_server):
+    """Through the live service; tests/servo/test_loop_safety.py checks every tick's command the same way."""
     rng = np.random.default_rng(12)
     frames = _operator_angles(rng, 1500)
-    with make_server(max_frame_rate_hz=1_000_000, watchdog_timeout=5.0) as live:
+    with make_server(max_frame_rate_hz=1_000_000, watchdog_timeout=5.0, control_rate_hz=1000) as live:
         service = live.service
         targets: list[np.ndarray] = []
         service.taps.add(lambda topic, msg: targets.append(np.array(msg["q"])) if topic == "/robot/target"
@@ -50,10 +51,8 @@ def test_random_and_edge_of_range_operator_motion_never_yields_a_target_in_conta
         async def scenario():
             async with websockets.connect(live.operator_url) as op:
                 await recv_json(op)  # welcome
-                for i, angles in enumerate(frames):
-                    await op.send(json.dumps({"type": "frame", "seq": i, "angles": angles}))
-                    if i % 20 == 0:
-                        await asyncio.sleep(0.01)
+                await send_paced(op, [json.dumps({"type": "frame", "seq": i, "angles": angles})
+                                      for i, angles in enumerate(frames)], 500.0)
                 await asyncio.sleep(0.3)
 
         asyncio.run(scenario())
@@ -82,36 +81,46 @@ def test_a_bad_scene_file_or_threshold_order_is_one_clear_error(tmp_path):
         Settings(singularity_slowdown=40.0)
 
 
-def test_collision_reports_reach_the_target_and_are_events_at_most_twice_a_second(tmp_path):
-    from app.teleop.service import GUARD_EVENT_INTERVAL, TeleopService
+def test_collision_reports_reach_the_target_and_are_events_at_most_twice_a_second(make_server):
+    from app.servo.loop import GUARD_EVENT_INTERVAL
 
-    service = TeleopService(server_settings(tmp_path))
     into_table = np.radians([0.0, 130.0, 0.0, -20.0, 0.0, 0.0, 0.0])
-    messages: list[dict] = []
+    with make_server() as live:
+        service = live.service
 
-    async def run() -> float:
-        await service.start()
-        try:
+        async def run() -> tuple[float, list[dict], list[dict]]:
             # A demonstration-like stream into the table: the soft start and the speed limits take a few seconds
             # to bring the arm there, so stream until the guard first reports (at most 10 s), then 1.5 s more.
-            start = time.perf_counter()
-            first_report: float | None = None
-            while (now := time.perf_counter()) - start < 10.0 and (first_report is None or now - first_report < 1.5):
-                msg = service.command_direct(into_table)
-                messages.append(msg)
-                if first_report is None and any(w.startswith("collision_") for w in msg["safety"]):
-                    first_report = now
-                await asyncio.sleep(0.004)
-            return time.perf_counter() - start
-        finally:
-            await service.stop()
+            messages, events = [], []
+            async with websockets.connect(live.robot_url) as robot:
+                async def read() -> None:
+                    async for text in robot:
+                        msg = json.loads(text)
+                        (messages if msg["type"] == "target" else events).append(msg)
 
-    elapsed = asyncio.run(asyncio.wait_for(run(), 60))
+                reader = asyncio.create_task(read())
+                start = time.perf_counter()
+                first_report: float | None = None
+                while (now := time.perf_counter()) - start < 10.0 and \
+                        (first_report is None or now - first_report < 1.5):
+                    service.command_direct(into_table)
+                    if first_report is None and any(w.startswith("collision_") for m in messages[-5:]
+                                                    for w in m["safety"]):
+                        first_report = now
+                    await asyncio.sleep(0.004)
+                elapsed = time.perf_counter() - start
+                await asyncio.sleep(0.1)
+                reader.cancel()
+            return elapsed, messages, events
+
+        elapsed, messages, events = asyncio.run(asyncio.wait_for(run(), 60))
+        scene = service.scene
     reported = [w for m in messages for w in m["safety"] if w.startswith("collision_")]
     assert reported and all(w.split(":")[1].endswith("/table") for w in reported)
-    events = [e for e in service.live.events if e["kind"].startswith("collision_")]
+    events = [e for e in events if e["kind"].startswith("collision_")]
     assert events and all(e["distance_m"] < 0.02 and e["pair"][1] == "table" for e in events)
     for kind in {e["kind"] for e in events}:
         assert sum(e["kind"] == kind for e in events) <= elapsed / GUARD_EVENT_INTERVAL + 1
-    oracle = CoalOracle(service.description.collision, Kinematics(service.description), service.scene)
+    description = live.service.description
+    oracle = CoalOracle(description.collision, Kinematics(description), scene)
     assert min(oracle.min_distance(np.array(m["q"])) for m in messages) > 0.0

@@ -23,8 +23,9 @@ def run(coro):
 
 
 async def _flood(live, n: int) -> tuple[set[int], set[int], float, dict]:
-    """Send n frames back to back: (seqs served as targets, seqs refused as a flood, seconds until each frame
-    was answered one way or the other, the target of one paced frame sent after a pause)."""
+    """Send n frames back to back: (seqs served: passed on to the servo loop, which maps the newest of each tick,
+    seqs refused as a flood, seconds until each frame was answered one way or the other, the target of one paced
+    frame sent after a pause)."""
     async with websockets.connect(live.robot_url) as robot, websockets.connect(live.operator_url) as op:
         await recv_json(op)
         t0 = time.perf_counter()
@@ -35,8 +36,8 @@ async def _flood(live, n: int) -> tuple[set[int], set[int], float, dict]:
         async def targets():
             while len(served) + len(refused) < n:
                 msg = await recv_json(robot, 10)
-                if msg["type"] == "target":
-                    served.add(msg["seq"])
+                if msg["type"] == "target":  # a frame the loop mapped, and those of its tick it superseded
+                    served.update([msg["seq"], *(msg.get("superseded") or ())])
 
         async def errors():
             while len(served) + len(refused) < n:

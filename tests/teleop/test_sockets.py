@@ -11,7 +11,7 @@ import pytest
 import websockets
 
 from tests.live import DEFAULT_BUNDLE
-from tests.teleop.helpers import NEUTRAL, frame, recv_json, recv_until, wave
+from tests.teleop.helpers import NEUTRAL, covered, frame, recv_json, recv_until, send_paced, wave
 
 
 def run(coro):
@@ -29,17 +29,17 @@ def test_frames_become_safe_targets_for_subscribers(live_server):
                 websockets.connect(live_server.operator_url) as op:
             welcome = await recv_json(op)
             assert welcome["type"] == "welcome"
-            for seq in range(20):
+            for seq in range(20):  # back to back: frames of one servo tick supersede each other
                 await op.send(frame(seq, wave(seq)))
             targets = []
-            while len(targets) < 20:
+            while not targets or targets[-1]["seq"] < 19:
                 msg = await recv_json(robot)
                 if msg["type"] == "target":
                     targets.append(msg)
             return targets
 
     targets = run(scenario())
-    assert [t["seq"] for t in targets] == list(range(20))
+    assert covered(targets) == list(range(20))  # every frame mapped, or superseded by a newer one of its tick
     for t in targets:
         assert len(t["q"]) == 7 and len(t["q_raw"]) == 7
         assert len(t["tool"]["xyz"]) == 3 and len(t["tool"]["quat_wxyz"]) == 4
@@ -69,8 +69,8 @@ def test_every_bad_input_is_answered_and_the_connection_stays_open(live_server):
         async with websockets.connect(live_server.operator_url) as op:
             await recv_json(op)  # welcome
             await op.send(frame(0))
-            await asyncio.sleep(0.05)
-            before = live_server.service.safety.last_command.copy()
+            await asyncio.sleep(0.3)  # the command at rest on the target, and the loop's status in
+            before = live_server.service.arm.last_command.copy()
             replies = []
             for text, _ in BAD_INPUTS:
                 await op.send(text)
@@ -79,7 +79,8 @@ def test_every_bad_input_is_answered_and_the_connection_stays_open(live_server):
             replies.append(await recv_until(op, lambda m: m["type"] == "error"))
             await op.send(json.dumps({"type": "frame", "seq": 99, "angles": NEUTRAL, "pad": "x" * 10_000}))
             replies.append(await recv_until(op, lambda m: m["type"] == "error"))
-            after = live_server.service.safety.last_command.copy()
+            await asyncio.sleep(0.1)  # a status or two later
+            after = live_server.service.arm.last_command.copy()
             await op.send(frame(100))  # still open and serving
             await asyncio.sleep(0.1)
             return replies, before, after
@@ -124,24 +125,24 @@ def test_several_subscribers_all_receive_every_target(live_server):
         try:
             async with websockets.connect(live_server.operator_url) as op:
                 await recv_json(op)
-                for seq in range(30):
-                    await op.send(frame(seq, wave(seq)))
-                    await asyncio.sleep(0.002)
+                await send_paced(op, [frame(seq, wave(seq)) for seq in range(30)], 100.0)
                 seen = []
                 for sub in subs:
-                    seqs = []
-                    while len(seqs) < 30:
+                    targets: list[dict] = []
+                    while not targets or targets[-1]["seq"] < 29:
                         msg = await recv_json(sub)
                         if msg["type"] == "target":
-                            seqs.append(msg["seq"])
-                    seen.append(seqs)
+                            targets.append(msg)
+                    seen.append(targets)
                 return seen
         finally:
             for sub in subs:
                 await sub.close()
 
-    for seqs in run(scenario()):
-        assert seqs == list(range(30))
+    seen = run(scenario())
+    for targets in seen:
+        assert covered(targets) == list(range(30))
+        assert targets == seen[0]  # every subscriber got the same targets
 
 
 def _stalled_subscriber(port: int):
@@ -162,7 +163,8 @@ def _stalled_subscriber(port: int):
 
 def test_slow_subscriber_drops_its_own_oldest_and_does_not_slow_others(make_server):
     N = 12_000  # ~5 MB of targets: more than loopback socket buffers hold for a reader that never reads
-    with make_server(subscriber_queue=8, max_frame_rate_hz=100_000) as live:
+    # a tick every 0.5 ms and a frame for each: one target per frame, as fast as the loop goes
+    with make_server(subscriber_queue=8, max_frame_rate_hz=100_000, control_rate_hz=2000) as live:
         stalled = _stalled_subscriber(live.port)
 
         async def scenario():
@@ -172,16 +174,13 @@ def test_slow_subscriber_drops_its_own_oldest_and_does_not_slow_others(make_serv
                 got = []
 
                 async def read():
-                    while len(got) < N:
+                    while not got or got[-1]["seq"] < N - 1:
                         msg = await recv_json(fast, 5)
                         if msg["type"] == "target":
-                            got.append(msg["seq"])
+                            got.append(msg)
 
                 reader = asyncio.create_task(read())
-                for seq in range(N):
-                    await op.send(frame(seq, wave(seq)))
-                    if seq % 20 == 0:
-                        await asyncio.sleep(0.001)
+                await send_paced(op, [frame(seq, wave(seq)) for seq in range(N)], 2000.0)
                 await reader
                 dropped = sorted(s.dropped for s in live.service.hub.subscribers)
                 return got, time.perf_counter() - t0, dropped
@@ -190,7 +189,7 @@ def test_slow_subscriber_drops_its_own_oldest_and_does_not_slow_others(make_serv
             got, elapsed, dropped = run(scenario())
         finally:
             stalled.close()
-        assert got == list(range(N)), "the reading subscriber lost targets"
+        assert covered(got) == list(range(N)), "the reading subscriber lost targets"
         assert elapsed < 30
         assert len(dropped) == 2
         assert dropped[0] == 0 and dropped[-1] > 0, dropped  # only the stalled one dropped (its own oldest)
@@ -228,8 +227,8 @@ def test_watchdog_holds_within_200ms_when_frames_stop(live_server):
             return time.perf_counter() - last_sent, hold
 
     delay, hold = run(scenario())
-    assert 0.15 <= delay <= 0.35, delay  # 200 ms timeout, checked every 20 ms, plus loopback
-    assert live_server.service.safety.holding
+    assert 0.15 <= delay <= 0.35, delay  # 200 ms timeout, checked every tick, plus loopback
+    assert live_server.service.arm.holding
     assert len(hold["q"]) == 7
 
 
@@ -245,7 +244,8 @@ def test_estop_refuses_targets_until_reset_then_soft_starts(live_server):
             async with httpx.AsyncClient(base_url=live_server.http_url) as http:
                 assert (await http.post("/api/robot/estop")).status_code == 200
                 estop_event = await recv_until(robot, lambda m: m["type"] == "event" and m["kind"] == "estop")
-                held_q = live_server.service.safety.last_command.copy()
+                await asyncio.sleep(0.05)  # the loop's status after the e-stop
+                held_q = live_server.service.arm.last_command.copy()
                 await op.send(frame(1, wave(50)))
                 refused = await recv_until(robot, lambda m: m["type"] == "target")
                 assert (await http.post("/api/robot/reset")).status_code == 200
@@ -261,8 +261,8 @@ def test_estop_refuses_targets_until_reset_then_soft_starts(live_server):
 
 
 def test_atomic_model_switch_under_a_running_stream(live_server, tmp_path):
-    """Stream at ~200 Hz while another bundle is activated: every frame gets exactly one target, each served
-    whole by the old or the new model."""
+    """Stream at 200 Hz while another bundle is activated: every frame is accounted for (mapped, or superseded by
+    a newer one of the same servo tick), each target served whole by the old or the new model."""
     import httpx
 
     from app.learning.bundle import load_bundle
@@ -282,9 +282,7 @@ def test_atomic_model_switch_under_a_running_stream(live_server, tmp_path):
             await recv_json(op)
 
             async def stream():
-                for seq in range(n):
-                    await op.send(frame(seq, wave(seq)))
-                    await asyncio.sleep(0.005)
+                await send_paced(op, [frame(seq, wave(seq)) for seq in range(n)], 200.0)
 
             async def switch():
                 await asyncio.sleep(0.5)
@@ -294,7 +292,7 @@ def test_atomic_model_switch_under_a_running_stream(live_server, tmp_path):
 
             targets, switch_event = {}, None
             streaming = asyncio.gather(stream(), switch())
-            while len(targets) < n:
+            while n - 1 not in targets:
                 msg = await recv_json(robot, 5)
                 if msg["type"] == "target":
                     assert msg["seq"] not in targets
@@ -305,10 +303,10 @@ def test_atomic_model_switch_under_a_running_stream(live_server, tmp_path):
             return targets, switch_event
 
     targets, switch_event = run(scenario())
-    assert sorted(targets) == list(range(n)), "a frame was lost"
+    assert sorted(covered(list(targets.values()))) == list(range(n)), "a frame was lost"
     assert switch_event is not None and switch_event["model"] == new_id
     served_by = []
-    for seq in range(n):
+    for seq in sorted(targets):
         raw = np.array(targets[seq]["q_raw"])
         angles = np.array(wave(seq))
         if np.allclose(raw, old(angles), atol=1e-9):
@@ -319,7 +317,8 @@ def test_atomic_model_switch_under_a_running_stream(live_server, tmp_path):
             served_by.append("neither")
     assert "neither" not in served_by
     switch_at = served_by.index("new")
-    assert served_by[:switch_at] == ["old"] * switch_at and served_by[switch_at:] == ["new"] * (n - switch_at)
+    assert served_by[:switch_at] == ["old"] * switch_at
+    assert served_by[switch_at:] == ["new"] * (len(served_by) - switch_at)
 
 
 def test_sockets_require_the_token_when_one_is_set(make_server):

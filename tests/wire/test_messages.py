@@ -15,7 +15,6 @@ from pydantic import ValidationError
 from app.main import create_app
 from app.recording import topics
 from app.recording.schemas import SCHEMAS, model_schema
-from app.teleop.service import TeleopService
 from app.wire.messages import (
     MESSAGES,
     TARGET_KEYS,
@@ -26,40 +25,40 @@ from app.wire.messages import (
     Welcome,
 )
 from tests.live import server_settings
-from tests.teleop.helpers import NEUTRAL, frame, recv_json, recv_until, wave
+from tests.teleop.helpers import NEUTRAL, covered, frame, recv_json, recv_until, send_paced, wave
 
 
-def _targets_of_a_session(tmp_path) -> tuple[TeleopService, list[str]]:
-    """Run a service in process through smooth frames, a jump the safety filter clamps, an e-stop and a
-    console command; return the texts its subscribers received."""
-    service = TeleopService(server_settings(tmp_path))
-    sent: list[str] = []
+def _targets_of_a_session(make_server) -> list[str]:
+    """Run a server through smooth frames, a jump the safety filter clamps, a console command and an e-stop;
+    return the texts a subscriber received."""
+    with make_server() as live:
+        async def session() -> list[str]:
+            async with websockets.connect(live.robot_url) as robot, websockets.connect(live.operator_url) as op:
+                await recv_json(op)  # welcome
+                await send_paced(op, [frame(seq, wave(seq)) for seq in range(30)], 100.0)
+                jump = list(NEUTRAL)
+                jump[5] = 150.0  # a large step: clamped by the velocity bound
+                await op.send(frame(30, jump))
+                await asyncio.sleep(0.05)
+                live.service.command_direct(np.zeros(7), source="demonstration")
+                await asyncio.sleep(0.05)
+                live.service.estop("test")
+                await asyncio.sleep(0.05)
+                await op.send(frame(31, NEUTRAL))
+                got = []
+                while True:
+                    text = await asyncio.wait_for(robot.recv(), 5)
+                    got.append(text)
+                    if orjson.loads(text).get("seq") == 31:
+                        return got
 
-    async def session() -> None:
-        await service.start()
-        try:
-            sub = service.hub.subscribe()
-            t0 = 1_000_000_000
-            for seq in range(30):
-                service.handle_values(seq, seq * 0.01, wave(seq), t0 + seq * 10_000_000)
-            jump = list(NEUTRAL)
-            jump[5] = 150.0  # a large step: clamped by the velocity bound
-            service.handle_values(30, None, jump, t0 + 300_000_000)
-            service.command_direct(np.zeros(7), source="demonstration")
-            service.estop("test")
-            service.handle_values(31, None, NEUTRAL, t0 + 310_000_000)
-            sent.extend(sub.queue)
-        finally:
-            await service.stop()
-
-    asyncio.run(asyncio.wait_for(session(), 60))
-    return service, sent
+        return asyncio.run(asyncio.wait_for(session(), 60))
 
 
-def test_every_target_the_hot_path_emits_validates_against_the_model(tmp_path):
-    _, texts = _targets_of_a_session(tmp_path)
+def test_every_target_the_servo_loop_emits_validates_against_the_model(make_server):
+    texts = _targets_of_a_session(make_server)
     targets = [orjson.loads(t) for t in texts if orjson.loads(t)["type"] == "target"]
-    assert len(targets) == 33
+    assert covered(targets) == [*range(31), -1, 31]
     required = {name for name, f in TargetMessage.model_fields.items() if f.is_required()}
     for msg in targets:
         TargetMessage.model_validate(msg)  # extra="forbid": a key the model lacks fails here
@@ -68,9 +67,10 @@ def test_every_target_the_hot_path_emits_validates_against_the_model(tmp_path):
     assert any(msg["safety"] for msg in targets)  # the clamped jump and the e-stop say what the filter did
     assert [m["source"] for m in targets if "source" in m] == ["demonstration"]
     assert targets[-1]["seq"] == 31 and targets[-2]["seq"] == -1
+    assert all(isinstance(m["tick"], int) and isinstance(m["late_us"], int) for m in targets)
     events = [json.loads(t) for t in texts if json.loads(t)["type"] == "event"]
-    assert [e["kind"] for e in events] == ["estop"]
-    assert EventMessage.model_validate(events[0]).t is not None
+    assert [e["kind"] for e in events if e["kind"] != "operator"] == ["estop"]
+    assert EventMessage.model_validate(events[-1]).t is not None
 
 
 def test_a_target_key_the_model_does_not_name_is_refused():

@@ -56,7 +56,7 @@ async def upload_model(service: ServiceDep, request: Request, file: UploadFile) 
         raise HTTPException(status.HTTP_400_BAD_REQUEST, f"invalid bundle: {exc}") from exc
 
 
-@router.post("/rollback", dependencies=[TokenDep], responses=responses(401, 404, 409))
+@router.post("/rollback", dependencies=[TokenDep], responses=responses(401, 404, 409, 503))
 async def rollback(service: ServiceDep) -> dict:
     """Re-activate the model that was active before the last switch."""
     if not service.previous_model_id:
@@ -68,7 +68,7 @@ async def rollback(service: ServiceDep) -> dict:
     return _active_info(service)
 
 
-@router.post("/{model_id}/activate", dependencies=[TokenDep], responses=responses(400, 401, 404))
+@router.post("/{model_id}/activate", dependencies=[TokenDep], responses=responses(400, 401, 404, 503))
 async def activate(model_id: str, service: ServiceDep) -> dict:
     """Switch the active model atomically: frames are served by the old model until the new one is ready."""
     try:

@@ -1,9 +1,10 @@
 from __future__ import annotations
 
-from fastapi import APIRouter
+from fastapi import APIRouter, HTTPException, status
 
 from app.api.deps import ServiceDep, TokenDep
 from app.api.errors import responses
+from app.teleop.servo_link import CommandFailed
 
 router = APIRouter(prefix="/api/robot", tags=["robot"])
 
@@ -21,8 +22,12 @@ def estop(service: ServiceDep) -> dict:
     return {"estopped": True}
 
 
-@router.post("/reset", dependencies=[TokenDep], responses=responses(401))
-def reset(service: ServiceDep) -> dict:
-    """Clear the e-stop (and a watchdog hold); the next target soft-starts from the current pose."""
-    service.reset()
+@router.post("/reset", dependencies=[TokenDep], responses=responses(401, 409, 503))
+async def reset(service: ServiceDep) -> dict:
+    """Clear the e-stop (and a watchdog hold); the next target soft-starts from the measured pose. 409 when the
+    arm's state is not known (a stale link), 503 while the servo loop restarts: the e-stop stays latched."""
+    try:
+        await service.reset()
+    except CommandFailed as exc:
+        raise HTTPException(status.HTTP_409_CONFLICT, str(exc)) from exc
     return {"estopped": False}

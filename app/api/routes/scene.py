@@ -36,7 +36,7 @@ def get_scene(service: ServiceDep) -> dict[str, Any]:
     return service.scene.model_dump(mode="json")
 
 
-@router.put("", dependencies=[TokenDep], responses=responses(401, 413, 422))
+@router.put("", dependencies=[TokenDep], responses=responses(401, 413, 422, 503))
 async def put_scene(request: Request, service: ServiceDep) -> dict[str, Any]:
     """Replace the workcell: validated in full, then swapped in whole; on any error nothing changes."""
     body = await request.body()

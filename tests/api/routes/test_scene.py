@@ -20,6 +20,11 @@ def client(tmp_path):
         yield c
 
 
+def _checked(client: TestClient) -> list[str]:
+    """The workcell objects the servo loop's collision guard checks (its last status)."""
+    return client.app.state.service.arm.status.collision["objects"]
+
+
 def _objects(client: TestClient) -> list[dict]:
     r = client.get("/api/scene")
     assert r.status_code == 200
@@ -29,7 +34,7 @@ def _objects(client: TestClient) -> list[dict]:
 def test_the_default_scene_is_served_and_checked(client):
     names = [o["name"] for o in _objects(client)]
     assert names == [o.name for o in default_scene().objects]
-    assert client.app.state.service.safety.collision is not None  # on by default
+    assert _checked(client) == names  # the servo loop checks them: collision checking is on by default
 
 
 def test_a_valid_scene_is_swapped_in_whole_and_persisted(client, tmp_path):
@@ -37,9 +42,7 @@ def test_a_valid_scene_is_swapped_in_whole_and_persisted(client, tmp_path):
     r = client.put("/api/scene", json=scene)
     assert r.status_code == 200, r.text
     assert [o["name"] for o in _objects(client)] == ["table", "operator", "ball"]
-    service = client.app.state.service
-    assert service.collision.scene.objects[-1].name == "ball"
-    assert any(e[1] == "ball" for e in service.collision.entries)
+    assert _checked(client) == ["table", "operator", "ball"]  # the servo loop checks it from now on
     assert [o.name for o in load_scene(tmp_path / "scene.json").objects] == ["table", "operator", "ball"]
 
 
@@ -69,15 +72,14 @@ def _bad_scenes() -> list[tuple[str, object]]:
 @pytest.mark.parametrize(("case", "body"), _bad_scenes(), ids=[c for c, _ in _bad_scenes()])
 def test_bad_scenes_are_refused_with_a_clear_4xx_and_nothing_changes(client, tmp_path, case, body):
     before = _objects(client)
-    service = client.app.state.service
-    entries = service.collision.entries
+    checked = _checked(client)
     kwargs = {"content": body} if isinstance(body, str) else {"json": body}
     r = client.put("/api/scene", headers={"content-type": "application/json"}, **kwargs)
     assert r.status_code in (413, 422), (case, r.status_code, r.text)
     detail = r.json()["detail"]
     assert isinstance(detail, str) and (detail.startswith("invalid scene") or "larger than" in detail)
     assert _objects(client) == before
-    assert service.collision.entries == entries
+    assert _checked(client) == checked
     assert not (tmp_path / "scene.json").exists()
     assert client.get("/api/health").status_code == 200
 

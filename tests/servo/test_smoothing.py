@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from app.core.jit import interpreted
-from app.teleop.smoothing import OneEuroFilter, _one_euro_step
+from app.servo.smoothing import OneEuroFilter, _one_euro_step
 
 
 def _reference(xs: np.ndarray, ts: np.ndarray, min_cutoff: float, beta: float, d_cutoff: float) -> np.ndarray:
