@@ -1,11 +1,11 @@
 """`MujocoGen3`: the Gen3 as a physics simulation (MuJoCo), behind the same `RobotDriver` interface as `SimGen3`.
 
 The model (`app.robots.mjcf_builder`) has Kinova's link inertias, Menagerie's position servos with their gains
-and torque limits, gravity, joint damping and the work cell as contact geometry, integrated implicit-fast at
-`physics_rate_hz` (1 kHz). A target sets the servos' set-points; what `read_state` reports is measured: joint
-positions and velocities, the servo torques, the tool pose of the measured joints and the arm's contacts with
-the work cell, so the command and the state differ as on a real arm (servo lag, sag under gravity, a table in
-the way).
+and torque limits, gravity, joint damping and the work cell as contact geometry (Coulomb friction that holds,
+without the soft model's creep), integrated implicit-fast at `physics_rate_hz` (1 kHz). A target sets the
+servos' set-points; what `read_state` reports is measured: joint positions and velocities, the servo torques,
+the tool pose of the measured joints and the arm's contacts with the work cell, so the command and the state
+differ as on a real arm (servo lag, sag under gravity, a table in the way).
 
 The two clocks, the connection and the input checks are `app.robots.simulated.SimulatedArm`'s, as `SimGen3`'s:
 real time, a thread that wakes at `control_rate_hz` and integrates the physics steps due since its last wake in

@@ -15,7 +15,7 @@ from app.teleop.service import TeleopService
 from app.wire.messages import TargetMessage
 from tests.live import server_settings
 
-Q_ABOVE = np.deg2rad([0.0, 95.0, 0.0, 130.0, 0.0, 80.0, 0.0])
+Q_ABOVE = np.deg2rad([0.0, 85.0, 0.0, 130.0, 0.0, 80.0, 0.0])  # the wrist 29 mm above the table
 Q_THROUGH_TABLE = np.deg2rad([0.0, 110.0, 0.0, 105.0, 0.0, 80.0, 0.0])
 
 
@@ -63,6 +63,7 @@ def test_targets_carry_the_measured_physics_state(tmp_path, gen3):
     assert lag[:250].max() > 0.02  # while it moves, the arm is behind its command
     # and it arrives, within the servos' static gravity offset (tau / kp: up to 0.02 rad at the shoulder here)
     assert np.max(np.abs(np.array(targets[499]["q_measured"]) - Q_ABOVE)) < 0.03
+    assert not targets[499]["contacts"]  # above the table: nothing but the servos holds it there
     assert all(len(m["tau"]) == 7 for m in targets)
     assert abs(targets[499]["tau"][1]) > 5.0  # the shoulder holds the arm up
     pressing = targets[-1]

@@ -13,9 +13,10 @@ import httpx
 import numpy as np
 import pytest
 import websockets
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, event, example, given, settings
 from hypothesis import strategies as st
 
+from app.robots.collision_guard import make_guard
 from app.robots.gen3_dynamics import SERVOS
 from app.robots.mujoco_sim import MujocoGen3
 from app.robots.safety import SafetyFilter
@@ -85,13 +86,29 @@ def test_estop_holds_the_moving_arm_against_gravity(arm, gen3):
     assert np.allclose(settled[-1].q - held, offset, atol=2e-4)
 
 
-@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(st.lists(st.lists(st.floats(-3.0, 3.0), min_size=7, max_size=7), min_size=2, max_size=6),
-       st.floats(0.0, 0.4))
-def test_estop_after_any_targets_leaves_the_arm_at_rest_without_sag(arm, gen3, targets, run_s):
-    """Property: whatever the (filtered) targets before it, an e-stop brings the measured arm to rest and it
-    holds there against gravity: no joint velocity after 1 s and less than 5 mm of sag over the next 2 s."""
-    safety = SafetyFilter(gen3)
+#: Draws that, without the collision guard, press the arm onto the table: the e-stop's held command lies inside
+#: it, short of which the table stopped the arm. Before the friction was made to hold (app/robots/mjcf_builder.py:
+#: elliptic cone, no-slip pass) the first crept along the table at 0.005 rad/s on joint 1 3 s after the e-stop
+#: (144 N of contact, its servo at 51 N m, the friction force half of mu N: MuJoCo's soft friction), and the
+#: second slid at 0.1 rad/s (the pyramid cone let go below mu N). In the third the joint-1 servo, saturated at
+#: 105 N m toward a held command 0.42 rad away, overcomes Coulomb friction itself and drags the arm there.
+PRESSED_ON_THE_TABLE = (
+    ([[-1.989, 2.322, -1.996, 2.691, 0.0, -0.375, -2.074], [-2.396, 0.535, -1.142, 2.62, 0.0, 0.0, -3.0]], 0.4),
+    ([[0.0, 3.0, 3.0, -1.834, 3.0, 0.008, -3.0], [0.099, 0.996, -3.0, -3.0, 3.0, -1.113, 0.344],
+      [-2.596, 3.0, 0.0, 3.0, 0.0, 0.0, -0.849], [3.0, 3.0, -1.357, 0.0, -0.168, 3.0, 0.0]], 0.396),
+    ([[3.0, 0.138, -0.576, -1.083, 2.926, 1.937, 0.0], [3.0, 1.619, 2.493, -1.41, -3.0, 3.0, 2.991],
+      [3.0, 2.788, -2.607, 0.667, 3.0, -3.0, 1.166], [-3.0, -3.0, 0.525, 3.0, 0.603, 2.442, 3.0]], 0.4),
+)
+
+
+@pytest.fixture(scope="module")
+def guard(gen3):
+    """The service's collision guard on the physics arm's workcell (both: the default scene)."""
+    return make_guard(gen3)
+
+
+def _estop_after(arm: MujocoGen3, safety: SafetyFilter, gen3, targets, run_s: float) -> np.ndarray:
+    """From rest at the start pose, follow each target for `run_s` through `safety`, then e-stop: the held command."""
     arm.reset(np.array(gen3.start))
     arm.step(200)
     safety.arm(arm.read_state().q, 0.0)
@@ -100,11 +117,49 @@ def test_estop_after_any_targets_leaves_the_arm_at_rest_without_sag(arm, gen3, t
         _, t = _drive(arm, safety, [np.array(gen3.start) + np.array(target)] * int(run_s / COMMAND_DT + 1), t)
     safety.estop()
     arm.send_target(safety.last_command)
+    return safety.last_command
+
+
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(st.lists(st.lists(st.floats(-3.0, 3.0), min_size=7, max_size=7), min_size=2, max_size=6),
+       st.floats(0.0, 0.4))
+@example(*PRESSED_ON_THE_TABLE[0])
+@example(*PRESSED_ON_THE_TABLE[1])
+@example(*PRESSED_ON_THE_TABLE[2])
+def test_estop_after_any_targets_leaves_the_arm_at_rest_without_sag(arm, gen3, guard, targets, run_s):
+    """Property: whatever the targets before it, filtered as the service filters them (with its collision guard),
+    an e-stop brings the measured arm to rest and it holds there against gravity: no joint velocity after 1 s,
+    and over the next 2 s no joint moving more than 1 mrad and less than 5 mm of sag.
+
+    The e-stop holds the last command. The guard keeps every command out of the workcell, so no modelled object
+    stops the arm short of it; where one does (no guard), the next test says what the arm does."""
+    _estop_after(arm, SafetyFilter(gen3, collision=guard), gen3, targets, run_s)
     _hold(arm, 1.0)
     rest = _hold(arm, 2.0)
+    event("held pressed onto the table" if rest[-1].contacts else "held clear of the table")
     z = np.array([s.tool.xyz[2] for s in rest])
     assert z[0] - z.min() < 0.005
     assert np.max(np.abs(rest[-1].dq)) < 1e-2
+    assert np.max(np.abs(rest[-1].q - rest[0].q)) < 1e-3, rest[-1].q - rest[0].q
+
+
+@pytest.mark.parametrize("targets, run_s", PRESSED_ON_THE_TABLE, ids=["creep", "pyramid", "dragged"])
+def test_estop_pressed_onto_the_table_moves_the_arm_only_toward_the_held_command(arm, gen3, targets, run_s):
+    """No guard: the targets press the arm onto the table and the e-stop holds a command inside it. Static
+    friction holds the arm where the servos cannot drag it further; a servo strong enough to overcome friction
+    drags it on toward the held command, never past it, and it stops there or short of it within 6 s. From 1 s
+    after the e-stop (as above) it does not sag (5 mm), and once at rest it does not creep (1 mrad over the
+    last 2 s)."""
+    held = _estop_after(arm, SafetyFilter(gen3), gen3, targets, run_s)
+    _hold(arm, 1.0)
+    after = _hold(arm, 5.0)
+    assert after[-1].contacts and {c.other for c in after[-1].contacts} == {"table"}  # pressed onto it
+    gap = np.array([np.abs(s.q - held) for s in after[::100]])  # each joint's distance to the held command
+    assert np.all(np.diff(gap, axis=0) <= 1e-3), np.diff(gap, axis=0).max(axis=0)
+    z = np.array([s.tool.xyz[2] for s in after])
+    assert z[0] - z.min() < 0.005
+    assert np.max(np.abs(after[-1].dq)) < 1e-3
+    assert np.max(np.abs(after[-1].q - after[-2000].q)) < 1e-3, after[-1].q - after[-2000].q
 
 
 def _run(coro):
