@@ -1,4 +1,5 @@
-"""Shared fixtures: robot descriptions, kinematics, the shared motion-capture data folder."""
+"""Shared fixtures: robot descriptions, kinematics, the shared motion-capture data folder; the Hypothesis profile
+(`tests/hypothesis_profiles.py`) and the `property` mark on every Hypothesis test."""
 
 from __future__ import annotations
 
@@ -7,11 +8,22 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import is_hypothesis_test
+
+from tests import hypothesis_profiles
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
+hypothesis_profiles.load()
 
 #: The team's shared motion-capture files: `../shared/data/` beside the checkout (`EMBODY_SHARED_DATA` moves it).
 SHARED_DATA = Path(os.environ.get("EMBODY_SHARED_DATA", Path(__file__).resolve().parents[1].parent / "shared" / "data"))
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Mark every Hypothesis test `property` (`pytest -m property` runs them, as the explore profile does)."""
+    for item in items:
+        if is_hypothesis_test(getattr(item, "obj", None)):
+            item.add_marker(pytest.mark.property)
 
 
 @pytest.fixture(scope="session")

@@ -19,6 +19,7 @@ from app.learning.vae import GRUVAE, VAEConfig
 from app.operator.angles import ANGLE_NAMES, PLAUSIBLE_HIGH_DEG, PLAUSIBLE_LOW_DEG, index
 from app.operator.model import robot_to_human
 from app.robots import gen3
+from tests.hypothesis_profiles import examples
 from tests.learning.synthetic import operator_pairs
 
 torch.set_num_threads(1)
@@ -104,7 +105,7 @@ def test_a_frame_beyond_the_range_is_flagged_with_its_angle_and_amount(ranged, f
     assert fast.out_of_range(list(a)) == fast.out_of_range(a)  # lists are converted
 
 
-@settings(max_examples=150, deadline=None)
+@settings(max_examples=examples(150), deadline=None)
 @given(st.lists(st.floats(-1.0, 1.0), min_size=12, max_size=12), st.integers(0, 11),
        st.floats(0.01, 60.0), st.booleans())
 def test_output_is_constant_beyond_the_edge_and_unchanged_inside(fast, raw, u, i, beyond, above):

@@ -18,6 +18,7 @@ from app.robots.description import get_robot
 from app.robots.kinematics import Kinematics
 from app.robots.safety import SafetyConfig, SafetyFilter
 from app.robots.workcell import Box, Pose, Scene, default_scene
+from tests.hypothesis_profiles import examples
 from tests.robots.collision_oracle import CoalOracle
 
 GEN3 = get_robot("gen3")
@@ -121,7 +122,7 @@ event = st.tuples(
 )
 
 
-@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=examples(40), deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(events=st.lists(event, min_size=1, max_size=40))
 def test_no_sequence_sends_a_contact_or_steps_through_one(events):
     oracle = CoalOracle(MODEL, KIN, WALLED)

@@ -27,6 +27,7 @@ from app.robots.collision_guard import make_guard
 from app.robots.description import get_robot
 from app.robots.kinematics import Kinematics
 from app.robots.workcell import Box, Cylinder, Plane, Pose, Scene, Sphere, default_scene
+from tests.hypothesis_profiles import examples
 from tests.robots.collision_oracle import CoalOracle, gen3_assets
 
 GEN3 = get_robot("gen3")
@@ -160,7 +161,7 @@ def _hull_world(q: np.ndarray, c: int) -> np.ndarray:
     return MODEL.hulls[c] @ joint.rotation.T + joint.translation
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=examples(60), deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(seed=st.integers(0, 2**32 - 1))
 def test_compiled_distances_equal_coals_on_the_same_shapes(seed):
     rng = np.random.default_rng(seed)

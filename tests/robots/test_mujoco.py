@@ -21,6 +21,7 @@ from app.robots.factory import make_driver
 from app.robots.mjcf_builder import build_gen3_mjcf, cell_from_scene, quat_from_rpy
 from app.robots.mujoco_sim import MujocoGen3
 from app.robots.workcell import Box, Cylinder, Plane, Pose, Scene, Sphere, default_scene
+from tests.hypothesis_profiles import examples
 
 
 @pytest.fixture
@@ -114,7 +115,7 @@ def test_gravity_pulls_and_the_servo_torques_hold_it_as_pinocchio_predicts(arm, 
     assert np.allclose(sag, -gravity / np.array([s.kp for s in gen3_dynamics.SERVOS]), atol=1e-4)
 
 
-@settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=examples(20), deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(st.lists(st.lists(st.floats(-1.0, 1.0), min_size=7, max_size=7), min_size=1, max_size=4),
        st.integers(5, 200))
 def test_torques_stay_within_the_limits_and_joints_within_their_range(arm, gen3, jumps, hold_steps):

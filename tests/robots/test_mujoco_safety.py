@@ -20,6 +20,7 @@ from app.robots.collision_guard import make_guard
 from app.robots.gen3_dynamics import SERVOS
 from app.robots.mujoco_sim import MujocoGen3
 from app.robots.safety import SafetyFilter
+from tests.hypothesis_profiles import examples
 from tests.teleop.helpers import frame, recv_json, recv_until, wave
 
 COMMAND_DT = 0.004
@@ -120,7 +121,7 @@ def _estop_after(arm: MujocoGen3, safety: SafetyFilter, gen3, targets, run_s: fl
     return safety.last_command
 
 
-@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=examples(15), deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(st.lists(st.lists(st.floats(-3.0, 3.0), min_size=7, max_size=7), min_size=2, max_size=6),
        st.floats(0.0, 0.4))
 @example(*PRESSED_ON_THE_TABLE[0])

@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 
 from app.robots.description import get_robot
 from app.robots.safety import SafetyConfig, SafetyFilter
+from tests.hypothesis_profiles import examples
 
 GEN3 = get_robot("gen3")
 DOF = GEN3.dof
@@ -43,7 +44,7 @@ event = st.one_of(
     st.tuples(st.just("estop"), st.none(), st.just(0.0)),
     st.tuples(st.just("reset"), st.none(), step_dt),
 )
-PROPERTY = settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+PROPERTY = settings(max_examples=examples(200), deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 
 def _armed(now: float = 0.0, q: np.ndarray | None = None, config: SafetyConfig = CONFIG) -> SafetyFilter:

@@ -18,6 +18,7 @@ from app.sources.xsens_protocol import (
     parse_joint_items,
     right_arm_items,
 )
+from tests.hypothesis_profiles import examples
 
 ANGLES = np.arange(12, dtype=float) * 1.5 - 7.0
 
@@ -133,7 +134,7 @@ def test_sample_counter_wraps_around():
     assert asm.counters.restarts == 0 and asm.counters.samples == 2
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=examples(300), deadline=None)
 @given(st.lists(st.one_of(st.binary(max_size=200),
                           st.builds(lambda k, cut, flip: _damaged(k, cut, flip),
                                     st.integers(0, 2**32 - 1), st.integers(0, 120), st.integers(0, 119))),

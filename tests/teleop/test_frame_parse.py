@@ -17,8 +17,9 @@ from pydantic import ValidationError
 
 from app.operator.angles import N_ANGLES, PLAUSIBLE_RANGES_DEG
 from app.wire.messages import SEQ_MAX, OperatorFrame, parse_frame_fast
+from tests.hypothesis_profiles import examples
 
-PROPERTY = settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+PROPERTY = settings(max_examples=examples(400), deadline=None, suppress_health_check=[HealthCheck.too_slow])
 KEYS = ("type", "seq", "t", "angles")
 TYPICAL = ('{"type": "frame", "seq": 17, "t": 1765000000.123, '
            '"angles": [0.0, 0.0, 0.0, 10.0, 0.0, 80.0, 5.0, 10.0, 70.0, 0.0, 0.0, 0.0]}')

@@ -10,6 +10,7 @@ from hypothesis import strategies as st
 
 from app.learning.jobs import TrainingSpec
 from app.teleop.training import KEEP_FINISHED, TrainingJob, TrainingManager, prune_finished
+from tests.hypothesis_profiles import examples
 
 SPEC = TrainingSpec(base_bundle=Path("base.safetensors"))
 STATES = ("queued", "running", "succeeded", "failed", "cancelled")
@@ -19,7 +20,7 @@ def _job(i: int, state: str, finished: float | None) -> TrainingJob:
     return TrainingJob(id=f"j{i:04d}", kind="mapper", spec=SPEC, state=state, created=float(i), finished=finished)
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=examples(200), deadline=None)
 @given(st.lists(st.tuples(st.sampled_from(STATES), st.floats(0, 1e4, allow_nan=False)), max_size=60),
        st.integers(0, 20))
 @example([("failed", 0.5), ("failed", 0.0)], 1)  # a job finished at 0.0 is older, not unfinished
