@@ -25,6 +25,7 @@ from tests.browser.test_console_browser import (
     _stream,
 )
 from tests.recording.bundles import ensure_bundle
+from tests.waiting import wait_until
 
 #: The issue's target: the scene interactive (the panel's E-STOP button there) within 3 s of navigation. On this
 #: shared 2-core machine even the primitive arm's page takes longer under load, so the test holds the meshes'
@@ -52,14 +53,20 @@ def _time_to_interactive(browser, url: str, on_socket=None) -> tuple[float, obje
 
 def _wait_steady(page) -> tuple:
     """Wait (up to 20 s) until the meshes are drawn and two views a second apart agree; returns that pair."""
-    still_a = _scene_pixels(page)
-    for _ in range(20):
-        time.sleep(1.0)
-        still_b = _scene_pixels(page)
-        if _changed(still_a, still_b) < 0.002:
-            break
-        still_a = still_b
-    return still_a, still_b
+    views = [_scene_pixels(page)]
+
+    def steady() -> bool:
+        views.append(_scene_pixels(page))
+        return _changed(views[-2], views[-1]) < 0.002
+
+    wait_until(steady, timeout=20.0, interval=1.0, what="two views of the scene a second apart to agree")
+    return views[-2], views[-1]
+
+
+def _next_report(console) -> None:
+    """Wait for the scene's next stats report (it reports once a second)."""
+    last = console.last_stats
+    wait_until(lambda: console.last_stats is not last, what="the scene's next stats report")
 
 
 @pytest.mark.slow
@@ -102,14 +109,15 @@ def test_mesh_arm_renders_fast_and_follows_frames(tmp_path):
                                                            counting("mesh"))
                 still_a, still_b = _wait_steady(page)
                 q_before = live.service.driver.read_state().q
-                time.sleep(1.2)  # the scene reports once a second
+                _next_report(console)
                 updates_before, renders_before = console.last_stats.robot_updates, console.last_stats.frames
                 # 4 s of frames at 60 Hz: a scene process starved to a third of its 30 Hz (a contended host)
                 # still renders the moving arm the 10 times checked below
                 sender = threading.Thread(target=lambda: asyncio.run(_stream(live.operator_url, 240)))
                 sender.start()
                 sender.join(timeout=30)
-                time.sleep(1.5)
+                _next_report(console)  # the last frames rendered,
+                _next_report(console)  # and a report that covers them
                 moved = _scene_pixels(page)
                 updates_after, renders_after = console.last_stats.robot_updates, console.last_stats.frames
                 page.screenshot(path=str(tmp_path / "mesh_arm.png"))

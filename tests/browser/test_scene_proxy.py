@@ -15,6 +15,7 @@ import websockets
 from tests.browser.test_console_browser import ARGS, CHROMIUM, _require_browser
 from tests.live import run_server, server_settings
 from tests.recording.bundles import ensure_bundle
+from tests.waiting import wait_until
 
 TOKEN = "scene-tok"
 
@@ -27,13 +28,11 @@ def _subprotocol() -> str:
 
 
 def _wait_scene(live, timeout: float = 90.0) -> dict:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
+    def started() -> dict | None:
         health = httpx.get(live.http_url + "/api/health").json()
-        if health.get("scene_path"):
-            return health
-        time.sleep(0.2)
-    raise AssertionError("the scene did not start")
+        return health if health.get("scene_path") else None
+
+    return wait_until(started, timeout, interval=0.2, what="the scene to start")
 
 
 def _listening_addresses(port: int) -> set[str]:

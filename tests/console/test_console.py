@@ -17,6 +17,7 @@ from app.console.protocol import Command, PanelState, RecordingChoice, SceneSnap
 from app.operator.angles import ANGLE_NAMES
 from tests.recording.bundles import ensure_bundle
 from tests.teleop.helpers import frame, wave
+from tests.waiting import wait_until
 
 
 def test_example_robot_data_provides_the_human_figure():
@@ -268,11 +269,13 @@ def test_the_scene_runs_in_its_own_process_and_renders_at_its_own_rate(console_s
                 await asyncio.sleep(max(0.0, t0 + seq / rate - time.perf_counter()))
                 await op.send(frame(seq, wave(seq, rate)))
 
-    time.sleep(1.2)
+    wait_until(lambda: host.last_stats is not None, what="the scene's first stats report")
     before = host.last_stats
     sent0 = host.sent["snapshots"]
     asyncio.run(stream(600, 200.0))  # 3 s at 200 Hz
-    time.sleep(1.2)  # the scene reports once a second
+    for _ in range(2):  # the scene reports once a second: the second report after the stream covers its end
+        last = host.last_stats
+        wait_until(lambda last=last: host.last_stats is not last, what="a stats report after the stream")
     after = host.last_stats
     assert before is not None and after is not None
     rendered = after.frames - before.frames
@@ -305,16 +308,11 @@ def test_estop_and_reset_commands_reach_the_service_through_its_loop(own_console
     host = own_console.app.state.console
     service = own_console.service
     host.actions.run(Command("estop"))
-    deadline = time.monotonic() + 3
-    while not service.safety.estopped and time.monotonic() < deadline:
-        time.sleep(0.02)
-    assert service.safety.estopped
+    wait_until(lambda: service.safety.estopped, what="the e-stop latched")
     assert any(e["kind"] == "estop" for e in service.live.events)
     assert "E-STOP LATCHED" in host.actions.state().status_md
     host.actions.run(Command("reset"))
-    while service.safety.estopped and time.monotonic() < deadline:
-        time.sleep(0.02)
-    assert not service.safety.estopped
+    wait_until(lambda: not service.safety.estopped, what="the e-stop reset")
     st = host.actions.state()
     assert "running" in st.status_md or "holding" in st.status_md
 
@@ -367,13 +365,12 @@ def test_console_retrain_auto_activates_a_better_model_and_rolls_back(own_consol
                                     "auto": True}))
     assert actions.job_id is not None
     job = service.training.get(actions.job_id)
-    deadline = time.monotonic() + 200
-    st = actions.state()
-    while time.monotonic() < deadline and not (job.state != "running" and service.active.id != base_id):
-        time.sleep(0.5)
-        st = actions.state()  # the feeder thread words the state too; this call drives it here as well
-        if job.state in ("failed", "cancelled"):
-            break
+
+    def retrained() -> bool:
+        actions.state()  # the feeder thread words the state too; this call drives it here as well
+        return job.state in ("failed", "cancelled") or (job.state != "running" and service.active.id != base_id)
+
+    wait_until(retrained, 200, interval=0.5, what="the retrain to end and its bundle to be activated")
     assert job.state == "succeeded", job.error
     is_better, why = better(job.metrics)
     assert is_better, why
@@ -381,10 +378,7 @@ def test_console_retrain_auto_activates_a_better_model_and_rolls_back(own_consol
     st = actions.state()
     assert "->" in st.train_md and job.bundle_id in st.train_md
     actions.run(Command("rollback"))
-    deadline = time.monotonic() + 30
-    while service.active.id != base_id and time.monotonic() < deadline:
-        time.sleep(0.1)
-    assert service.active.id == base_id
+    wait_until(lambda: service.active.id == base_id, 30, interval=0.1, what="the rollback")
 
 
 def test_custom_poses_are_parsed_or_refused_with_the_reason():

@@ -36,7 +36,7 @@ def test_export_button_downloads_the_newest_recording_as_a_dataset(tmp_path):
         assert list(actions.downloads) == [] and actions.notifications[-1].color == "red"
         actions.run(Command("toggle_recording", {"name": "to-export"}))
         rec_id = actions.recording_id
-        run(stream(live.operator_url, 120))
+        run(stream(live.operator_url, 120, service=live.service))
         actions.run(Command("toggle_recording", {"name": "to-export"}))
         actions.run(Command("export", {}, client_id=7))
         downloads = list(actions.downloads)

@@ -6,25 +6,18 @@ from __future__ import annotations
 
 import asyncio
 import threading
-import time
 
 from app.console.panel_actions import PanelActions
 from app.console.protocol import Command
 from app.robots.driver import SceneModelError
 from app.robots.workcell import Box, Pose, Scene, default_scene, save_scene
+from tests.waiting import wait_until
 
 BOX = Box(name="crate", shape="box", size=(0.1, 0.1, 0.1), pose=Pose(xyz=(0.5, -0.4, 0.3)))
 
 
 def _with_box() -> dict:
     return Scene(objects=[*default_scene().objects, BOX]).model_dump(mode="json")
-
-
-def _wait(predicate, timeout: float = 5.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while not predicate() and time.monotonic() < deadline:
-        time.sleep(0.01)
-    return predicate()
 
 
 def _loop_thread(service) -> int:
@@ -59,7 +52,7 @@ def test_a_panel_edit_builds_the_drivers_scene_off_the_loop_then_swaps_it_in(rec
     actions = PanelActions(service)
     loop_thread = _loop_thread(service)
     actions.run(Command("set_scene", {"scene": _with_box()}))
-    assert _wait(lambda: [o.name for o in service.scene.objects] == ["table", "operator", "crate"])
+    wait_until(lambda: [o.name for o in service.scene.objects] == ["table", "operator", "crate"])
     assert [n for n in actions.notifications if n.color == "red"] == []
     assert len(calls) == 1 and calls[0][0] != loop_thread and not calls[0][1]
     assert any(e[1] == "crate" for e in service.collision.entries)  # the safety filter checks it
@@ -67,7 +60,7 @@ def test_a_panel_edit_builds_the_drivers_scene_off_the_loop_then_swaps_it_in(rec
     path = tmp_path / "cell.json"
     save_scene(default_scene(), path)
     actions.run(Command("load_scene", {"path": str(path)}))
-    assert _wait(lambda: [o.name for o in service.scene.objects] == ["table", "operator"])
+    wait_until(lambda: [o.name for o in service.scene.objects] == ["table", "operator"])
     assert len(calls) == 2 and calls[1][0] != loop_thread and not calls[1][1]
 
 
@@ -77,7 +70,7 @@ def test_a_scene_the_driver_cannot_take_from_the_panel_changes_nothing_and_says_
     actions = PanelActions(service)
     before, entries = service.scene, service.collision.entries
     actions.run(Command("set_scene", {"scene": _with_box()}))
-    assert _wait(lambda: any(n.color == "red" for n in actions.notifications))
+    wait_until(lambda: any(n.color == "red" for n in actions.notifications))
     [note] = list(actions.notifications)
     assert "cannot take this scene" in note.body
     assert len(calls) == 1 and not calls[0][1]

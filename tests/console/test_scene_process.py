@@ -11,6 +11,7 @@ browser that reloads the scene during the stream), not this test's.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import subprocess
 import sys
@@ -22,6 +23,7 @@ import pytest
 import websockets
 
 from bench.bench_latency import _angles, service
+from tests.waiting import WaitTimeout, async_wait_until, wait_until
 
 RATE = 200.0
 CONNECT_AT = 1.5  # s into the stream
@@ -31,13 +33,10 @@ SECONDS = CONNECT_AT + ROUNDS * PERIOD_S + 0.5
 
 
 def _wait_scene(port: int, timeout: float = 90.0) -> str:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        health = httpx.get(f"http://127.0.0.1:{port}/api/health", timeout=5).json()
-        if health.get("scene_path"):
-            return health["scene_path"]
-        time.sleep(0.2)
-    raise AssertionError("the scene's process did not start")
+    def scene_path() -> str | None:
+        return httpx.get(f"http://127.0.0.1:{port}/api/health", timeout=5).json().get("scene_path")
+
+    return wait_until(scene_path, timeout, interval=0.2, what="the scene's process to start")
 
 
 async def _stream(port: int) -> tuple[np.ndarray, np.ndarray]:
@@ -68,9 +67,8 @@ async def _stream(port: int) -> tuple[np.ndarray, np.ndarray]:
                 await asyncio.sleep(delay)
             sent[i] = time.perf_counter()
             await op.send(json.dumps({"type": "frame", "seq": i, "angles": _angles(i, RATE)}))
-        deadline = time.monotonic() + 5.0  # the last targets on a loaded machine
-        while np.isnan(got).any() and time.monotonic() < deadline:
-            await asyncio.sleep(0.05)
+        with contextlib.suppress(WaitTimeout):  # the last targets on a loaded machine; a lost one is counted below
+            await async_wait_until(lambda: not np.isnan(got).any(), 5.0, interval=0.05)
         for task in tasks:
             task.cancel()
     return sent, got

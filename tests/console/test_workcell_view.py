@@ -4,13 +4,12 @@ swapped in on the service's loop; the feeder sends the new workcell back to the 
 
 from __future__ import annotations
 
-import time
-
 import pytest
 from pydantic import ValidationError
 
 from app.robots.workcell import Sphere, save_scene
 from tests.recording.bundles import ensure_bundle
+from tests.waiting import wait_until
 
 
 @pytest.fixture(scope="module")
@@ -37,20 +36,13 @@ def scene():
     console.stop()
 
 
-def _wait(predicate, timeout: float = 3.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while not predicate() and time.monotonic() < deadline:
-        time.sleep(0.02)
-    return predicate()
-
-
 def test_the_default_workcell_is_drawn_and_listed(console_server, scene):
     view = scene.workcell
     view.show(console_server.service.scene)
     assert len(view._nodes) == 2
     assert list(view.choice.options) == ["table", "operator"]
     assert "2 objects, 2 checked" in view.summary.content
-    assert _wait(lambda: console_server.app.state.console.sent["workcells"] >= 1)  # fed to the scene's process
+    wait_until(lambda: console_server.app.state.console.sent["workcells"] >= 1)  # fed to the scene's process
 
 
 def test_the_table_drawn_is_the_workcells_at_its_size_and_no_other(scene):
@@ -82,9 +74,9 @@ def test_an_edit_is_validated_then_swapped_in_and_redrawn(console_server, scene,
     assert command.name == "set_scene"
     sent_before = host.sent["workcells"]
     host.actions.run(command)  # what the feeder does with it
-    assert _wait(lambda: not service.scene.objects[1].enabled)
+    wait_until(lambda: not service.scene.objects[1].enabled)
     assert [e for e in service.collision.entries if e[1] == "operator"] == []  # a disabled object is not checked
-    assert _wait(lambda: host.sent["workcells"] > sent_before)  # the new workcell went to the scene's process
+    wait_until(lambda: host.sent["workcells"] > sent_before)  # the new workcell went to the scene's process
     view.show(service.scene)
     assert "2 objects, 1 checked" in view.summary.content
     # a whole scene from a file
@@ -94,7 +86,7 @@ def test_an_edit_is_validated_then_swapped_in_and_redrawn(console_server, scene,
     scene.sent.clear()
     view._load()
     host.actions.run(scene.sent[0])
-    assert _wait(lambda: [o.name for o in service.scene.objects] == ["ball"])
+    wait_until(lambda: [o.name for o in service.scene.objects] == ["ball"])
     view.show(service.scene)
     assert list(view.choice.options) == ["ball"] and len(view._nodes) == 1
 
@@ -111,6 +103,6 @@ def test_an_invalid_scene_from_the_panel_changes_nothing(console_server, monkeyp
         shown.append((title, color)), queue(title, body, color)))
     host.actions.run(Command("set_scene", {"scene": {"objects": [{"name": "x", "shape": "sphere", "radius": -1}]}}))
     host.actions.run(Command("load_scene", {"path": "/nonexistent/cell.json"}))
-    time.sleep(0.2)
+    wait_until(lambda: len(shown) >= 2)  # both refusals told
     assert service.scene is before
     assert [color for _, color in shown] == ["red", "red"], shown

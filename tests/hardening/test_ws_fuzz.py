@@ -11,6 +11,7 @@ import pytest
 import websockets
 
 from tests.teleop.helpers import NEUTRAL, wave
+from tests.waiting import async_wait_until
 
 
 def _rss_mb() -> float:
@@ -94,7 +95,8 @@ def test_fuzzer_never_breaks_the_server_or_the_limits(make_server):
                     except TimeoutError:
                         break
                     errors += msg["type"] == "error"
-                await asyncio.sleep(0.3)
+                await async_wait_until(lambda: seen["targets"] >= service.counters["targets"],
+                                       what="every target published to the watcher")
                 watcher.cancel()
                 return errors, bad, good, seen["targets"], rss_start, _rss_mb()
 

@@ -9,6 +9,7 @@ import numpy as np
 
 from app.recording import topics
 from app.recording.recorder import Recorder
+from tests.waiting import wait_until
 
 T0_NS = 1_760_000_000_000_000_000
 
@@ -37,9 +38,7 @@ def make_recording(directory: Path, name: str, *, kind: str = "teleop", robot: s
     crashed = None
     for i in range(n):
         if i == crash_after:
-            deadline = time.monotonic() + 10
-            while rec.counts.get(topics.ROBOT_TARGET, 0) < i and time.monotonic() < deadline:
-                time.sleep(0.01)
+            wait_until(lambda i=i: rec.counts.get(topics.ROBOT_TARGET, 0) >= i, what=f"{i} targets recorded")
             time.sleep(rec.flush_s * 2)  # the writer has flushed them
             crashed = path.read_bytes()
         rec.add(topics.OPERATOR_FRAME, {"type": "frame", "seq": i, "t": i / rate_hz, "angles": angles[i].tolist(),

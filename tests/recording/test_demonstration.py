@@ -17,6 +17,7 @@ import websockets
 from app.operator.profiles import get_profile
 from app.recording import topics
 from app.recording.store import read_messages
+from tests.waiting import wait_until
 
 LAG_S = 0.35  # the simulated person's reaction lag behind the robot
 
@@ -134,10 +135,8 @@ def test_calibration_takes_then_mapper_fine_tune_moves_the_output_toward_the_dem
     angles, windows = load_pairs_from_recordings(paths)
     before = _joint_error_deg(base_pipeline, angles, windows)
 
-    deadline = time.monotonic() + 240
     job = service.training.get(job_id)
-    while job.state == "running" and time.monotonic() < deadline:
-        time.sleep(0.5)
+    wait_until(lambda: job.state != "running", 240, interval=0.5, what="the fine-tune to end")
     assert job.state == "succeeded", job.error
     retrain = job.metrics["retrain"]
     assert retrain["after"]["joint_mae_deg"] < retrain["before"]["joint_mae_deg"]  # held-out pairs

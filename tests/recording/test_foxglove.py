@@ -224,7 +224,7 @@ def test_a_recording_carries_tf_and_scene_with_foxgloves_schemas(rec_server):
     live.service.scene_targets = target_boxes(TARGETS)
     with httpx.Client(base_url=live.http_url) as http:
         rec = http.post("/api/recordings", json={"name": "fox"}).json()
-        run(stream(live.operator_url, 150))
+        run(stream(live.operator_url, 150, service=live.service))
         info = http.post(f"/api/recordings/{rec['id']}/stop").json()
     path = live.service.settings.recordings_dir / rec["file"]
     assert info["messages"][topics.TF] >= 40  # 50 Hz for >= 1.5 s, beside the states

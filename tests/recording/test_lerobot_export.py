@@ -170,7 +170,7 @@ def test_export_route_answers_the_dataset_as_an_archive(rec_server):
         rec = http.post("/api/recordings", json={"name": "toexport"}).json()
         r = http.post(f"/api/recordings/{rec['id']}/export")
         assert r.status_code == 409 and "in progress" in r.json()["detail"]
-        run(stream(live.operator_url, 150))
+        run(stream(live.operator_url, 150, service=live.service))
         info = http.post(f"/api/recordings/{rec['id']}/stop").json()
         r = http.post(f"/api/recordings/{rec['id']}/export", json={"fps": 20})
         assert r.status_code == 200, r.text

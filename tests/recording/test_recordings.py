@@ -21,6 +21,7 @@ from app.recording.store import is_complete, read_messages
 from tests.live import DEFAULT_BUNDLE
 from tests.recording.bundles import ensure_bundle
 from tests.teleop.helpers import frame, wave
+from tests.waiting import async_wait_until, wait_until
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -30,9 +31,11 @@ def run(coro):
 
 
 async def stream(url: str, n: int, rate_hz: float = 100.0, start_seq: int = 0,
-                 angles: list[list[float]] | None = None) -> list[float]:
-    """Send `n` frames at `rate_hz`; returns the wall-clock send time of each."""
+                 angles: list[list[float]] | None = None, service=None) -> list[float]:
+    """Send `n` frames at `rate_hz`; returns the wall-clock send time of each. With the in-process `service`,
+    returns once it has made a target of each (without it, 0.1 s after the last frame)."""
     sent = []
+    targets_before = None if service is None else service.counters["targets"]
     async with websockets.connect(url) as op:
         await op.recv()  # welcome
         t0 = time.perf_counter()
@@ -43,7 +46,11 @@ async def stream(url: str, n: int, rate_hz: float = 100.0, start_seq: int = 0,
             seq = start_seq + i
             await op.send(frame(seq, angles[i] if angles is not None else wave(seq), t=i / rate_hz))
             sent.append(time.time())
-        await asyncio.sleep(0.1)
+        if service is None:
+            await asyncio.sleep(0.1)  # a service in another process: nothing here to wait on
+        else:
+            await async_wait_until(lambda: service.counters["targets"] - targets_before >= n,
+                                   what=f"the service's targets for the {n} frames")
     return sent
 
 
@@ -54,7 +61,7 @@ def test_recording_round_trip_is_valid_mcap_and_replay_reproduces_the_targets(re
         assert r.status_code == 201, r.text
         rec = r.json()
         assert rec["recording"] and rec["file"].startswith("session1-") and rec["file"].endswith(".mcap")
-        run(stream(live.operator_url, 150))
+        run(stream(live.operator_url, 150, service=live.service))
         r = http.post(f"/api/recordings/{rec['id']}/stop")
         assert r.status_code == 200, r.text
         info = r.json()
@@ -176,7 +183,7 @@ def test_embody_replay_plays_a_recording_back_into_the_service(rec_server):
     live = rec_server
     with httpx.Client(base_url=live.http_url) as http:
         rec = http.post("/api/recordings", json={"name": "original"}).json()
-        run(stream(live.operator_url, 120))
+        run(stream(live.operator_url, 120, service=live.service))
         http.post(f"/api/recordings/{rec['id']}/stop")
         replayed = http.post("/api/recordings", json={"name": "replayed"}).json()
         targets_before = live.service.counters["targets"]
@@ -185,9 +192,8 @@ def test_embody_replay_plays_a_recording_back_into_the_service(rec_server):
                                "--no-progress"], cwd=ROOT, capture_output=True, text=True, timeout=60,
                               env={**os.environ, "OMP_NUM_THREADS": "1"})
         assert proc.returncode == 0, proc.stdout + proc.stderr
-        deadline = time.monotonic() + 10  # the service may still be answering the last frames the CLI sent
-        while live.service.counters["targets"] < targets_before + 120 and time.monotonic() < deadline:
-            time.sleep(0.02)
+        # the service may still be answering the last frames the CLI sent
+        wait_until(lambda: live.service.counters["targets"] >= targets_before + 120, what="the replay's targets")
         http.post(f"/api/recordings/{replayed['id']}/stop")
     original = [m for _, _, m in read_messages(path, [topics.ROBOT_TARGET])]
     again = [m for _, _, m in read_messages(live.service.settings.recordings_dir / replayed["file"],

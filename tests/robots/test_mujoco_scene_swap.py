@@ -18,6 +18,7 @@ from app.robots.driver import SceneModelError
 from app.robots.mujoco_sim import MujocoGen3
 from app.robots.workcell import Box, Pose, Scene, default_scene, load_scene
 from tests.live import server_settings
+from tests.waiting import wait_until
 
 #: A 10 cm box on the tool's path when the base turns the home pose by -60 deg (the tool sweeps a 0.457 m
 #: radius at 0.434 m high, from 0 to +60 deg about z): centred at +30 deg.
@@ -81,17 +82,13 @@ def test_the_physics_thread_swaps_between_two_batches(gen3):
         time.sleep(0.02)  # moving, not yet at the box
         before = arm.read_state()
         swap()
-        deadline = time.monotonic() + 5.0
-        while arm.scene.objects[-1].name != "box" and time.monotonic() < deadline:
-            time.sleep(0.005)
+        wait_until(lambda: arm.scene.objects[-1].name == "box", 5.0, interval=0.005, what="the box swapped in")
         after = arm.read_state()
         assert arm.scene.objects[-1].name == "box"
         # no jump: at most the motion at the measured speeds over the time between the two reads
         speed = np.maximum(np.abs(before.dq), np.abs(after.dq))
         assert np.all(np.abs(after.q - before.q) <= 1.5 * speed * (after.t - before.t + 2 * arm.dt) + 1e-6)
-        deadline = time.monotonic() + 5.0
-        while not arm.read_state().contacts and time.monotonic() < deadline:
-            time.sleep(0.01)
+        wait_until(lambda: arm.read_state().contacts, 5.0, what="the arm touching the box")
         assert {c.other for c in arm.read_state().contacts} == {"box"}
 
 

@@ -13,6 +13,7 @@ from app.core.jit import interpreted
 from app.robots.description import get_robot
 from app.robots.factory import UnknownDriverError, make_driver
 from app.robots.sim import SimGen3, advance, clip_target
+from tests.waiting import wait_until
 
 
 @pytest.fixture
@@ -137,8 +138,8 @@ def test_realtime_thread_moves_in_real_time(gen3):
         # 0.3 s from rest: about 0.3*0.8727 - 0.8727^2/(2*5) = 0.186 rad; a loaded machine may lag a little
         assert 0.10 < moved < 0.8727 * 0.3 + 1e-6 + 0.8727 * 0.05
         assert mid.t > start.t
-        while time.monotonic() - t0 < 1.5 and abs(robot.read_state().q[0] - (start.q[0] + 0.3)) > 1e-9:
-            time.sleep(0.02)
+        wait_until(lambda: abs(robot.read_state().q[0] - (start.q[0] + 0.3)) <= 1e-9, 1.5 - (time.monotonic() - t0),
+                   interval=0.02, what="joint 1 at its target")
         assert robot.read_state().q[0] == pytest.approx(start.q[0] + 0.3, abs=1e-9)
     assert not robot.is_connected
 

@@ -15,6 +15,7 @@ import numpy as np
 from app.cli import main
 from app.operator.angles import ANGLE_NAMES
 from app.sources.xsens_protocol import build_datagram, right_arm_items
+from tests.waiting import wait_until
 
 
 def _csv(path, n=12, rate=60.0):
@@ -62,9 +63,7 @@ def test_bridge_command_forwards_datagrams_until_interrupted(operator_server):
             for k in range(10):
                 s.sendto(build_datagram(k, right_arm_items(np.full(12, float(k)))), ("127.0.0.1", udp_port))
                 time.sleep(0.005)
-        deadline = time.monotonic() + 5
-        while len(operator_server.frames) < 10 and time.monotonic() < deadline:
-            time.sleep(0.02)
+        wait_until(lambda: len(operator_server.frames) >= 10, 5, interval=0.02, what="the 10 frames forwarded")
     finally:
         proc.send_signal(signal.SIGINT)
         out, _ = proc.communicate(timeout=10)
@@ -78,9 +77,7 @@ def test_looping_replay_stops_on_ctrl_c_with_its_summary(operator_server, tmp_pa
     proc = subprocess.Popen([sys.executable, "-m", "app.cli", "replay", str(path), "--loop", "--no-progress",
                              "--url", operator_server.url], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                             text=True, env={**os.environ, "OMP_NUM_THREADS": "1"})
-    deadline = time.monotonic() + 10
-    while len(operator_server.frames) < 45 and time.monotonic() < deadline:  # into the second pass
-        time.sleep(0.02)
+    wait_until(lambda: len(operator_server.frames) >= 45, interval=0.02, what="45 frames: into the second pass")
     proc.send_signal(signal.SIGINT)
     out, _ = proc.communicate(timeout=10)
     assert proc.returncode == 0, out

@@ -21,6 +21,7 @@ from app.sources.ws_client import OperatorClient, OperatorConnectError
 from app.sources.xsens_bridge import XsensBridge
 from app.sources.xsens_protocol import build_datagram, right_arm_items
 from tests.sources.replay_timing import NEVER_SKIP_S
+from tests.waiting import async_wait_until
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -41,9 +42,11 @@ async def _with_robot_subscriber(live, body):
     ready = asyncio.Event()
     sub = asyncio.create_task(_collect_targets(live.robot_url, targets, ready))
     await asyncio.wait_for(ready.wait(), 5)
+    before = live.service.counters["targets"]
     try:
         result = await body()
-        await asyncio.sleep(0.3)  # the last targets are on their way
+        await async_wait_until(lambda: len(targets) >= live.service.counters["targets"] - before,
+                               what="the last targets to reach the subscriber")
     finally:
         sub.cancel()
     return result, targets
@@ -121,7 +124,8 @@ def test_xsens_bridge_frames_reach_the_service(live_server, shared_data):
             bridge = XsensBridge(client, udp_port=0)
             await bridge.start()
             await asyncio.to_thread(_udp_send, bridge.port, datagrams, 1 / 240)
-            await asyncio.sleep(0.2)
+            await async_wait_until(lambda: live_server.service.counters["frames"] - frames_before >= 60,
+                                   what="the bridge's 60 frames at the service")
             await bridge.stop()
             return bridge, client.stats
 
@@ -137,8 +141,9 @@ def test_token_is_required_beyond_loopback_and_accepted(make_server):
     with make_server(api_token="tok-123") as live:
         async def send(token):
             async with OperatorClient(live.operator_url, token=token) as client:
+                frames = live.service.counters["frames"]
                 ok = await client.send_frame(0, 0.0, [0.0] * 12)
-                await asyncio.sleep(0.1)
+                await async_wait_until(lambda: live.service.counters["frames"] > frames, what="the frame served")
                 return ok
 
         with pytest.raises(OperatorConnectError, match="HTTP 403|code 1008"):
@@ -156,7 +161,7 @@ def test_second_source_is_refused_unless_it_takes_over(live_server):
             await OperatorClient(live_server.operator_url, name="second").connect()
         second = OperatorClient(live_server.operator_url, name="second", takeover=True)
         await second.connect()
-        await asyncio.sleep(0.2)
+        await async_wait_until(lambda: first.stats.taken_over, what="the first source told it was taken over")
         sent_after = await first.send_frame(1, 0.0, [0.0] * 12)
         await first.close()
         ok = await second.send_frame(2, 0.0, [0.0] * 12)

@@ -15,6 +15,7 @@ from app.sources.ws_client import OperatorClient, OperatorConnectError
 from app.sources.xsens_bridge import XsensBridge
 from app.sources.xsens_protocol import build_datagram, right_arm_items
 from tests.sources.replay_timing import NEVER_SKIP_S
+from tests.waiting import async_wait_until
 
 
 def _track(n: int = 30, rate: float = 100.0) -> MotionTrack:
@@ -170,7 +171,7 @@ def test_bridge_forwards_udp_joint_angles_as_frames(operator_server):
             bridge = XsensBridge(client, udp_port=0)
             await bridge.start()
             await asyncio.to_thread(_send_udp, bridge.port, datagrams)
-            await asyncio.sleep(0.2)
+            await async_wait_until(lambda: len(operator_server.frames) >= 20, what="the 20 frames at the server")
             await bridge.stop()
             return bridge
 

@@ -18,6 +18,7 @@ from app.robots.kinematics import Kinematics
 from tests.live import server_settings
 from tests.robots.collision_oracle import CoalOracle
 from tests.teleop.helpers import recv_json
+from tests.waiting import async_wait_until
 
 
 def _operator_angles(rng: np.random.Generator, n: int) -> list[list[float]]:
@@ -53,8 +54,9 @@ def test_random_and_edge_of_range_operator_motion_never_yields_a_target_in_conta
                 for i, angles in enumerate(frames):
                     await op.send(json.dumps({"type": "frame", "seq": i, "angles": angles}))
                     if i % 20 == 0:
-                        await asyncio.sleep(0.01)
-                await asyncio.sleep(0.3)
+                        await asyncio.sleep(0.01)  # paces the stream
+                await async_wait_until(lambda: service.counters["frames"] >= len(frames),
+                                       what="every frame answered")
 
         asyncio.run(scenario())
         assert len(targets) > 1000

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import asyncio
 import os
-import time
 
 import pytest
 from pydantic import ValidationError
 
 from app.core.config import Settings
+from tests.waiting import wait_until
 
 pytestmark = pytest.mark.skipif(not hasattr(os, "sched_setaffinity"), reason="CPU affinity is Linux-only")
 
@@ -39,16 +39,19 @@ def test_the_loop_is_pinned_and_a_training_process_runs_on_the_other_cpus(make_s
         job = service.training.start({"kind": "mapper", "base_bundle": str(service.active.path), "recordings": [],
                                       "include_base_pairs": True, "steps": 2000, "seed": 0})
         pid = service.training.pid(job.id)
-        seen: set[int] = set()
-        deadline = time.monotonic() + 30
-        while time.monotonic() < deadline and seen != others:
+        seen: list[set[int]] = [set()]
+
+        def pinned() -> bool:
             try:
-                seen = os.sched_getaffinity(pid)
+                seen.append(os.sched_getaffinity(pid))
             except ProcessLookupError:  # not started yet, or already gone
                 pass
-            time.sleep(0.05)
-        service.training.cancel(job.id)
-        assert seen == others
+            return seen[-1] == others
+
+        try:
+            wait_until(pinned, 30, interval=0.05, what=f"the training job on CPUs {others}; last {seen[-1]}")
+        finally:
+            service.training.cancel(job.id)
 
 
 @pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs two CPUs to tell the loop's from the others")
@@ -78,14 +81,14 @@ def test_a_training_process_runs_only_on_cpu_time_nothing_else_wants(make_server
         job = service.training.start({"kind": "mapper", "base_bundle": str(service.active.path), "recordings": [],
                                       "include_base_pairs": True, "steps": 2000, "seed": 0})
         pid = service.training.pid(job.id)
-        policy = None
-        deadline = time.monotonic() + 30
-        while time.monotonic() < deadline and policy != os.SCHED_IDLE:
+        def idle() -> bool:
             try:
-                policy = os.sched_getscheduler(pid)
+                return os.sched_getscheduler(pid) == os.SCHED_IDLE  # not with the nice +10 the jobs ran at before
             except (ProcessLookupError, OSError):  # not started yet, or already gone
-                pass
-            time.sleep(0.05)
-        service.training.cancel(job.id)
-        assert policy == os.SCHED_IDLE  # fails with the nice +10 the jobs ran at before
+                return False
+
+        try:
+            wait_until(idle, 30, interval=0.05, what="the training job at SCHED_IDLE")
+        finally:
+            service.training.cancel(job.id)
         assert os.sched_getscheduler(0) != os.SCHED_IDLE  # the service's own process keeps its policy

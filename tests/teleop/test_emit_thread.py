@@ -5,6 +5,7 @@ import threading
 
 from app.core.config import Settings
 from app.teleop.service import TeleopService
+from tests.waiting import async_wait_until
 
 
 def test_an_event_emitted_from_a_worker_thread_is_published_on_the_loop_thread(tmp_path):
@@ -23,10 +24,7 @@ def test_an_event_emitted_from_a_worker_thread_is_published_on_the_loop_thread(t
             worker = threading.Thread(target=service.emit, args=("training", "from a worker"))
             worker.start()
             worker.join()
-            for _ in range(100):
-                if published:
-                    break
-                await asyncio.sleep(0.01)
+            await async_wait_until(lambda: published, what="the worker's event published")
             service.emit("training", "from the loop")
             return threading.get_ident()
         finally:

@@ -18,6 +18,7 @@ import websockets
 
 from app.core.paths import ROOT
 from tests.live import require_default_bundle
+from tests.waiting import wait_until
 
 
 def _env(tmp_path, **extra: str) -> dict[str, str]:
@@ -64,13 +65,12 @@ def test_serve_demo_drives_the_robot_on_a_port_from_the_os(tmp_path):
     try:
         assert port != 0
         base = f"http://127.0.0.1:{port}"
-        deadline = time.monotonic() + 30
-        operator = {}
-        while time.monotonic() < deadline:
+
+        def connected() -> dict | None:
             operator = httpx.get(base + "/api/health").json()["operator"]
-            if operator.get("connected"):
-                break
-            time.sleep(0.2)
+            return operator if operator.get("connected") else None
+
+        operator = wait_until(connected, 30, interval=0.2, what="the demo operator to connect")
         assert operator.get("connected") and "demo" in operator.get("name", ""), operator
 
         async def targets():

@@ -12,6 +12,7 @@ import websockets
 
 from tests.live import DEFAULT_BUNDLE
 from tests.teleop.helpers import NEUTRAL, frame, recv_json, recv_until, wave
+from tests.waiting import async_wait_until
 
 
 def run(coro):
@@ -69,7 +70,7 @@ def test_every_bad_input_is_answered_and_the_connection_stays_open(live_server):
         async with websockets.connect(live_server.operator_url) as op:
             await recv_json(op)  # welcome
             await op.send(frame(0))
-            await asyncio.sleep(0.05)
+            await async_wait_until(lambda: live_server.service.counters["targets"] >= 1)
             before = live_server.service.safety.last_command.copy()
             replies = []
             for text, _ in BAD_INPUTS:
@@ -81,7 +82,7 @@ def test_every_bad_input_is_answered_and_the_connection_stays_open(live_server):
             replies.append(await recv_until(op, lambda m: m["type"] == "error"))
             after = live_server.service.safety.last_command.copy()
             await op.send(frame(100))  # still open and serving
-            await asyncio.sleep(0.1)
+            await async_wait_until(lambda: live_server.service.counters["targets"] >= 2)
             return replies, before, after
 
     replies, before, after = run(scenario())
@@ -201,13 +202,13 @@ def test_disconnect_frees_the_slot_and_reconnect_drives_again(live_server):
         async with websockets.connect(live_server.operator_url) as op:
             await recv_json(op)
             await op.send(frame(0))
-            await asyncio.sleep(0.05)
-        await asyncio.sleep(0.1)
+            await async_wait_until(lambda: live_server.service.counters["targets"] >= 1)
+        await async_wait_until(lambda: not live_server.service.live.source.connected, what="the slot freed")
         connected_after_close = live_server.service.live.source.connected
         async with websockets.connect(live_server.operator_url) as op:
             welcome = await recv_json(op)
             await op.send(frame(1))
-            await asyncio.sleep(0.05)
+            await async_wait_until(lambda: live_server.service.counters["targets"] >= 2)  # it drives again
         return connected_after_close, welcome
 
     connected_after_close, welcome = run(scenario())

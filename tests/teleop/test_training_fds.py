@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import os
 import shutil
-import time
 
 import numpy as np
 import pytest
@@ -15,6 +14,7 @@ from app.learning.operator_dataset import OperatorDataset, save_operator_dataset
 from app.teleop.training import TrainingManager
 from tests.learning.synthetic import operator_pairs
 from tests.live import require_default_bundle
+from tests.waiting import wait_until
 
 
 def _open_fds() -> dict[int, str]:
@@ -30,12 +30,9 @@ def _open_fds() -> dict[int, str]:
 
 def _run(manager: TrainingManager, spec: dict, n: int, *, overlapping: bool, timeout: float = 240.0) -> list:
     """Run `n` jobs (all started at once, or each after the last has finished); their final states."""
-    deadline = time.monotonic() + timeout
-
     def wait(ids: list[str]) -> None:
-        while any(manager.get(i).state in ("queued", "running") for i in ids):
-            assert time.monotonic() < deadline, f"training jobs still running after {timeout:.0f} s"
-            time.sleep(0.05)
+        wait_until(lambda: not any(manager.get(i).state in ("queued", "running") for i in ids), timeout,
+                   interval=0.05, what="the training jobs to end")
 
     ids: list[str] = []
     for _ in range(n):

@@ -3,10 +3,10 @@ new bundle, not an active one; a killed or cancelled job leaves nothing."""
 
 from __future__ import annotations
 
-import time
-
 import pytest
 from fastapi.testclient import TestClient
+
+from tests.waiting import wait_until
 
 
 def test_unknown_training_job_is_404(client):
@@ -26,13 +26,16 @@ def test_training_request_is_validated(client):
 
 
 def _wait_job(client: TestClient, job_id: str, timeout: float = 240.0) -> dict:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
+    def finished() -> dict | None:
         job = client.get(f"/api/training/{job_id}").json()
-        if job["state"] not in ("queued", "running"):
-            return job
-        time.sleep(0.25)
-    raise TimeoutError(f"training job {job_id} still running")
+        return job if job["state"] not in ("queued", "running") else None
+
+    return wait_until(finished, timeout, interval=0.25, what=f"training job {job_id} to finish")
+
+
+def _wait_first_step(client: TestClient, job_id: str) -> None:
+    wait_until(lambda: client.get(f"/api/training/{job_id}").json()["step"] >= 1, 60, interval=0.1,
+               what=f"training job {job_id}'s first step")
 
 
 @pytest.mark.slow
@@ -58,9 +61,7 @@ def test_training_process_killed_mid_run_is_failed_with_no_partial_bundle(client
     files_before = set(p.name for p in service.settings.models_dir.iterdir())
     r = client.post("/api/training", json={"kind": "mapper", "steps": 100_000})
     job_id = r.json()["id"]
-    deadline = time.monotonic() + 60
-    while client.get(f"/api/training/{job_id}").json()["step"] < 1 and time.monotonic() < deadline:
-        time.sleep(0.1)
+    _wait_first_step(client, job_id)
     os.kill(service.training.pid(job_id), signal.SIGKILL)
     job = _wait_job(client, job_id, timeout=30)
     assert job["state"] == "failed"
@@ -72,9 +73,7 @@ def test_cancelled_training_leaves_nothing(client):
     service = client.app.state.service
     files_before = set(p.name for p in service.settings.models_dir.iterdir())
     job_id = client.post("/api/training", json={"kind": "mapper", "steps": 100_000}).json()["id"]
-    deadline = time.monotonic() + 60
-    while client.get(f"/api/training/{job_id}").json()["step"] < 1 and time.monotonic() < deadline:
-        time.sleep(0.1)
+    _wait_first_step(client, job_id)
     assert client.delete(f"/api/training/{job_id}").status_code == 200
     job = _wait_job(client, job_id, timeout=30)
     assert job["state"] == "cancelled"
