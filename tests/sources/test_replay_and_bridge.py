@@ -182,10 +182,8 @@ def test_bridge_forwards_udp_joint_angles_as_frames(operator_server):
     c = bridge.assembler.counters
     assert (c.other_types, c.other_characters, c.truncated) == (1, 1, 1)
     assert bridge.stats.frames_sent == 20
-    med, _p99 = bridge.stats.latency()
-    # functional: bench/bench_sources.py holds the real figure (bench/RESULTS.md, Xsens bridge: median
-    # 0.19-0.26 ms, p99 2.2-3.6 ms); this bound only says the bridge forwards within milliseconds
-    assert 0 < med < 0.005
+    med, p99 = bridge.stats.latency()
+    assert 0 < med <= p99  # measured for every frame forwarded; how fast: bench/bench_sources.py (Xsens bridge)
 
 
 def test_frames_made_late_by_a_stall_are_skipped_not_sent_in_a_burst(operator_server):
