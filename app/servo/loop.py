@@ -385,7 +385,8 @@ class ServoLoop:
                 pass
         return Status(tick=self.tick_no, rate_hz=self.rate_hz, late_us=self.lateness(), overruns=self.overruns(),
                       armed=s.armed, estopped=s.estopped, estop_reason=self.estop_reason, holding=s.holding,
-                      ready=self._ready, last_command=tuple(s.last_command.tolist()), measured=measured,
+                      ready=self._ready, last_command=tuple(s.last_command.tolist()),
+                      target=None if self.target is None else tuple(self.target.tolist()), measured=measured,
                       q_target=q_target, frames=dict(self.frames), link=driver.link_status(),
                       model=self.model.id if self.model else None, collision=self._collision_summary)
 

@@ -139,6 +139,7 @@ class Status:
     holding: bool
     ready: bool  # the driver knows the arm's state (a link driver: a fresh state arrived)
     last_command: tuple[float, ...]
+    target: tuple[float, ...] | None  # the held target the command follows (the model's output), None: none
     measured: dict[str, Any]  # the driver's measured state: t, q, dq, tool, tau, contacts
     q_target: tuple[float, ...]  # the last target the driver accepted
     frames: dict[str, int]  # used, superseded (a newer one came in the same tick), targets

@@ -16,7 +16,18 @@ from app.robots.sim import SimGen3
 from app.robots.workcell import Box, Pose, default_scene
 from app.servo import channel
 from app.servo.loop import TARGET_SEPARATOR, ServoLoop
-from app.servo.messages import Activate, CommitScene, Direct, EStop, Event, Model, PrepareScene, Reply, Reset, Status
+from app.servo.messages import (
+    Activate,
+    CommitScene,
+    Direct,
+    EStop,
+    Event,
+    Model,
+    PrepareScene,
+    Reply,
+    Reset,
+    Status,
+)
 from tests.live import require_default_bundle
 from tests.teleop.helpers import NEUTRAL, wave
 

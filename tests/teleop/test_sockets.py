@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 import websockets
 
-from tests.live import DEFAULT_BUNDLE
+from tests.live import DEFAULT_BUNDLE, fresh_status
 from tests.teleop.helpers import NEUTRAL, covered, frame, recv_json, recv_until, send_paced, wave
+from tests.waiting import async_wait_until
 
 
 def run(coro):
@@ -69,8 +70,8 @@ def test_every_bad_input_is_answered_and_the_connection_stays_open(live_server):
         async with websockets.connect(live_server.operator_url) as op:
             await recv_json(op)  # welcome
             await op.send(frame(0))
-            await asyncio.sleep(0.3)  # the command at rest on the target, and the loop's status in
-            before = live_server.service.arm.last_command.copy()
+            await async_wait_until(lambda: live_server.service.counters["targets"] >= 1)
+            before = (await asyncio.to_thread(fresh_status, live_server.service)).target  # what the loop follows
             replies = []
             for text, _ in BAD_INPUTS:
                 await op.send(text)
@@ -79,10 +80,9 @@ def test_every_bad_input_is_answered_and_the_connection_stays_open(live_server):
             replies.append(await recv_until(op, lambda m: m["type"] == "error"))
             await op.send(json.dumps({"type": "frame", "seq": 99, "angles": NEUTRAL, "pad": "x" * 10_000}))
             replies.append(await recv_until(op, lambda m: m["type"] == "error"))
-            await asyncio.sleep(0.1)  # a status or two later
-            after = live_server.service.arm.last_command.copy()
+            after = (await asyncio.to_thread(fresh_status, live_server.service)).target
             await op.send(frame(100))  # still open and serving
-            await asyncio.sleep(0.1)
+            await async_wait_until(lambda: live_server.service.counters["targets"] >= 2)
             return replies, before, after
 
     replies, before, after = run(scenario())
@@ -91,7 +91,7 @@ def test_every_bad_input_is_answered_and_the_connection_stays_open(live_server):
     assert replies[2]["seq"] == 5 and replies[6]["seq"] == 9  # the seq is echoed when known
     assert "binary" in replies[len(BAD_INPUTS)]["detail"]
     assert "exceeds the limit" in replies[-1]["detail"]
-    assert np.array_equal(before, after), "bad frames moved the robot"
+    assert before is not None and before == after, "bad frames changed what the robot follows"
     assert live_server.service.counters["targets"] >= 2
 
 
@@ -200,13 +200,13 @@ def test_disconnect_frees_the_slot_and_reconnect_drives_again(live_server):
         async with websockets.connect(live_server.operator_url) as op:
             await recv_json(op)
             await op.send(frame(0))
-            await asyncio.sleep(0.05)
-        await asyncio.sleep(0.1)
+            await async_wait_until(lambda: live_server.service.counters["targets"] >= 1)
+        await async_wait_until(lambda: not live_server.service.live.source.connected, what="the slot freed")
         connected_after_close = live_server.service.live.source.connected
         async with websockets.connect(live_server.operator_url) as op:
             welcome = await recv_json(op)
             await op.send(frame(1))
-            await asyncio.sleep(0.05)
+            await async_wait_until(lambda: live_server.service.counters["targets"] >= 2)  # it drives again
         return connected_after_close, welcome
 
     connected_after_close, welcome = run(scenario())
