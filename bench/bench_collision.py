@@ -7,17 +7,15 @@ table and the operator's box, each capsule refined by its hull within 5 cm, the 
 command, MoveIt Servo's scale, the condition number: one compiled call) timed alone; then the whole `SafetyFilter.filter` with and without the
 guard, alternating command by command so load hits both alike. Warm: back to back; cold: each call after a
 5 ms sleep (the idle between frames at 200 Hz). For scale, Pinocchio + coal's `computeDistances` on the same
-capsules plus the two boxes (one configuration, no swept check). Last, the service's own entry point
-(`TeleopService.handle_values`: networks, filter, driver, tool pose) with collision checking on and off, two
-services side by side with the shipped bundle, frame by frame alternating, each after 5 ms idle.
+capsules plus the two boxes (one configuration, no swept check). Last, a servo loop's whole tick with a new
+frame (`ServoLoop.tick`: networks, filter, guard, driver, tool pose, the target message) with collision checking
+on and off, two loops side by side with the shipped bundle, tick by tick alternating, each after 5 ms idle.
 `python -m bench --only collision`.
 """
 
 from __future__ import annotations
 
-import asyncio
 import os
-import tempfile
 import time
 from pathlib import Path
 
@@ -57,33 +55,36 @@ def _p99(us: list[float]) -> float:
 
 
 def _service_frames(n: int) -> dict[bool, list[float]]:
-    """Cold `handle_values` per frame (us) for a service with and without collision checking."""
+    """Per tick (us) of a servo loop with and without collision checking (`ServoLoop.tick` with a new frame:
+    networks, filter, guard, driver, tool pose, the target message), two loops side by side on stepped arms with
+    the shipped bundle, tick by tick alternating, each after 5 ms idle."""
     from app.core.config import Settings
-    from app.teleop.service import TeleopService
+    from app.learning.bundle import load_bundle
+    from app.learning.fast_inference import FastPipeline
+    from app.robots.sim import SimGen3
+    from app.robots.workcell import default_scene
+    from app.servo.loop import ServoLoop
+    from app.servo.messages import Model
     from bench.bench_latency import _angles
 
-    frames = [_angles(i, 200.0) for i in range(n)]
-
-    async def measure(tmp: str) -> dict[bool, list[float]]:
-        services = {on: TeleopService(Settings(models_dir=ROOT / "models", recordings_dir=Path(tmp), viser=False,
-                                               collision=on)) for on in (True, False)}
-        for svc in services.values():
-            await svc.start()
-        try:
-            out: dict[bool, list[float]] = {True: [], False: []}
-            for i, angles in enumerate(frames):
-                for on, svc in services.items():
-                    time.sleep(COLD_GAP_S)
-                    t0 = time.perf_counter_ns()
-                    svc.handle_values(i, None, angles, t0)
-                    out[on].append((time.perf_counter_ns() - t0) / 1000)
-            return out
-        finally:
-            for svc in services.values():
-                await svc.stop()
-
-    with tempfile.TemporaryDirectory(prefix="embody-bench-") as tmp:
-        return asyncio.run(measure(tmp))
+    model = Model("shipped", FastPipeline(load_bundle(ROOT / "models" / "default.safetensors")).folded())
+    loops = {}
+    for on in (True, False):
+        driver = SimGen3(realtime=False)
+        driver.connect()
+        loops[on] = ServoLoop(Settings(viser=False, collision=on), driver, default_scene(), 250.0, model=model)
+    out: dict[bool, list[float]] = {True: [], False: []}
+    for i in range(n):
+        angles = np.array(_angles(i, 200.0))
+        for on, loop in loops.items():
+            time.sleep(COLD_GAP_S)
+            t0 = time.perf_counter_ns()
+            loop.frame(i, t0, None, angles)
+            loop.tick(i, t0, t0)
+            out[on].append((time.perf_counter_ns() - t0) / 1000)
+            loop.outbox.clear()
+            loop.driver.step(1)
+    return out
 
 
 def run(quick: bool = False) -> str:
@@ -190,9 +191,9 @@ def run(quick: bool = False) -> str:
         f"| `SafetyFilter.filter` without it | {_stats(f_warm['without'])} | {_stats(f_cold['without'])} |",
         f"| Pinocchio + coal `computeDistances`, same capsules and boxes (one configuration) | "
         f"{_stats(coal_us)} | - |",
-        f"| `TeleopService.handle_values` (a whole frame), collision checking on | - | "
+        f"| `ServoLoop.tick` with a new frame, collision checking on | - | "
         f"{_stats(service_us[True])} |",
-        f"| `TeleopService.handle_values`, collision checking off (`EMBODY_COLLISION=false`) | - | "
+        f"| `ServoLoop.tick` with a new frame, collision checking off (`EMBODY_COLLISION=false`) | - | "
         f"{_stats(service_us[False])} |",
         "",
         f"Target <= {TARGET_P99_US:.0f} us p99 warm for the guard's per-command work: {verdict} it "

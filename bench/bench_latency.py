@@ -1,13 +1,14 @@
 """End-to-end loopback latency: frame sent on /ws/operator -> target received on /ws/robot.
 
-One client sends at 200 Hz for 20 s and at 1 kHz for 10 s, against the service (`embody serve --no-viser` in
-its own process: as it ships, without its prewarm (`EMBODY_PREWARM=false`), on asyncio's event loop instead of uvloop (`EMBODY_EVENT_LOOP=asyncio`), with
-collision checking off (`EMBODY_COLLISION=false`), with `--busy-poll`, with `--busy-poll --cpu N`, and on the
-physics arm, `--driver mujoco`) and, side by side in the same run, against a bare websockets relay
-(bench/relay.py: receive, forward, nothing else, on asyncio's loop and on uvloop), the floor of this machine and
-stack. Then again at 200 Hz while a mapper retrain runs (each service arm),
-the server-side `latency_us`, the One Euro smoothing cost, and the throughput (frames per second, sent as
-fast as the server answers). `python -m bench --only latency` (`--quick`: 5 s per run).
+One client sends at 200 Hz and at 1 kHz, against the service (`embody serve --no-viser` in its own process,
+its servo loop in one more: as it ships (the kinematic arm's 250 Hz), at a 1 kHz servo rate, with collision
+checking off, on asyncio's event loop instead of uvloop, and on the physics arm, `--driver mujoco`, 1 kHz) and,
+side by side in the same run, against a bare websockets relay (bench/relay.py: receive, forward, nothing else),
+the floor of this machine and stack. Then at 200 Hz while a mapper retrain runs, with the One Euro smoothing,
+and the throughput (frames per second, sent as fast as the server answers). A frame that arrives in the same
+servo tick as a newer one is superseded (only the newest is mapped): the rows count those apart from the lost.
+`python -m bench --only latency` (`--quick`: 5 s per run). The servo loop's own figures (tick lateness, the
+console in full use, the service before the servo loop): bench/bench_servo.py.
 """
 
 from __future__ import annotations
@@ -24,8 +25,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-
-from app.teleop.busy_poll import HOLD_S
 
 ROOT = Path(__file__).resolve().parents[1]
 NEUTRAL = [0.0, 0.0, 0.0, 10.0, 0.0, 80.0, 5.0, 10.0, 70.0, 0.0, 0.0, 0.0]
@@ -49,9 +48,9 @@ def _wait_port(port: int, proc: subprocess.Popen, timeout: float = 60.0) -> None
 
 
 @contextlib.contextmanager
-def _serving(args: list[str], port: int, env: dict | None = None):
-    """Run `python ARGS` from the repository root until the block ends; yields once `port` accepts."""
-    proc = subprocess.Popen([sys.executable, *args], cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
+def _serving(args: list[str], port: int, env: dict | None = None, cwd: Path | None = None):
+    """Run `python ARGS` from the repository root (or `cwd`) until the block ends; yields once `port` accepts."""
+    proc = subprocess.Popen([sys.executable, *args], cwd=cwd or ROOT, env=env, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
     try:
         _wait_port(port, proc)
@@ -104,6 +103,7 @@ async def measure(port: int, rate_hz: float, seconds: float) -> dict:
     sent_at = np.zeros(n)
     got_at = np.full(n, np.nan)
     server_us = np.full(n, np.nan)
+    superseded: set[int] = set()
     async with websockets.connect(f"ws://127.0.0.1:{port}/ws/robot", max_queue=None) as robot, \
             websockets.connect(f"ws://127.0.0.1:{port}/ws/operator") as op:
         await asyncio.sleep(0.3)
@@ -116,13 +116,14 @@ async def measure(port: int, rate_hz: float, seconds: float) -> dict:
                 msg = json.loads(text)
                 seq = msg.get("seq")
                 if msg.get("type") in ("target", "frame") and isinstance(seq, int) and 0 <= seq < n:
+                    superseded.update(msg.get("superseded") or ())
                     if np.isnan(got_at[seq]):
                         got_at[seq] = t
                         server_us[seq] = msg.get("latency_us", np.nan)
                         count += 1
-                        if count == n:
-                            done.set()
-                            return
+                    if seq == n - 1:
+                        done.set()
+                        return
 
         async def drain_operator() -> None:
             async for _ in op:
@@ -144,16 +145,17 @@ async def measure(port: int, rate_hz: float, seconds: float) -> dict:
             await asyncio.wait_for(done.wait(), 3.0)
         rx.cancel()
         drain.cancel()
-    return _stats([(got_at - sent_at) * 1000.0], [server_us])
+    return _stats([(got_at - sent_at) * 1000.0], [server_us], len(superseded))
 
 
-def _stats(latencies_ms: list[np.ndarray], server_us: list[np.ndarray]) -> dict:
-    """Pooled statistics of one or more runs (each run's frames: latency in ms, NaN = never received)."""
+def _stats(latencies_ms: list[np.ndarray], server_us: list[np.ndarray], superseded: int = 0) -> dict:
+    """Pooled statistics of one or more runs (each run's frames: latency in ms, NaN = no target of its own)."""
     lat = np.concatenate(latencies_ms)
     srv = np.concatenate(server_us)
     ok = ~np.isnan(lat)
     has_srv = np.isfinite(srv).any()
-    return {"n": int(lat.size), "lost": int((~ok).sum()), "p50": float(np.median(lat[ok])),
+    return {"n": int(lat.size), "lost": int((~ok).sum()) - superseded, "superseded": superseded,
+            "p50": float(np.median(lat[ok])),
             "p99": float(np.percentile(lat[ok], 99)), "max": float(lat[ok].max()),
             "server_p50_us": float(np.nanmedian(srv)) if has_srv else float("nan"),
             "server_p99_us": float(np.nanpercentile(srv, 99)) if has_srv else float("nan"),
@@ -161,7 +163,8 @@ def _stats(latencies_ms: list[np.ndarray], server_us: list[np.ndarray]) -> dict:
 
 
 def _pool(runs: list[dict]) -> dict:
-    return _stats([x for r in runs for x in r["_lat"]], [x for r in runs for x in r["_srv"]])
+    return _stats([x for r in runs for x in r["_lat"]], [x for r in runs for x in r["_srv"]],
+                  sum(r["superseded"] for r in runs))
 
 
 async def throughput(port: int, n: int = 5000) -> float:
@@ -201,8 +204,8 @@ async def throughput(port: int, n: int = 5000) -> float:
 
 def _row(label: str, r: dict) -> str:
     runs = " / ".join(f"{x:.3f}" for x in r["run_p50s"])
-    return (f"| {label} | {r['n']} | {r['lost']} | {r['p50']:.3f} | {r['p99']:.3f} | {r['max']:.2f} | {runs} | "
-            f"{r['server_p50_us']:.0f} | {r['server_p99_us']:.0f} |")
+    return (f"| {label} | {r['n']} | {r['superseded']} | {r['lost']} | {r['p50']:.3f} | {r['p99']:.3f} | "
+            f"{r['max']:.2f} | {runs} | {r['server_p50_us']:.0f} | {r['server_p99_us']:.0f} |")
 
 
 def _start_retrain(port: int) -> str:
@@ -216,170 +219,58 @@ def _start_retrain(port: int) -> str:
 ROUNDS = 3  # the relay and the service alternate, so a change in the machine's load hits both alike
 
 
+ROUNDS = 3  # the relay and the services alternate, so a change in the machine's load hits them alike
+ARMS = {  # label -> (flags, environment)
+    "service (servo 250 Hz)": ([], {}),
+    "service, servo 1 kHz": (["--servo-rate", "1000", "--control-rate-hz", "1000"], {}),
+    "service, collision checking off": ([], {"EMBODY_COLLISION": "false"}),
+    "service on asyncio's loop": ([], {"EMBODY_EVENT_LOOP": "asyncio"}),
+    "service, --driver mujoco (servo 1 kHz)": ([], {"EMBODY_DRIVER": "mujoco"}),
+}
+
+
 def run(quick: bool = False) -> str:
-    s200, s1k = (5.0, 5.0) if quick else (20.0, 10.0)  # in all, per configuration, split into ROUNDS runs
-    # each configuration measured on its own after the rounds, and with a retrain running (200 Hz)
-    single, train_s = (2.5, 5.0 / 3) if quick else (15.0, 10.0)
-    rows = []
-    results = {}
-    load_start = os.getloadavg()[0]
-    # the default service (collision checking on), the same with it off, --busy-poll, --busy-poll --cpu N,
-    # --driver mujoco
-    arms = ("svc", "nopre", "aio", "nocol", "busy", "pin", "phys")
-    runs: dict[str, list[dict]] = {f"{k}{rate}": [] for k in ("relay", "relayuv", *arms) for rate in ("200", "1k")}
-    busy_env = {"EMBODY_BUSY_POLL": "true"}
-    pin_cpu = max(os.sched_getaffinity(0))  # the last CPU: the scheduler puts the client on the others
-    pin_env = {**busy_env, "EMBODY_CPU": str(pin_cpu)}
-    phys_env = {"EMBODY_DRIVER": "mujoco"}  # the physics arm's 1 kHz thread beside the control path
-    nocol_env = {"EMBODY_COLLISION": "false"}  # the safety filter without its collision and singularity guard
-    aio_env = {"EMBODY_EVENT_LOOP": "asyncio"}  # asyncio's own event loop instead of uvloop
-    nopre_env = {"EMBODY_PREWARM": "false"}  # no rehearsal of the hot path before each frame (app/teleop/prewarm.py)
-
-    def after_busy() -> None:
-        time.sleep(HOLD_S + 0.3)  # the busy-polling server spins for HOLD_S after its last frame: let it stop
-
-    with relay() as rport, relay(uvloop=True) as uport, service() as sport, service(env=nopre_env) as wport, \
-            service(env=aio_env) as aport, service(env=nocol_env) as nport, service(env=busy_env) as bport, service(env=pin_env) as pport, \
-            service(env=phys_env) as mport:
-        ports = {"svc": sport, "nopre": wport, "aio": aport, "nocol": nport, "busy": bport, "pin": pport, "phys": mport}
+    s200, s1k = (5.0, 5.0) if quick else (15.0, 9.0)  # per configuration, split into ROUNDS runs
+    load_start = os.getloadavg()
+    results: dict[str, dict[int, list[dict]]] = {}
+    with contextlib.ExitStack() as stack:
+        ports = {"relay (floor)": stack.enter_context(relay(uvloop=True))}
+        for label, (flags, env) in ARMS.items():
+            ports[label] = stack.enter_context(service(flags, env=env))
+        time.sleep(3.0)
         for _ in range(ROUNDS):
-            for rate, seconds, tag in ((200, s200, "200"), (1000, s1k, "1k")):
-                runs["relay" + tag].append(asyncio.run(measure(rport, rate, seconds / ROUNDS)))
-                runs["relayuv" + tag].append(asyncio.run(measure(uport, rate, seconds / ROUNDS)))
-                for arm in arms:
-                    runs[arm + tag].append(asyncio.run(measure(ports[arm], rate, seconds / ROUNDS)))
-                    if arm in ("busy", "pin"):
-                        after_busy()
-        results.update({k: _pool(v) for k, v in runs.items()})
-        results["fps"] = asyncio.run(throughput(sport, 2000 if quick else 5000))
+            for rate, seconds in ((200, s200), (1000, s1k)):
+                for label, port in ports.items():
+                    results.setdefault(label, {}).setdefault(rate, []).append(
+                        asyncio.run(measure(port, rate, seconds / ROUNDS)))
+        sport = ports["service (servo 250 Hz)"]
+        job = _start_retrain(sport)
+        time.sleep(3.0)
+        retrain = asyncio.run(measure(sport, 200, s200 / ROUNDS))
         import httpx
 
-        for arm in ("svc", "busy", "pin"):
-            job = _start_retrain(ports[arm])
-            time.sleep(3.0)  # let the training process get going
-            results[arm + "200_train"] = asyncio.run(measure(ports[arm], 200, train_s))
-            state = httpx.get(f"http://127.0.0.1:{ports[arm]}/api/training/{job}").json()
-            poll = httpx.get(f"http://127.0.0.1:{ports[arm]}/api/health").json().get("busy_poll") or {}
-            # on two CPUs or fewer the spin pauses while a job runs (app/teleop/busy_poll.py): say so
-            paused = ", the spin paused" if poll.get("paused") else ""
-            results[arm + "200_train_state"] = f"{state['state']}, step {state['step']}{paused}"
-            httpx.delete(f"http://127.0.0.1:{ports[arm]}/api/training/{job}")
-            after_busy()
-    with relay(compression=True) as rport, service(env={"EMBODY_WS_COMPRESSION": "true"}) as sport:
-        zipped = {"relay": [], "svc": []}
-        for _ in range(ROUNDS):
-            zipped["relay"].append(asyncio.run(measure(rport, 200, s200 / ROUNDS / 3)))
-            zipped["svc"].append(asyncio.run(measure(sport, 200, s200 / ROUNDS / 3)))
-        results["relay200_deflate"], results["svc200_deflate"] = _pool(zipped["relay"]), _pool(zipped["svc"])
-    with service(["--smoothing", "one_euro"]) as sport:
-        results["svc200_euro"] = asyncio.run(measure(sport, 200, single))
-    with service(viser=True) as sport:
-        results["svc200_viser"] = asyncio.run(measure(sport, 200, single))
-    with service(viser=True, env=busy_env) as sport:
-        results["busy200_viser"] = asyncio.run(measure(sport, 200, single))
-    rows.append(_row("relay (floor), 200 Hz", results["relay200"]))
-    rows.append(_row("relay on uvloop, 200 Hz", results["relayuv200"]))
-    rows.append(_row("service, 200 Hz", results["svc200"]))
-    rows.append(_row("service, no prewarm (EMBODY_PREWARM=false), 200 Hz", results["nopre200"]))
-    rows.append(_row("service on asyncio's loop (EMBODY_EVENT_LOOP=asyncio), 200 Hz", results["aio200"]))
-    rows.append(_row("service, collision checking off (EMBODY_COLLISION=false), 200 Hz", results["nocol200"]))
-    rows.append(_row("relay (floor), 1 kHz", results["relay1k"]))
-    rows.append(_row("relay on uvloop, 1 kHz", results["relayuv1k"]))
-    rows.append(_row("service, 1 kHz", results["svc1k"]))
-    rows.append(_row("service, no prewarm (EMBODY_PREWARM=false), 1 kHz", results["nopre1k"]))
-    rows.append(_row("service on asyncio's loop (EMBODY_EVENT_LOOP=asyncio), 1 kHz", results["aio1k"]))
-    rows.append(_row("service, collision checking off (EMBODY_COLLISION=false), 1 kHz", results["nocol1k"]))
-    rows.append(_row("service --busy-poll, 200 Hz", results["busy200"]))
-    rows.append(_row("service --busy-poll, 1 kHz", results["busy1k"]))
-    rows.append(_row(f"service --busy-poll --cpu {pin_cpu}, 200 Hz", results["pin200"]))
-    rows.append(_row(f"service --busy-poll --cpu {pin_cpu}, 1 kHz", results["pin1k"]))
-    rows.append(_row("service --driver mujoco (physics arm), 200 Hz", results["phys200"]))
-    rows.append(_row("service --driver mujoco (physics arm), 1 kHz", results["phys1k"]))
-    rows.append(_row("service, 200 Hz, retrain running", results["svc200_train"]))
-    rows.append(_row("service --busy-poll, 200 Hz, retrain running", results["busy200_train"]))
-    rows.append(_row(f"service --busy-poll --cpu {pin_cpu}, 200 Hz, retrain running", results["pin200_train"]))
-    rows.append(_row("relay with permessage-deflate, 200 Hz", results["relay200_deflate"]))
-    rows.append(_row("service with permessage-deflate (EMBODY_WS_COMPRESSION=true), 200 Hz",
-                     results["svc200_deflate"]))
-    rows.append(_row("service, 200 Hz, One Euro smoothing", results["svc200_euro"]))
-    rows.append(_row("service + Viser scene (30 Hz render, no browser), 200 Hz", results["svc200_viser"]))
-    rows.append(_row("service --busy-poll + Viser scene, 200 Hz", results["busy200_viser"]))
-    collision_cost = {rate: (results["svc" + rate]["server_p50_us"] - results["nocol" + rate]["server_p50_us"],
-                             results["svc" + rate]["p50"] - results["nocol" + rate]["p50"]) for rate in ("200", "1k")}
-    prewarm_gain = {rate: (results["nopre" + rate]["server_p50_us"] - results["svc" + rate]["server_p50_us"],
-                           results["nopre" + rate]["p50"] - results["svc" + rate]["p50"]) for rate in ("200", "1k")}
-    euro = results["svc200_euro"]["server_p50_us"] - results["svc200"]["server_p50_us"]
-    deflate = (results["svc200_deflate"]["p50"] - results["svc200"]["p50"],
-               results["relay200_deflate"]["p50"] - results["relay200"]["p50"])
-
-    def verdict(ok: bool) -> str:
-        return "PASS" if ok else "MISS"
-
-    def verdicts(name: str, key: str) -> list[str]:
-        """The issue's targets for one configuration of the service (key: its rows' prefix)."""
-        r200, r1k = results[key + "200"], results[key + "1k"]
-        d200 = r200["p50"] - results["relay200"]["p50"]
-        d1k = r1k["p50"] - results["relay1k"]["p50"]
-        train = results.get(key + "200_train")  # no retrain run for the physics arm
-        ratio = train["p99"] / r200["p99"] if train else float("nan")
-        return [
-            f"- {name}: 200 Hz p99 {r200['p99']:.3f} ms (target <= 2 ms): {verdict(r200['p99'] <= 2.0)}; 1 kHz "
-            f"p99 {r1k['p99']:.3f} ms (<= 5 ms): {verdict(r1k['p99'] <= 5.0)}; frames lost: "
-            f"{r200['lost'] + r1k['lost']} (target 0).",
-            f"- {name}: p50 above the relay's {d200:.3f} ms at 200 Hz, {d1k:.3f} ms at 1 kHz (target <= 0.3 ms): "
-            f"{verdict(d200 <= 0.3 and d1k <= 0.3)} (above the relay on uvloop: "
-            f"{r200['p50'] - results['relayuv200']['p50']:.3f} / {r1k['p50'] - results['relayuv1k']['p50']:.3f} ms).",
-            *([f"- {name}: 200 Hz p99 while a retrain runs ({results[key + '200_train_state']}): {ratio:.2f}x "
-               f"idle (target <= 2x): {verdict(ratio <= 2.0)}."] if train else []),
-            f"- {name}: server-side latency_us p50 {r200['server_p50_us']:.0f} us at 200 Hz, "
-            f"{r1k['server_p50_us']:.0f} us at 1 kHz (target <= 150 us): {verdict(r200['server_p50_us'] <= 150)}.",
-        ]
-
-    lines = [
-        "## End-to-end latency (frame sent -> target received, loopback)",
+        httpx.delete(f"http://127.0.0.1:{sport}/api/training/{job}")
+        fps = asyncio.run(throughput(sport))
+    with service(env={"EMBODY_SMOOTHING": "one_euro"}) as eport:
+        time.sleep(2.0)
+        smoothing = asyncio.run(measure(eport, 200, s200 / ROUNDS))
+    rows = [_row(f"{label}, {rate} Hz", _pool(runs)) for rate in (200, 1000)
+            for label, by_rate in results.items() for runs in [by_rate[rate]]]
+    rows.append(_row("service (servo 250 Hz), 200 Hz, a retrain running", retrain))
+    rows.append(_row("service, One Euro smoothing (EMBODY_SMOOTHING=one_euro), 200 Hz", smoothing))
+    return "\n".join([
+        "## End-to-end latency",
         "",
-        "Command: `python -m bench --only latency`. Each client sends at a fixed rate and timestamps the target "
-        "with the same seq on `/ws/robot`; the relay rows are a bare websockets relay (bench/relay.py) on "
-        "asyncio's event loop (the floor the targets name), and the same relay on uvloop. The "
-        "service runs as `embody serve --no-viser` in its own process unless the row says the scene is on, with "
-        "collision checking on (its default) unless the row says it is off, on uvloop (its default where "
-        "installed) unless the row says asyncio. "
-        "Relay and service run side by side: both relays, the default service, the same without its prewarm, on "
-        "asyncio's loop, with collision checking off, the service with `--busy-poll`, "
-        f"with `--busy-poll --cpu {pin_cpu}` and with `--driver mujoco` (MujocoGen3 instead of SimGen3) all up, the client taking turns between them in {ROUNDS} rounds "
-        f"(200 Hz, then 1 kHz, each round a third of the {s200:.3g} s / {s1k:.3g} s; after a busy-poll run a pause until it stops spinning); the first eighteen rows pool the "
-        "rounds, and \"run p50s\" gives each round's own median; the rows after them run alone, 200 Hz for "
-        f"{train_s:.3g} s with a retrain, {single:.3g} s otherwise (the deflate rounds {s200 / 3:.3g} s in all "
-        "each). `latency_us` is the server's time from "
-        "receipt of the frame to the target's hand-over to the subscribers' queues. Neither offers permessage-deflate "
-        "unless a row says so (the service's default, `EMBODY_WS_COMPRESSION`).",
-        f"Load average at the start: {load_start:.2f}.",
+        "Command: `python -m bench --only latency`. Frame sent on `/ws/operator` -> target received on `/ws/robot`, "
+        "loopback, ms; server = the target's `latency_us` (frame received -> the servo loop's command that used "
+        f"it), us. The relay and every service run side by side, the client taking turns in {ROUNDS} rounds "
+        f"({s200:.0f} s at 200 Hz, {s1k:.0f} s at 1 kHz in all, per row). Load average at the start "
+        f"{load_start[0]:.2f}.",
         "",
-        "| run | frames | lost | p50 ms | p99 ms | max ms | run p50s ms | server p50 us | server p99 us |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| configuration | frames | superseded | lost | p50 | p99 | max | p50 per round | server p50 us | "
+        "server p99 us |",
+        "|---|---|---|---|---|---|---|---|---|---|",
         *rows,
         "",
-        "Targets, for the default service, for `--busy-poll` (app/teleop/busy_poll.py: the event loop spins "
-        "while frames stream, one core busy) and for `--busy-poll --cpu N` (app/teleop/cpu_pin.py: the loop "
-        "pinned to the last CPU, training on the others); the relay neither spins nor is pinned:",
-        *verdicts("default", "svc"),
-        *verdicts("no prewarm (EMBODY_PREWARM=false)", "nopre"),
-        *verdicts("on asyncio's event loop (EMBODY_EVENT_LOOP=asyncio)", "aio"),
-        *verdicts("--busy-poll", "busy"),
-        *verdicts(f"--busy-poll --cpu {pin_cpu}", "pin"),
-        *verdicts("--driver mujoco (the physics arm's 1 kHz thread running)", "phys"),
-        *verdicts("collision checking off (EMBODY_COLLISION=false)", "nocol"),
-        f"- Collision checking (on by default) costs {collision_cost['200'][0]:.0f} us server-side at p50 and "
-        f"{collision_cost['200'][1]:.3f} ms end to end at 200 Hz ({collision_cost['1k'][0]:.0f} us, "
-        f"{collision_cost['1k'][1]:.3f} ms at 1 kHz): the default service's rows beside the ones with it off, "
-        "the same rounds.",
-        f"- The prewarm (on by default; app/teleop/prewarm.py) takes {prewarm_gain['200'][0]:.0f} us off the "
-        f"server-side p50 and {prewarm_gain['200'][1]:.3f} ms off the end-to-end p50 at 200 Hz "
-        f"({prewarm_gain['1k'][0]:.0f} us, {prewarm_gain['1k'][1]:.3f} ms at 1 kHz, where it does not run: "
-        "streams above 500 Hz are left alone): the default service's rows beside the ones without it, the same rounds.",
-        f"- One Euro smoothing adds {euro:.1f} us server-side at p50 (plus its filter lag on the motion).",
-        f"- permessage-deflate (off by default in both) adds {deflate[0]:.3f} ms at p50 to the service and "
-        f"{deflate[1]:.3f} ms to the relay (its own rounds, beside each other): the service's messages are larger.",
-        f"- Throughput: {results['fps']:.0f} frames/s with 32 frames in flight.",
-    ]
-    return "\n".join(lines)
+        f"Throughput (32 frames in flight, the default service): {fps:.0f} frames/s.",
+    ]) + "\n"

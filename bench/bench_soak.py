@@ -20,8 +20,10 @@ so what a retrain leaves behind shows in the growth from warm to end. Give the r
 (`retrain_every_s` < `duration_s`) for that growth to say anything about retraining. Before the operator's socket changes hands the stream pauses until the watcher has the
 last target, so every frame sent is one the service accepted: a target it never published is lost.
 
-Reported: targets lost (frames sent minus targets the watcher received), bad frames answered, the p99 and p50
-of frame-to-target latency per block (`block_s`), the service's memory (RSS) and open file descriptors at the
+Reported: targets lost (frames sent minus the targets the watcher received and the frames a target names as
+superseded: a newer frame came in the same servo tick), bad frames answered, the p99 and p50
+of frame-to-target latency per block (`block_s`), the service's memory (RSS, its web process and its servo
+loop's together) and open file descriptors at the
 start, after the first cycle (warm: everything has happened once) and at the end, and each recording checked:
 complete MCAP, readable, and its targets' sequence numbers without a gap.
 
@@ -85,6 +87,7 @@ class SoakResult:
     sent: int = 0
     received: int = 0
     lost: int = 0
+    superseded: int = 0  # frames a newer one replaced in the same servo tick (mapped: only the newest)
     bad_sent: int = 0
     bad_answered: int = 0
     blocks: list[dict[str, float]] = field(default_factory=list)
@@ -120,12 +123,32 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+def _servo_child(pid: int) -> int | None:
+    """The service's servo loop process (its child running app.servo.process), if it runs."""
+    try:
+        children = Path(f"/proc/{pid}/task/{pid}/children").read_text().split()
+    except OSError:
+        return None
+    for child in children:
+        try:
+            if b"app.servo.process" in Path(f"/proc/{child}/cmdline").read_bytes():
+                return int(child)
+        except OSError:
+            continue
+    return None
+
+
 def process_sample(pid: int, t: float) -> Sample:
-    rss_kb = 0
-    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-        if line.startswith("VmRSS:"):
-            rss_kb = int(line.split()[1])
-    return Sample(t, rss_kb / 1024.0, len(os.listdir(f"/proc/{pid}/fd")))
+    """The service's memory and descriptors: its web process and its servo loop's process together."""
+    rss_kb, fds = 0, 0
+    for proc in (pid, _servo_child(pid)):
+        if proc is None:
+            continue
+        for line in Path(f"/proc/{proc}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                rss_kb += int(line.split()[1])
+        fds += len(os.listdir(f"/proc/{proc}/fd"))
+    return Sample(t, rss_kb / 1024.0, fds)
 
 
 @contextlib.contextmanager
@@ -188,6 +211,7 @@ class Soak:
         self.result = SoakResult(config=asdict(cfg))
         self.sent_at: dict[int, float] = {}
         self.recv_at: dict[int, float] = {}
+        self.superseded: set[int] = set()  # seqs a target names as superseded in its servo tick
         self.seq = 0
         self.op: Any = None
         self.op_readers: list[asyncio.Task] = []
@@ -306,6 +330,7 @@ class Soak:
                 msg = json.loads(raw)
                 if msg.get("type") == "target" and msg.get("seq", -1) >= 0:
                     self.recv_at.setdefault(msg["seq"], time.perf_counter())
+                    self.superseded.update(msg.get("superseded") or ())
 
     async def join(self) -> list[Any]:
         import websockets
@@ -474,7 +499,8 @@ class Soak:
         r = self.result
         r.sent = len(self.sent_at)
         r.received = sum(1 for s in self.sent_at if s in self.recv_at)
-        r.lost = r.sent - r.received
+        r.superseded = sum(1 for s in self.sent_at if s in self.superseded and s not in self.recv_at)
+        r.lost = r.sent - r.received - r.superseded
         r.bad_answered = len(self.errors_seen) + self.nonjson_errors
         seqs = np.array(sorted(self.sent_at))
         sent = np.array([self.sent_at[s] for s in seqs])
@@ -497,18 +523,22 @@ class Soak:
 
         for rec in self.result.recordings:
             path = self.recordings_dir / f"{rec['id']}.mcap"
-            seqs = []
+            seqs: list[int] = []
+            skipped: set[int] = set()
             counts: dict[str, int] = {}
             try:
                 for topic, _, msg in read_messages(path):
                     counts[topic] = counts.get(topic, 0) + 1
                     if topic == topics.ROBOT_TARGET and msg.get("seq", -1) >= 0:
                         seqs.append(msg["seq"])
+                        skipped.update(msg.get("superseded") or ())
                 readable = True
             except Exception as exc:  # noqa: BLE001 - reported, not raised
                 readable = False
                 self.result.errors.append(f"recording {rec['id']} unreadable: {exc}")
-            gaps = int(np.sum(np.diff(np.array(seqs)) != 1)) if len(seqs) > 1 else 0
+            # a gap: a frame between two recorded targets that no target mapped or superseded
+            gaps = sum(1 for a, b in zip(seqs, seqs[1:], strict=False)
+                       if any(s not in skipped for s in range(a + 1, b)) or b <= a)
             rec.update({"complete": is_complete(path), "readable": readable, "targets": len(seqs), "gaps": gaps,
                         "tf": counts.get(topics.TF, 0), "frames": counts.get(topics.OPERATOR_FRAME, 0)})
 
@@ -552,7 +582,7 @@ def report(r: SoakResult, command: str) -> str:
            f"{r.priority.get('value')}." if cfg.get("realtime") else ""),
         "",
         f"- targets lost: **{r.lost}** of {r.sent} frames sent ({r.sent / max(r.wall_s, 1e-9):.0f} frames/s; "
-        f"{r.received} targets received by the watcher); "
+        f"{r.received} targets received by the watcher, {r.superseded} frames superseded in their servo tick); "
         f"bad frames answered {r.bad_answered} / {r.bad_sent}",
         "- events: " + ", ".join(f"{k} {v}" for k, v in sorted(r.events.items())),
         f"- service memory (RSS): start {r.samples['start'].rss_mb:.1f} MB, warm (after the first cycle) "

@@ -67,6 +67,16 @@ def range_text(out_of_range: dict[str, float]) -> str:
     return f"<br/>**OUTSIDE THE MODEL'S RANGE** (held at its edge): {parts}"
 
 
+def servo_text(servo: Any) -> str:
+    """The status line's word on the servo loop: nothing while it runs at real-time priority."""
+    if not servo.alive:
+        return "<br/>**servo loop down**: restarting it; the arm holds"
+    priority = servo.ready.realtime
+    if priority["policy"] == "fifo":
+        return ""
+    return f"<br/>servo loop at {priority['policy']} priority ({priority['detail'] or 'real-time refused'})"
+
+
 def better(metrics: dict[str, Any] | None) -> tuple[bool, str]:
     """Whether a retrained bundle beats its parent on the held-out pairs (joint MAE), and why."""
     retrain = (metrics or {}).get("retrain") or {}
@@ -288,7 +298,7 @@ class PanelActions:
         st = PanelState()
         run_state = "E-STOP LATCHED" if arm.estopped else ("holding" if arm.holding else "running")
         st.status_md = (f"**{run_state}** - mode *{s.mode}* - model `{active.id if active else 'none'}`"
-                        + range_text(s.live.snapshot.out_of_range))
+                        + range_text(s.live.snapshot.out_of_range) + servo_text(s.servo))
         src = s.live.source
         err = f"<br/>last error: {src.last_error}" if src.last_error else ""
         st.source_md = (f"{'connected' if src.connected else '**not connected**'}"

@@ -38,6 +38,21 @@ DRIVERS: dict[str, Callable[..., RobotDriver]] = {"sim": _sim, "mujoco": _mujoco
 SIMULATED_DRIVERS = frozenset({"sim", "mujoco"})
 
 
+#: The robots a kind can drive, where it cannot drive every described arm.
+DRIVER_ROBOTS: dict[str, frozenset[str]] = {"mujoco": frozenset({"gen3"})}
+
+
+def check_driver(kind: str, robot: str) -> None:
+    """Raise what `make_driver(kind, robot)` would for a kind that does not exist or cannot drive `robot`,
+    without building anything (the service checks before it starts the servo loop's process)."""
+    if kind not in DRIVERS:
+        raise UnknownDriverError(f"unknown driver kind {kind!r}; kinds: {', '.join(DRIVERS)}")
+    get_robot(robot)  # an unknown robot lists the ones there are
+    allowed = DRIVER_ROBOTS.get(kind)
+    if allowed is not None and robot not in allowed:
+        raise EmbodyError(f"driver {kind!r} drives {', '.join(sorted(allowed))} only, not {robot!r}")
+
+
 def driver_kinds() -> tuple[str, ...]:
     return tuple(DRIVERS)
 

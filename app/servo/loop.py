@@ -290,8 +290,8 @@ class ServoLoop:
         self.estop_reason = reason
         if self.driver.ready():
             self.driver.hold()
-        extra: dict[str, Any] = {"reason": reason, "tick": self.tick_no}
-        if requested_ns is not None and now_ns is not None:
+        extra: dict[str, Any] = {"reason": reason, "tick": self.tick_no, "late_us": self.late_ns // 1000}
+        if requested_ns is not None and now_ns is not None:  # from the web process's send to this tick
             extra["delay_us"] = (now_ns - requested_ns) // 1000
         self.emit("estop", f"e-stop latched ({reason}); POST /api/robot/reset to clear" if not was
                   else f"e-stop already latched ({reason})", **extra)

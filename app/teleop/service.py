@@ -28,7 +28,7 @@ from app.core.config import Settings
 from app.recording.foxglove import Box
 from app.robots.description import get_robot
 from app.robots.driver import SceneModelError
-from app.robots.factory import SIMULATED_DRIVERS
+from app.robots.factory import SIMULATED_DRIVERS, check_driver
 from app.robots.workcell import Scene, default_scene, load_scene, save_scene
 from app.servo.loop import TARGET_SEPARATOR
 from app.servo.messages import (
@@ -73,6 +73,7 @@ class TeleopService:
     def __init__(self, settings: Settings, scene_targets: tuple[Box, ...] = ()) -> None:
         self.settings = settings
         self.description = get_robot(settings.robot)
+        check_driver(settings.driver, settings.robot)  # what the servo loop's process would refuse, said here
         scene_file = settings.scene
         self.scene: Scene = load_scene(scene_file) if scene_file is not None and scene_file.exists() \
             else default_scene()

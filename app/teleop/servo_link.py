@@ -59,6 +59,7 @@ class ServoLink:
         self._stopping = False
         self._restart_task: asyncio.Task | None = None
         self._ready_future: asyncio.Future | None = None
+        self._ever_ready = False  # a process that never got ready is a failed start, not one to restart
 
     @property
     def alive(self) -> bool:
@@ -193,6 +194,7 @@ class ServoLink:
         elif isinstance(message, Ready):
             restarted = self.ready is None and self.restarts > 0
             self.ready = message
+            self._ever_ready = True
             self.on_status(message.status)
             self.on_up(message, restarted)
             if self._ready_future is not None and not self._ready_future.done():
@@ -208,8 +210,10 @@ class ServoLink:
         self._pending.clear()
         if self._ready_future is not None and not self._ready_future.done():
             self._ready_future.set_exception(ServoDown("the servo loop's process ended while starting"))
-        if self._stopping:
+        if self._stopping or not self._ever_ready:
             return
+        if self._restart_task is not None and not self._restart_task.done():
+            return  # a restart that failed: its task tries again
         detail = f"the servo loop's process ended (exit {code}): the arm holds; restarting it"
         log.error(detail)
         self.on_down(detail)

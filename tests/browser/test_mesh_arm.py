@@ -15,7 +15,6 @@ import time
 import numpy as np
 import pytest
 
-from app.robots.mujoco_sim import MujocoGen3
 from tests.browser.test_console_browser import (
     ARGS,
     CHROMIUM,
@@ -91,24 +90,22 @@ def test_mesh_arm_renders_fast_and_follows_frames(tmp_path):
             with run_server(server_settings(tmp_path, viser=True, viser_port=0,  # the scene's port from the OS
                                             robot_visual="primitive")) as primitive:
                 assert primitive.app.state.console.wait_ready(90)  # the scene's process is up
-                primitive_port = primitive.app.state.console.port
-                primitive_s, primitive_page = _time_to_interactive(browser, f"http://127.0.0.1:{primitive_port}/",
+                # through the service's /scene/: Viser's own port answers only the service
+                primitive_s, primitive_page = _time_to_interactive(browser, primitive.http_url + "/scene/",
                                                                    counting("primitive"))
                 _wait_steady(primitive_page)
                 primitive_page.close()
         finally:
             browser.close()
-    with run_server(server_settings(tmp_path, viser=True, viser_port=0), driver=MujocoGen3()) as live:
+    with run_server(server_settings(tmp_path, viser=True, viser_port=0, driver="mujoco")) as live:
         console = live.app.state.console  # the scene's process, as the service sees it
         assert console.wait_ready(90)
-        viser_port = console.port
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
             try:
-                interactive_s, page = _time_to_interactive(browser, f"http://127.0.0.1:{viser_port}/",
-                                                           counting("mesh"))
+                interactive_s, page = _time_to_interactive(browser, live.http_url + "/scene/", counting("mesh"))
                 still_a, still_b = _wait_steady(page)
-                q_before = live.service.driver.read_state().q
+                q_before = np.array(live.service.arm.measured["q"])
                 _next_report(console)
                 updates_before, renders_before = console.last_stats.robot_updates, console.last_stats.frames
                 # 4 s of frames at 60 Hz: a scene process starved to a third of its 30 Hz (a contended host)
@@ -121,7 +118,7 @@ def test_mesh_arm_renders_fast_and_follows_frames(tmp_path):
                 moved = _scene_pixels(page)
                 updates_after, renders_after = console.last_stats.robot_updates, console.last_stats.frames
                 page.screenshot(path=str(tmp_path / "mesh_arm.png"))
-                q_after = live.service.driver.read_state().q
+                q_after = np.array(live.service.arm.measured["q"])
             finally:
                 browser.close()
 

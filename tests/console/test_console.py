@@ -308,11 +308,11 @@ def test_estop_and_reset_commands_reach_the_service_through_its_loop(own_console
     host = own_console.app.state.console
     service = own_console.service
     host.actions.run(Command("estop"))
-    wait_until(lambda: service.safety.estopped, what="the e-stop latched")
+    wait_until(lambda: service.arm.status.estopped, what="the e-stop latched in the servo loop")
     assert any(e["kind"] == "estop" for e in service.live.events)
     assert "E-STOP LATCHED" in host.actions.state().status_md
     host.actions.run(Command("reset"))
-    wait_until(lambda: not service.safety.estopped, what="the e-stop reset")
+    wait_until(lambda: not service.arm.status.estopped, what="the e-stop reset in the servo loop")
     st = host.actions.state()
     assert "running" in st.status_md or "holding" in st.status_md
 

@@ -131,5 +131,5 @@ def test_the_bag_export_downloads_the_newest_recording_of_any_kind_as_a_bag(rec_
     with Reader(tmp_path / f"{rec_id}-ros2bag") as reader:
         counts = {topic: info.msgcount for topic, info in reader.topics.items()}
     summary = rec_server.service.recordings.store.summary(rec_id)
-    assert counts["/joint_states"] == counts["/tf"] == summary["messages"]["/robot/target"] == 50
+    assert counts["/joint_states"] == counts["/tf"] == summary["messages"]["/robot/target"] > 0
     assert counts["/operator/joint_states"] == summary["messages"]["/operator/frame"]

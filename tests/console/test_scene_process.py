@@ -1,11 +1,11 @@
-"""Browsers connecting to the scene during a stream cost the control path no target.
+"""Browsers connecting to the scene during a stream cost the control path no frame.
 
 `embody serve` (the scene on, in its own process) runs as its own process; this test streams 200 frames/s and
-waits for every target on `/ws/robot`, while three scene clients in a third process connect through `/scene` at
-once and receive the whole scene (the meshes: about 0.3 MB each, their sockets handed by the app to the
-scene's process), in `ROUNDS` rounds. How long the control path's frames take meanwhile is a benchmark's figure
-(bench/probe_console_stalls.py: a scene client connecting every 0.5 s; bench/bench_console_latency.py: a
-browser that reloads the scene during the stream), not this test's.
+waits for every frame to be accounted for on `/ws/robot` (its own target, or named superseded by a newer frame of
+the same servo tick), while three scene clients in a third process connect through `/scene` at once and receive
+the whole scene (the meshes: about 0.3 MB each, relayed by the web process), in `ROUNDS` rounds. How late the
+servo loop's ticks run meanwhile is a benchmark's figure (bench/bench_servo.py, the console in full use), not
+this test's.
 """
 
 from __future__ import annotations
@@ -42,7 +42,7 @@ def _wait_scene(port: int, timeout: float = 90.0) -> str:
 async def _stream(port: int) -> tuple[np.ndarray, np.ndarray]:
     n = int(RATE * SECONDS)
     sent = np.zeros(n)
-    got = np.full(n, np.nan)
+    got = np.full(n, np.nan)  # when the frame's target came, or the target that superseded it
     async with websockets.connect(f"ws://127.0.0.1:{port}/ws/robot", max_queue=None) as robot, \
             websockets.connect(f"ws://127.0.0.1:{port}/ws/operator") as op:
         await asyncio.sleep(0.3)
@@ -54,6 +54,8 @@ async def _stream(port: int) -> tuple[np.ndarray, np.ndarray]:
                 seq = msg.get("seq")
                 if msg.get("type") == "target" and isinstance(seq, int) and 0 <= seq < n:
                     got[seq] = t
+                    for old in msg.get("superseded") or ():
+                        got[old] = t
 
         async def drain() -> None:
             async for _ in op:
@@ -76,7 +78,7 @@ async def _stream(port: int) -> tuple[np.ndarray, np.ndarray]:
 
 @pytest.mark.slow
 @pytest.mark.timeout(300)
-def test_scene_clients_connecting_mid_stream_cost_the_stream_no_target():
+def test_scene_clients_connecting_mid_stream_cost_the_stream_no_frame():
     with service(viser=True) as port:
         path = _wait_scene(port)
         url = f"ws://127.0.0.1:{port}{path.rstrip('/')}"
@@ -90,6 +92,6 @@ def test_scene_clients_connecting_mid_stream_cost_the_stream_no_target():
     for w in windows:
         assert all(w["complete"]) and min(w["bytes"]) >= 200_000, w  # each client got the whole scene, proxied
     lost = np.flatnonzero(np.isnan(got))
-    assert lost.size == 0, f"{lost.size} targets lost (seq {lost[:5].tolist()}...{lost[-3:].tolist()})"
+    assert lost.size == 0, f"{lost.size} frames lost (seq {lost[:5].tolist()}...{lost[-3:].tolist()})"
     for w in windows:  # the stream went on through every round: targets were sent while the clients connected
         assert ((sent >= w["start"]) & (sent <= w["end"])).sum() >= 5, w

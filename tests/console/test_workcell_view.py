@@ -75,7 +75,7 @@ def test_an_edit_is_validated_then_swapped_in_and_redrawn(console_server, scene,
     sent_before = host.sent["workcells"]
     host.actions.run(command)  # what the feeder does with it
     wait_until(lambda: not service.scene.objects[1].enabled)
-    assert [e for e in service.collision.entries if e[1] == "operator"] == []  # a disabled object is not checked
+    assert "operator" not in service.arm.status.collision["objects"]  # a disabled object is not checked
     wait_until(lambda: host.sent["workcells"] > sent_before)  # the new workcell went to the scene's process
     view.show(service.scene)
     assert "2 objects, 1 checked" in view.summary.content

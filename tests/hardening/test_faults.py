@@ -9,6 +9,7 @@ import time
 import numpy as np
 import websockets
 
+from tests.live import fresh_status
 from tests.teleop.helpers import frame, recv_until, wave
 
 
@@ -28,9 +29,9 @@ def test_operator_disconnecting_mid_motion_holds_within_200ms_and_tells_subscrib
 
     delay, hold = asyncio.run(asyncio.wait_for(scenario(), 30))
     assert delay <= 0.30, f"hold reported {delay * 1000:.0f} ms after the last frame"
-    assert live_server.service.safety.holding
-    state = live_server.service.driver.read_state()
-    assert np.allclose(state.q_target, hold["q"], atol=1e-9)
+    status = fresh_status(live_server.service)
+    assert status.holding
+    assert np.allclose(status.q_target, hold["q"], atol=1e-9)  # the arm was given the held pose
 
 
 def test_fifty_slow_or_abandoned_subscribers_cost_the_watcher_no_target(make_server):
@@ -46,7 +47,7 @@ def test_fifty_slow_or_abandoned_subscribers_cost_the_watcher_no_target(make_ser
                 s = socket.socket()
                 s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 2048)
                 s.connect(("127.0.0.1", live.port))
-                s.sendall(b"GET /ws/robot HTTP/1.1\r\nHost: x\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
+                s.sendall(b"GET /ws/robot HTTP/1.1\r\nHost: 127.0.0.1\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
                            b"Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n\r\n")
                 abandoned.append(s)
 

@@ -14,8 +14,8 @@ from tests.teleop.helpers import NEUTRAL, wave
 from tests.waiting import async_wait_until
 
 
-def _rss_mb() -> float:
-    with open("/proc/self/statm") as fh:
+def _rss_mb(pid: int | str = "self") -> float:
+    with open(f"/proc/{pid}/statm") as fh:
         return int(fh.read().split()[1]) * 4096 / 1e6
 
 
@@ -53,20 +53,23 @@ def test_fuzzer_never_breaks_the_server_or_the_limits(make_server):
     n_total = 10_000
     with make_server(max_frame_rate_hz=1_000_000, watchdog_timeout=5.0) as live:
         service = live.service
-        targets: list[tuple[float, np.ndarray]] = []
-        service.taps.add(lambda topic, msg: targets.append((msg["recv_t"], np.array(msg["q"])))
+        targets: list[tuple[int, np.ndarray]] = []
+        service.taps.add(lambda topic, msg: targets.append((msg["tick"], np.array(msg["q"])))
                             if topic == "/robot/target" else None)
+        servo_pid = service.servo.process.pid
 
         async def scenario():
             async with websockets.connect(live.robot_url, max_queue=None) as robot, \
                     websockets.connect(live.operator_url, max_size=None) as op:
                 await op.recv()  # welcome
-                seen = {"targets": 0}
+                seen = {"targets": 0, "frames": 0}
 
                 async def watch():
                     async for text in robot:
                         if '"target"' in text:
+                            msg = json.loads(text)
                             seen["targets"] += 1
+                            seen["frames"] += 1 + len(msg.get("superseded") or ())
 
                 watcher = asyncio.create_task(watch())
                 errors = 0
@@ -88,7 +91,7 @@ def test_fuzzer_never_breaks_the_server_or_the_limits(make_server):
                                 break
                             errors += msg["type"] == "error"
                     if i == 1000:
-                        rss_start = _rss_mb()
+                        rss_start = _rss_mb(), _rss_mb(servo_pid)
                 while True:
                     try:
                         msg = json.loads(await asyncio.wait_for(op.recv(), 1.0))
@@ -98,19 +101,20 @@ def test_fuzzer_never_breaks_the_server_or_the_limits(make_server):
                 await async_wait_until(lambda: seen["targets"] >= service.counters["targets"],
                                        what="every target published to the watcher")
                 watcher.cancel()
-                return errors, bad, good, seen["targets"], rss_start, _rss_mb()
+                return errors, bad, good, seen["frames"], rss_start, (_rss_mb(), _rss_mb(servo_pid))
 
-        errors, bad, good, seen_targets, rss_start, rss_end = asyncio.run(scenario())
+        errors, bad, good, seen_frames, rss_start, rss_end = asyncio.run(scenario())
         assert errors == bad, f"{bad} bad messages, {errors} errors answered"
-        assert seen_targets == good
+        assert seen_frames == good  # every good frame mapped, or superseded by a newer one of its tick
         health = service.counters
-        assert health["targets"] == good
+        assert health["frames"] == good
         lo, hi = service.description.limits()
         margin = service.settings.position_margin
         vmax = np.array(service.description.velocity_limits)
         qs = np.array([q for _, q in targets])
-        ts = np.array([t for t, _ in targets])
+        ticks = np.array([t for t, _ in targets])
         assert np.all(qs >= lo + margin - 1e-9) and np.all(qs <= hi - margin + 1e-9)
-        dt = np.minimum(np.diff(ts), 0.05)
+        dt = np.diff(ticks) / service.servo.ready.rate_hz  # the servo loop's periods between two targets
         assert np.all(np.abs(np.diff(qs, axis=0)) <= vmax * dt[:, None] + 1e-9)
-        assert rss_end - rss_start < 40, f"memory grew {rss_end - rss_start:.1f} MB"
+        for where, start, end in zip(("web process", "servo loop"), rss_start, rss_end, strict=True):
+            assert end - start < 40, f"the {where}'s memory grew {end - start:.1f} MB"

@@ -20,7 +20,7 @@ from app.recording import topics
 from app.recording.store import is_complete, read_messages
 from tests.live import DEFAULT_BUNDLE
 from tests.recording.bundles import ensure_bundle
-from tests.teleop.helpers import frame, wave
+from tests.teleop.helpers import covered, frame, wave
 from tests.waiting import async_wait_until, wait_until
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -33,9 +33,8 @@ def run(coro):
 async def stream(url: str, n: int, rate_hz: float = 100.0, start_seq: int = 0,
                  angles: list[list[float]] | None = None, service=None) -> list[float]:
     """Send `n` frames at `rate_hz`; returns the wall-clock send time of each. With the in-process `service`,
-    returns once it has made a target of each (without it, 0.1 s after the last frame)."""
+    returns once its target for the last frame is in (without it, 0.1 s after the last frame)."""
     sent = []
-    targets_before = None if service is None else service.counters["targets"]
     async with websockets.connect(url) as op:
         await op.recv()  # welcome
         t0 = time.perf_counter()
@@ -49,8 +48,8 @@ async def stream(url: str, n: int, rate_hz: float = 100.0, start_seq: int = 0,
         if service is None:
             await asyncio.sleep(0.1)  # a service in another process: nothing here to wait on
         else:
-            await async_wait_until(lambda: service.counters["targets"] - targets_before >= n,
-                                   what=f"the service's targets for the {n} frames")
+            await async_wait_until(lambda: service.live.snapshot.seq >= start_seq + n - 1,
+                                   what=f"the service's target for the last of the {n} frames")
     return sent
 
 
@@ -67,7 +66,6 @@ def test_recording_round_trip_is_valid_mcap_and_replay_reproduces_the_targets(re
         info = r.json()
         assert info["complete"] is True
         assert info["messages"][topics.OPERATOR_FRAME] == 150
-        assert info["messages"][topics.ROBOT_TARGET] == 150
         assert info["messages"][topics.ROBOT_STATE] >= 50  # 50 Hz over >= 1.5 s
         listing = http.get("/api/recordings").json()
         assert [x["id"] for x in listing] == [rec["id"]] and listing[0]["recording"] is False
@@ -92,6 +90,7 @@ def test_recording_round_trip_is_valid_mcap_and_replay_reproduces_the_targets(re
     assert meta["name"] == "session1" and meta["kind"] == "teleop" and meta["model_id"] == live.service.active.id
     targets = [m for _, _, m in read_messages(path, [topics.ROBOT_TARGET])]
     assert all(len(t["q"]) == 7 and len(t["tool"]["xyz"]) == 3 for t in targets)
+    assert sorted(covered(targets)) == list(range(150))  # every frame mapped, or superseded within its tick
 
     # Replay with SOURCES' reader (what `embody replay` plays) through the same model, evaluated independently of
     # the service (the float64 torch modules loaded from the bundle file, not the service's compiled pipeline),
@@ -107,16 +106,24 @@ def test_recording_round_trip_is_valid_mcap_and_replay_reproduces_the_targets(re
     service = live.service
     bundle = load_bundle(DEFAULT_BUNDLE)
     assert bundle.id == meta["model_id"]
-    replayed_raw = TorchPipeline(bundle, double=True).batch(track.angles)
+    raw_of_frame = TorchPipeline(bundle, double=True).batch(track.angles)  # frames in seq order, 0..149
+    replayed_raw = raw_of_frame[[t["seq"] for t in targets]]
     np.testing.assert_allclose(replayed_raw, [t["q_raw"] for t in targets], atol=1e-9)
+    # The servo loop filters on its fixed tick: each target's tick, and between two targets the ticks that held
+    # the previous one (the filter steps toward it, the watchdog still counting from the last fresh frame).
     s = service.settings
     safety = SafetyFilter(service.description, SafetyConfig(position_margin=s.position_margin,
                                                             velocity_scale=s.velocity_scale,
                                                             watchdog_timeout=s.watchdog_timeout))
     first_state = next(m for _, _, m in read_messages(path, [topics.ROBOT_STATE]))
-    recv = [t["recv_t"] for t in targets]
-    safety.arm(np.array(first_state["q"]), recv[0] - 1.0)
-    replayed = np.array([safety.filter(q, t).q for q, t in zip(replayed_raw, recv, strict=True)])
+    period = 1.0 / service.servo.ready.rate_hz
+    ticks = [t["tick"] for t in targets]
+    safety.arm(np.array(first_state["q"]), (ticks[0] - 1) * period)  # at rest there, a tick before the first
+    replayed = []
+    for k, (q_raw, tick) in enumerate(zip(replayed_raw, ticks, strict=True)):
+        for held in range(ticks[k - 1] + 1, tick) if k else ():
+            safety.filter(replayed_raw[k - 1], held * period, fresh=False)
+        replayed.append(safety.filter(q_raw, tick * period).q)
     np.testing.assert_allclose(replayed, [t["q"] for t in targets], atol=1e-9)
     assert np.ptp(replayed, axis=0).max() > 0.01  # the robot moved: the comparison is not of constants
 

@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 
 from app.console.protocol import SceneSnapshot
-from app.robots.mujoco_sim import MujocoGen3
 from app.teleop.live_state import Snapshot
 from tests.live import run_server, server_settings
 from tests.recording.bundles import ensure_bundle
@@ -60,8 +59,8 @@ def test_measured_arm_with_the_command_as_a_ghost_when_they_differ(scene_factory
 
 def test_the_feeder_sends_the_physics_arms_measurement(tmp_path):
     ensure_bundle(tmp_path / "models")
-    settings = server_settings(tmp_path, viser=True, viser_port=0)
-    with run_server(settings, driver=MujocoGen3()) as live:
+    settings = server_settings(tmp_path, viser=True, viser_port=0, driver="mujoco")
+    with run_server(settings) as live:
         host = live.app.state.console
         assert host.wait_ready(90)
         sent = []

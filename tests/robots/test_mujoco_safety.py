@@ -179,7 +179,7 @@ async def _sample_z(http: httpx.AsyncClient, seconds: float) -> list[float]:
 def test_service_on_the_physics_arm_watchdog_and_estop_hold_it(make_server):
     """The real service with the 1 kHz physics thread: frames move the arm, the watchdog holds it when they stop,
     the e-stop refuses what follows, and the held arm does not sag."""
-    with make_server(driver=MujocoGen3(), watchdog_timeout=0.2) as live:
+    with make_server(driver="mujoco", watchdog_timeout=0.2) as live:
         async def scenario():
             async with websockets.connect(live.robot_url) as robot, websockets.connect(live.operator_url) as op, \
                     httpx.AsyncClient(base_url=live.http_url) as http:
@@ -215,7 +215,9 @@ def test_the_driver_setting_starts_the_physics_arm(tmp_path):
     from tests.live import run_server, server_settings
 
     with run_server(server_settings(tmp_path, driver="mujoco")) as live:
-        assert isinstance(live.service.driver, MujocoGen3)
-        assert live.service.driver.scene == live.service.scene  # it touches the service's workcell
+        health = httpx.get(f"{live.http_url}/api/health").json()
         state = httpx.get(f"{live.http_url}/api/robot/state").json()
-    assert len(state["q"]) == 7
+    assert health["driver"] == "mujoco" and health["servo"]["driver"] == "MujocoGen3"
+    assert health["servo"]["rate_hz"] == 1000.0  # the physics arm's own servo rate
+    assert health["servo"]["collision"]["objects"] == ["table", "operator"]  # it checks the service's workcell
+    assert len(state["q"]) == 7 and len(state["tau"]) == 7  # measured with dynamics

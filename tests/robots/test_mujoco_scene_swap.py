@@ -3,9 +3,7 @@ rebuild the model whole, carry the arm's state across, and leave the old one whe
 
 from __future__ import annotations
 
-import asyncio
 import math
-import threading
 import time
 
 import httpx
@@ -13,11 +11,9 @@ import numpy as np
 import pytest
 
 import app.robots.mujoco_sim as mujoco_sim
-from app.main import create_app
 from app.robots.driver import SceneModelError
 from app.robots.mujoco_sim import MujocoGen3
 from app.robots.workcell import Box, Pose, Scene, default_scene, load_scene
-from tests.live import server_settings
 from tests.waiting import wait_until
 
 #: A 10 cm box on the tool's path when the base turns the home pose by -60 deg (the tool sweeps a 0.457 m
@@ -92,73 +88,40 @@ def test_the_physics_thread_swaps_between_two_batches(gen3):
         assert {c.other for c in arm.read_state().contacts} == {"box"}
 
 
-def _session(tmp_path, driver: MujocoGen3, script) -> None:
-    """Run `await script(client, service)` on a started in-process app (its routes through ASGI)."""
-    # collision checking off: the arm is driven into the box on purpose, for the physics to stop it
-    app = create_app(server_settings(tmp_path, scene=tmp_path / "scene.json", collision=False), driver=driver)
-    service = app.state.service
-
-    async def run() -> None:
-        await service.start()
-        try:
-            async with httpx.AsyncClient(transport=httpx.ASGITransport(app=app), base_url="http://embody") as client:
-                await script(client, service)
-        finally:
-            await service.stop()
-
-    asyncio.run(asyncio.wait_for(run(), 60))
-
-
-def test_put_scene_rebuilds_the_physics_and_the_arm_driven_into_the_box_stops_on_it(tmp_path, gen3):
-    driver = MujocoGen3(gen3, realtime=False)
-    seen: list = []
-    built_on: list[int] = []
-    prepare = driver.prepare_scene
-
-    def spy(scene):
-        built_on.append(threading.get_ident())
-        return prepare(scene)
-
-    driver.prepare_scene = spy
-
-    async def script(client: httpx.AsyncClient, service) -> None:
-        r = await client.put("/api/scene", json=_with_box().model_dump(mode="json"))
+def test_put_scene_rebuilds_the_physics_and_the_arm_driven_into_the_box_stops_on_it(make_server, tmp_path):
+    """Through the live service (the physics arm in the servo loop's process): PUT /api/scene, then a console
+    command turning the base into the box. Collision checking off: the arm is driven into the box on purpose,
+    for the physics to stop it."""
+    with make_server(driver="mujoco", scene=tmp_path / "scene.json", collision=False) as live:
+        service = live.service
+        r = httpx.put(live.http_url + "/api/scene", json=_with_box().model_dump(mode="json"))
         assert r.status_code == 200, r.text
-        assert built_on and built_on[0] != threading.get_ident()  # the model was built off the event loop
-        q = np.array(driver.read_state().q_target)
-        next_tick = time.perf_counter()
-        for _ in range(375):  # 1.5 s of 250 commands a second of both clocks (the safety filter's is the wall's)
-            next_tick += 0.004
-            time.sleep(max(0.0, next_tick - time.perf_counter()))
+        q = np.array(service.arm.q_target)
+        for _ in range(375):  # 1.5 s of console targets at 250 Hz
             service.command_direct(q + TURN)
-            driver.step(4)
-        seen.append(driver.read_state())
-
-    _session(tmp_path, driver, script)
-    state = seen[0]
-    assert state.q_target[0] == pytest.approx(TURN[0], abs=1e-6)  # the command got there...
-    assert state.q[0] > TURN[0] + math.radians(25)  # ...the arm did not
-    assert {c.other for c in state.contacts} == {"box"}
-    assert driver.scene.objects[-1].name == "box"
+            time.sleep(0.004)
+        wait_until(lambda: service.arm.measured["contacts"], 5.0, what="the arm touching the box")
+        state = httpx.get(live.http_url + "/api/robot/state").json()
+    assert state["q_target"][0] == pytest.approx(TURN[0], abs=1e-6)  # the command got there...
+    assert state["q"][0] > TURN[0] + math.radians(25)  # ...the arm did not
+    assert {c["other"] for c in state["contacts"]} == {"box"}
     assert [o.name for o in load_scene(tmp_path / "scene.json").objects] == ["table", "operator", "box"]
 
 
-def test_a_scene_the_physics_cannot_take_changes_nothing(tmp_path, gen3, monkeypatch):
+def test_a_scene_the_physics_cannot_take_changes_nothing(gen3, monkeypatch):
+    """In the servo loop (this process, the physics arm stepped): a build that fails is answered with its error,
+    and the arm's model and the loop's scene stay as they were."""
+    from app.servo.messages import PrepareScene
+    from tests.servo.harness import Run
+
     driver = MujocoGen3(gen3, realtime=False)
-    seen: dict = {}
-
-    async def script(client: httpx.AsyncClient, service) -> None:
-        model, scene = driver.model, service.scene
-        bad = await client.put("/api/scene", json={"objects": [{"name": "b", "shape": "box", "size": [0, 1, 1]}]})
-        assert bad.status_code == 422  # invalid: neither scene changes
-        monkeypatch.setattr(mujoco_sim, "build_gen3_mjcf", lambda *a, **k: "<mujoco><bad>")
-        r = await client.put("/api/scene", json=_with_box().model_dump(mode="json"))
-        seen.update(status=r.status_code, detail=r.json()["detail"], same_model=driver.model is model,
-                    same_scene=service.scene is scene, get=(await client.get("/api/scene")).json())
-
-    _session(tmp_path, driver, script)
-    assert seen["status"] == 422 and "physics simulation cannot take this scene" in seen["detail"]
-    assert seen["same_model"] and seen["same_scene"]
-    assert [o["name"] for o in seen["get"]["objects"]] == ["table", "operator"]
-    assert not (tmp_path / "scene.json").exists()  # nothing persisted either
+    run = Run(None, driver=driver, rate=250.0, steps=4, collision=False)
+    model, scene = driver.model, run.loop.scene
+    monkeypatch.setattr(mujoco_sim, "build_gen3_mjcf", lambda *a, **k: "<mujoco><bad>")
+    run.loop.command(PrepareScene(1, _with_box()))
+    run.tick()
+    run.tick()
+    [reply] = run.replies
+    assert reply.kind == "SceneModelError" and "physics simulation cannot take this scene" in reply.error
+    assert driver.model is model and run.loop.scene is scene
     assert driver.scene.objects[-1].name == "operator"

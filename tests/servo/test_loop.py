@@ -5,30 +5,25 @@ is not ready, a latching driver event, the model switch and the workcell swap at
 from __future__ import annotations
 
 import numpy as np
-import orjson
 import pytest
 
-from app.core.config import Settings
 from app.learning.bundle import load_bundle
 from app.learning.fast_inference import FastPipeline
 from app.robots.driver import DriverEvent
 from app.robots.sim import SimGen3
 from app.robots.workcell import Box, Pose, default_scene
-from app.servo import channel
-from app.servo.loop import TARGET_SEPARATOR, ServoLoop
 from app.servo.messages import (
     Activate,
     CommitScene,
     Direct,
     EStop,
-    Event,
     Model,
     PrepareScene,
     Reply,
     Reset,
-    Status,
 )
 from tests.live import require_default_bundle
+from tests.servo.harness import Run
 from tests.teleop.helpers import NEUTRAL, wave
 
 RATE = 1000.0
@@ -39,47 +34,6 @@ PERIOD_NS = 1_000_000
 def model() -> Model:
     pipeline = FastPipeline(load_bundle(require_default_bundle())).folded()
     return Model("shipped", pipeline)
-
-
-class Run:
-    """A loop on a stepped SimGen3 ticking at `RATE`, the arm stepping with it."""
-
-    def __init__(self, model: Model | None, driver=None, **settings) -> None:
-        self.settings = Settings(viser=False, **settings)
-        self.driver = driver or SimGen3(realtime=False, control_rate_hz=RATE)
-        self.loop = ServoLoop(self.settings, self.driver, default_scene(), RATE, model=model)
-        self.driver.connect()
-        self.n = 0
-        self.commands: list[np.ndarray] = []
-        self.targets: list[dict] = []
-        self.events: list[Event] = []
-        self.replies: list[Reply] = []
-        self.statuses: list[Status] = []
-
-    def tick(self, late_ns: int = 0) -> None:
-        due = (self.n + 1) * PERIOD_NS
-        self.loop.tick(self.n, due, due + late_ns, late_ns)
-        if isinstance(self.driver, SimGen3):
-            self.driver.step(1)
-        self.commands.append(self.loop.safety.last_command)
-        for kind, payload in self.loop.outbox:
-            if kind == channel.TARGET:
-                self.targets.append(orjson.loads(payload.partition(TARGET_SEPARATOR)[0]))
-            elif isinstance(payload, Event):
-                self.events.append(payload)
-            elif isinstance(payload, Reply):
-                self.replies.append(payload)
-            elif isinstance(payload, Status):
-                self.statuses.append(payload)
-        self.loop.outbox.clear()
-        self.n += 1
-
-    def frame(self, seq: int, angles: list[float]) -> None:
-        recv_ns = (self.n + 1) * PERIOD_NS - 100_000
-        self.loop.frame(seq, recv_ns, None, np.array(angles, dtype=float))
-
-    def kinds(self) -> list[str]:
-        return [e.kind for e in self.events]
 
 
 def test_between_frames_the_target_is_held_and_the_command_stays_within_the_filters_bounds(model):

@@ -57,9 +57,11 @@ def _assert_safe(live, targets: list[dict]) -> None:
     lo, hi = desc.limits()
     q = np.array([t["q"] for t in targets])  # (T, 7) rad
     assert np.all(q >= lo - 1e-9) and np.all(q <= hi + 1e-9), "a target left the joint limits"
-    step_bound = np.asarray(desc.velocity_limits) * live.service.safety.config.max_dt
+    # between two targets the servo loop ran `ticks` ticks of its fixed period: at most vmax per period each
+    ticks = np.diff([t["tick"] for t in targets])[:, None]
+    step_bound = np.asarray(desc.velocity_limits) * ticks / live.service.servo.ready.rate_hz
     steps = np.abs(np.diff(q, axis=0))
-    assert np.all(steps <= step_bound + 1e-9), f"a target jumped: {steps.max(axis=0)} > {step_bound}"
+    assert np.all(steps <= step_bound + 1e-9), f"a target jumped: {(steps - step_bound).max(axis=0)} over the bound"
 
 
 def _require_model(live) -> None:

@@ -20,6 +20,7 @@ from rosbags.typesys import Stores, get_typestore
 from app.recording.store import repair
 from tests.recording.lerobot_data import make_recording
 from tests.recording.test_recordings import run, stream
+from tests.teleop.helpers import covered
 
 JAZZY = get_typestore(Stores.ROS2_JAZZY)
 
@@ -61,13 +62,15 @@ def test_a_recording_exports_as_a_ros2_bag_archive(rec_server, tmp_path):
     source = live.service.settings.recordings_dir / info["file"]
     targets = recorded(source, "/robot/target")
     frames = recorded(source, "/operator/frame")
-    assert len(targets) == info["messages"]["/robot/target"] == 120
+    n = len(targets)
+    assert n == info["messages"]["/robot/target"]
+    assert sorted(covered([m for _, m in targets])) == list(range(120))  # each frame mapped or superseded
     got: dict[str, list] = {}
     with Reader(bag) as reader:
         for conn, timestamp, raw in reader.messages():
             got.setdefault(conn.topic, []).append((timestamp, JAZZY.deserialize_cdr(raw, conn.msgtype)))
     assert {t: len(m) for t, m in got.items()} == {
-        "/joint_states": 120, "/tf": 120, "/joint_trajectory_controller/joint_trajectory": 120,
+        "/joint_states": n, "/tf": n, "/joint_trajectory_controller/joint_trajectory": n,
         "/operator/joint_states": len(frames)}
     assert [t for t, _ in got["/joint_states"]] == sorted(t for t, _ in targets)
     assert [t for t, _ in got["/operator/joint_states"]] == sorted(t for t, _ in frames)
