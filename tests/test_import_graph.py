@@ -11,6 +11,7 @@ APP = Path(__file__).resolve().parents[1] / "app"
 #: Lowest first. A package imports only packages in earlier layers; packages of one layer not each other.
 LAYERS: tuple[tuple[str, ...], ...] = (
     ("app", "app.core"),
+    ("app.ros2",),
     ("app.robots",),
     ("app.operator",),
     ("app.wire",),
@@ -25,7 +26,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
 )
 #: Clients of the service's sockets: what they may import besides their own package, whatever their layer.
 CLIENTS: dict[str, set[str]] = {
-    "app.sources": {"app", "app.core", "app.robots", "app.operator", "app.wire", "app.recording"},
+    "app.sources": {"app", "app.core", "app.ros2", "app.robots", "app.operator", "app.wire", "app.recording"},
 }
 RANK = {pkg: i for i, layer in enumerate(LAYERS) for pkg in layer}
 

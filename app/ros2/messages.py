@@ -1,0 +1,160 @@
+"""ROS 2 messages as Cyclone DDS types: the layouts ROS 2 puts on the wire, with ROS 2's DDS type names.
+
+Each class is a `cyclonedds.idl.IdlStruct` whose fields are the message's fields in its `.msg` order and whose
+`typename` is the one `rmw_cyclonedds_cpp` gives the type on the wire: `<package>::msg::dds_::<Name>_`. The
+structs are final (plain CDR, XCDR1), as every ROS 2 message is, so what a cyclonedds writer sends is the byte
+layout a ROS 2 node reads, and the other way round. `ROS_TYPES` maps each class to its ROS 2 name
+(`sensor_msgs/msg/JointState`), which the endpoints announce with the type's hash (`app.ros2.qos`).
+
+The set is what embody exchanges with a ROS 2 arm: `builtin_interfaces` Time/Duration, `std_msgs` Header and
+String (`/robot_description`), `sensor_msgs/JointState` (`/joint_states`), `trajectory_msgs` JointTrajectory
+and JointTrajectoryPoint (the trajectory controller's topic), and `geometry_msgs` Vector3, Quaternion,
+Transform, TransformStamped with `tf2_msgs/TFMessage` (`/tf`). Field defaults are the messages' own (a
+Quaternion's `w` is 1).
+
+No `from __future__ import annotations` here: cyclonedds reads the field types from the live annotations.
+"""
+
+from dataclasses import dataclass, field
+from typing import Final
+
+from cyclonedds.idl import IdlStruct
+from cyclonedds.idl.types import float64, int32, sequence, uint32
+
+NS_PER_S: Final = 1_000_000_000
+
+
+def dds_type_name(ros_name: str) -> str:
+    """`pkg/msg/Name` -> `pkg::msg::dds_::Name_`, the DDS type name ROS 2's rmw layers give a message."""
+    parts = ros_name.split("/")
+    if len(parts) != 3 or parts[1] != "msg" or not all(parts):
+        raise ValueError(f"not a ROS 2 message type name (package/msg/Name): {ros_name!r}")
+    return f"{parts[0]}::msg::dds_::{parts[2]}_"
+
+
+@dataclass
+class Time(IdlStruct, typename=dds_type_name("builtin_interfaces/msg/Time")):
+    sec: int32 = 0
+    nanosec: uint32 = 0
+
+    @classmethod
+    def from_ns(cls, ns: int) -> "Time":
+        """The time `ns` nanoseconds after the epoch (negative: before it, nanosec still in [0, 1e9))."""
+        sec, nanosec = divmod(int(ns), NS_PER_S)
+        return cls(sec=sec, nanosec=nanosec)
+
+    def to_ns(self) -> int:
+        return self.sec * NS_PER_S + self.nanosec
+
+
+@dataclass
+class Duration(IdlStruct, typename=dds_type_name("builtin_interfaces/msg/Duration")):
+    sec: int32 = 0
+    nanosec: uint32 = 0
+
+    @classmethod
+    def from_seconds(cls, s: float) -> "Duration":
+        sec, nanosec = divmod(round(s * NS_PER_S), NS_PER_S)
+        return cls(sec=sec, nanosec=nanosec)
+
+    def to_seconds(self) -> float:
+        return self.sec + self.nanosec / NS_PER_S
+
+
+@dataclass
+class Header(IdlStruct, typename=dds_type_name("std_msgs/msg/Header")):
+    stamp: Time = field(default_factory=Time)
+    frame_id: str = ""
+
+
+@dataclass
+class String(IdlStruct, typename=dds_type_name("std_msgs/msg/String")):
+    data: str = ""
+
+
+@dataclass
+class JointState(IdlStruct, typename=dds_type_name("sensor_msgs/msg/JointState")):
+    """Joints by name; `position` (rad), `velocity` (rad/s) and `effort` (N m) are each empty or one per name."""
+
+    header: Header = field(default_factory=Header)
+    name: sequence[str] = field(default_factory=list)
+    position: sequence[float64] = field(default_factory=list)
+    velocity: sequence[float64] = field(default_factory=list)
+    effort: sequence[float64] = field(default_factory=list)
+
+
+@dataclass
+class JointTrajectoryPoint(IdlStruct, typename=dds_type_name("trajectory_msgs/msg/JointTrajectoryPoint")):
+    positions: sequence[float64] = field(default_factory=list)
+    velocities: sequence[float64] = field(default_factory=list)
+    accelerations: sequence[float64] = field(default_factory=list)
+    effort: sequence[float64] = field(default_factory=list)
+    time_from_start: Duration = field(default_factory=Duration)
+
+
+@dataclass
+class JointTrajectory(IdlStruct, typename=dds_type_name("trajectory_msgs/msg/JointTrajectory")):
+    """Points for the named joints; a zero `header.stamp` means "start now" to a trajectory controller."""
+
+    header: Header = field(default_factory=Header)
+    joint_names: sequence[str] = field(default_factory=list)
+    points: sequence[JointTrajectoryPoint] = field(default_factory=list)
+
+
+@dataclass
+class Vector3(IdlStruct, typename=dds_type_name("geometry_msgs/msg/Vector3")):
+    x: float64 = 0.0
+    y: float64 = 0.0
+    z: float64 = 0.0
+
+
+@dataclass
+class Quaternion(IdlStruct, typename=dds_type_name("geometry_msgs/msg/Quaternion")):
+    x: float64 = 0.0
+    y: float64 = 0.0
+    z: float64 = 0.0
+    w: float64 = 1.0
+
+
+@dataclass
+class Transform(IdlStruct, typename=dds_type_name("geometry_msgs/msg/Transform")):
+    translation: Vector3 = field(default_factory=Vector3)
+    rotation: Quaternion = field(default_factory=Quaternion)
+
+
+@dataclass
+class TransformStamped(IdlStruct, typename=dds_type_name("geometry_msgs/msg/TransformStamped")):
+    header: Header = field(default_factory=Header)
+    child_frame_id: str = ""
+    transform: Transform = field(default_factory=Transform)
+
+
+@dataclass
+class TFMessage(IdlStruct, typename=dds_type_name("tf2_msgs/msg/TFMessage")):
+    transforms: sequence[TransformStamped] = field(default_factory=list)
+
+
+#: Each message class -> its ROS 2 type name.
+ROS_TYPES: Final[dict[type[IdlStruct], str]] = {
+    Time: "builtin_interfaces/msg/Time",
+    Duration: "builtin_interfaces/msg/Duration",
+    Header: "std_msgs/msg/Header",
+    String: "std_msgs/msg/String",
+    JointState: "sensor_msgs/msg/JointState",
+    JointTrajectoryPoint: "trajectory_msgs/msg/JointTrajectoryPoint",
+    JointTrajectory: "trajectory_msgs/msg/JointTrajectory",
+    Vector3: "geometry_msgs/msg/Vector3",
+    Quaternion: "geometry_msgs/msg/Quaternion",
+    Transform: "geometry_msgs/msg/Transform",
+    TransformStamped: "geometry_msgs/msg/TransformStamped",
+    TFMessage: "tf2_msgs/msg/TFMessage",
+}
+
+
+def ros_type_name(msg_type: type[IdlStruct]) -> str:
+    """The ROS 2 name (`sensor_msgs/msg/JointState`) of one of this module's message classes."""
+    try:
+        return ROS_TYPES[msg_type]
+    except KeyError:
+        raise ValueError(f"{msg_type.__name__} is not one of app.ros2.messages' ROS 2 messages; they are: "
+                         f"{', '.join(t.__name__ for t in ROS_TYPES)}") from None
