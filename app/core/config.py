@@ -6,6 +6,7 @@ Every field can be set as `EMBODY_<NAME>` (for example `EMBODY_API_TOKEN`, `EMBO
 from __future__ import annotations
 
 import ipaddress
+import math
 import os
 from pathlib import Path
 from typing import Literal
@@ -25,6 +26,17 @@ def is_loopback(host: str) -> bool:
         return False
 
 
+def parse_bounds(text: str, what: str) -> tuple[float, ...]:
+    """'0.2' or '0.2,0.2,0.3,...': positive finite numbers (`ValueError` naming `what` otherwise)."""
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise ValueError(f"{what}: {text!r} is not numbers separated by commas") from None
+    if not all(math.isfinite(v) and v > 0 for v in values):
+        raise ValueError(f"{what}: every bound must be a positive number, got {text!r}")
+    return values
+
+
 class Settings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="EMBODY_", extra="ignore")
 
@@ -35,7 +47,8 @@ class Settings(BaseSettings):
     viser: bool = Field(True, description="start the Viser scene (the console); --no-viser: headless service")
     model: Path | None = Field(None, description="bundle to activate at start (unset: models/default.safetensors)")
     robot: str = Field("gen3", description="robot description (app.robots.description lists them)")
-    driver: str = Field("sim", description="the arm: sim (kinematic, SimGen3) or mujoco (physics, MujocoGen3); "
+    driver: str = Field("sim", description="the arm: sim (kinematic, SimGen3), mujoco (physics, MujocoGen3) or "
+                        "ros2 (a real arm behind ros2_kortex, Ros2Arm); "
                         "app.robots.factory lists the kinds")
     robot_visual: Literal["mesh", "primitive"] = Field(
         "mesh", description="how the console draws the arm: mesh (Kinova's meshes) or primitive (cylinders)")
@@ -62,6 +75,33 @@ class Settings(BaseSettings):
     singularity_stop: float = Field(30.0, ge=1.0, description="condition number the arm holds before")
     scene: Path | None = Field(None, description="workcell file (JSON, app/robots/workcell.py): loaded at start "
                                "when it exists, written atomically by PUT /api/scene; default: built-in scene")
+
+    # the real arm over ROS 2 (--driver ros2, app/robots/ros2_driver.py; `embody robot ros2` stands in for it):
+    # ros2_kortex's defaults, docs/real_arm.md
+    ros2_domain_id: int | None = Field(None, ge=0, le=232, description="ROS 2 domain (unset: ROS_DOMAIN_ID, "
+                                       "else 0)")
+    ros2_namespace: str = Field("/", description="the namespace relative topic names resolve in, as a node's "
+                                "(e.g. /arm1 for a namespaced ros2_control); absolute names ignore it")
+    ros2_command_topic: str = Field("joint_trajectory_controller/joint_trajectory", description="the trajectory "
+                                    "controller's topic (trajectory_msgs/JointTrajectory, one point per tick)")
+    ros2_state_topic: str = Field("joint_states", description="the joint state broadcaster's topic "
+                                  "(sensor_msgs/JointState)")
+    ros2_joint_prefix: str = Field("", description="what ros2_kortex's prefix:= put before joint_1..joint_7")
+    ros2_state_reliability: Literal["reliable", "best_effort"] = Field(
+        "reliable", description="the /joint_states reader's reliability (either matches the broadcaster's "
+        "reliable writer; best_effort never waits for a repair)")
+    ros2_history_depth: int = Field(1, ge=1, le=1000, description="messages kept per topic (keep last; 1: "
+                                    "ROS 2's system default under Cyclone DDS, what ros2_control uses)")
+    ros2_stale_timeout: float = Field(0.1, gt=0, le=5.0, description="s: /joint_states older than this stops "
+                                      "every command until a reset")
+    ros2_following_error: str = Field(
+        "0.25", description="rad: the largest |measured - commanded| before the e-stop latches; one value for "
+        "every joint or one per joint, comma-separated")
+    ros2_time_from_start_ticks: float = Field(2.0, ge=1.0, le=2.0, description="each point's time_from_start, "
+                                              "in ticks of the servo loop")
+    ros2_loopback: bool = Field(False, description="Cyclone DDS on 127.0.0.1 only (the shipped "
+                                "app/ros2/cyclonedds-loopback.xml) instead of CYCLONEDDS_URI's network: the "
+                                "stand-in robot on this machine")
 
     # input limits
     max_message_bytes: int = Field(4096, ge=256, description="larger operator messages are refused")
@@ -114,6 +154,11 @@ class Settings(BaseSettings):
         if not self.singularity_slowdown < self.singularity_stop:
             raise ValueError(f"singularity_slowdown ({self.singularity_slowdown}) must be below singularity_stop "
                              f"({self.singularity_stop})")
+        return self
+
+    @model_validator(mode="after")
+    def _following_error_bounds(self) -> Settings:
+        parse_bounds(self.ros2_following_error, "ros2_following_error")
         return self
 
     @model_validator(mode="after")

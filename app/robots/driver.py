@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from types import TracebackType
 from typing import Any
 
@@ -60,10 +60,29 @@ class RobotState:
                 "tool": {"xyz": list(self.tool.xyz), "quat_wxyz": list(self.tool.quat_wxyz)}}
 
 
+@dataclass(frozen=True)
+class DriverEvent:
+    """Something the driver's link did that the operator must hear of (`take_events`).
+
+    The servo loop publishes it on /ws/robot as {"type": "event", "kind": kind, "detail": detail, **extra};
+    `latch`: it also latches the e-stop with `detail` as the reason (a fault only a reset clears)."""
+
+    kind: str
+    detail: str
+    latch: bool = False
+    extra: dict[str, Any] = field(default_factory=dict)  # JSON-ready
+
+
 class RobotDriver(ABC):
-    """A robot arm. Use as a context manager: `with SimGen3() as robot: ...`."""
+    """A robot arm. Use as a context manager: `with SimGen3() as robot: ...`.
+
+    The servo loop, each tick: `take_events()`, then (when `ready()` and not e-stopped) `send_target(q)`, then
+    `read_state()`. Its e-stop calls `hold()`; its reset calls `clear()`, then soft-starts from
+    `read_state().q` only if `ready()`. A simulated arm is always ready and has no link: the defaults below."""
 
     description: RobotDescription
+    #: Hz: the servo loop's default tick rate for this driver (`--servo-rate` overrides it).
+    servo_rate_hz: float = 250.0
 
     @abstractmethod
     def connect(self) -> None:
@@ -85,6 +104,28 @@ class RobotDriver(ABC):
     def send_target(self, q: np.ndarray) -> np.ndarray:
         """Command joint positions (rad); returns what was actually sent to the arm (after the driver's own
         clipping to its hard limits). Raises `DeviceNotConnectedError` when not connected."""
+
+    def ready(self) -> bool:
+        """Whether the arm's state is known so commands may be sent (a link driver: False until its first
+        state, and while its link is stale, faulted or holding)."""
+        return self.is_connected
+
+    def link_status(self) -> dict[str, Any] | None:
+        """A link driver's health, JSON-ready, for `GET /api/health` and the console (None: no link)."""
+        return None
+
+    def take_events(self) -> list[DriverEvent]:
+        """The events since the last call, oldest first."""
+        return []
+
+    def hold(self) -> np.ndarray:
+        """The e-stop: hold the arm where it is measured; returns the held position."""
+        return self.send_target(self.read_state().q)
+
+    def clear(self) -> None:
+        """The operator's reset: clear a latched link fault so that sending may resume once the state is fresh
+        (nothing to clear without a link)."""
+        return
 
     def prepare_scene(self, scene: Scene) -> Callable[[], None]:
         """Make ready to take `scene` (the workcell) as the arm's surroundings and return what swaps it in

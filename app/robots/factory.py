@@ -4,8 +4,10 @@
     make_driver("sim", realtime=False)         # stepped by the caller (tests, data generation)
     make_driver("sim", robot="panda")          # the same simulation for another described arm
     make_driver("mujoco")                      # MujocoGen3: the Gen3 with mass, gravity, servos and contact
+    make_driver("ros2", settings=settings)     # Ros2Arm: the real arm behind ros2_kortex, over DDS
 
-A real Kinova Kortex driver is added here as another kind, behind the same `RobotDriver` interface.
+A kind takes the keywords it knows: `control_rate_hz` drives a simulation's own loop (a real arm has its own),
+`settings` (an `app.core.config.Settings`; default: read from the environment) gives `ros2` its `ros2_*` fields.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
+from app.core.config import Settings
 from app.core.errors import EmbodyError
 from app.robots.description import get_robot
 from app.robots.driver import RobotDriver
@@ -33,7 +36,15 @@ def _mujoco(robot: str, scene: Any = None, **kw: Any) -> RobotDriver:
     return MujocoGen3(get_robot(robot), scene=scene, **kw)
 
 
-DRIVERS: dict[str, Callable[..., RobotDriver]] = {"sim": _sim, "mujoco": _mujoco}
+def _ros2(robot: str, scene: Any = None, settings: Settings | None = None, control_rate_hz: float | None = None,
+          **kw: Any) -> RobotDriver:  # the real arm runs its own controller: control_rate_hz is a simulation's
+    from app.robots.ros2_driver import Ros2Arm, Ros2ArmConfig
+
+    config = Ros2ArmConfig.from_settings(settings if settings is not None else Settings())
+    return Ros2Arm(get_robot(robot), config=config, **kw)
+
+
+DRIVERS: dict[str, Callable[..., RobotDriver]] = {"sim": _sim, "mujoco": _mujoco, "ros2": _ros2}
 
 
 def driver_kinds() -> tuple[str, ...]:

@@ -119,6 +119,14 @@ class Reader(Generic[M]):
         taken = self.take()
         return taken[-1] if taken else None
 
+    def take_newest_alive(self) -> M | None:
+        """The newest message since the last take, unless its writer has gone since (what a vanished peer left
+        in the reader is not news); None when there is none."""
+        latest = self.take_latest()
+        if latest is None or latest[1].instance_state != DdsInstanceState.Alive:
+            return None
+        return latest[0]
+
     def wait(self, timeout_s: float) -> bool:
         """Block until a message (or a writer's lifecycle change) is there to take, at most `timeout_s`."""
         return self._waitset.wait(max(0, int(timeout_s * 1e9))) > 0
