@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import types
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, Literal, Union, get_args, get_origin
 
@@ -35,10 +36,14 @@ def _help(name: str, field: FieldInfo, env_prefix: str) -> str:
 
 
 def add_settings_arguments(parser: argparse.ArgumentParser, settings: type[BaseSettings], *,
-                           aliases: dict[str, list[str]] | None = None) -> None:
-    """One flag per field of `settings` (plus `aliases[field]`, other spellings of the same flag)."""
+                           aliases: dict[str, list[str]] | None = None,
+                           only: Callable[[str], bool] | None = None) -> None:
+    """One flag per field of `settings` (plus `aliases[field]`, other spellings of the same flag); `only`: the
+    fields it is given for (a command that takes a few of the settings)."""
     prefix = settings.model_config.get("env_prefix", "")
     for name, field in settings.model_fields.items():
+        if only is not None and not only(name):
+            continue
         flags = [f"--{name.replace('_', '-')}", *(aliases or {}).get(name, [])]
         kind = _plain(field.annotation)
         options: dict[str, Any] = {"dest": name, "default": None, "help": _help(name, field, prefix)}
