@@ -53,9 +53,9 @@ class JointMap:
     """The arm's joint names on the wire, and where each sits in the messages seen so far (cached by layout)."""
 
     names: tuple[str, ...]
-    _layouts: dict[tuple[str, ...], np.ndarray] = field(default_factory=dict, repr=False)
+    _layouts: dict[tuple[str, ...], tuple[int, ...]] = field(default_factory=dict, repr=False)
 
-    def indices(self, msg_names: Sequence[str]) -> np.ndarray:
+    def indices(self, msg_names: Sequence[str]) -> tuple[int, ...]:
         """The position of each of the arm's joints in `msg_names` (`BadJointState` if one is missing)."""
         key = tuple(msg_names)
         found = self._layouts.get(key)
@@ -67,7 +67,7 @@ class JointMap:
                                     f"{', '.join(key) or 'no joints'}")
             if len(where) != len(key):
                 raise BadJointState(f"a JointState names a joint twice: {', '.join(key)}")
-            found = self._layouts[key] = np.array([where[n] for n in self.names], dtype=np.intp)
+            found = self._layouts[key] = tuple(where[n] for n in self.names)
             if len(self._layouts) > 16:  # a publisher that changes its layout every message: keep a few
                 self._layouts.pop(next(iter(self._layouts)))
         return found
@@ -80,14 +80,12 @@ class JointMap:
             if len(values) not in (0, n) or (what == "position" and len(values) != n):
                 raise BadJointState(f"a JointState with {n} names has {len(values)} {what} values")
         idx = self.indices(msg_names)
-        q = np.asarray(position, dtype=float)[idx]
-        if not np.all(np.isfinite(q)):
+        q = [position[i] for i in idx]  # a few values: list work beats numpy's per-call cost
+        if not all(map(math.isfinite, q)):
             raise BadJointState(f"a JointState has non-finite positions for {self._bad(q)}")
-        dq = np.asarray(velocity, dtype=float)[idx] if len(velocity) else None
-        if dq is not None and not np.all(np.isfinite(dq)):
-            dq = np.where(np.isfinite(dq), dq, 0.0)
-        tau = np.asarray(effort, dtype=float)[idx] if len(effort) else None
-        return MeasuredJoints(q, dq, tau)
+        dq = [v if math.isfinite(v) else 0.0 for v in (velocity[i] for i in idx)] if len(velocity) else None
+        tau = np.array([effort[i] for i in idx], dtype=float) if len(effort) else None
+        return MeasuredJoints(np.array(q, dtype=float), None if dq is None else np.array(dq, dtype=float), tau)
 
-    def _bad(self, q: np.ndarray) -> str:
+    def _bad(self, q: Sequence[float]) -> str:
         return ", ".join(n for n, v in zip(self.names, q, strict=True) if not math.isfinite(v))

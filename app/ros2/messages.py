@@ -12,14 +12,22 @@ and JointTrajectoryPoint (the trajectory controller's topic), and `geometry_msgs
 Transform, TransformStamped with `tf2_msgs/TFMessage` (`/tf`). Field defaults are the messages' own (a
 Quaternion's `w` is 1).
 
-No `from __future__ import annotations` here: cyclonedds reads the field types from the live annotations.
+JointState and JointTrajectory, sent and read every tick, serialise through `app.ros2.cdr` (a few `struct`
+calls) rather than cyclonedds' field-by-field Python serialiser; anything it does not cover (another byte
+order asked for, a header-less buffer, XCDR2) goes to cyclonedds'. No `from __future__ import annotations`
+here: cyclonedds reads the field types from the live annotations.
 """
 
+
+import struct
 from dataclasses import dataclass, field
 from typing import Final
 
 from cyclonedds.idl import IdlStruct
+from cyclonedds.idl._support import Endianness
 from cyclonedds.idl.types import float64, int32, sequence, uint32
+
+from app.ros2.cdr import CdrReader, CdrWriter
 
 NS_PER_S: Final = 1_000_000_000
 
@@ -30,6 +38,34 @@ def dds_type_name(ros_name: str) -> str:
     if len(parts) != 3 or parts[1] != "msg" or not all(parts):
         raise ValueError(f"not a ROS 2 message type name (package/msg/Name): {ros_name!r}")
     return f"{parts[0]}::msg::dds_::{parts[2]}_"
+
+
+class _FastCdr(IdlStruct):
+    """A message with its own plain-CDR codec (`_write`, `_read`), used where it applies."""
+
+    def serialize(self, buffer=None, endianness=None, use_version_2=None) -> bytes:  # noqa: ANN001 - IdlStruct's
+        if buffer is None and endianness in (None, Endianness.Little) and not use_version_2:
+            w = CdrWriter()
+            self._write(w)
+            return w.getvalue()
+        return super().serialize(buffer=buffer, endianness=endianness, use_version_2=use_version_2)
+
+    @classmethod
+    def deserialize(cls, data, has_header=True, use_version_2=None):  # noqa: ANN001, ANN206 - IdlStruct's
+        if has_header and use_version_2 is None and isinstance(data, bytes | bytearray | memoryview) \
+                and bytes(data[:2]) in (b"\x00\x00", b"\x00\x01"):
+            try:
+                return cls._read(CdrReader(data))
+            except (struct.error, UnicodeDecodeError) as err:
+                raise ValueError(f"a malformed {cls.__name__}: {err}") from None
+        return super().deserialize(data, has_header=has_header, use_version_2=use_version_2)
+
+    def _write(self, w: CdrWriter) -> None:
+        raise NotImplementedError
+
+    @classmethod
+    def _read(cls, r: CdrReader):  # noqa: ANN206
+        raise NotImplementedError
 
 
 @dataclass
@@ -73,7 +109,7 @@ class String(IdlStruct, typename=dds_type_name("std_msgs/msg/String")):
 
 
 @dataclass
-class JointState(IdlStruct, typename=dds_type_name("sensor_msgs/msg/JointState")):
+class JointState(_FastCdr, typename=dds_type_name("sensor_msgs/msg/JointState")):
     """Joints by name; `position` (rad), `velocity` (rad/s) and `effort` (N m) are each empty or one per name."""
 
     header: Header = field(default_factory=Header)
@@ -81,6 +117,17 @@ class JointState(IdlStruct, typename=dds_type_name("sensor_msgs/msg/JointState")
     position: sequence[float64] = field(default_factory=list)
     velocity: sequence[float64] = field(default_factory=list)
     effort: sequence[float64] = field(default_factory=list)
+
+    def _write(self, w: CdrWriter) -> None:
+        _write_header(w, self.header)
+        w.strings(self.name)
+        w.f64s(self.position)
+        w.f64s(self.velocity)
+        w.f64s(self.effort)
+
+    @classmethod
+    def _read(cls, r: CdrReader) -> "JointState":
+        return cls(header=_read_header(r), name=r.strings(), position=r.f64s(), velocity=r.f64s(), effort=r.f64s())
 
 
 @dataclass
@@ -93,12 +140,35 @@ class JointTrajectoryPoint(IdlStruct, typename=dds_type_name("trajectory_msgs/ms
 
 
 @dataclass
-class JointTrajectory(IdlStruct, typename=dds_type_name("trajectory_msgs/msg/JointTrajectory")):
+class JointTrajectory(_FastCdr, typename=dds_type_name("trajectory_msgs/msg/JointTrajectory")):
     """Points for the named joints; a zero `header.stamp` means "start now" to a trajectory controller."""
 
     header: Header = field(default_factory=Header)
     joint_names: sequence[str] = field(default_factory=list)
     points: sequence[JointTrajectoryPoint] = field(default_factory=list)
+
+    def _write(self, w: CdrWriter) -> None:
+        _write_header(w, self.header)
+        w.strings(self.joint_names)
+        w.u32(len(self.points))
+        for p in self.points:
+            w.f64s(p.positions)
+            w.f64s(p.velocities)
+            w.f64s(p.accelerations)
+            w.f64s(p.effort)
+            w.i32(p.time_from_start.sec)
+            w.u32(p.time_from_start.nanosec)
+
+    @classmethod
+    def _read(cls, r: CdrReader) -> "JointTrajectory":
+        header, names = _read_header(r), r.strings()
+        points = []
+        for _ in range(r.u32()):
+            positions, velocities, accelerations, effort = r.f64s(), r.f64s(), r.f64s(), r.f64s()
+            points.append(JointTrajectoryPoint(positions=positions, velocities=velocities,
+                                               accelerations=accelerations, effort=effort,
+                                               time_from_start=Duration(sec=r.i32(), nanosec=r.u32())))
+        return cls(header=header, joint_names=names, points=points)
 
 
 @dataclass
@@ -132,6 +202,16 @@ class TransformStamped(IdlStruct, typename=dds_type_name("geometry_msgs/msg/Tran
 @dataclass
 class TFMessage(IdlStruct, typename=dds_type_name("tf2_msgs/msg/TFMessage")):
     transforms: sequence[TransformStamped] = field(default_factory=list)
+
+
+def _write_header(w: CdrWriter, h: Header) -> None:
+    w.i32(h.stamp.sec)
+    w.u32(h.stamp.nanosec)
+    w.string(h.frame_id)
+
+
+def _read_header(r: CdrReader) -> Header:
+    return Header(stamp=Time(sec=r.i32(), nanosec=r.u32()), frame_id=r.string())
 
 
 #: Each message class -> its ROS 2 type name.

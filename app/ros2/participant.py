@@ -101,14 +101,23 @@ class Reader(Generic[M]):
     def __init__(self, participant: DomainParticipant, reader: DataReader, topic: str) -> None:
         self._reader = reader
         self.topic = topic
+        self.malformed = 0  # batches dropped because a message in them did not deserialise
         self._condition = ReadCondition(reader, SampleState.Any | ViewState.Any | DdsInstanceState.Any)
         self._waitset = WaitSet(participant)
         self._waitset.attach(self._condition)
 
     def take(self, n: int = 64) -> list[tuple[M, SampleInfo]]:
-        """Up to `n` received messages with their sample info, oldest first (the reader forgets them)."""
+        """Up to `n` received messages with their sample info, oldest first (the reader forgets them). A batch
+        holding a message that does not deserialise is dropped whole and counted in `malformed`."""
         out = []
-        for sample in self._reader.take(N=n):
+        try:
+            samples = self._reader.take(N=n)
+        except DDSException as err:
+            raise Ros2Error(f"reading {self.topic} failed: {err}") from None
+        except Exception:  # noqa: BLE001 - what the peer sent does not parse: not this process's fault
+            self.malformed += 1
+            return out
+        for sample in samples:
             info = sample.sample_info
             if info.valid_data:  # not a lifecycle notification (a writer gone)
                 out.append((sample, info))

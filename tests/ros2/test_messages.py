@@ -108,6 +108,23 @@ def test_embody_serialises_the_bytes_rosbags_does_and_reads_rosbags_bytes(ros_na
     assert _equal(ros, EMBODY[ros_name].deserialize(STORE.serialize_cdr(ros, ros_name)))
 
 
+@pytest.mark.parametrize("ros_name", ["sensor_msgs/msg/JointState", "trajectory_msgs/msg/JointTrajectory"])
+@settings(max_examples=100, deadline=None)
+@given(data=st.data())
+def test_the_fast_codec_agrees_with_cyclonedds_own_and_reads_big_endian_too(ros_name, data):
+    ros, ours = data.draw(_pair(ros_name))
+    cls = EMBODY[ros_name]
+    assert ours.serialize() == cls.__idl__.serialize(ours)  # the struct path == cyclonedds' field-by-field one
+    assert _equal(ros, cls.deserialize(STORE.serialize_cdr(ros, ros_name, little_endian=False)))
+
+
+@pytest.mark.parametrize("cut", [2, 9, 20, 60])
+def test_a_truncated_message_is_a_clear_error(cut):
+    msg = messages.JointState(name=["joint_1", "joint_2"], position=[1.0, 2.0])
+    with pytest.raises(ValueError, match="malformed JointState|runs past|not plain CDR"):
+        messages.JointState.deserialize(msg.serialize()[:cut])
+
+
 def test_a_joint_trajectory_as_the_driver_sends_it_reads_back_in_rosbags():
     msg = messages.JointTrajectory(joint_names=[f"joint_{i}" for i in range(1, 8)], points=[
         messages.JointTrajectoryPoint(positions=[0.1 * i for i in range(7)],
