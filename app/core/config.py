@@ -95,7 +95,7 @@ class Settings(BaseSettings):
     ros2_stale_timeout: float = Field(0.1, gt=0, le=5.0, description="s: /joint_states older than this stops "
                                       "every command until a reset")
     ros2_following_error: str = Field(
-        "0.25", description="rad: the largest |measured - commanded| before the e-stop latches; one value for "
+        "0.3", description="rad: the largest |measured - commanded| before the e-stop latches; one value for "
         "every joint or one per joint, comma-separated")
     ros2_time_from_start_ticks: float = Field(2.0, ge=1.0, le=2.0, description="each point's time_from_start, "
                                               "in ticks of the servo loop")

@@ -80,7 +80,7 @@ class Ros2ArmConfig:
     state_reliability: Reliability = "reliable"
     history_depth: int = 1
     stale_timeout: float = 0.1  # s
-    following_error: tuple[float, ...] = (0.25,)  # rad: one bound for all joints, or one per joint
+    following_error: tuple[float, ...] = (0.3,)  # rad: one bound for all joints, or one per joint
     time_from_start_ticks: float = 2.0  # each point's time_from_start, in servo ticks (1-2)
     dds_config: str | None = None  # Cyclone XML or a file URI for this participant (None: CYCLONEDDS_URI)
 
@@ -363,6 +363,13 @@ class Ros2Arm(RobotDriver):
                 "following_error_bound_rad": [float(b) for b in self._bound],
                 "peers": self._link.peers() if self._link is not None else None,
             }
+
+    def state_times(self) -> tuple[int, int, int] | None:
+        """(the newest state's header stamp, the wall-clock time the driver took it (ns), states taken so far);
+        None before the first. Their difference is the state's age when the servo loop got it (clocks alike)."""
+        with self._lock:
+            s = self._state
+            return None if s is None else (s.stamp_ns, s.taken_ns, self._states)
 
     # -- internals (the lock held) --------------------------------------------------------------------------------
     def _poll(self) -> float:
