@@ -18,6 +18,7 @@ The names are resolved as a node in `namespace` resolves them (`app.ros2.names`)
 from __future__ import annotations
 
 import os
+import threading
 from collections.abc import Mapping
 from pathlib import Path
 from types import TracebackType
@@ -68,6 +69,42 @@ def domain_id(setting: int | None = None, env: Mapping[str, str] = os.environ) -
 def loopback_uri() -> str:
     """`CYCLONEDDS_URI`'s value for the shipped loopback configuration."""
     return LOOPBACK_CONFIG.resolve().as_uri()
+
+
+class _Domains:
+    """The domains this process made with a configuration of its own: Cyclone takes one per domain id and
+    process, so participants with the same configuration share it (counted) and another configuration is refused."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._held: dict[int, tuple[str, Domain, int]] = {}
+
+    def take(self, domain: int, config: str) -> None:
+        with self._lock:
+            held = self._held.get(domain)
+            if held is not None:
+                if held[0] != config:
+                    raise Ros2Error(f"DDS domain {domain} already runs with another configuration in this process")
+                self._held[domain] = (config, held[1], held[2] + 1)
+                return
+            try:
+                made = Domain(domain, config)
+            except DDSException as err:
+                raise Ros2Error(f"DDS domain {domain} cannot take the configuration given ({err}); is a "
+                                "participant without it already on this domain in this process?") from None
+            self._held[domain] = (config, made, 1)
+
+    def give_back(self, domain: int) -> None:
+        with self._lock:
+            config, made, count = self._held[domain]
+            if count > 1:
+                self._held[domain] = (config, made, count - 1)
+            else:
+                del self._held[domain]
+                _delete(made)
+
+
+_DOMAINS = _Domains()
 
 
 def _delete(entity: Entity | None) -> None:
@@ -157,12 +194,14 @@ class Participant:
         """Join `domain`; `config` is Cyclone XML or a file URI for this domain (None: `CYCLONEDDS_URI`)."""
         self.domain_id = domain_id(domain)
         self.namespace = names.namespace(namespace)
-        self._domain: Domain | None = None
+        self._config = config
+        if config is not None:
+            _DOMAINS.take(self.domain_id, config)
         try:
-            if config is not None:
-                self._domain = Domain(self.domain_id, config)
             self._dp = DomainParticipant(self.domain_id)
         except DDSException as err:
+            if config is not None:
+                _DOMAINS.give_back(self.domain_id)
             raise Ros2Error(f"joining DDS domain {self.domain_id} failed ({err}); check CYCLONEDDS_URI or the "
                             "configuration given") from None
         self._topics: dict[str, Topic] = {}
@@ -211,7 +250,8 @@ class Participant:
         for t in self._topics.values():
             _delete(t)
         _delete(self._dp)
-        _delete(self._domain)
+        if self._config is not None:
+            _DOMAINS.give_back(self.domain_id)
         self._readers.clear()
         self._writers.clear()
         self._topics.clear()

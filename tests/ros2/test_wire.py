@@ -11,6 +11,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import time
@@ -147,3 +148,33 @@ def test_a_topic_keeps_one_type_per_participant():
             assert "already a std_msgs/msg/String topic" in str(err)
         else:
             raise AssertionError("a second type on one topic was accepted")
+
+
+def test_a_configuration_given_overrides_cyclonedds_uri_and_is_shared_within_a_process():
+    """`--ros2-loopback` hands the shipped config to the participant itself: with CYCLONEDDS_URI naming an
+    interface that does not exist (so a participant on it cannot be made), the given config still works, and two
+    participants of one process share it."""
+    script = (
+        "from app.ros2.participant import Participant, Ros2Error, loopback_uri\n"
+        f"d = {DOMAIN}\n"
+        "try:\n"
+        "    Participant(d)\n"
+        "    print('env config used')\n"
+        "except Ros2Error:\n"
+        "    print('env config refused')\n"
+        "a = Participant(d, config=loopback_uri())\n"
+        "b = Participant(d, config=loopback_uri())\n"
+        "try:\n"
+        "    Participant(d, config='<CycloneDDS/>')\n"
+        "except Ros2Error as err:\n"
+        "    print('other config:', err)\n"
+        "a.close(); b.close()\n"
+        "print('shared: ok')\n")
+    bad = ('<CycloneDDS><Domain><General><Interfaces><NetworkInterface name="nonexistent0"/></Interfaces>'
+           '</General></Domain></CycloneDDS>')
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120,
+                         env={**os.environ, "CYCLONEDDS_URI": bad})
+    lines = out.stdout.splitlines()
+    assert lines[0] == "env config refused"
+    assert lines[1] == f"other config: DDS domain {DOMAIN} already runs with another configuration in this process"
+    assert lines[2] == "shared: ok"
