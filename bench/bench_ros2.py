@@ -8,7 +8,8 @@ DDS on the loopback interface only (the shipped config), a domain and namespace 
 - tick -> receipt: from the tick's start (before `send_target`) to the stand-in taking the message off its
   reader (it waits on the reader, so it takes it as it arrives); both wall clocks are this machine's. Also the
   part of it after the write (the DDS writer's source timestamp to arrival) and the cost of `send_target`.
-- lost: commands sent minus commands the stand-in received (its reader keeps 10, so none is overwritten).
+- lost: commands sent minus commands the stand-in received (its reader keeps 1000, so a stall of up to a
+  second overwrites none).
 - state age: for each new /joint_states the driver takes at a tick, the wall time it took it minus the
   message's header stamp (the stand-in stamps it as it publishes). It includes the wait for the next tick.
 

@@ -45,11 +45,12 @@ from app.robots.simulated import SimulatedArm
 from app.ros2 import names
 from app.ros2.messages import Header, JointState, JointTrajectory, String, Time
 from app.ros2.participant import Participant, domain_id
-from app.ros2.qos import DEFAULT, LATCHED, SYSTEM_DEFAULT
+from app.ros2.qos import LATCHED, SYSTEM_DEFAULT, QosProfile
 
 ROBOT_DESCRIPTION_TOPIC: Final = "robot_description"
 MIN_STATE_RATE_HZ: Final = 100.0
 MAX_STATE_RATE_HZ: Final = 1000.0
+COMMAND_QOS: Final = QosProfile("reliable", 1000)
 
 
 @dataclass(frozen=True)
@@ -153,8 +154,9 @@ class Ros2StandIn:
     def run(self, stop: threading.Event, on_ready: Callable[[], None] | None = None) -> None:
         c = self.config
         with Participant(domain_id(c.domain_id), namespace=c.namespace, config=c.dds_config) as p:
-            # keep 10: every message is taken and counted (each still replaces the last, as the controller's)
-            commands = p.reader(c.command_topic, JointTrajectory, DEFAULT)
+            # keep 1000 (a second at 1 kHz): a busy machine's stall loses none, so each is counted; taken in
+            # order, each still replaces the last, as the controller's
+            commands = p.reader(c.command_topic, JointTrajectory, COMMAND_QOS)
             states = p.writer(c.state_topic, JointState, SYSTEM_DEFAULT)
             p.writer(ROBOT_DESCRIPTION_TOPIC, String, LATCHED).write(
                 String(data=self.arm.description.urdf_path.read_text()))
