@@ -111,11 +111,8 @@ def run(quick: bool = False) -> str:
         proc = _stand_in(namespace, receipts_file)
         try:
             arm.connect()
-            end = time.monotonic() + 60
-            while not arm.ready():
-                if time.monotonic() > end:
-                    raise RuntimeError("no /joint_states from the stand-in in 60 s")
-                time.sleep(0.002)
+            if not arm.wait_ready(60.0):
+                raise RuntimeError("no /joint_states from the stand-in in 60 s")
             q0 = arm.read_state().q
             results: dict[float, list[dict]] = {r: [] for r in RATES_HZ}
             order = []

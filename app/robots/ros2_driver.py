@@ -243,6 +243,16 @@ class Ros2Arm(RobotDriver):
             now = self._poll()
             return self._can_send(now)
 
+    def wait_ready(self, timeout_s: float, poll_s: float = 0.002) -> bool:
+        """Call the link every `poll_s` until `ready()` or `timeout_s` has passed (for a caller without a servo
+        loop of its own: a script, a test); whether it is ready."""
+        end = time.monotonic() + timeout_s
+        while not self.ready():
+            if time.monotonic() >= end:
+                return False
+            time.sleep(poll_s)
+        return True
+
     def read_state(self) -> RobotState:
         """The latest measured state (t: when the driver took it, its monotonic clock); the last one known while
         the link is stale. `LinkNotReadyError` before the first `/joint_states`."""

@@ -443,3 +443,10 @@ def test_whatever_happens_nothing_is_sent_unless_the_state_is_fresh_unlatched_an
         assert len(link.sent) - before <= 1
         fresh = received_at is not None and clock.t - received_at <= 0.1
         assert arm.ready() == (measured is not None and fresh and not latched)
+
+
+def test_wait_ready_calls_the_link_until_a_state_of_known_age_is_there():
+    arm, link, _ = _arm()
+    assert not arm.wait_ready(0.02)
+    link.publish(HOME)
+    assert arm.wait_ready(1.0)

@@ -130,10 +130,7 @@ class StandIn:
 def _connected(**config) -> Ros2Arm:
     arm = Ros2Arm(GEN3, config=Ros2ArmConfig(namespace=NAMESPACE, **config))
     arm.connect()
-    end = time.monotonic() + START_TIMEOUT
-    while not arm.ready():
-        assert time.monotonic() < end, "the stand-in's /joint_states never came"
-        time.sleep(0.004)
+    assert arm.wait_ready(START_TIMEOUT), "the stand-in's /joint_states never came"
     return arm
 
 
