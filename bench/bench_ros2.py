@@ -35,7 +35,8 @@ from pathlib import Path
 import numpy as np
 
 from app.robots.description import get_robot
-from app.robots.ros2_driver import Ros2Arm, Ros2ArmConfig
+from app.robots.ros2_driver import Ros2Arm
+from app.robots.ros2_link import Ros2ArmConfig
 from app.ros2.participant import MAX_DOMAIN_ID, loopback_uri
 
 RATES_HZ = (250.0, 1000.0)

@@ -38,7 +38,8 @@ def _mujoco(robot: str, scene: Any = None, **kw: Any) -> RobotDriver:
 
 def _ros2(robot: str, scene: Any = None, settings: Settings | None = None, control_rate_hz: float | None = None,
           **kw: Any) -> RobotDriver:  # the real arm runs its own controller: control_rate_hz is a simulation's
-    from app.robots.ros2_driver import Ros2Arm, Ros2ArmConfig
+    from app.robots.ros2_driver import Ros2Arm
+    from app.robots.ros2_link import Ros2ArmConfig
 
     config = Ros2ArmConfig.from_settings(settings if settings is not None else Settings())
     return Ros2Arm(get_robot(robot), config=config, **kw)

@@ -37,22 +37,21 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Final, Protocol
+from typing import Any, Final
 
 import numpy as np
 
-from app.core.config import Settings, parse_bounds
 from app.core.errors import DeviceNotConnectedError
 from app.robots.description import RobotDescription, get_robot
 from app.robots.driver import DriverEvent, RobotDriver, RobotState
 from app.robots.fast_kinematics import ToolPoseKernel
 from app.robots.kinematics import Kinematics
 from app.robots.ros2_joints import BadJointState, JointMap, unwrap
+from app.robots.ros2_link import DdsLink, Ros2ArmConfig, Ros2Link
 from app.robots.simulated import tool_pose
 from app.ros2 import names
 from app.ros2.messages import Duration, Header, JointState, JointTrajectory, JointTrajectoryPoint
-from app.ros2.participant import Participant, Ros2Error, domain_id, loopback_uri
-from app.ros2.qos import QosProfile, Reliability
+from app.ros2.participant import Ros2Error, domain_id
 
 #: The events this driver emits (`DriverEvent.kind`).
 LINK_UP: Final = "driver_link_up"  # the first /joint_states: ready
@@ -66,81 +65,6 @@ EVENT_KINDS: Final = (LINK_UP, STALE, STATE_BACK, FOLLOWING_ERROR, LINK_ERROR, B
 
 class LinkNotReadyError(DeviceNotConnectedError):
     """No `/joint_states` has arrived yet: the arm's state is unknown, so nothing can be read, sent or held."""
-
-
-@dataclass(frozen=True)
-class Ros2ArmConfig:
-    """Where the arm is on the ROS 2 graph and the link's safety bounds (`Settings.ros2_*`)."""
-
-    domain_id: int | None = None  # None: ROS_DOMAIN_ID, else 0
-    namespace: str = "/"
-    command_topic: str = "joint_trajectory_controller/joint_trajectory"
-    state_topic: str = "joint_states"
-    joint_prefix: str = ""  # ros2_kortex's prefix:= before joint_1..joint_7
-    state_reliability: Reliability = "reliable"
-    history_depth: int = 1
-    stale_timeout: float = 0.1  # s
-    following_error: tuple[float, ...] = (0.3,)  # rad: one bound for all joints, or one per joint
-    time_from_start_ticks: float = 2.0  # each point's time_from_start, in servo ticks (1-2)
-    dds_config: str | None = None  # Cyclone XML or a file URI for this participant (None: CYCLONEDDS_URI)
-
-    @classmethod
-    def from_settings(cls, s: Settings) -> Ros2ArmConfig:
-        return cls(domain_id=s.ros2_domain_id, namespace=s.ros2_namespace, command_topic=s.ros2_command_topic,
-                   state_topic=s.ros2_state_topic, joint_prefix=s.ros2_joint_prefix,
-                   state_reliability=s.ros2_state_reliability, history_depth=s.ros2_history_depth,
-                   stale_timeout=s.ros2_stale_timeout,
-                   following_error=parse_bounds(s.ros2_following_error, "ros2_following_error"),
-                   time_from_start_ticks=s.ros2_time_from_start_ticks,
-                   dds_config=loopback_uri() if s.ros2_loopback else None)
-
-
-class Ros2Link(Protocol):
-    """The two topics of the arm (DDS in `DdsLink`; a test may hand in its own)."""
-
-    state_topic: str  # fully qualified
-    command_topic: str
-
-    def take_state(self) -> JointState | None:
-        """The newest JointState since the last call, or None (never blocks)."""
-
-    def send(self, msg: JointTrajectory) -> None:
-        """Publish one trajectory (`Ros2Error` when refused)."""
-
-    def peers(self) -> dict[str, int]:
-        """{"state_publishers": n, "command_subscribers": n} matched now."""
-
-    def close(self) -> None: ...
-
-
-class DdsLink:
-    """The arm's topics on a Cyclone DDS participant of its own."""
-
-    def __init__(self, config: Ros2ArmConfig) -> None:
-        self._p = Participant(domain_id(config.domain_id), namespace=config.namespace, config=config.dds_config)
-        try:
-            self._states = self._p.reader(config.state_topic, JointState,
-                                          QosProfile(config.state_reliability, config.history_depth))
-            # reliable: ROS 2's reliable and best-effort subscriptions both match it
-            self._commands = self._p.writer(config.command_topic, JointTrajectory,
-                                            QosProfile("reliable", config.history_depth))
-        except BaseException:
-            self._p.close()
-            raise
-        self.state_topic = self._states.topic
-        self.command_topic = self._commands.topic
-
-    def take_state(self) -> JointState | None:
-        return self._states.take_newest_alive()
-
-    def send(self, msg: JointTrajectory) -> None:
-        self._commands.write(msg)
-
-    def peers(self) -> dict[str, int]:
-        return {"state_publishers": self._states.matched(), "command_subscribers": self._commands.matched()}
-
-    def close(self) -> None:
-        self._p.close()
 
 
 @dataclass(frozen=True)

@@ -39,8 +39,8 @@ import numpy as np
 from app.core.config import Settings
 from app.core.settings_args import overrides
 from app.robots.description import RobotDescription
-from app.robots.ros2_driver import Ros2ArmConfig
 from app.robots.ros2_joints import unwrap, wrap_pi
+from app.robots.ros2_link import Ros2ArmConfig
 from app.robots.simulated import SimulatedArm
 from app.ros2 import names
 from app.ros2.messages import Header, JointState, JointTrajectory, String, Time

@@ -1,8 +1,8 @@
 """Plain CDR (XCDR1) written and read with `struct`: the fast path for the messages sent and read every tick.
 
-cyclonedds' Python serialiser walks a message field by field in Python, about 100-200 us for a JointState or a
-one-point JointTrajectory; the servo loop sends one and reads one every tick, and the stand-in does both at
-1 kHz. `CdrWriter` and `CdrReader` do the same layout in a few `struct` calls: a 4-byte encapsulation header
+cyclonedds' Python serialiser walks a message field by field in Python, a cost that counts when the servo
+loop sends one message and reads one every tick and the stand-in does both at 1 kHz. `CdrWriter` and
+`CdrReader` do the same layout in a few `struct` calls: a 4-byte encapsulation header
 (CDR_LE, or CDR_BE to read), then each field aligned to its size (8 at most) from the end of that header;
 a string is its length with the NUL, its UTF-8 bytes and the NUL; a sequence is its length, then its elements.
 `app.ros2.messages` uses them for JointState and JointTrajectory, and cyclonedds' own serialiser for anything

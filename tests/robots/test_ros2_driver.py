@@ -25,9 +25,9 @@ from app.robots.ros2_driver import (
     STATE_BACK,
     LinkNotReadyError,
     Ros2Arm,
-    Ros2ArmConfig,
 )
 from app.robots.ros2_joints import wrap_pi
+from app.robots.ros2_link import Ros2ArmConfig
 from app.ros2.messages import Header, JointState, JointTrajectory, Time
 from app.ros2.names import Ros2NameError
 

@@ -24,7 +24,8 @@ import numpy as np
 import pytest
 
 from app.robots.description import get_robot
-from app.robots.ros2_driver import LINK_UP, STALE, STATE_BACK, Ros2Arm, Ros2ArmConfig
+from app.robots.ros2_driver import LINK_UP, STALE, STATE_BACK, Ros2Arm
+from app.robots.ros2_link import Ros2ArmConfig
 from app.robots.ros2_standin import TrajectoryFollower
 from app.ros2.messages import Duration, Header, JointTrajectory, JointTrajectoryPoint, String, Time
 from app.ros2.participant import Participant
