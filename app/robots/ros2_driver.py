@@ -10,8 +10,9 @@ What goes over the wire (ros2_kortex's defaults; every name a setting, `Ros2ArmC
   against the last command (`app.robots.ros2_joints`): the commands stay continuous, no 2 pi jump is sent.
 
 The link's safety, each latched until the operator's reset (`clear`) and said in an event (`take_events`):
-- nothing is sent before the first `/joint_states` (`ready()` is False; `read_state` raises
-  `LinkNotReadyError`), so the servo loop's soft start begins at the measured pose;
+- nothing is sent before the first `/joint_states` (`ready()` is False until one of known age has arrived;
+  `read_state` raises `LinkNotReadyError` until any has), so the servo loop's soft start begins at the measured
+  pose;
 - a state older than the stale timeout (100 ms) stops every command and emits `driver_stale` (latch): the
   controller then holds the last point it got, at most two ticks of motion ahead. A peer that vanishes (the
   robot's PC rebooted) goes stale the same way; when its states come back (`driver_state_back`) nothing is sent
