@@ -212,7 +212,7 @@ def test_serve_with_an_unknown_driver_says_so_in_one_line():
     proc = subprocess.run([sys.executable, "-m", "app.cli", "serve", "--driver", "bullet", "--no-viser"],
                           capture_output=True, text=True, timeout=180)
     assert proc.returncode == 2
-    assert proc.stderr.strip().splitlines() == ["embody serve: unknown driver kind 'bullet'; kinds: sim, mujoco"]
+    assert proc.stderr.strip().splitlines() == ["embody serve: unknown driver kind 'bullet'; kinds: sim, mujoco, ros2"]
 
 
 def test_quat_from_rpy_matches_pinocchio(rng):

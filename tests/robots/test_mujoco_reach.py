@@ -32,4 +32,4 @@ def test_reach_with_an_unknown_driver_says_so_in_one_line():
     proc = subprocess.run([sys.executable, "-m", "app.cli", "experiment", "reach", "--driver", "bullet"],
                           capture_output=True, text=True, timeout=180)
     assert proc.returncode == 2
-    assert proc.stderr.strip().splitlines() == ["embody experiment reach: unknown driver 'bullet'; kinds: sim, mujoco"]
+    assert proc.stderr.strip().splitlines() == ["embody experiment reach: unknown driver 'bullet'; kinds: sim, mujoco, ros2"]
