@@ -26,6 +26,7 @@ import argparse
 import json
 import math
 import signal
+import sys
 import threading
 import time
 from collections import Counter
@@ -35,9 +36,10 @@ from pathlib import Path
 from typing import Final
 
 import numpy as np
+from pydantic import ValidationError
 
 from app.core.config import Settings
-from app.core.settings_args import overrides
+from app.core.settings_args import overrides, validation_message
 from app.robots.description import RobotDescription
 from app.robots.ros2_joints import unwrap, wrap_pi
 from app.robots.ros2_link import Ros2ArmConfig
@@ -220,7 +222,11 @@ def make_arm(physics: str, control_rate_hz: float) -> SimulatedArm:
 
 
 def cli_main(args: argparse.Namespace) -> int:
-    settings = Settings(**overrides(args, Settings))
+    try:
+        settings = Settings(**overrides(args, Settings))
+    except ValidationError as exc:
+        print(f"embody robot ros2: {validation_message(exc)}", file=sys.stderr)
+        return 2
     config = Ros2ArmConfig.from_settings(settings)
     stand_in = Ros2StandIn(make_arm(args.physics, args.control_rate_hz), config,
                            update_rate_hz=args.update_rate_hz, state_rate_hz=args.state_rate_hz,

@@ -240,6 +240,8 @@ def test_stand_in_mistakes_are_one_line_and_exit_2():
                          timeout=START_TIMEOUT)
     assert out.returncode == 2
     assert out.stderr.strip().count("\n") == 0 and "'__'" in out.stderr
-    out = subprocess.run([sys.executable, "-m", "app.cli", "robot", "ros2", "--state-rate-hz", "5000"],
-                         capture_output=True, text=True, timeout=START_TIMEOUT)
-    assert out.returncode == 2 and "outside 100-1000 Hz" in out.stderr
+    for args, fragment in ((["--state-rate-hz", "5000"], "outside 100-1000 Hz"),
+                           (["--ros2-domain-id", "300"], "--ros2-domain-id: Input should be less than or equal to 232")):
+        out = subprocess.run([sys.executable, "-m", "app.cli", "robot", "ros2", *args], capture_output=True,
+                             text=True, timeout=START_TIMEOUT)
+        assert out.returncode == 2 and out.stderr.strip().count("\n") == 0 and fragment in out.stderr
