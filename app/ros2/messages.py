@@ -23,8 +23,7 @@ import struct
 from dataclasses import dataclass, field
 from typing import Final
 
-from cyclonedds.idl import IdlStruct
-from cyclonedds.idl._support import Endianness
+from cyclonedds.idl import Endianness, IdlStruct
 from cyclonedds.idl.types import float64, int32, sequence, uint32
 
 from app.ros2.cdr import CdrReader, CdrWriter
