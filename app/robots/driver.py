@@ -62,13 +62,15 @@ class RobotState:
 
 @dataclass(frozen=True)
 class DriverEvent:
-    """Something the driver noticed on its own (a link's stale state, a following error): the servo loop
-    publishes it as the event `kind`; `latch` makes it latch the e-stop with that reason."""
+    """Something the driver's link did that the operator must hear of (`take_events`).
+
+    The servo loop publishes it on /ws/robot as {"type": "event", "kind": kind, "detail": detail, **extra};
+    `latch`: it also latches the e-stop with `detail` as the reason (a fault only a reset clears)."""
 
     kind: str
     detail: str
     latch: bool = False
-    extra: dict[str, Any] = field(default_factory=dict)
+    extra: dict[str, Any] = field(default_factory=dict)  # JSON-ready
 
 
 class RobotDriver(ABC):

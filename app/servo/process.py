@@ -88,11 +88,13 @@ def _wait_start(ch: Channel) -> Start:
 def build(start: Start, offload: Any = None) -> ServoLoop:
     """The driver (not yet connected) and the loop around it, as `Start` says."""
     settings = start.settings
-    kw: dict[str, Any] = {"control_rate_hz": settings.control_rate_hz}
+    kw: dict[str, Any] = {"control_rate_hz": settings.control_rate_hz, "settings": settings}
     if start.initial_q is not None:
         kw["initial_q"] = np.array(start.initial_q)
     driver = make_driver(settings.driver, robot=settings.robot, scene=start.scene, **kw)
-    rate = settings.servo_rate or driver.servo_rate_hz
+    if settings.servo_rate:  # the driver's own rate unless the operator set one (a link's time_from_start follows)
+        driver.servo_rate_hz = settings.servo_rate
+    rate = driver.servo_rate_hz
     return ServoLoop(settings, driver, start.scene, rate, model=start.model, estopped=start.estopped,
                      estop_reason=start.estop_reason, offload=offload)
 
@@ -100,13 +102,15 @@ def build(start: Start, offload: Any = None) -> ServoLoop:
 def _warm(loop: ServoLoop) -> None:
     """The first call of each compiled kernel the tick makes, before the loop is raised (loading a kernel's
     machine code from numba's cache happens on that call)."""
-    state = loop.driver.read_state()
-    loop.tool.pose(state.q)
+    q = np.array(loop.description.home, dtype=float)
+    if loop.driver.ready():  # (a link driver may have no state yet)
+        q = loop.driver.read_state().q
+    loop.tool.pose(q)
     if loop.model is not None:
         loop.model.pipeline(np.zeros(12))
         loop.model.pipeline.out_of_range(np.zeros(12))
     if loop.collision is not None:
-        loop.collision.distances(state.q)
+        loop.collision.distances(q)
 
 
 def run(ch: Channel, start: Start) -> None:
