@@ -77,6 +77,19 @@ def servo_text(servo: Any) -> str:
     return f"<br/>servo loop at {priority['policy']} priority ({priority['detail'] or 'real-time refused'})"
 
 
+def link_text(link: dict[str, Any] | None) -> str:
+    """The status line's word on a real arm's link (the ros2 driver's `link_status`): nothing without a link."""
+    if not link:
+        return ""
+    state = ("**stale**" if link.get("stale") else "holding" if link.get("holding") else
+             "connected" if link.get("connected") else "**not connected**")
+    age = link.get("state_age_ms")
+    worst = link.get("following_error_max_rad")
+    return (f"<br/>arm link {state}" + (f", state {age:.0f} ms old" if age is not None else "")
+            + (f", largest following error {worst:.3f} rad" if worst is not None else "")
+            + (f"<br/>{link['fault']}" if link.get("fault") else ""))
+
+
 def better(metrics: dict[str, Any] | None) -> tuple[bool, str]:
     """Whether a retrained bundle beats its parent on the held-out pairs (joint MAE), and why."""
     retrain = (metrics or {}).get("retrain") or {}
@@ -298,7 +311,7 @@ class PanelActions:
         st = PanelState()
         run_state = "E-STOP LATCHED" if arm.estopped else ("holding" if arm.holding else "running")
         st.status_md = (f"**{run_state}** - mode *{s.mode}* - model `{active.id if active else 'none'}`"
-                        + range_text(s.live.snapshot.out_of_range) + servo_text(s.servo))
+                        + range_text(s.live.snapshot.out_of_range) + servo_text(s.servo) + link_text(arm.link))
         src = s.live.source
         err = f"<br/>last error: {src.last_error}" if src.last_error else ""
         st.source_md = (f"{'connected' if src.connected else '**not connected**'}"

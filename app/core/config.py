@@ -97,9 +97,9 @@ class Settings(BaseSettings):
     ros2_stale_timeout: float = Field(0.1, gt=0, le=5.0, description="s: /joint_states older than this stops "
                                       "every command until a reset")
     ros2_following_error: str = Field(
-        "0.3", description="rad: the largest |measured - commanded| before the e-stop latches; one value for "
+        "0.5", description="rad: the largest |measured - commanded| before the e-stop latches; one value for "
         "every joint or one per joint, comma-separated")
-    ros2_time_from_start_ticks: float = Field(2.0, ge=1.0, le=2.0, description="each point's time_from_start, "
+    ros2_time_from_start_ticks: float = Field(1.0, ge=1.0, le=2.0, description="each point's time_from_start, "
                                               "in ticks of the servo loop")
     ros2_loopback: bool = Field(False, description="Cyclone DDS on 127.0.0.1 only (the shipped "
                                 "app/ros2/cyclonedds-loopback.xml) instead of CYCLONEDDS_URI's network: the "

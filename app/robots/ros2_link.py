@@ -29,8 +29,8 @@ class Ros2ArmConfig:
     state_reliability: Reliability = "reliable"
     history_depth: int = 1
     stale_timeout: float = 0.1  # s
-    following_error: tuple[float, ...] = (0.3,)  # rad: one bound for all joints, or one per joint
-    time_from_start_ticks: float = 2.0  # each point's time_from_start, in servo ticks (1-2)
+    following_error: tuple[float, ...] = (0.5,)  # rad: one bound for all joints, or one per joint
+    time_from_start_ticks: float = 1.0  # each point's time_from_start, in servo ticks (1-2)
     dds_config: str | None = None  # Cyclone XML or a file URI for this participant (None: CYCLONEDDS_URI)
 
     @classmethod

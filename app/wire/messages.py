@@ -288,7 +288,8 @@ TARGET_KEYS: Final = tuple(TargetMessage.model_fields)
 
 EVENT_KINDS = ("estop", "reset", "watchdog_hold", "model_switch", "operator", "training", "recording", "source",
                "collision_slowdown", "collision_stop", "singularity_slowdown", "singularity_stop", "scene",
-               "servo_down", "servo_up")
+               "servo_down", "servo_up", "driver_link_up", "driver_stale", "driver_state_back", "driver_following_error",
+               "driver_link_error", "driver_bad_state")
 
 
 def event(kind: str, detail: str | None = None, **extra: Any) -> dict[str, Any]:

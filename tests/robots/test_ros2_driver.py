@@ -331,7 +331,7 @@ def test_link_status_reports_what_the_health_route_shows():
     assert status["state_age_ms"] == pytest.approx(4.0)
     assert status["states_received"] == 1 and status["commands_sent"] == 1
     assert status["following_error_rad"] == pytest.approx(0.02) and status["following_error_joint"] == "joint_4"
-    assert status["following_error_bound_rad"] == [0.3] * 7
+    assert status["following_error_bound_rad"] == [0.5] * 7
     assert status["peers"] == {"state_publishers": 1, "command_subscribers": 1}
     clock.t += 0.2
     status = arm.link_status()

@@ -139,3 +139,11 @@ def test_the_openapi_document_carries_every_message(tmp_path):
     for ref in _refs(schemas):
         assert ref.removeprefix("#/components/schemas/") in schemas
     assert "/api/health" in spec["paths"]
+
+
+def test_every_event_kind_the_servo_loop_and_the_drivers_emit_is_named_in_the_wire():
+    from app.robots.ros2_driver import EVENT_KINDS as DRIVER_EVENTS
+    from app.wire.messages import EVENT_KINDS
+
+    assert set(DRIVER_EVENTS) <= set(EVENT_KINDS)
+    assert {"servo_down", "servo_up", "estop", "reset", "watchdog_hold"} <= set(EVENT_KINDS)
