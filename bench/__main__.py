@@ -4,7 +4,7 @@ Each benchmark is a module `bench/bench_<name>.py` with `run(quick: bool) -> str
 median and p99, compared side by side in the same run) and returns a Markdown section. Its section is also kept
 in `bench/results/<name>.md`, so one benchmark can be rerun alone: `python -m bench --only dataset`. A rerun
 replaces that file; what a person writes about a measurement that must outlive reruns (a probe's figures, a
-cause found) goes in `bench/results/<name>.notes.md`, which the bench never writes and RESULTS.md shows after
+cause found) goes in `bench/results/<name>.notes.md`, which the bench never writes and RESULTS.md links after
 the section. RESULTS.md itself is generated: edit the files under bench/results/, never it.
 
     python -m bench            # everything (about 40 minutes: the soak alone runs 30)
@@ -68,13 +68,19 @@ def discover() -> list[str]:
 
 
 def results_text() -> str:
-    """RESULTS.md from each benchmark's section and its notes (`<name>.md`, then `<name>.notes.md`)."""
-    files = [RESULTS / f"{name}{kind}.md" for name in discover() for kind in ("", ".notes")]
-    body = "\n\n".join(p.read_text().strip() for p in files if p.exists())
+    """RESULTS.md: each benchmark's latest section (`<name>.md`), and a link to its notes (`<name>.notes.md`:
+    the investigations behind it, which stay there)."""
+    parts = []
+    for name in discover():
+        section, notes = RESULTS / f"{name}.md", RESULTS / f"{name}.notes.md"
+        if section.exists():
+            parts.append(section.read_text().strip()
+                         + (f"\n\nNotes: [results/{notes.name}](results/{notes.name})." if notes.exists() else ""))
     return ("# Benchmark results\n\n"
             "Written by `python -m bench` (each section: `python -m bench --only NAME`). Every figure below was "
             "measured by the command its section names, on the machine it names; comparisons were run side by side "
-            "in the same run.\n\n" + body + "\n")
+            "in the same run. One section per benchmark, its latest kept run; what was investigated on the way is "
+            "in the notes each section links.\n\n" + "\n\n".join(parts) + "\n")
 
 
 def write_results() -> None:

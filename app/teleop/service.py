@@ -62,6 +62,7 @@ from app.wire.messages import event
 log = logging.getLogger("embody.service")
 
 SERVO_DOWN = "the servo loop is not running (it is being restarted): the robot holds"
+NOT_READY = "the arm's state is not known yet (no fresh state from its driver): nothing is sent to it"
 
 
 def _frame_record(seq: int, t: float | None, angles_deg: list[float], recv_t: float) -> dict[str, Any]:
@@ -220,6 +221,8 @@ class TeleopService:
             return "no model is active: activate one (POST /api/models/{id}/activate); the robot holds"
         elif not self.servo.send_frame(seq, t, angles_deg, recv_ns):
             return SERVO_DOWN
+        elif not self.arm.ready:  # taken, but nothing moves until the driver knows the arm's state
+            return NOT_READY
         if self.taps.active:
             self.taps.publish("/operator/frame", _frame_record(seq, t, angles_deg, now))
         return None
@@ -313,4 +316,4 @@ def _on_loop(loop: asyncio.AbstractEventLoop) -> bool:
         return False
 
 
-__all__ = ["SERVO_DOWN", "CommandFailed", "ServoDown", "TeleopService"]
+__all__ = ["NOT_READY", "SERVO_DOWN", "CommandFailed", "ServoDown", "TeleopService"]
