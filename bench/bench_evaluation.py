@@ -16,7 +16,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def run(quick: bool = False) -> str:
     import torch
 
-    from app.learning.evaluate import evaluate
+    from app.learning.evaluation.run import evaluate
     from app.learning.sweeps import sweep_table
 
     torch.set_num_threads(1)

@@ -2,7 +2,7 @@
 
     python -m bench --only training
 
-VAE: the default fast schedule (app.learning.train.VAETraining) on data/robot_trajectories.safetensors with one
+VAE: the default fast schedule (app.learning.training.vae.VAETraining) on data/robot_trajectories.safetensors with one
 torch thread (BENCH_THREADS=2 for two: on this shared 2-core machine a second thread waits for a busy core and
 ran 5x slower than one); reported: per-joint test MAE (deg, both window steps and the command step 0) and the time at
 which the validation error first met the target (mean <= 1.0 deg, worst joint <= 2.0 deg). Mapper: the default
@@ -24,7 +24,7 @@ def _vae_section(quick: bool) -> tuple[str, object]:
     from dataclasses import replace
 
     from app.learning.robot_dataset import load_robot_dataset
-    from app.learning.train import VAETraining, train_vae
+    from app.learning.training.vae import VAETraining, train_vae
 
     threads = int(os.environ.get("BENCH_THREADS", "1"))
     torch.set_num_threads(threads)
@@ -77,7 +77,7 @@ def _by(info: dict) -> str:
 def _mapper_section(vae: object, quick: bool) -> str:
     from app.learning.mapper import MapperConfig
     from app.learning.operator_dataset import build_operator_dataset, default_path, load_operator_dataset
-    from app.learning.train import METHODS, MapperTraining, as_pairs, train_mapper
+    from app.learning.training.mapper import METHODS, MapperTraining, as_pairs, train_mapper
 
     torch.set_num_threads(1)
     path = default_path(1)

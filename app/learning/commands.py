@@ -58,7 +58,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         p.add_argument("--dataset", default=None, help="robot dataset (vae) or operator pairs (mapper, baseline)")
         p.add_argument("--bundle", default=None, help="bundle to start from / add to")
         p.add_argument("--no-anneal", action="store_true", help="vae: constant beta instead of the cyclical schedule")
-        p.set_defaults(func=_lazy("app.learning.train:cli_main"))
+        p.set_defaults(func=_lazy("app.learning.training.cli:cli_main"))
 
     evaluate = subparsers.add_parser("evaluate", help="write the Markdown evaluation report with figures")
     evaluate.add_argument("--bundle", default=None, help="default: models/default.safetensors")
@@ -75,4 +75,4 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                           help="also report the figures against demonstration minutes (default 2 5 10 20 40)")
     evaluate.add_argument("--no-build", action="store_true",
                           help="exit with the command to run instead of building a missing robot dataset")
-    evaluate.set_defaults(func=_lazy("app.learning.evaluate:cli_main"))
+    evaluate.set_defaults(func=_lazy("app.learning.evaluation.cli:cli_main"))

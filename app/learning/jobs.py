@@ -7,7 +7,7 @@ that load torch are imported inside the functions that use them (tests/learning/
 
 A job is a `TrainingSpec` (its kinds, `TRAINING_KINDS`, checked there and nowhere else).
 
-Both kinds keep the base bundle's mapper method (`app.learning.train.method_of` its metadata: the loss with its
+Both kinds keep the base bundle's mapper method (`app.learning.training.mapper.method_of` its metadata: the loss with its
 terms through the decoder, the dropout, the schedule) and record it in the new bundle, so a retrain or a
 calibration fine-tune optimises what the shipped mapper was trained for and a child's child still knows it.
 "mapper": the base VAE is kept; the base mapper is fine-tuned (Adam 3e-4) on the pairs with the method's loss,
@@ -87,7 +87,7 @@ def _file_hash(path: Path) -> str:
 def load_operator_pairs(path: Path) -> Any:
     """Operator pairs file -> PairArrays (angles, windows, split), via the operator dataset's own loader."""
     from app.learning.operator_dataset import load_operator_dataset
-    from app.learning.train import as_pairs
+    from app.learning.training.mapper import as_pairs
 
     ds = load_operator_dataset(path)
     p = as_pairs(ds)
@@ -111,7 +111,7 @@ def _gather_pairs(spec: TrainingSpec) -> tuple[Any, dict[str, Any]]:
     """All training pairs with a split (0 train, 1 held out) and the hashes of where they came from."""
     from app.core.paths import data_dir
     from app.learning.pairs import load_pairs_from_recordings
-    from app.learning.train import PairArrays
+    from app.learning.training.mapper import PairArrays
 
     seed = spec.seed
     angles, windows, split, hashes = [], [], [], {}
@@ -162,7 +162,8 @@ def _evaluate(vae: Any, mapper: Any, pairs: Any) -> dict[str, float]:
     import torch
 
     from app.learning.features import human_features
-    from app.learning.train import encode_means, pipeline_joint_mae_deg
+    from app.learning.training.mapper import pipeline_joint_mae_deg
+    from app.learning.vae import encode_means
 
     held = pairs.split == 1
     a, w = pairs.angles[held], pairs.windows[held]
@@ -181,16 +182,15 @@ def run_training_job(spec: TrainingSpec | dict[str, Any], report: Report, should
 
     from app.learning.bundle import load_bundle, new_bundle, save_bundle
     from app.learning.mapper import MapperConfig, baseline_config
-    from app.learning.train import (
-        Cancelled,
+    from app.learning.training.loop import Cancelled, brief
+    from app.learning.training.mapper import (
         MapperTraining,
-        brief,
         method_of,
         train_baseline,
         train_mapper,
-        train_vae,
         trained_ranges,
     )
+    from app.learning.training.vae import train_vae
 
     spec = TrainingSpec.model_validate(spec)
     started_wall, started_cpu = time.perf_counter(), time.process_time()

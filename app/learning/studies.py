@@ -39,7 +39,14 @@ from app.learning.mapper import MapperConfig, baseline_config
 from app.learning.measures import pipeline_errors
 from app.learning.operator_dataset import build_operator_dataset
 from app.learning.sweeps import N_POSES, Pipeline, correspondence_sweeps
-from app.learning.train import METHODS, PairArrays, as_pairs, train_baseline, train_mapper, trained_ranges
+from app.learning.training.mapper import (
+    METHODS,
+    PairArrays,
+    as_pairs,
+    train_baseline,
+    train_mapper,
+    trained_ranges,
+)
 from app.operator.actions import ACTIONS, MULTI_SEED, get_action, random_actions
 from app.robots.description import get_robot
 from app.robots.kinematics import Kinematics
@@ -52,7 +59,7 @@ DEMO_POOL_SEED: Final = 4242  # random demonstration actions of the data-efficie
 DEMO_FIRST_ID: Final = 3000
 #: Training pairs the default method ships with (profile 1, the 86 actions' training split and the 48 extra ones).
 SHIPPED_TRAIN_PAIRS: Final = 22_637
-#: Optimiser steps of every data-efficiency run: the default method's schedule (train.METHODS["default"]: its
+#: Optimiser steps of every data-efficiency run: the default method's schedule (training.mapper.METHODS["default"]: its
 #: epochs at its batch) over the pairs it ships with.
 DEMO_STEPS: Final = METHODS["default"].training.epochs * -(-SHIPPED_TRAIN_PAIRS // METHODS["default"].training.batch)
 NOVEL_ACTIONS: Final = 20
@@ -167,7 +174,7 @@ def seed_spread(train: Trainer, seeds: Sequence[int], data: StudyData, *, sweep_
 
 # -- trainers -------------------------------------------------------------------------------------------------
 def current_method(vae: Any, *, steps: int | None = None, baseline: bool = True, method: str = "default") -> Trainer:
-    """A named method of `app.learning.train.METHODS` (default: the shipped one): its mapper and direct baseline
+    """A named method of `app.learning.training.mapper.METHODS` (default: the shipped one): its mapper and direct baseline
     (dropout, loss, schedule, or `steps` optimiser steps) over the fixed `vae`, with the pairs' input ranges;
     pipelines "VAE pipeline" and "baseline" (FastPipeline; `baseline=False`: the VAE pipeline alone)."""
     m = METHODS[method]

@@ -1,6 +1,6 @@
 """The robot's forward kinematics in torch: joint angles -> tool pose, differentiable, batched.
 
-A training loss can then be stated where the robot is judged, at the tool (`app.learning.train`'s tool term),
+A training loss can then be stated where the robot is judged, at the tool (`app.learning.training.losses`' tool term),
 with gradients through the decoded joints. The chain is the one `app.robots.fast_kinematics.pack_chain` reads out
 of the Pinocchio model (each joint's placement in its parent's frame and its axis, then the tool frame's
 placement), so this computes Pinocchio's tool pose (tests hold it to 1e-6 m and rad against `Kinematics`): per

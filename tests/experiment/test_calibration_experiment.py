@@ -14,7 +14,7 @@ from app.experiment.calibration import MAX_DEMONSTRATION_S, report, run_calibrat
 from app.learning.bundle import load_bundle
 from app.learning.operator_dataset import build_operator_dataset, split_actions
 from app.learning.studies import person_heldout
-from app.learning.train import method_of
+from app.learning.training.mapper import method_of
 from app.operator.actions import action_trajectory, get_action
 from app.teleop.calibration import CALIBRATION_MORE, calibration_actions
 from tests.live import require_default_bundle

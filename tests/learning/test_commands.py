@@ -10,8 +10,8 @@ import pytest
 import torch
 
 from app.cli import main
-from app.learning import evaluate as evaluate_module
 from app.learning.bundle import load_bundle
+from app.learning.evaluation import cli as evaluate_module
 from app.learning.robot_dataset import load_robot_dataset
 
 

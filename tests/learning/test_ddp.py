@@ -18,7 +18,8 @@ sys.path.insert(0, {root!r})
 import torch
 torch.set_num_threads(1)
 from safetensors.torch import save_file
-from app.learning.train import VAETraining, distributed, train_vae
+from app.learning.training.loop import distributed
+from app.learning.training.vae import VAETraining, train_vae
 from tests.learning.synthetic import robot_windows
 
 windows, split, _ = robot_windows(2000, seed=1)

@@ -9,8 +9,11 @@ import pytest
 import torch
 
 from app.learning.bundle import new_bundle, save_bundle
-from app.learning.evaluate import Target, comparison_vae, evaluate, interpolation_study, wrapped_deg
+from app.learning.evaluation.latent import comparison_vae, interpolation_study
+from app.learning.evaluation.run import evaluate
+from app.learning.evaluation.targets import Target
 from app.learning.mapper import DirectBaseline, LatentMapper, MapperConfig
+from app.learning.measures import wrapped_deg
 from app.learning.operator_dataset import split_actions
 from app.learning.robot_dataset import generate_robot_dataset, load_robot_dataset, save_robot_dataset
 from app.learning.vae import GRUVAE, VAEConfig

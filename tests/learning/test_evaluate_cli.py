@@ -13,7 +13,7 @@ import pytest
 from app.core.errors import DatasetError
 from app.core.paths import ROOT, models_dir
 from app.learning import robot_dataset
-from app.learning.evaluate import robot_dataset_for_cli
+from app.learning.evaluation.cli import robot_dataset_for_cli
 
 
 def run_cli(tmp_path: Path, *args: str, data: Path | None = None) -> subprocess.CompletedProcess:

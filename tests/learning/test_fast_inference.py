@@ -38,7 +38,8 @@ def untrained():
 def bundle():
     """Briefly trained VAE, mapper and baseline: decoded (cos, sin) pairs near the unit circle, as in use
     (an untrained baseline can output vectors of length 0.02, where float32 atan2 itself is off by 5e-5)."""
-    from app.learning.train import MapperTraining, VAETraining, train_baseline, train_mapper, train_vae
+    from app.learning.training.mapper import MapperTraining, train_baseline, train_mapper
+    from app.learning.training.vae import VAETraining, train_vae
 
     torch.manual_seed(2)
     p = operator_pairs(3000, seed=4)

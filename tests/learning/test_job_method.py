@@ -10,20 +10,13 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from app.learning import train as train_module
 from app.learning.bundle import load_bundle, new_bundle, save_bundle
 from app.learning.jobs import run_training_job
 from app.learning.mapper import MapperConfig
-from app.learning.train import (
-    METHODS,
-    PAPER_LOSS,
-    MapperLoss,
-    MapperTraining,
-    VAETraining,
-    method_of,
-    train_mapper,
-    train_vae,
-)
+from app.learning.training import mapper as mapper_training
+from app.learning.training.losses import PAPER_LOSS, MapperLoss
+from app.learning.training.mapper import METHODS, MapperTraining, method_of, train_mapper
+from app.learning.training.vae import VAETraining, train_vae
 from tests.learning.synthetic import operator_pairs
 
 torch.set_num_threads(1)
@@ -59,9 +52,9 @@ def _bundle(models, tmp_path: Path, training: dict) -> Path:
 
 
 def _spy_on_the_loss(monkeypatch) -> list[tuple[MapperLoss, int, float, float]]:
-    """Wrap train._mapper_loss: per loss evaluation (its MapperLoss, target columns, total, latent MAE part)."""
+    """Wrap the mapper trainer's `mapper_loss`: per loss evaluation (its MapperLoss, target columns, total, latent MAE part)."""
     calls: list[tuple[MapperLoss, int, float, float]] = []
-    real = train_module._mapper_loss
+    real = mapper_training.mapper_loss
 
     def spy(vae, loss, robot):
         targets_of, fn = real(vae, loss, robot)
@@ -72,7 +65,7 @@ def _spy_on_the_loss(monkeypatch) -> list[tuple[MapperLoss, int, float, float]]:
             return total
         return targets_of, wrapped
 
-    monkeypatch.setattr(train_module, "_mapper_loss", spy)
+    monkeypatch.setattr(mapper_training, "mapper_loss", spy)
     return calls
 
 

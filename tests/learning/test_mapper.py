@@ -9,16 +9,15 @@ from torch import nn
 
 from app.learning.features import human_features
 from app.learning.mapper import DirectBaseline, LatentMapper, MapperConfig
-from app.learning.train import (
+from app.learning.training.mapper import (
     MapperTraining,
-    VAETraining,
     as_pairs,
-    encode_means,
     pipeline_joint_mae_deg,
     train_baseline,
     train_mapper,
-    train_vae,
 )
+from app.learning.training.vae import VAETraining, train_vae
+from app.learning.vae import encode_means
 from tests.learning.synthetic import operator_pairs
 
 torch.set_num_threads(1)

@@ -8,16 +8,9 @@ import torch
 
 from app.learning.features import human_features
 from app.learning.mapper import MapperConfig
-from app.learning.train import (
-    SPIN_ANGLES,
-    MapperLoss,
-    MapperTraining,
-    VAETraining,
-    _mapper_loss,
-    null_space_spin,
-    train_mapper,
-    train_vae,
-)
+from app.learning.training.losses import SPIN_ANGLES, MapperLoss, mapper_loss, null_space_spin
+from app.learning.training.mapper import MapperTraining, train_mapper
+from app.learning.training.vae import VAETraining, train_vae
 from app.learning.vae import GRUVAE, VAEConfig, features_to_angles
 from app.operator.angles import ANGLE_NAMES
 from app.robots.description import get_robot
@@ -32,7 +25,7 @@ def test_the_approach_term_is_the_distance_of_the_tool_approach_axes():
     torch.manual_seed(3)
     vae = GRUVAE(VAEConfig()).eval()
     p = operator_pairs(48, seed=5)
-    targets_of, fn = _mapper_loss(vae, MapperLoss(latent=0.0, approach=1.0), "gen3")
+    targets_of, fn = mapper_loss(vae, MapperLoss(latent=0.0, approach=1.0), "gen3")
     y = torch.from_numpy(targets_of(p["windows"]))
     z = torch.randn(48, 10, generator=torch.Generator().manual_seed(2))
     with torch.no_grad():

@@ -12,17 +12,10 @@ import torch
 from app.learning.bundle import load_bundle_bytes, new_bundle, save_bundle, to_bytes
 from app.learning.dataset_io import content_hash, fingerprint
 from app.learning.operator_dataset import build_operator_dataset
-from app.learning.train import (
-    METHODS,
-    PAPER_LOSS,
-    MapperLoss,
-    MapperTraining,
-    VAETraining,
-    _given_vae,
-    _mapper_loss,
-    train_mapper,
-    train_vae,
-)
+from app.learning.training.cli import _given_vae
+from app.learning.training.losses import PAPER_LOSS, MapperLoss, mapper_loss
+from app.learning.training.mapper import METHODS, MapperTraining, train_mapper
+from app.learning.training.vae import VAETraining, train_vae
 from app.learning.vae import features_to_angles
 from app.operator.actions import (
     ACTION_SETS,
@@ -61,7 +54,7 @@ def test_the_paper_configuration_is_the_papers():
 def test_the_tool_term_is_the_forward_kinematics_distance_of_the_decoded_command(vae, kin):
     """Independent oracle: Pinocchio's tool positions of the decoded and the true step 0."""
     p = operator_pairs(64, seed=8)
-    targets_of, fn = _mapper_loss(vae, MapperLoss(latent=0.0, tool=1.0), "gen3")
+    targets_of, fn = mapper_loss(vae, MapperLoss(latent=0.0, tool=1.0), "gen3")
     y = torch.from_numpy(targets_of(p["windows"]))
     z = y[:, :10] + 0.3 * torch.randn(64, 10, generator=torch.Generator().manual_seed(1))
     with torch.no_grad():
@@ -70,7 +63,7 @@ def test_the_tool_term_is_the_forward_kinematics_distance_of_the_decoded_command
     q = features_to_angles(torch.from_numpy(p["windows"][:, 0])).double().numpy()
     dist = [np.linalg.norm(kin.tool_position(a) - kin.tool_position(b)) for a, b in zip(q_hat, q, strict=True)]
     assert got == pytest.approx(10.0 * np.mean(dist), rel=1e-4)  # units of 10 cm
-    joint_fn = _mapper_loss(vae, MapperLoss(latent=0.0, joint=1.0), "gen3")[1]
+    joint_fn = mapper_loss(vae, MapperLoss(latent=0.0, joint=1.0), "gen3")[1]
     err = np.abs(np.angle(np.exp(1j * (q_hat - q))))
     with torch.no_grad():
         assert float(joint_fn(z, y)) == pytest.approx(err.mean(), rel=1e-4)
@@ -85,7 +78,7 @@ def test_training_through_the_decoder_leaves_the_vae_untouched_and_lowers_the_to
     assert all(torch.equal(before[k], v) for k, v in vae.state_dict().items())
     assert info["loss"]["tool"] == 1.0
     plain, _ = train_mapper(p, vae, seed=0, steps=300, training=t, progress=False)
-    targets_of, tool_fn = _mapper_loss(vae, MapperLoss(latent=0.0, tool=1.0), "gen3")
+    targets_of, tool_fn = mapper_loss(vae, MapperLoss(latent=0.0, tool=1.0), "gen3")
     val = p["split"] == 1
     x = torch.from_numpy(np.concatenate([np.cos(np.deg2rad(p["angles"][val])),
                                          np.sin(np.deg2rad(p["angles"][val]))], 1).astype(np.float32))

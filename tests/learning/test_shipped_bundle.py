@@ -5,7 +5,7 @@ bundle cannot silently lose it), and, for a bundle whose figures were measured a
 figures (so the report's and docs/learning.md's table is what the code measures). A retrained shipped bundle
 is skipped by the second check (visibly) until its entry is added to RECORDED from:
 
-    python -c "from app.learning.bundle import load_bundle; from app.learning.evaluate import bundle_sweeps; \
+    python -c "from app.learning.bundle import load_bundle; from app.learning.evaluation.mapping import bundle_sweeps; \
 [print(r.to_markdown()) for r in bundle_sweeps(load_bundle('models/default.safetensors')).values()]"
 """
 
@@ -15,7 +15,7 @@ import pytest
 
 from app.core.paths import models_dir
 from app.learning.bundle import load_bundle
-from app.learning.evaluate import bundle_sweeps
+from app.learning.evaluation.mapping import bundle_sweeps
 
 SEED, N_POSES = 0, 200
 

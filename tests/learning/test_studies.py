@@ -23,7 +23,7 @@ from app.learning.studies import (
     spread_table,
 )
 from app.learning.sweeps import nominal_pipeline
-from app.learning.train import as_pairs
+from app.learning.training.mapper import as_pairs
 from app.learning.vae import GRUVAE, VAEConfig
 from app.operator.actions import ACTIONS
 from app.operator.model import human_to_robot

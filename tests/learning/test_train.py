@@ -15,7 +15,9 @@ import torch
 from app.core.errors import FormatError
 from app.learning.bundle import load_bundle, new_bundle, save_bundle
 from app.learning.pairs import load_pairs_from_recordings, write_demo_pairs
-from app.learning.train import Cancelled, MapperTraining, VAETraining, train_baseline, train_mapper, train_vae
+from app.learning.training.loop import Cancelled
+from app.learning.training.mapper import MapperTraining, train_baseline, train_mapper
+from app.learning.training.vae import VAETraining, train_vae
 from tests.learning.synthetic import operator_pairs
 
 torch.set_num_threads(1)
@@ -171,7 +173,7 @@ def _args(**kw) -> argparse.Namespace:
 def test_cli_trains_a_vae_then_a_mapper_and_a_baseline_into_bundles(tmp_path, monkeypatch, capsys):
     from app.learning.operator_dataset import OperatorDataset, save_operator_dataset
     from app.learning.robot_dataset import generate_robot_dataset, save_robot_dataset
-    from app.learning.train import cli_main
+    from app.learning.training.cli import cli_main
 
     monkeypatch.setenv("EMBODY_DATA_DIR", str(tmp_path / "data"))
     monkeypatch.setenv("EMBODY_MODELS_DIR", str(tmp_path / "models"))
@@ -213,12 +215,12 @@ def base_pairs_dir(tmp_path_factory) -> Path:
 @pytest.mark.parametrize("fraction", [None, 0.5])
 def test_recording_fraction_is_the_share_of_recorded_pairs_in_the_batches_the_loss_sees(
         base_bundle, recording, base_pairs_dir, tmp_path, monkeypatch, fraction):
-    from app.learning import train as train_module
     from app.learning.jobs import _holdout, run_training_job
+    from app.learning.training import mapper as mapper_training
 
     monkeypatch.setenv("EMBODY_DATA_DIR", str(base_pairs_dir))
     seen: list[torch.Tensor] = []
-    optimise = train_module._optimise
+    optimise = mapper_training.optimise
 
     def spy(model, *, loss_fn, **kw):
         def recorded(net, idx, step):
@@ -226,7 +228,7 @@ def test_recording_fraction_is_the_share_of_recorded_pairs_in_the_batches_the_lo
             return loss_fn(net, idx, step)
         return optimise(model, loss_fn=recorded, **kw)
 
-    monkeypatch.setattr(train_module, "_optimise", spy)
+    monkeypatch.setattr(mapper_training, "optimise", spy)
     spec = {"kind": "mapper", "base_bundle": str(base_bundle), "recordings": [str(recording)], "steps": 60,
             "recording_fraction": fraction, "lr": fraction and 1e-3, "out_dir": str(tmp_path / "out")}
     child = load_bundle(run_training_job(spec, lambda r: None, lambda: False))

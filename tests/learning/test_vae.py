@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from app.learning.annealing import Constant, CyclicalSigmoid
-from app.learning.train import VAETraining, train_vae, vae_joint_mae_deg
+from app.learning.training.vae import VAETraining, train_vae, vae_joint_mae_deg
 from app.learning.vae import GRUVAE, VAEConfig, angular_error, features_to_angles, kl_per_dim
 from tests.learning.synthetic import robot_windows
 
