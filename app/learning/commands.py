@@ -73,6 +73,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                           help="also report the spread of the mapping's figures over these bundles")
     evaluate.add_argument("--data-efficiency", nargs="*", type=float, default=None, metavar="MINUTES",
                           help="also report the figures against demonstration minutes (default 2 5 10 20 40)")
+    evaluate.add_argument("--reach-targets", type=int, default=500,
+                          help="held-out configurations of the reachability section (0: none)")
+    evaluate.add_argument("--reach-wide", type=int, default=500,
+                          help="configurations of the reachability section's wider set (0: none)")
     evaluate.add_argument("--no-build", action="store_true",
                           help="exit with the command to run instead of building a missing robot dataset")
     evaluate.set_defaults(func=_lazy("app.learning.evaluation.cli:cli_main"))

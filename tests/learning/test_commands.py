@@ -53,14 +53,14 @@ def test_dataset_robot_then_train_default_then_evaluate_through_the_cli(tmp_path
     def small(bundle_path, out_dir, **kwargs):
         seen.update(kwargs, bundle_path=bundle_path, out_dir=out_dir)
         kwargs.update(robot_dataset=ds, compare_vae={}, profiles=(1,), actions=_few_actions(), novel=2,
-                      sweep_poses=0, progress=False)
+                      sweep_poses=0, reach_wide=0, reach_starts=2, reach_steps=20, progress=False)
         return real(bundle_path, out_dir, **kwargs)
 
     monkeypatch.setattr(evaluate_module, "evaluate", small)
     report_dir = tmp_path / "eval"
-    assert main(["evaluate", "--out", str(report_dir), "--trials", "20", "--seed", "2"]) == 0
+    assert main(["evaluate", "--out", str(report_dir), "--trials", "20", "--seed", "2", "--reach-targets", "3"]) == 0
     out = capsys.readouterr().out
-    assert seen["bundle_path"] == bundle_path and seen["trials"] == 20 and seen["seed"] == 2
+    assert seen["bundle_path"] == bundle_path and seen["trials"] == 20 and seen["seed"] == 2 and seen["reach_targets"] == 3
     assert f"wrote {report_dir / 'report.md'}" in out
     metrics = json.loads((report_dir / "metrics.json").read_text())
     for target in metrics["targets"]:

@@ -51,7 +51,7 @@ def few_actions() -> list:
 def test_a_small_run_writes_the_report_and_figures_with_its_numbers(robot_ds, bundle_path, tmp_path):
     out = tmp_path / "eval"
     m = evaluate(bundle_path, out, trials=40, seed=0, robot_dataset=robot_ds, compare_vae={"no annealing, untrained": (GRUVAE(VAEConfig()), False)},
-                 profiles=(1, 2), actions=few_actions(), novel=2, sweep_poses=8, progress=False)
+                 profiles=(1, 2), actions=few_actions(), novel=2, sweep_poses=8, reach_targets=0, progress=False)
     report = (out / "report.md").read_text()
     for name in ("vae_reconstruction.png", "latent_correlation.png", "interpolation.png", "end_to_end.png",
                  "novel_comparison.png"):
@@ -121,6 +121,8 @@ def test_interpolation_study_measures_smoothness_and_correlation():
 def test_targets_state_pass_or_miss_and_by_how_much():
     assert Target("x", 0.8, 1.0, "deg").row().endswith("PASS (0.20 deg under) |")
     assert Target("x", 2.5, 2.0, "cm").row().endswith("MISS (0.50 cm over) |")
+    assert Target("x", 96.0, 95.0, "%", at_least=True).row().endswith(">= 95 % | 96.00 % | PASS (1.00 % over) |")
+    assert Target("x", 90.0, 95.0, "%", at_least=True).row().endswith("MISS (5.00 % under) |")
     assert wrapped_deg(np.deg2rad(179.0), np.deg2rad(-179.0)) == pytest.approx(2.0)
 
 
@@ -139,10 +141,10 @@ def test_the_studies_add_their_sections(robot_ds, bundle_path, tmp_path):
     m = evaluate(bundle_path, out, trials=10, seed=0, robot_dataset=robot_ds,
                  compare_vae={"untrained": (GRUVAE(VAEConfig()), False)}, profiles=(1,), actions=few_actions(),
                  novel=1, sweep_poses=4, seeds=2, seed_steps=10, bundles=[bundle_path, bundle_path], demo_minutes=(0.05, 0.1),
-                 demo_steps=10, progress=False)
+                 demo_steps=10, reach_targets=0, progress=False)
     report = (out / "report.md").read_text()
-    assert "## 8. Spread over 2 training seeds of the mapper and baseline" in report
-    assert "## 8. Spread over 2 bundles" in report and "## 9. Data efficiency" in report
+    assert "## 9. Spread over 2 training seeds of the mapper and baseline" in report
+    assert "## 9. Spread over 2 bundles" in report and "## 10. Data efficiency" in report
     assert (out / "data_efficiency.png").stat().st_size > 5000 and "(data_efficiency.png)" in report
     seeds, bundles = m["spread"]
     lo, hi = seeds["aggregate"]["VAE pipeline"]["heldout_tool_median"][1:]
@@ -152,3 +154,27 @@ def test_the_studies_add_their_sections(robot_ds, bundle_path, tmp_path):
     assert [r["minutes"] for r in m["data_efficiency"]["rows"]] == [0.05, 0.1]
     saved = json.loads((out / "metrics.json").read_text())
     assert len(saved["spread"][0]["runs_figures"]) == 2
+
+
+def test_the_reachability_section_reports_what_the_search_measured(robot_ds, bundle_path, tmp_path):
+    out = tmp_path / "eval"
+    m = evaluate(bundle_path, out, trials=10, seed=0, robot_dataset=robot_ds,
+                 compare_vae={"untrained": (GRUVAE(VAEConfig()), False)}, profiles=(1,), actions=few_actions(),
+                 novel=0, sweep_poses=0, reach_targets=5, reach_wide=3, reach_starts=2, reach_steps=20,
+                 bundles=[bundle_path], progress=False)
+    report = (out / "report.md").read_text()
+    rc = m["reachability"]
+    assert "## 8. Reachability" in report and (out / "reachability.png").stat().st_size > 5000
+    assert set(rc["pipelines"]) == {"VAE pipeline", "baseline"} and rc["targets"] == 5 and rc["wide_targets"] == 3
+    for label, r in rc["pipelines"].items():
+        assert f"| {label} | 5 | {100 * r['reached_axis']:.1f} % | {100 * r['reached_pose']:.1f} % |" in report
+        assert len(r["axis_cm"]) == 5 and r["reached_pose"] <= r["reached_axis"] + 1e-9
+        assert sum(row["targets"] for row in r["breakdown"]["|J6|"]) == 5
+    # the bundle given twice (itself and in --bundles) is measured alike on the same targets
+    assert rc["bundles"][0]["VAE pipeline"]["reached_axis"] == rc["pipelines"]["VAE pipeline"]["reached_axis"]
+    target = next(t for t in m["targets"] if "reachability" in t["name"])
+    assert target["limit"] == 95.0 and target["at_least"]
+    assert target["measured"] == pytest.approx(100 * rc["pipelines"]["VAE pipeline"]["reached_axis"])
+    assert ">= 95 %" in report
+    saved = json.loads((out / "metrics.json").read_text())
+    assert saved["reachability"]["pipelines"]["baseline"]["targets"] == 5

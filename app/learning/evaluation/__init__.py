@@ -18,9 +18,14 @@ What it measures (each section of report.md says how, on what data, with which s
 7. Correspondence sweeps (app.learning.sweeps) of the VAE pipeline and the baseline: does each mapped operator
    angle move its paired robot joint most, monotonically, without null-space wrist spin, inside the operator's
    comfortable ranges and at or beyond their edges; with issue 11's targets.
-8. On request (app.learning.studies): the mapping's figures (sections 4-7 in brief) with mean and range over
+8. Reachability (app.learning.reachability): the share of held-out configurations whose tool pose some
+   operator angles inside the bundle's input ranges reach (1 cm and a tool-axis cosine of 0.97, or 1 cm and
+   10 deg of the full orientation), for both pipelines, where it fails, and the same over a wider set of the
+   Gen3's own configurations.
+9. On request (app.learning.studies): the mapping's figures (sections 4-7 in brief) with mean and range over
    training seeds of the mapper and baseline (`--seeds N`, over the bundle's VAE) or over given bundles
-   (`--bundles a b c`), and 9. as a function of demonstration time (`--data-efficiency [MINUTES ...]`).
+   (`--bundles a b c`, their reachability in section 8 too), and 10. as a function of demonstration time
+   (`--data-efficiency [MINUTES ...]`).
 
 The targets are stated with PASS/MISS and the margin. The two comparison VAEs are trained the first time and
 cached.
@@ -28,6 +33,6 @@ cached.
     embody evaluate                                   # models/default.safetensors -> reports/evaluation/
     embody evaluate --bundle models/x.safetensors --out /tmp/eval --trials 2000
 
-Modules: `run` (`evaluate`: the sections in order), `latent` (1-3), `mapping` (4-7), `spread` (8-9),
-`targets`, `figures`, `report` (report.md), `cli`.
+Modules: `run` (`evaluate`: the sections in order), `latent` (1-3), `mapping` (4-7), `reach` (8),
+`spread` (9-10), `targets`, `figures`, `report` (report.md), `cli`.
 """

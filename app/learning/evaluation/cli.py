@@ -12,7 +12,7 @@ import torch
 from app.core.errors import DatasetError, EmbodyError
 from app.core.paths import models_dir
 from app.learning.bundle import load_bundle
-from app.learning.evaluation.run import evaluate
+from app.learning.evaluation.run import REACH_TARGETS, evaluate
 from app.learning.robot_dataset import (
     default_path,
     generate_robot_dataset,
@@ -58,14 +58,16 @@ def cli_main(args: argparse.Namespace) -> int:
         robot_ds = robot_dataset_for_cli(build=not getattr(args, "no_build", False))
         m = evaluate(bundle, args.out, trials=args.trials, seed=args.seed, robot_dataset=robot_ds, command=command,
                      sweep_poses=getattr(args, "sweep_poses", N_POSES), seeds=getattr(args, "seeds", 0),
-                     bundles=bundles, demo_minutes=(tuple(minutes) or DEMO_MINUTES) if minutes is not None else ())
+                     bundles=bundles, demo_minutes=(tuple(minutes) or DEMO_MINUTES) if minutes is not None else (),
+                     reach_targets=getattr(args, "reach_targets", REACH_TARGETS),
+                     reach_wide=getattr(args, "reach_wide", REACH_TARGETS))
     except (EmbodyError, ValueError, OSError) as exc:
         print(f"embody evaluate: {exc}", file=sys.stderr)
         return 2
     print(f"wrote {Path(args.out) / 'report.md'} ({len(m['figures'])} figures) in {m['seconds']:.0f} s")
     for t in m["targets"]:
         print(f"  {'PASS' if t['passed'] else 'MISS'}  {t['name']}: {t['measured']:.2f} {t['unit']} "
-              f"(limit {t['limit']:g})")
+              f"({'at least' if t.get('at_least') else 'limit'} {t['limit']:g})")
     for label, rep in (m.get("sweeps") or {}).get("reports", {}).items():
         checks = rep.checks()
         print(f"  {'PASS' if rep.passed else 'MISS'}  correspondence sweeps, {label}: "

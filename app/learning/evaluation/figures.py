@@ -26,6 +26,8 @@ def figures(out: Path, m: dict[str, Any], studies: dict[str, dict[str, Any]], no
              interpolation_figure(out, next(iter(studies.values()))), end_to_end_figure(out, m["end_to_end"])]
     if novel_paths:
         names.append(novel_figure(out, novel_paths))
+    if (m.get("reachability") or {}).get("pipelines"):
+        names.append(reachability_figure(out, m["reachability"]))
     return names
 
 
@@ -117,3 +119,39 @@ def novel_figure(out: Path, paths: dict[str, np.ndarray]) -> str:
     plt.close(fig)
     return "novel_comparison.png"
 
+
+def reachability_figure(out: Path, rc: dict[str, Any]) -> str:
+    """Section 8: the distributions of the best position error and axis angle over the held-out targets, and
+    the wider set's shares by the approach axis' elevation."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
+    colors = {"VAE pipeline": "tab:green", "baseline": "tab:blue"}
+    for label, r in rc["pipelines"].items():
+        for ax, key in ((axes[0], "axis_cm"), (axes[1], "axis_deg")):
+            v = np.sort(np.maximum(np.asarray(r[key], float), 1e-4))
+            ax.plot(v, np.arange(1, len(v) + 1) / len(v), color=colors.get(label), label=label)
+    axes[0].axvline(rc["position_cm"], color="tab:red", ls="--", lw=1)
+    axes[1].axvline(np.degrees(np.arccos(rc["cosine"])), color="tab:red", ls="--", lw=1)
+    for ax, xlabel in ((axes[0], "best position error (cm)"), (axes[1], "its tool-axis angle (deg)")):
+        ax.set_xscale("log")
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel("share of held-out targets")
+        ax.legend(fontsize=8)
+    wide = rc.get("wide") or {}
+    if wide:
+        labels = list(wide)
+        bins = [row["bin"] for row in wide[labels[0]]["breakdown"]["approach elevation"]]
+        x = np.arange(len(bins))
+        for k, label in enumerate(labels):
+            shares = [100 * row["reached_axis"] for row in wide[label]["breakdown"]["approach elevation"]]
+            axes[2].bar(x + (k - 0.5) * 0.38, shares, 0.38, label=label, color=colors.get(label))
+        axes[2].set_xticks(x, bins, fontsize=7)
+        axes[2].set_xlabel("approach axis elevation (deg)")
+        axes[2].set_ylabel("wider set reached (1 cm, cosine) %")
+        axes[2].legend(fontsize=8)
+    else:
+        axes[2].set_axis_off()
+    fig.tight_layout()
+    fig.savefig(out / "reachability.png", dpi=110)
+    plt.close(fig)
+    return "reachability.png"

@@ -33,7 +33,8 @@ def _e2e_row(label: str, r: dict[str, Any]) -> str:
 def report(m: dict[str, Any], targets: list[Target], figures: list[str]) -> str:
     """The whole report.md: the header with the targets, then each section the metrics hold."""
     parts = (_header(m, targets), _reconstruction(m), _interpolation(m), _correlation(m), _latent_mae(m),
-             _end_to_end(m), _novel(m), _sweeps(m), _spread(m), _efficiency(m), _figure_list(figures))
+             _end_to_end(m), _novel(m), _sweeps(m), _reachability(m), _spread(m), _efficiency(m),
+             _figure_list(figures))
     return "\n".join(line for part in parts for line in part)
 
 
@@ -222,10 +223,106 @@ def _sweeps(m: dict[str, Any]) -> list[str]:
     ]
 
 
+def _pct(x: float) -> str:
+    return f"{100 * x:.1f} %"
+
+
+def _reach_row(label: str, r: dict[str, Any]) -> str:
+    axis_deg = np.degrees(np.arccos(np.clip([r["axis_cos_median"], r["axis_cos_p5"]], -1.0, 1.0)))
+    return (f"| {label} | {r['targets']} | {_pct(r['reached_axis'])} | {_pct(r['reached_pose'])} | "
+            f"{_pct(r['reached_axis_from_nominal'])} | "
+            f"{r['axis_cm_median']:.2f} / {r['axis_cm_p95']:.2f} | {axis_deg[0]:.2f} / {axis_deg[1]:.2f} | "
+            f"{r['pose_cm_median']:.2f} | {r['pose_deg_median']:.2f} / {r['pose_deg_p95']:.2f} |")
+
+
+_REACH_HEAD = ("| pipeline | targets | reached (1 cm, cosine) | reached (1 cm, pose) | reached (cosine) from the "
+               "nominal start | axis search: position median / p95 (cm) | axis angle median / p95 (deg) | pose "
+               "search: position median (cm) | rotation median / p95 (deg) |\n|---|---|---|---|---|---|---|---|---|")
+
+
+def _breakdown_table(pipelines: dict[str, dict[str, Any]]) -> list[str]:
+    """One row per region bin: its targets and each pipeline's shares (axis / pose)."""
+    labels = list(pipelines)
+    first = pipelines[labels[0]]["breakdown"]
+    lines = ["| region | bin | targets | " + " | ".join(f"{lab}: reached (cosine / pose)" for lab in labels) + " |",
+             "|---|---|---|" + "---|" * len(labels)]
+    for region, rows in first.items():
+        for k, row in enumerate(rows):
+            cells = []
+            for lab in labels:
+                other = pipelines[lab]["breakdown"][region][k]
+                cells.append(f"{_pct(other['reached_axis'])} / {_pct(other['reached_pose'])}")
+            lines.append(f"| {region} | {row['bin']} | {row['targets']} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def _reachability(m: dict[str, Any]) -> list[str]:
+    rc = m.get("reachability")
+    if not rc or not rc["pipelines"]:
+        return []
+    lines = [
+        "## 8. Reachability: the tool poses the operator's ranges reach",
+        "",
+        f"{rc['targets']} configurations of the robot dataset's held-out test split, inside the paper's training "
+        f"ranges (seed {rc['seed']}). For each, the 12 operator angles are searched inside the bundle's input "
+        "ranges for its tool pose: projected Adam through the differentiable pipeline (mapper or baseline -> "
+        f"decoder step 0 -> forward kinematics), {rc['steps']} steps from {rc['starts']} starts (the nominal "
+        "correspondence's image of the configuration, clamped into the ranges, and random points of them), once "
+        "on position and approach axis, once on position and full orientation. Every result is verified through "
+        "the served pipeline (FastPipeline, with its clamp). *From the nominal start*: reached by the search "
+        "from the pose a person mimicking the configuration would show, alone. *Reached (cosine)*: within "
+        f"{rc['position_cm']:g} cm and a tool-axis cosine of at least {rc['cosine']:g}; *reached (pose)*: within "
+        f"{rc['position_cm']:g} cm and {rc['angle_deg']:g} deg of the full orientation. The errors are those of "
+        "the best candidate per target. Definitions: app/learning/reachability.py.",
+        "",
+        _REACH_HEAD,
+        *[_reach_row(label, r) for label, r in rc["pipelines"].items()],
+        "",
+        "Where it fails: the shares per region of the targets (|J6|: the wrist's bend; J5, J7 wrapped about "
+        "their training ranges' middles; the approach axis' elevation, +90 deg pointing up).",
+        "",
+        *_breakdown_table(rc["pipelines"]),
+        "",
+        "![reachability](reachability.png)",
+        "",
+    ]
+    if rc["wide"]:
+        lines += [
+            f"A wider set, no target: {rc['wide_targets']} configurations drawn within the Gen3's own joint limits "
+            "(the continuous joints over one turn) whose arm clears itself, the table and the operator's keep-out "
+            "box, with the tool above the table and in front of the operator (x > 0).",
+            "",
+            _REACH_HEAD,
+            *[_reach_row(label, r) for label, r in rc["wide"].items()],
+            "",
+            *_breakdown_table(rc["wide"]),
+            "",
+        ]
+    if rc["bundles"]:
+        labels = [lab for lab in rc["pipelines"] if all(lab in row for row in rc["bundles"])]
+        lines += [
+            f"Over {len(rc['bundles'])} bundles (the same held-out targets):",
+            "",
+            "| bundle | " + " | ".join(f"{lab}: reached (cosine / pose)" for lab in labels) + " |",
+            "|---|" + "---|" * len(labels),
+            *[f"| {row['bundle']} | " + " | ".join(f"{_pct(row[lab]['reached_axis'])} / "
+                                                    f"{_pct(row[lab]['reached_pose'])}" for lab in labels) + " |"
+              for row in rc["bundles"]],
+        ]
+        for key, what in (("reached_axis", "cosine"), ("reached_pose", "pose")):
+            cells = []
+            for lab in labels:
+                values = [row[lab][key] for row in rc["bundles"]]
+                cells.append(f"{_pct(np.mean(values))} [{_pct(min(values))}, {_pct(max(values))}]")
+            lines.append(f"| mean [min, max], {what} | " + " | ".join(cells) + " |")
+        lines.append("")
+    return lines
+
+
 def _spread(m: dict[str, Any]) -> list[str]:
     lines: list[str] = []
     for sp in m.get("spread", []):
-        lines += [f"## 8. Spread over {sp['what']}", "", sp["note"], "", spread_table(sp["aggregate"], sp["runs"]), ""]
+        lines += [f"## 9. Spread over {sp['what']}", "", sp["note"], "", spread_table(sp["aggregate"], sp["runs"]), ""]
     return lines
 
 
@@ -234,7 +331,7 @@ def _efficiency(m: dict[str, Any]) -> list[str]:
     if not de:
         return []
     return [
-        "## 9. Data efficiency: the figures against demonstration time",
+        "## 10. Data efficiency: the figures against demonstration time",
         "",
         f"{de['note']} Seed {de['seed']}, one run per length.",
         "",

@@ -23,14 +23,19 @@ from app.learning.evaluation.latent import (
     test_windows,
 )
 from app.learning.evaluation.mapping import NOVEL_ACTIONS, novel_section, operator_sections, sweeps_section
+from app.learning.evaluation.reach import reach_section
 from app.learning.evaluation.report import report, strip
 from app.learning.evaluation.spread import bundles_section, efficiency_section, seed_section, study_data
 from app.learning.evaluation.targets import as_records, evaluation_targets
+from app.learning.reachability import STARTS, STEPS
 from app.learning.robot_dataset import load_robot_dataset
 from app.learning.studies import DEMO_STEPS
 from app.learning.sweeps import N_POSES
 from app.robots.description import get_robot
 from app.robots.kinematics import Kinematics
+
+#: Held-out configurations (and wider-set configurations) of the reachability section.
+REACH_TARGETS = 500
 
 
 def evaluate(bundle_path: Path | str, out_dir: Path | str, *, trials: int = 10000, seed: int = 0,
@@ -38,7 +43,8 @@ def evaluate(bundle_path: Path | str, out_dir: Path | str, *, trials: int = 1000
              profiles: Sequence[int] = (1, 2, 3, 4), actions: Sequence[Any] | None = None,
              novel: int = NOVEL_ACTIONS, sweep_poses: int = N_POSES, seeds: int = 0, seed_steps: int | None = None,
              bundles: Sequence[Path | str] = (), demo_minutes: Sequence[float] = (), demo_steps: int = DEMO_STEPS,
-             progress: bool = True,
+             reach_targets: int = REACH_TARGETS, reach_wide: int = REACH_TARGETS, reach_starts: int = STARTS,
+             reach_steps: int = STEPS, progress: bool = True,
              command: str = "embody evaluate") -> dict[str, Any]:
     """Measure every section (app.learning.evaluation), write report.md, metrics.json and the PNGs to `out_dir`.
 
@@ -48,10 +54,11 @@ def evaluate(bundle_path: Path | str, out_dir: Path | str, *, trials: int = 1000
     operator actions to play (default all 86; tests pass a few). `sweep_poses`: base poses per angle and set of
     the correspondence sweeps (0: no sweeps). `seeds`: retrain the mapper and baseline over the bundle's VAE with
     seeds 0..seeds-1 (`seed_steps` optimiser steps each; None: the method's default schedule) and report the
-    spread (section 8); `bundles`: the spread over these bundles (section 8);
+    spread (section 9); `bundles`: the spread over these bundles (section 9);
     `demo_minutes`: the data-efficiency study at these demonstration lengths, each run trained for `demo_steps`
-    optimiser steps (section 9). Returns the metrics
-    (also in metrics.json).
+    optimiser steps (section 10). `reach_targets` held-out configurations and `reach_wide` of the wider set for
+    the reachability (section 8; 0: none), searched `reach_steps` steps from `reach_starts` starts (over
+    `bundles` too). Returns the metrics (also in metrics.json).
     """
     if trials < 2:
         raise ValueError(f"trials must be at least 2, got {trials}")
@@ -84,7 +91,12 @@ def evaluate(bundle_path: Path | str, out_dir: Path | str, *, trials: int = 1000
         if sweeps is not None:
             m["sweeps"] = sweeps
 
-    # 8.-9. studies over seeds, bundles and demonstration time
+    # 8. reachability
+    if reach_targets > 0 and (bundle.mapper is not None or bundle.baseline is not None):
+        m["reachability"] = reach_section(bundle, robot_dataset, reach_targets, reach_wide, seed, bundles,
+                                          reach_starts, reach_steps)
+
+    # 9.-10. studies over seeds, bundles and demonstration time
     if seeds > 0 or bundles or demo_minutes:
         data = study_data(built, novel_ds, seed, actions, novel, progress)
         m["spread"] = []

@@ -10,20 +10,25 @@ import numpy as np
 
 @dataclass(frozen=True)
 class Target:
-    """One of issue 3's targets: `measured` must be at most `limit`."""
+    """One target: `measured` must be at most `limit` (`at_least`: at least `limit`)."""
 
     name: str
     measured: float
     limit: float
     unit: str
+    at_least: bool = False
 
     @property
     def passed(self) -> bool:
-        return bool(self.measured <= self.limit)
+        return bool(self.measured >= self.limit if self.at_least else self.measured <= self.limit)
 
     def row(self) -> str:
         verdict = "PASS" if self.passed else "MISS"
         margin = self.limit - self.measured
+        if self.at_least:
+            how = f"{abs(margin):.2f} {self.unit} {'under' if margin > 0 else 'over'}"
+            return (f"| {self.name} | >= {self.limit:g} {self.unit} | {self.measured:.2f} {self.unit} | "
+                    f"{verdict} ({how}) |")
         how = f"{abs(margin):.2f} {self.unit} {'under' if margin >= 0 else 'over'}"
         return f"| {self.name} | <= {self.limit:g} {self.unit} | {self.measured:.2f} {self.unit} | {verdict} ({how}) |"
 
@@ -44,9 +49,13 @@ def evaluation_targets(m: dict[str, Any]) -> list[Target]:
     if p1:
         targets += [Target("pipeline, profile 1 held-out joint MAE", p1["joint_mae_mean_deg"], 3.0, "deg"),
                     Target("pipeline, profile 1 held-out median tool error", p1["tool_cm_median"], 2.0, "cm")]
+    reach = (m.get("reachability") or {}).get("pipelines", {})
+    if "VAE pipeline" in reach:
+        targets.append(Target("pipeline, reachability of held-out configurations (1 cm, cosine 0.97)",
+                              100.0 * reach["VAE pipeline"]["reached_axis"], 95.0, "%", at_least=True))
     return targets
 
 
 def as_records(targets: list[Target]) -> list[dict[str, Any]]:
-    return [{"name": t.name, "measured": t.measured, "limit": t.limit, "unit": t.unit, "passed": t.passed}
-            for t in targets]
+    return [{"name": t.name, "measured": t.measured, "limit": t.limit, "unit": t.unit, "passed": t.passed,
+             **({"at_least": True} if t.at_least else {})} for t in targets]
