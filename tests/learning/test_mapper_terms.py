@@ -81,3 +81,73 @@ def test_the_spin_prior_lowers_the_null_space_spin_of_a_trained_mapper():
     val = p["angles"][p["split"] == 1]
     with_prior, without = _spin_of(vae, prior, val), _spin_of(vae, plain, val)
     assert with_prior < 0.7 * without, (with_prior, without)
+
+
+def test_the_rotation_term_is_the_distance_of_the_tool_rotations():
+    """Independent oracle: Pinocchio's tool rotations; ||R - R*||_F / sqrt(2), about the angle between them."""
+    torch.manual_seed(3)
+    vae = GRUVAE(VAEConfig()).eval()
+    p = operator_pairs(48, seed=5)
+    targets_of, fn = mapper_loss(vae, MapperLoss(latent=0.0, rotation=1.0), "gen3")
+    y = torch.from_numpy(targets_of(p["windows"]))
+    assert y.shape[1] == 10 + 7 + 3 + 3 + 9
+    z = torch.randn(48, 10, generator=torch.Generator().manual_seed(2))
+    with torch.no_grad():
+        got = float(fn(z, y))
+        q_hat = features_to_angles(vae.decode(z)[:, 0]).double().numpy()
+    q = features_to_angles(torch.from_numpy(p["windows"][:, 0])).double().numpy()
+    kin = Kinematics(get_robot("gen3"))
+    dist = [np.linalg.norm(kin.tool_pose(a).rotation - kin.tool_pose(b).rotation) / np.sqrt(2.0)
+            for a, b in zip(q_hat, q, strict=True)]
+    assert np.mean(dist) > 0.1
+    assert got == pytest.approx(float(np.mean(dist)), rel=1e-4)
+    # without a rotation term the targets keep their layout (a bundle's recorded methods train as before)
+    assert mapper_loss(vae, MapperLoss(latent=0.0, approach=1.0), "gen3")[0](p["windows"]).shape[1] == 23
+
+
+class _Nominal(torch.nn.Module):
+    """A 'mapper' whose decoded command is the nominal correspondence's inverse for bent wrists, differentiable:
+    J6 = -r, J7 = -alpha, J5 = P / g5 + alpha from the wrist angles (features in, 14 robot features out)."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        from app.operator.model import NOMINAL_GAINS
+
+        a = torch.atan2(x[:, 12:], x[:, :12])  # rad
+        deg = torch.rad2deg(a)
+        u, v = deg[:, 9] / NOMINAL_GAINS[6], deg[:, 11] / NOMINAL_GAINS[5]
+        alpha = torch.atan2(v, u)
+        q = torch.zeros(len(x), 7)
+        q[:, 5] = -torch.deg2rad(torch.hypot(u, v))
+        q[:, 6] = -alpha
+        q[:, 4] = torch.deg2rad((deg[:, 7] + deg[:, 10]) / NOMINAL_GAINS[4]) + alpha
+        return torch.cat([torch.cos(q), torch.sin(q)], dim=1)
+
+
+def test_the_wrist_prior_holds_the_wrist_to_the_nominal_correspondence(monkeypatch):
+    from app.learning.training import losses
+    from app.operator.model import robot_to_human
+
+    class _Identity:
+        def __init__(self, vae):
+            pass
+
+        def __call__(self, z):
+            return z
+
+    monkeypatch.setattr(losses, "FrozenDecoder", _Identity)  # the 'mapper' outputs robot features itself
+    rng = np.random.default_rng(0)
+    q = np.deg2rad(np.column_stack([np.zeros((64, 4)), rng.uniform(-60, 60, 64), rng.uniform(-80, -25, 64),
+                                    rng.uniform(-85, -5, 64)]))
+    angles = robot_to_human(q)
+    nominal = losses.wrist_prior(None, 1.0, angles, seed=0)
+    idx = torch.arange(64)
+    assert float(nominal(_Nominal(), idx)) < 1e-4  # the correspondence itself pays nothing
+
+    class _Stiff(_Nominal):  # J5 and J7 turn twice as far as the correspondence turns them
+        def forward(self, x):
+            f = super().forward(x)
+            q = torch.atan2(f[:, 7:], f[:, :7])
+            q = q * torch.tensor([1, 1, 1, 1, 2, 1, 2.0])
+            return torch.cat([torch.cos(q), torch.sin(q)], dim=1)
+
+    assert float(nominal(_Stiff(), idx)) > 0.005

@@ -21,7 +21,7 @@ def _pyplot() -> Any:
 
 def figures(out: Path, m: dict[str, Any], studies: dict[str, dict[str, Any]], novel_paths: dict[str, np.ndarray]
             ) -> list[str]:
-    """Write the figures of sections 1-3, 5 and 6 into `out`; their file names, in report order."""
+    """Write the figures of sections 1-3, 5, 6 and 8 into `out`; their file names, in report order."""
     names = [reconstruction_figure(out, m["vae"]), correlation_figure(out, studies),
              interpolation_figure(out, next(iter(studies.values()))), end_to_end_figure(out, m["end_to_end"])]
     if novel_paths:

@@ -18,6 +18,7 @@ from torch import nn
 
 from app.learning.torch_kinematics import TorchToolPose
 from app.learning.vae import GRUVAE, encode_means, features_to_angles
+from app.operator.model import human_to_robot
 from app.robots.description import get_robot
 from app.robots.kinematics import Kinematics
 
@@ -34,7 +35,13 @@ class MapperLoss:
     smoothness prior on the null space: each training frame's shoulder and elbow angles (the motions whose
     sweeps must not spin the wrist) are moved by a random `SPIN_STEP_DEG`-sized step and the part of the
     decoded J5 and J7 changes that cancels in J5 + J7 is penalised (rad; app.learning.sweeps' spin measure),
-    on the first `SPIN_BATCH` frames of each batch."""
+    on the first `SPIN_BATCH` frames of each batch; `rotation`, the mean distance between the tool's true and
+    decoded orientations, ||R - R*||_F / sqrt(2) (about the rotation angle between them, rad): the full
+    orientation, the roll about the approach axis included, which the approach term leaves free; `wrist`, a
+    prior on the wrist's correspondence: each frame's wrist flexion and deviation are moved by a random
+    `WRIST_STEP_DEG`-sized step and the decoded J5, J6, J7 changes are held to the nominal correspondence's
+    changes for that step (mean |difference|, rad; app.operator.model.human_to_robot), on the frames whose
+    wrist is bent `WRIST_BENT_DEG` or more (at a straight wrist the correspondence leaves J5 - J7 free)."""
 
     latent: float = 1.0
     joint: float = 0.0
@@ -42,10 +49,13 @@ class MapperLoss:
     null_space: float = 0.0
     approach: float = 0.0
     spin: float = 0.0
+    rotation: float = 0.0
+    wrist: float = 0.0
 
     @property
     def through_decoder(self) -> bool:
-        return bool(self.joint or self.tool or self.null_space or self.approach or self.spin)
+        return bool(self.joint or self.tool or self.null_space or self.approach or self.spin or self.rotation
+                    or self.wrist)
 
 
 #: The paper's mapper loss: latent MAE alone.
@@ -61,7 +71,7 @@ def mapper_loss(vae: GRUVAE, loss: MapperLoss, robot: str) -> tuple[
         Callable[[np.ndarray], np.ndarray], Callable[[torch.Tensor, torch.Tensor], torch.Tensor]]:
     """(targets_of(windows) -> (N, k) float32 targets, loss(predicted latent, targets)) for `loss`: the targets
     are the latent means, then (terms through the decoder only) the command step's joints, tool position and
-    tool approach axis."""
+    tool approach axis, then (with a rotation term) the tool's whole rotation matrix, row-major."""
     n_lat = vae.config.latent
     if not loss.through_decoder:
         def latent_only(windows: np.ndarray) -> np.ndarray:
@@ -75,8 +85,10 @@ def mapper_loss(vae: GRUVAE, loss: MapperLoss, robot: str) -> tuple[
         q = features_to_angles(torch.from_numpy(np.asarray(windows[:, 0], np.float32)))
         with torch.no_grad():
             xyz, rot = fk(q)
-        return np.concatenate([encode_means(vae, windows), q.numpy(), xyz.numpy(), rot[:, :, 2].numpy()],
-                              axis=1).astype(np.float32)
+        cols = [encode_means(vae, windows), q.numpy(), xyz.numpy(), rot[:, :, 2].numpy()]
+        if loss.rotation:
+            cols.append(rot.flatten(1).numpy())
+        return np.concatenate(cols, axis=1).astype(np.float32)
 
     def fn(z: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
         total = loss.latent * F.l1_loss(z, y[:, :n_lat]) if loss.latent else z.new_zeros(())
@@ -89,12 +101,15 @@ def mapper_loss(vae: GRUVAE, loss: MapperLoss, robot: str) -> tuple[
         if loss.null_space:
             spin = err[:, 4] - err[:, 6]
             total = total + loss.null_space * wrapped(spin).abs().mean()
-        if loss.tool or loss.approach:
+        if loss.tool or loss.approach or loss.rotation:
             xyz, rot = fk(q_hat)
             if loss.tool:
                 total = total + loss.tool * 10.0 * (xyz - y[:, n_lat + 7:n_lat + 10]).norm(dim=1).mean()
             if loss.approach:
                 total = total + loss.approach * (rot[:, :, 2] - y[:, n_lat + 10:n_lat + 13]).norm(dim=1).mean()
+            if loss.rotation:
+                r_true = y[:, n_lat + 13:n_lat + 22]
+                total = total + loss.rotation * (rot.flatten(1) - r_true).norm(dim=1).mean() / math.sqrt(2.0)
         return total
 
     return targets_of, fn
@@ -136,6 +151,45 @@ def spin_prior(vae: GRUVAE, weight: float, angles_deg: np.ndarray, seed: int
         q = features_to_angles(decoder(net(features(torch.cat([a, a + step])).to(dev))))
         d = q[len(a):] - q[:len(a)]
         return weight * null_space_spin(wrapped(d)).mean()
+
+    return term
+
+
+#: The wrist prior's step: wrist flexion and deviation (jRightWrist_z, _x) each move by N(0, WRIST_STEP_DEG^2) deg.
+WRIST_STEP_DEG = 5.0
+#: The wrist prior holds frames whose nominal wrist bend |J6| is at least this (deg) before and after the step.
+WRIST_BENT_DEG = 10.0
+#: The operator angles the wrist prior moves (`ANGLE_NAMES` indices: jRightWrist_x, jRightWrist_z).
+WRIST_ANGLES = (9, 11)
+
+
+def wrist_prior(vae: GRUVAE, weight: float, angles_deg: np.ndarray, seed: int
+                ) -> Callable[[nn.Module, torch.Tensor], torch.Tensor]:
+    """The `MapperLoss.wrist` term: `weight` * mean |decoded (J5, J6, J7) change - the nominal correspondence's
+    change| (rad) when each frame's wrist flexion and deviation move by a random step (see `MapperLoss`)."""
+    decoder = FrozenDecoder(vae)
+    angles = np.asarray(angles_deg, np.float64)
+    rng = np.random.default_rng(seed * 7919 + 29)
+    cols = list(WRIST_ANGLES)
+
+    def features(a: np.ndarray) -> torch.Tensor:
+        r = np.deg2rad(a)
+        return torch.from_numpy(np.concatenate([np.cos(r), np.sin(r)], axis=1).astype(np.float32))
+
+    def term(net: nn.Module, idx: torch.Tensor) -> torch.Tensor:
+        a = angles[idx[:SPIN_BATCH].cpu().numpy()]
+        b = a.copy()
+        b[:, cols] += rng.normal(0.0, WRIST_STEP_DEG, size=(len(a), len(cols)))
+        q0, q1 = human_to_robot(a), human_to_robot(b)
+        bent = np.minimum(np.abs(q0[:, 5]), np.abs(q1[:, 5])) >= math.radians(WRIST_BENT_DEG)
+        dev = next(net.parameters(), idx).device
+        if not bent.any():
+            return torch.zeros((), device=dev)
+        target = torch.from_numpy(np.angle(np.exp(1j * (q1 - q0)))[bent][:, 4:7].astype(np.float32)).to(dev)
+        q = features_to_angles(decoder(net(torch.cat([features(a[bent]), features(b[bent])]).to(dev))))
+        n = int(bent.sum())
+        d = wrapped(q[n:] - q[:n])[:, 4:7]
+        return weight * (d - target).abs().mean()
 
     return term
 

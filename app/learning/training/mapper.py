@@ -25,7 +25,7 @@ from app.learning.input_ranges import InputRanges
 from app.learning.input_ranges import from_angles as ranges_from_angles
 from app.learning.mapper import DirectBaseline, LatentMapper, MapperConfig, baseline_config
 from app.learning.training.loop import Report, ShouldStop, optimise, torch_device
-from app.learning.training.losses import PAPER_LOSS, MapperLoss, mapper_loss, spin_prior, wrapped
+from app.learning.training.losses import PAPER_LOSS, MapperLoss, mapper_loss, spin_prior, wrapped, wrist_prior
 from app.learning.vae import GRUVAE, angular_error, features_to_angles
 from app.operator.actions import DEFAULT_ACTION_SET
 
@@ -201,6 +201,18 @@ def _fit_feedforward(model: LatentMapper, x: torch.Tensor, y: torch.Tensor, val:
     return history
 
 
+def _priors(vae: GRUVAE, loss: MapperLoss, angles_deg: np.ndarray, seed: int
+            ) -> Callable[[nn.Module, torch.Tensor], torch.Tensor] | None:
+    """The loss's terms that need the network itself (the spin and the wrist priors), summed; None without."""
+    terms = ([spin_prior(vae, loss.spin, angles_deg, seed)] if loss.spin else []) + (
+        [wrist_prior(vae, loss.wrist, angles_deg, seed)] if loss.wrist else [])
+    if not terms:
+        return None
+    if len(terms) == 1:
+        return terms[0]
+    return lambda net, idx: sum(term(net, idx) for term in terms)
+
+
 def train_mapper(pairs: Any, vae: GRUVAE, config: MapperConfig | None = None, *, seed: int = 0,
                  steps: int | None = None, training: MapperTraining | None = None, init: LatentMapper | None = None,
                  progress: bool = True, report: Report | None = None, should_stop: ShouldStop | None = None,
@@ -224,7 +236,7 @@ def train_mapper(pairs: Any, vae: GRUVAE, config: MapperConfig | None = None, *,
     if init is None:
         mapper.set_stats(x, y[:, :n_lat])
     start = time.perf_counter()
-    spin = spin_prior(vae, loss.spin, p.angles[tr], seed) if loss.spin else None
+    spin = _priors(vae, loss, p.angles[tr], seed)
     weights = None if p.weight is None else torch.from_numpy(np.asarray(p.weight, np.float64)[tr])
     history = _fit_feedforward(
         mapper, x, y, (vx, vy), loss_fn, t=t, steps=steps, seed=seed, desc="mapper", progress=progress,
