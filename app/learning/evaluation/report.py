@@ -252,7 +252,8 @@ def _breakdown_table(pipelines: dict[str, dict[str, Any]]) -> list[str]:
             for lab in labels:
                 other = pipelines[lab]["breakdown"][region][k]
                 cells.append(f"{_pct(other['reached_axis'])} / {_pct(other['reached_pose'])}")
-            lines.append(f"| {region} | {row['bin']} | {row['targets']} | " + " | ".join(cells) + " |")
+            label = region.replace("|", "\\|")  # |J6| inside a Markdown table
+            lines.append(f"| {label} | {row['bin']} | {row['targets']} | " + " | ".join(cells) + " |")
     return lines
 
 
