@@ -210,6 +210,20 @@ def _verify(kin: Kinematics, served: Served, angles: np.ndarray, q_target: np.nd
     return cm, cos, deg
 
 
+def _best_of(final: np.ndarray, cm: np.ndarray, cos: np.ndarray, deg: np.ndarray, starts: int, full: bool
+             ) -> tuple[np.ndarray, ...]:
+    """Per target (its `starts` consecutive candidates): (position error, cosine, rotation angle, reached,
+    angles, reached from the nominal start) of its best candidate: among those that reach it when some do
+    (smallest objective), else among all."""
+    ok = (cm <= POSITION_CM) & ((deg <= ANGLE_DEG) if full else (cos >= COSINE))
+    orientation = (deg / ANGLE_DEG) ** 2 if full else (1.0 - cos) / (1.0 - COSINE)
+    objective = ((cm / POSITION_CM) ** 2 + orientation).reshape(-1, starts)
+    ok_rows = ok.reshape(-1, starts)
+    reached = ok_rows.any(axis=1)
+    j = np.argmin(np.where(ok_rows | ~reached[:, None], objective, np.inf), axis=1) + starts * np.arange(len(reached))
+    return cm[j], cos[j], deg[j], reached, final[j], ok_rows[:, 0]
+
+
 def reachability(pipe: torch.nn.Module, served: Served, ranges: InputRanges, q_targets: np.ndarray, *,
                  kin: Kinematics | None = None, starts: int = STARTS, steps: int = STEPS, lr: float = LR_DEG,
                  seed: int = 0) -> ReachResult:
@@ -230,29 +244,15 @@ def reachability(pipe: torch.nn.Module, served: Served, ranges: InputRanges, q_t
         t_pos, t_rot = fk(torch.as_tensor(q_t, dtype=torch.float32))
     best: dict[bool, tuple[np.ndarray, ...]] = {}
     for full in (False, True):
-        cm, cos, deg = (np.full(n, np.inf), np.full(n, -1.0), np.full(n, 180.0))
-        reached = np.zeros(n, bool)
-        local = np.zeros(n, bool)
-        found = np.zeros((n, 12))
+        parts = []
         for c0 in range(0, n, CHUNK):
             idx = np.arange(c0, min(n, c0 + CHUNK))
             s = torch.as_tensor(begin[idx].reshape(-1, 12), dtype=torch.float32)
             rep = torch.as_tensor(np.repeat(idx - c0, starts))
             final = _search(pipe, fk, s, t_pos[idx][rep], t_rot[idx][rep], low, high, full, steps, lr).double().numpy()
-            f_cm, f_cos, f_deg = _verify(kin, served, final, np.repeat(q_t[idx], starts, axis=0))
-            f_ok = (f_cm <= POSITION_CM) & ((f_deg <= ANGLE_DEG) if full else (f_cos >= COSINE))
-            o_term = (np.deg2rad(f_deg) / np.deg2rad(ANGLE_DEG)) ** 2 if full else \
-                ((1.0 - f_cos) / (1.0 - COSINE))
-            f_obj = (f_cm / POSITION_CM) ** 2 + o_term
-            for k, i in enumerate(idx):
-                rows = slice(k * starts, (k + 1) * starts)
-                r_ok, r_obj = f_ok[rows], f_obj[rows]
-                # the best candidate: among those that reach it when some do, else among all
-                j = k * starts + int(np.argmin(np.where(r_ok, r_obj, np.inf) if r_ok.any() else r_obj))
-                reached[i] = bool(r_ok.any())
-                local[i] = bool(r_ok[0])
-                cm[i], cos[i], deg[i], found[i] = f_cm[j], f_cos[j], f_deg[j], final[j]
-        best[full] = (cm, cos, deg, reached, found, local)
+            verified = _verify(kin, served, final, np.repeat(q_t[idx], starts, axis=0))
+            parts.append(_best_of(final, *verified, starts, full))
+        best[full] = tuple(np.concatenate(column) for column in zip(*parts, strict=True))
     a_cm, a_cos, _, a_ok, a_found, a_local = best[False]
     p_cm, _, p_deg, p_ok, _, _ = best[True]
     return ReachResult(q=q_t, axis_cm=a_cm, axis_cos=a_cos, pose_cm=p_cm, pose_deg=p_deg, reached_axis=a_ok,
