@@ -104,6 +104,10 @@ class Settings(BaseSettings):
     ros2_loopback: bool = Field(False, description="Cyclone DDS on 127.0.0.1 only (the shipped "
                                 "app/ros2/cyclonedds-loopback.xml) instead of CYCLONEDDS_URI's network: the "
                                 "stand-in robot on this machine")
+    ros2_publish: bool = Field(False, description="publish the arm live on ROS 2 while serving: "
+                               "sensor_msgs/JointState on joint_states every servo tick and the URDF latched on "
+                               "robot_description (in ros2_namespace), for RViz and Foxglove; not with --driver "
+                               "ros2, whose arm publishes its own")
 
     # input limits
     max_message_bytes: int = Field(4096, ge=256, description="larger operator messages are refused")
@@ -151,6 +155,14 @@ class Settings(BaseSettings):
     @model_validator(mode="after")
     def _following_error_bounds(self) -> Settings:
         parse_bounds(self.ros2_following_error, "ros2_following_error")
+        return self
+
+    @model_validator(mode="after")
+    def _publish_not_over_the_real_arm(self) -> Settings:
+        if self.ros2_publish and self.driver == "ros2":
+            raise ValueError("--ros2-publish with --driver ros2: the arm behind ros2_kortex already publishes "
+                             "joint_states and robot_description, and embody reads its own joint_states from "
+                             "that topic; publish only a simulated arm (--driver sim or mujoco)")
         return self
 
     def model_path(self) -> Path:

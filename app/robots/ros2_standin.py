@@ -45,11 +45,11 @@ from app.robots.ros2_joints import unwrap, wrap_pi
 from app.robots.ros2_link import Ros2ArmConfig
 from app.robots.simulated import SimulatedArm
 from app.ros2 import names
-from app.ros2.messages import Header, JointState, JointTrajectory, String, Time
+from app.ros2.arm_topics import latch_robot_description
+from app.ros2.messages import Header, JointState, JointTrajectory, Time
 from app.ros2.participant import Participant, domain_id
-from app.ros2.qos import LATCHED, SYSTEM_DEFAULT, QosProfile
+from app.ros2.qos import SYSTEM_DEFAULT, QosProfile
 
-ROBOT_DESCRIPTION_TOPIC: Final = "robot_description"
 MIN_STATE_RATE_HZ: Final = 100.0
 MAX_STATE_RATE_HZ: Final = 1000.0
 COMMAND_QOS: Final = QosProfile("reliable", 1000)
@@ -160,8 +160,7 @@ class Ros2StandIn:
             # order, each still replaces the last, as the controller's
             commands = p.reader(c.command_topic, JointTrajectory, COMMAND_QOS)
             states = p.writer(c.state_topic, JointState, SYSTEM_DEFAULT)
-            p.writer(ROBOT_DESCRIPTION_TOPIC, String, LATCHED).write(
-                String(data=self.arm.description.urdf_path.read_text()))
+            latch_robot_description(p, self.arm.description.urdf_path.read_text())
             if on_ready is not None:
                 on_ready()
             period = 1.0 / self.update_rate_hz

@@ -51,12 +51,17 @@ class CdrWriter:
         for s in items:
             self.string(s)
 
-    def f64s(self, values: Sequence[float]) -> None:
+    def f64s(self, values: Sequence[float]) -> int:
+        """The sequence; returns where its first value sits in the buffer (for a caller that packs new values
+        into the same layout later)."""
         n = len(values)
         self.u32(n)
         if n:
             self._align(8)
+        at = len(self._buf)
+        if n:
             self._buf += struct.pack(f"<{n}d", *values)
+        return at
 
     def getvalue(self) -> bytes:
         return bytes(self._buf)

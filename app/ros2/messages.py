@@ -14,12 +14,15 @@ Quaternion's `w` is 1).
 
 JointState and JointTrajectory, sent and read every tick, serialise through `app.ros2.cdr` (a few `struct`
 calls) rather than cyclonedds' field-by-field Python serialiser; anything it does not cover (another byte
-order asked for, a header-less buffer, XCDR2) goes to cyclonedds'. No `from __future__ import annotations`
+order asked for, a header-less buffer, XCDR2) goes to cyclonedds'. `PackedJointStates` goes further for a
+publisher of one arm's states: the bytes laid out once, each message packing only its stamp and values into
+them. No `from __future__ import annotations`
 here: cyclonedds reads the field types from the live annotations.
 """
 
 
 import struct
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Final
 
@@ -127,6 +130,57 @@ class JointState(_FastCdr, typename=dds_type_name("sensor_msgs/msg/JointState"))
     @classmethod
     def _read(cls, r: CdrReader) -> "JointState":
         return cls(header=_read_header(r), name=r.strings(), position=r.f64s(), velocity=r.f64s(), effort=r.f64s())
+
+
+class PackedJointStates:
+    """JointStates for one set of joints, serialised by packing a stamp and the values into bytes laid out once.
+
+    The names (and so every offset after them) are the same in each message a publisher of one arm sends, so
+    the plain-CDR bytes are built once, `JointState.serialize()`'s layout exactly, and `pack` writes only the
+    stamp and the values into them: two `struct.pack_into` calls. `effort`: whether the messages carry one
+    effort per joint (else an empty effort sequence).
+    """
+
+    __slots__ = ("_buf", "_values", "_stamp", "_n", "_at", "effort")
+
+    def __init__(self, names: Sequence[str], *, effort: bool, frame_id: str = "") -> None:
+        n = len(names)
+        if not n:
+            raise ValueError("a JointState layout needs at least one joint")
+        w = CdrWriter()
+        _write_header(w, Header(frame_id=frame_id))
+        w.strings(names)
+        zeros = [0.0] * n
+        starts = [w.f64s(zeros), w.f64s(zeros), w.f64s(zeros if effort else [])]
+        self._buf = bytearray(w.getvalue())
+        # the values from the first position on: each sequence's values, then the next one's count and padding
+        fmt, end = f"<{n}d", starts[0] + 8 * n
+        for start in starts[1:3] if effort else starts[1:2]:
+            fmt += f"I{start - end - 4}x{n}d"
+            end = start + 8 * n
+        self._values = struct.Struct(fmt)
+        self._stamp = struct.Struct("<iI")
+        self._n, self._at, self.effort = n, starts[0], effort
+
+    def pack(self, stamp_ns: int, position: Sequence[float], velocity: Sequence[float],
+             effort: Sequence[float] = ()) -> bytes:
+        """The serialised JointState (encapsulation header first) stamped `stamp_ns` after the epoch; each
+        sequence one value per joint (`ValueError` otherwise)."""
+        n = self._n
+        if len(position) != n or len(velocity) != n or len(effort) != (n if self.effort else 0):
+            raise ValueError(f"a JointState of {n} joints{' with efforts' if self.effort else ''} takes {n} "
+                             f"values each, got {len(position)}, {len(velocity)}, {len(effort)}")
+        sec, nanosec = divmod(int(stamp_ns), NS_PER_S)
+        buf = self._buf
+        try:
+            self._stamp.pack_into(buf, 4, sec, nanosec)
+            if self.effort:
+                self._values.pack_into(buf, self._at, *position, n, *velocity, n, *effort)
+            else:
+                self._values.pack_into(buf, self._at, *position, n, *velocity)
+        except struct.error as err:  # a stamp past int32 seconds, a value that is not a number
+            raise ValueError(f"a JointState that does not serialise: {err}") from None
+        return bytes(buf)
 
 
 @dataclass

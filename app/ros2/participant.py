@@ -24,6 +24,7 @@ from pathlib import Path
 from types import TracebackType
 from typing import Final, Generic, TypeVar
 
+from cyclonedds._clayer import ddspy_write  # what DataWriter.write calls with the serialised bytes
 from cyclonedds.core import DDSException, Entity, ReadCondition, SampleState, ViewState, WaitSet
 from cyclonedds.core import InstanceState as DdsInstanceState
 from cyclonedds.domain import Domain, DomainParticipant
@@ -126,6 +127,13 @@ class Writer(Generic[M]):
             self._writer.write(msg)
         except DDSException as err:
             raise Ros2Error(f"writing {self.topic} failed: {err}") from None
+
+    def write_serialized(self, data: bytes | bytearray) -> None:
+        """Publish a message already serialised as plain CDR with its encapsulation header, its length a whole
+        number of 4 bytes (what `DataWriter.write` hands Cyclone after serialising); `Ros2Error` when refused."""
+        ret = ddspy_write(self._writer._ref, data)
+        if ret < 0:
+            raise Ros2Error(f"writing {self.topic} failed: {DDSException(ret, 'write')}")
 
     def matched(self) -> int:
         """Readers matched now (0: nobody receives what is written)."""

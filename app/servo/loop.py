@@ -16,7 +16,9 @@ Each tick, in order:
    time, so its step is one period whatever the lateness);
 5. the command to the driver (nothing while the e-stop is latched, or before the driver knows the arm's state);
 6. the tick's result: for a tick that used a new input, the `target` message of `/ws/robot` (app/wire:
-   `TargetMessage`, with `tick` and `late_us`), and `Status` at `STATUS_HZ` or when the safety state changed.
+   `TargetMessage`, with `tick` and `late_us`), and `Status` at `STATUS_HZ` or when the safety state changed;
+7. the measured state to `state_sink`, when there is one (`embody serve --ros2-publish`: app/ros2/arm_topics.py),
+   every tick the driver's state is known, e-stop or not. A sink that raises is logged once and dropped.
 
 **Between inputs, the target is held** (zero-order hold): each tick filters the last target again, so the
 command keeps moving toward it within the filter's velocity and acceleration bounds and stops on it; a gap in
@@ -92,7 +94,7 @@ class ServoLoop:
     def __init__(self, settings: Settings, driver: RobotDriver, scene: Scene, rate_hz: float, *,
                  model: Model | None = None, estopped: bool = False, estop_reason: str = "",
                  offload: Callable[[Callable[[], Any], Callable[[Any, BaseException | None], None]], None]
-                 | None = None) -> None:
+                 | None = None, state_sink: Callable[[RobotState], None] | None = None) -> None:
         self.settings = settings
         self.driver = driver
         self.description = driver.description
@@ -112,6 +114,8 @@ class ServoLoop:
                          if settings.smoothing == "one_euro" else None)
         self.model = model
         self.offload = offload or _run_here
+        self.state_sink = state_sink
+        self._tick_state: RobotState | None = None  # the state this tick's target message read, if any
         #: what this tick leaves for the channel: (kind, payload): a target's JSON or a message to pickle
         self.outbox: list[tuple[bytes, Any]] = []
         self.frames = {"used": 0, "superseded": 0, "targets": 0, "held": 0}
@@ -153,6 +157,7 @@ class ServoLoop:
     # -- the tick ---------------------------------------------------------------------------------------------------
     def tick(self, n: int, due_ns: int, now_ns: int, late_ns: int = 0) -> None:
         self.tick_no, self.late_ns = n, late_ns
+        self._tick_state = None
         t = due_ns * 1e-9
         self._run_commands(t, now_ns)
         self._driver_events()
@@ -178,6 +183,8 @@ class ServoLoop:
             self.target = None
         else:
             self._command_arm(t, fresh, now_ns)
+        if self.state_sink is not None:
+            self._publish_state(self.state_sink)
         self._maybe_status(n)
 
     def _command_arm(self, t: float, fresh: bool, now_ns: int) -> None:
@@ -236,11 +243,22 @@ class ServoLoop:
             msg["superseded"] = superseded
         if source:
             msg["source"] = source
-        msg.update(measured_fields(self.driver.read_state()))
+        self._tick_state = state = self.driver.read_state()
+        msg.update(measured_fields(state))
         # what the web process keeps beside the message: the frame's receipt time and its (smoothed) angles
         extra = {"recv_t": recv_ns * 1e-9, "angles": None if angles is None else angles.tolist()}
         self.frames["targets"] += 1
         self.outbox.append((channel.TARGET, orjson.dumps(msg) + TARGET_SEPARATOR + orjson.dumps(extra)))
+
+    def _publish_state(self, sink: Callable[[RobotState], None]) -> None:
+        """The state the tick's target message measured (one read per tick), else the driver's now."""
+        state = self._tick_state or self.driver.read_state()
+        try:
+            sink(state)
+        except Exception:  # noqa: BLE001 - a publisher's fault must never stop the arm's control
+            log.exception("servo loop: publishing the arm's state failed; it is no longer published (the loop "
+                          "goes on)")
+            self.state_sink = None
 
     # -- commands ---------------------------------------------------------------------------------------------------
     def _run_commands(self, t: float, now_ns: int) -> None:

@@ -8,7 +8,8 @@ the workcell, the model, where a simulated arm starts); then the process
 2. asks for real-time priority (`SCHED_FIFO`, else nice; `--no-realtime` skips it) for its threads, the
    driver's own included, except the worker thread that builds a physics arm's new workcell, as ros2_control's
    controller_manager does; refused, it says so once (the log, `Ready`, health) and runs at ordinary priority;
-3. answers `Ready`, then ticks at the fixed rate until `Stop`: every tick it drains the channel (frames and
+3. with `--ros2-publish`, joins ROS 2 to publish the arm (`_publisher`);
+4. answers `Ready`, then ticks at the fixed rate until `Stop`: every tick it drains the channel (frames and
    commands), runs the tick and sends its result. It sleeps between ticks and never spins.
 
 When the web process goes away (its end of the pair closes) no frame comes any more, so the loop's watchdog
@@ -27,7 +28,7 @@ import threading
 import time
 from collections.abc import Callable
 from queue import SimpleQueue
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -38,6 +39,9 @@ from app.servo.channel import Channel, unpickle
 from app.servo.loop import ServoLoop
 from app.servo.messages import Direct, EStop, Ready, Start, Stop, unpack_frame
 from app.servo.ticker import Ticker
+
+if TYPE_CHECKING:
+    from app.ros2.arm_topics import ArmPublisher
 
 log = logging.getLogger("embody.servo")
 
@@ -113,6 +117,26 @@ def _warm(loop: ServoLoop) -> None:
         loop.collision.distances(q)
 
 
+def _publisher(loop: ServoLoop) -> ArmPublisher | None:
+    """`--ros2-publish`: the arm's joint_states every tick and its URDF latched (app/ros2/arm_topics.py), made
+    after the priority is raised, so that under SCHED_FIFO Cyclone's own threads start at ordinary priority
+    (SCHED_RESET_ON_FORK) and never preempt a tick. One that cannot join the graph is logged and the loop runs
+    without it."""
+    if not loop.settings.ros2_publish:
+        return None
+    from app.ros2.arm_topics import ArmPublisher, ros_urdf  # DDS loads only when asked for
+
+    settings, d = loop.settings, loop.description
+    try:  # the URDF the console draws (meshes or primitives), its meshes' paths as URIs a ROS 2 viewer resolves
+        publisher = ArmPublisher.from_settings(settings, d.joint_names, ros_urdf(d.visual_urdf(settings.robot_visual)))
+    except Exception as exc:  # noqa: BLE001 - publishing is for onlookers: the arm runs without it
+        log.error("servo loop: --ros2-publish could not join ROS 2 (%s); the arm is not published", exc)
+        return None
+    loop.state_sink = lambda s: publisher.publish(s.t, s.q, s.dq, s.tau)
+    log.info("servo loop: publishing %s on ROS 2 domain %d", " and ".join(publisher.topics), publisher.domain_id)
+    return publisher
+
+
 def run(ch: Channel, start: Start) -> None:
     worker = Worker()
     loop = build(start, offload=worker.submit)
@@ -123,6 +147,7 @@ def run(ch: Channel, start: Start) -> None:
     if start.settings.realtime and priority.policy != "fifo":
         log.warning("servo loop: real-time priority refused (%s); it runs at %s priority", priority.detail,
                     priority.policy)
+    publisher = _publisher(loop)
     ticker = Ticker(loop.rate_hz)
     loop.lateness, loop.overruns = ticker.lateness_us, lambda: ticker.overruns
     ch.send(Ready(os.getpid(), loop.rate_hz, priority.public(), type(loop.driver).__name__, loop.status()))
@@ -164,6 +189,8 @@ def run(ch: Channel, start: Start) -> None:
     finally:
         worker.stop()
         loop.driver.disconnect()
+        if publisher is not None:
+            publisher.close()
 
 
 def main() -> None:
