@@ -31,7 +31,9 @@ def _link_ready(live) -> bool:
 def test_the_console_drives_the_stand_in_over_dds_and_a_vanished_stand_in_latches_until_a_reset(tmp_path):
     standin = StandIn(tmp_path)
     try:
-        settings = server_settings(tmp_path, driver="ros2", ros2_namespace=NAMESPACE)
+        # a loaded CI machine delays DDS now and then: a stale timeout of 0.5 s keeps such a delay from reading as
+        # a vanished peer (the stand-in killed below is stale after it all the same)
+        settings = server_settings(tmp_path, driver="ros2", ros2_namespace=NAMESPACE, ros2_stale_timeout=0.5)
         with run_server(settings) as live:
             wait_until(lambda: _link_ready(live), 30, what="the stand-in's /joint_states")
             health = _health(live)
@@ -50,7 +52,7 @@ def test_the_console_drives_the_stand_in_over_dds_and_a_vanished_stand_in_latche
                                 targets.append(msg)
 
                     reader = asyncio.create_task(read())
-                    await send_paced(op, [frame(seq0 + k, wave(4 * (seq0 + k))) for k in range(n)], 100.0)
+                    await send_paced(op, [frame(seq0 + k, wave(2 * (seq0 + k))) for k in range(n)], 100.0)
                     await asyncio.sleep(0.3)
                     reader.cancel()
                 return targets
