@@ -23,8 +23,8 @@ from app.console.targets import TARGETS
 from app.core.config import Settings
 from app.core.paths import static_dir
 from app.recording.foxglove import target_boxes
+from app.teleop.build import build_service
 from app.teleop.demo_feed import run_demo_operator
-from app.teleop.service import TeleopService
 from app.teleop.servo_link import ServoDown
 
 log = logging.getLogger("embody")
@@ -32,7 +32,7 @@ log = logging.getLogger("embody")
 
 def create_app(settings: Settings | None = None) -> FastAPI:
     settings = settings or Settings()
-    service = TeleopService(settings, scene_targets=target_boxes(TARGETS))
+    service = build_service(settings, scene_targets=target_boxes(TARGETS))
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:

@@ -10,7 +10,8 @@ The control path itself (mapping, safety filter, collision guard, driver) runs i
   process's view of the loop's state (e-stop, hold, the measured arm), which the routes and the console read;
 - the commands (e-stop, reset, model switch, workcell, a demonstration's targets) go to the loop, which owns
   them; those that can fail wait for its reply;
-- the models, the recordings, training, demonstrations and calibration live here, as before.
+- the models, the recordings, training, demonstrations and calibration hang off it as typed members, which
+  `app.teleop.build.build_service` makes and wires.
 """
 
 from __future__ import annotations
@@ -26,10 +27,10 @@ import orjson
 
 from app.core.config import Settings
 from app.recording.foxglove import Box
-from app.robots.description import get_robot
+from app.robots.description import RobotDescription
 from app.robots.driver import SceneModelError
-from app.robots.factory import SIMULATED_DRIVERS, check_driver
-from app.robots.workcell import Scene, default_scene, load_scene, save_scene
+from app.robots.factory import SIMULATED_DRIVERS
+from app.robots.workcell import Scene, save_scene
 from app.servo.loop import TARGET_SEPARATOR
 from app.servo.messages import (
     Activate,
@@ -70,45 +71,50 @@ def _frame_record(seq: int, t: float | None, angles_deg: list[float], recv_t: fl
 
 
 class TeleopService:
-    def __init__(self, settings: Settings, scene_targets: tuple[Box, ...] = ()) -> None:
+    """The web process's domain state (the active model, the arm as the loop reports it, the counters, the mode,
+    the console's scene state) and the hot path (`drive`, what the loop sends back, the commands).
+
+    Built by `app.teleop.build.build_service`, the one place its collaborators are made: those that stand alone
+    come in through `__init__`; those that reach back into the service (the servo link's callbacks, the training
+    manager's events, the operator's workflows) are attached there right after, as the typed members below."""
+
+    #: The servo loop's process, its channel and its restarts (callbacks: the `on_*` methods below).
+    servo: ServoLink
+    training: TrainingManager
+    #: Every recording of this session (the routes and the console share it).
+    recordings: RecordingManager
+    #: The operator socket's rules: who drives, takeover, each connection's rate limit, refusals counted.
+    operator_session: OperatorSession
+    #: The operator's workflows: demonstration takes (one at a time), starting a retrain (the routes, the panel,
+    #: calibration), per-operator calibration runs (one at a time).
+    demonstrations: DemonstrationSession
+    retraining: Retraining
+    calibration: Calibrations
+
+    def __init__(self, settings: Settings, description: RobotDescription, scene: Scene, *, models: ModelStore,
+                 hub: Hub, operator: OperatorSlot, live: LiveState, taps: Taps, arm: ArmView,
+                 scene_targets: tuple[Box, ...] = ()) -> None:
         self.settings = settings
-        self.description = get_robot(settings.robot)
-        check_driver(settings.driver, settings.robot)  # what the servo loop's process would refuse, said here
-        scene_file = settings.scene
-        self.scene: Scene = load_scene(scene_file) if scene_file is not None and scene_file.exists() \
-            else default_scene()
-        self.models = ModelStore(settings.models_dir, self.description.name, settings.max_upload_bytes)
+        self.description = description
+        self.scene = scene
+        self.models = models
         self.active: ActiveModel | None = None
         self.previous_model_id: str | None = None
-        self.hub = Hub(settings.subscriber_queue)
-        self.operator = OperatorSlot()
-        self.live = LiveState()
-        self.taps = Taps()  # recorders and demonstration takes read every frame, target and event through these
-        self.arm = ArmView()
-        self.servo = ServoLink(on_target=self._on_target, on_event=self._on_servo_event, on_status=self.arm.update,
-                               on_down=self._on_servo_down, on_up=self._on_servo_up)
-        self.training = TrainingManager(settings.models_dir, on_event=self.emit)
-        #: Every recording of this session (the routes and the console share it); `scene_targets`: the boxes
-        #: recordings show in Foxglove's 3D panel.
-        self.recordings = RecordingManager(self, settings.recordings_dir)
-        self.scene_targets = scene_targets
+        self.hub = hub
+        self.operator = operator
+        self.live = live
+        self.taps = taps  # recorders and demonstration takes read every frame, target and event through these
+        self.arm = arm  # the loop's state as its last `Status` said
+        self.scene_targets = scene_targets  # the boxes recordings show in Foxglove's 3D panel
         self.console_port: int | None = None  # the Viser scene's port while the console runs
         #: the headers every request to that port must carry (its secret: app/console/scene_secret.py)
         self.scene_headers: dict[str, str] = {}
         self.scene_stats: dict[str, float] | None = None  # its render rate and lag (SceneStats.public()), likewise
         self.scene_sockets = {"proxied": 0, "open": 0}  # browsers' scene sockets relayed: since the start, now
         self.counters = {"frames": 0, "targets": 0, "errors": 0, "held": 0}
-        #: The operator socket's rules: who drives, takeover, each connection's rate limit, refusals counted.
-        self.operator_session = OperatorSession(self.operator, self.live, self.counters, self.emit,
-                                                settings.max_frame_rate_hz)
         #: "teleop": operator frames drive the robot. "demonstration": the robot plays a demonstration action
         #: (through `command_direct`) and operator frames are only recorded, as in the paper's data collection.
         self.mode = "teleop"
-        #: The operator's workflows: demonstration takes (one at a time), starting a retrain (the routes, the
-        #: panel, calibration), per-operator calibration runs (one at a time).
-        self.demonstrations = DemonstrationSession(self)
-        self.retraining = Retraining(self)
-        self.calibration = Calibrations(self)
         self.started = time.time()
         self._loop: asyncio.AbstractEventLoop | None = None
         self._switch_lock = asyncio.Lock()
@@ -124,7 +130,7 @@ class TeleopService:
             log.info("active model %s (%s)", self.active.id, path.name)
         else:
             log.warning("no model at %s: targets are refused until one is activated", path)
-        ready = await self.servo.start(self._servo_start)
+        ready = await self.servo.start(self.servo_start)
         log.info("servo loop: %.0f Hz, priority %s%s", ready.rate_hz, ready.realtime["policy"],
                  f" ({ready.realtime['detail']})" if ready.realtime.get("detail") else "")
 
@@ -147,7 +153,7 @@ class TeleopService:
         active = self.active
         return None if active is None else Model(active.id, active.pipeline.folded())
 
-    def _servo_start(self) -> Start:
+    def servo_start(self) -> Start:
         """How to build the servo loop now (at start, and after its process died)."""
         measured_q = self.arm.measured.get("q")
         simulated = self.settings.driver in SIMULATED_DRIVERS
@@ -156,7 +162,9 @@ class TeleopService:
                      estopped=self.arm.estopped, estop_reason=self.arm.estop_reason)
 
     # -- what the servo loop sends ----------------------------------------------------------------------------
-    def _on_target(self, payload: bytes) -> None:
+    def on_target(self, payload: bytes) -> None:
+        """A target from the loop (its `/ws/robot` JSON, then the frame's receipt time and angles): to the
+        subscribers as it is, to the console's snapshot and to the taps."""
         text, _, extra = payload.partition(TARGET_SEPARATOR)
         self.hub.publish(text.decode())
         msg = orjson.loads(text)
@@ -173,18 +181,21 @@ class TeleopService:
         if self.taps.active:
             self.taps.publish("/robot/target", {**msg, "recv_t": more["recv_t"]})
 
-    def _on_servo_event(self, ev: Event) -> None:
+    def on_servo_event(self, ev: Event) -> None:
+        """An event from the loop: the web process's view of the arm follows it, then everyone is told."""
         if ev.kind == "estop":
             self.arm.estopped, self.arm.estop_reason = True, ev.extra.get("reason", "")
         elif ev.kind == "watchdog_hold":
             self.counters["held"] += 1
         self.emit(ev.kind, ev.detail, **ev.extra)
 
-    def _on_servo_down(self, detail: str) -> None:
+    def on_servo_down(self, detail: str) -> None:
+        """The loop's process ended: the arm holds (the loop's watchdog), the link restarts it."""
         self.arm.holding = True
         self.emit("servo_down", detail)
 
-    def _on_servo_up(self, ready: Ready, restarted: bool) -> None:
+    def on_servo_up(self, ready: Ready, restarted: bool) -> None:
+        """The loop's process is ready; after a restart, say so."""
         if restarted:
             self.emit("servo_up", "the servo loop restarted: a soft start from the measured pose",
                       pid=ready.pid, rate_hz=ready.rate_hz)

@@ -56,10 +56,10 @@ def test_a_retrain_from_the_panel_trains_on_exactly_the_picked_recordings(rec_se
 
 
 def test_the_panels_calibrate_uses_the_services_one_calibration_at_a_time(tmp_path):
-    from app.teleop.service import TeleopService
+    from app.teleop.build import build_service
     from tests.live import server_settings
 
-    service = TeleopService(server_settings(tmp_path))  # not started: no loop, so no run is played
+    service = build_service(server_settings(tmp_path))  # not started: no loop, so no run is played
     actions = PanelActions(service)
     actions.run(Command("calibrate", {"operator": "ada"}))
     first = service.calibration.current

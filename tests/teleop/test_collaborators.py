@@ -1,4 +1,4 @@
-"""The service builds its collaborators as typed members, once, and the console and calibration use those same
+"""The builder (app/teleop/build.py) makes the service's collaborators as typed members, once, and the console and calibration use those same
 objects; its taps swap whole and a failing tap never stops the others."""
 
 from __future__ import annotations
@@ -8,22 +8,24 @@ import logging
 import pytest
 
 from app.console.panel_actions import PanelActions
+from app.teleop.build import build_service
 from app.teleop.calibration import Calibrations
 from app.teleop.demonstration import DemonstrationSession
 from app.teleop.operator_session import OperatorSession
 from app.teleop.recordings import RecordingManager
 from app.teleop.retrain import Retraining
-from app.teleop.service import TeleopService
 from app.teleop.taps import Taps
 from app.teleop.training import TrainingManager
 from tests.live import server_settings
 
 
-def test_the_service_builds_each_workflow_once_and_its_users_share_it(tmp_path):
-    service = TeleopService(server_settings(tmp_path))
+def test_the_builder_makes_each_workflow_once_and_its_users_share_it(tmp_path):
+    service = build_service(server_settings(tmp_path))
     assert isinstance(service.demonstrations, DemonstrationSession) and service.demonstrations.service is service
     assert isinstance(service.recordings, RecordingManager) and service.recordings.service is service
     assert isinstance(service.training, TrainingManager)
+    assert service.servo.on_target == service.on_target and service.servo.on_status == service.arm.update
+    assert service.training._on_event == service.emit  # the manager's events reach the subscribers
     assert isinstance(service.operator_session, OperatorSession) and service.operator_session.slot is service.operator
     assert isinstance(service.taps, Taps)
     assert isinstance(service.retraining, Retraining) and service.retraining.service is service

@@ -73,12 +73,12 @@ def test_a_bad_scene_file_or_threshold_order_is_one_clear_error(tmp_path):
 
     from app.core.config import Settings
     from app.robots.workcell import SceneFileError
-    from app.teleop.service import TeleopService
+    from app.teleop.build import build_service
 
     bad = tmp_path / "cell.json"
     bad.write_text('{"objects": [{"name": "x", "shape": "cone"}]}')
     with pytest.raises(SceneFileError, match="cell.json: not a valid scene: objects.0"):
-        TeleopService(server_settings(tmp_path, scene=bad))
+        build_service(server_settings(tmp_path, scene=bad))
     with pytest.raises(ValidationError, match="must be below singularity_stop"):
         Settings(singularity_slowdown=40.0)
 

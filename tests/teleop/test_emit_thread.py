@@ -4,12 +4,12 @@ import asyncio
 import threading
 
 from app.core.config import Settings
-from app.teleop.service import TeleopService
+from app.teleop.build import build_service
 from tests.waiting import async_wait_until
 
 
 def test_an_event_emitted_from_a_worker_thread_is_published_on_the_loop_thread(tmp_path):
-    service = TeleopService(Settings(models_dir=tmp_path / "models", recordings_dir=tmp_path / "recordings",
+    service = build_service(Settings(models_dir=tmp_path / "models", recordings_dir=tmp_path / "recordings",
                                      viser=False))
     published: list[tuple[int, str]] = []
 
