@@ -45,6 +45,9 @@ def cli_main(args: argparse.Namespace) -> int:
         print("embody serve: --event-loop uvloop: uvloop is not installed (pip install uvloop)", file=sys.stderr)
         return 2
     logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    # httpx logs every request at INFO: the scene's relay (app/api/routes/scene_proxy.py) fetches the scene's
+    # page from Viser's own port for each browser, and that line is not a request the user made.
+    logging.getLogger("httpx").setLevel(max(logging.WARNING, logging.getLogger().level))
     # Bound here, before the app exists: `--port 0` becomes a free port that the app (the demo operator's URL)
     # and the line below report, and a port in use is one clear error.
     try:

@@ -92,7 +92,7 @@ class ConsoleHost:
             self.service.scene_headers = self._scene_headers
             self.service.console_port = message.port
             self.ready.set()
-            log.info("scene at http://127.0.0.1:%d (proxied at /scene/)", message.port)
+            log.info("scene ready at /scene/ (Viser on 127.0.0.1:%d, which answers only the service)", message.port)
 
     def _send(self, message: Any, kind: str) -> None:
         self._conn.send(message)

@@ -10,12 +10,14 @@ with their areas and the workcell.
 one render thread. `feed` (a `SceneFeed`) holds what the service's process last sent (`app/console/host.py`
 feeds it through a pipe at `FEED_HZ`, only when the target changed); the thread renders each new snapshot
 once, as soon as it arrives, and writes a scene node only when its value changed; the trail and the panel
-follow when theirs arrive. This process shares no interpreter with the control path, so nothing here can
-delay a frame (`app/console/scene_process.py` runs it).
+follow when theirs arrive. This process shares no interpreter with the web process or the servo loop, so
+nothing here can delay a frame (`app/console/scene_process.py` runs it).
 """
 
 from __future__ import annotations
 
+import contextlib
+import io
 import logging
 import threading
 import time
@@ -71,8 +73,12 @@ class Console:
         import viser
 
         self.feed = feed
-        # loopback only: beyond it the app proxies the scene at /scene/ under the API token
-        self.server = viser.ViserServer(host="127.0.0.1", port=port, label="embody console", verbose=False)
+        # loopback only: beyond it the app proxies the scene at /scene/ under the API token. Viser prints a banner
+        # with its own address whatever `verbose` says; that address answers only the service (the scene's
+        # secret), so the banner would point a user at a port that refuses them: `embody serve` says where the
+        # scene is, and this process logs its port.
+        with contextlib.redirect_stdout(io.StringIO()):
+            self.server = viser.ViserServer(host="127.0.0.1", port=port, label="embody console", verbose=False)
         self.port = self.server.get_port()
         # The panel first: a new browser gets the scene's messages in creation order, so the E-STOP and the
         # controls arrive before the meshes and the page is usable while they load.

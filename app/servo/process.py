@@ -127,7 +127,7 @@ def run(ch: Channel, start: Start) -> None:
     loop.lateness, loop.overruns = ticker.lateness_us, lambda: ticker.overruns
     ch.send(Ready(os.getpid(), loop.rate_hz, priority.public(), type(loop.driver).__name__, loop.status()))
     ch.flush()
-    log.info("servo loop at %.0f Hz on %s (%s)", loop.rate_hz, type(loop.driver).__name__, priority.policy)
+    log.debug("servo loop at %.0f Hz on %s (%s)", loop.rate_hz, type(loop.driver).__name__, priority.policy)
     stop = False
     orphaned_at: float | None = None
     ticker.start()

@@ -131,7 +131,7 @@ class TeleopService:
         else:
             log.warning("no model at %s: targets are refused until one is activated", path)
         ready = await self.servo.start(self.servo_start)
-        log.info("servo loop: %.0f Hz, priority %s%s", ready.rate_hz, ready.realtime["policy"],
+        log.info("servo loop: %.0f Hz on %s, priority %s%s", ready.rate_hz, ready.driver, ready.realtime["policy"],
                  f" ({ready.realtime['detail']})" if ready.realtime.get("detail") else "")
 
     async def stop(self) -> None:
