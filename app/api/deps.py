@@ -3,7 +3,7 @@
 Token rules, when the service has an API token (always, beyond loopback): mutating routes need
 `Authorization: Bearer <token>` (`require_token`); every other route but `GET /api/health`, the page at `/` and
 its static files needs the token too, as that header, `?token=` or the `embody_token` cookie
-(`app/api/token_gate.py` checks them); the control path's two sockets take the header or `?token=`
+(`app/api/token_gate.py` checks them); `/ws/operator` and `/ws/robot` take the header or `?token=`
 (`websocket_token_ok`); `/ws/status` follows the reads' rule.
 """
 

@@ -2,8 +2,8 @@
 
 `HUMAN_MESH_DIR` holds one binary STL per mesh of `human_description` (example-robot-data, BSD-2-Clause:
 `assets/human/LICENSE` travels with them), reduced by quadric decimation (fast-simplification) to about
-`FACES_PER_MESH` triangles each. The figure uses its 15 meshes 23 times; whole, they were 0.81 of the 1.02 MB a
-browser's scene socket carried until the scene was interactive (bench/RESULTS.md, page load). The URDF is still
+`FACES_PER_MESH` triangles each. The figure uses its 15 meshes 23 times; whole, they were most of what a
+browser's scene socket carried before the scene was interactive. The URDF is still
 example-robot-data's: `HumanView` loads it and takes each mesh from here when a reduced copy exists.
 
 Regenerate with `python -m app.console.human_meshes SOURCE_MESH_DIR` (the `human_description/meshes` folder of

@@ -1,8 +1,8 @@
-"""A URDF in the Viser scene whose driven joints update in microseconds, not milliseconds.
+"""A URDF in the Viser scene that writes only the joints that moved.
 
 `viser.extras.ViserUrdf` builds the frames and meshes; its `update_cfg` recomputes every link transform through
-yourdfpy (milliseconds per call, the 36-joint human several times the Gen3; bench/RESULTS.md), too slow to call for both
-figures at 30 Hz on a shared CPU. `UrdfView.set` instead writes only the driven revolute joints' frames, each
+yourdfpy's forward kinematics (the 36-joint human far more than the Gen3), too much to do for both figures at
+30 Hz on a shared CPU. `UrdfView.set` instead writes only the driven revolute joints' frames, each
 `origin * rotation(axis, q)` as one quaternion product, and only when a value changed by more than `epsilon`.
 
 The per-joint frame handles come from ViserUrdf's own pairing of joints and frames (its private

@@ -108,11 +108,11 @@ class Settings(BaseSettings):
     # input limits
     max_message_bytes: int = Field(4096, ge=256, description="larger operator messages are refused")
     ws_compression: bool = Field(
-        False, description="offer permessage-deflate on the WebSockets; off: for messages of a few hundred bytes it "
-        "saves little bandwidth; its latency cost is measured in bench/RESULTS.md, latency")
+        False, description="offer permessage-deflate on the WebSockets; off: messages of a few hundred bytes gain "
+        "little from it")
     event_loop: Literal["auto", "uvloop", "asyncio"] = Field(
-        "auto", description="the event loop the service runs on: auto takes uvloop where it is installed (a "
-        "dependency off Windows; bench/RESULTS.md, latency, measures both), else asyncio's")
+        "auto", description="the web process's event loop: auto takes uvloop where it is installed (a "
+        "dependency off Windows), else asyncio's")
     realtime: bool = Field(
         True, description="run the servo loop's process at SCHED_FIFO priority (else nice -10) where the system "
         "permits it; refused: one warning, ordinary priority (app/core/realtime.py); --no-realtime: never ask")

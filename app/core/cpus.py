@@ -1,4 +1,4 @@
-"""How many CPUs this process may run on: the count the worker pools and the busy-poll's pause size themselves by."""
+"""How many CPUs this process may run on: the count the worker pools size themselves by."""
 
 from __future__ import annotations
 

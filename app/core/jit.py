@@ -1,20 +1,20 @@
 """Compiled kernels for the hot path, with numba.
 
-On this class of machine a frame's cost is set less by arithmetic than by how much code and data it touches:
-after the process idles a few milliseconds between frames (200 Hz) every numpy or Python call runs from cold
-caches and costs several times its warm figure. A compiled kernel touches a few kilobytes of machine code where
-the same work through small-array numpy touches the interpreter, numpy's dispatch and dozens of ufunc loops.
+A tick's cost is set less by arithmetic than by how much code and data it touches: after the process sleeps
+between ticks every numpy or Python call runs from cold caches. A compiled kernel touches a few kilobytes of
+machine code where the same work through small-array numpy touches the interpreter, numpy's dispatch and dozens
+of ufunc loops.
 
 `kernel(signature)` compiles eagerly at import (explicit signature: no compile on a live frame), caches the
-machine code on disk (`NUMBA_CACHE_DIR` moves it; the first import on a new install compiles in a second or
-two), and releases the GIL while it runs (`nogil`). numba's own cache index is stamped with the source of the
-kernel's file only, yet a kernel's machine code holds every jitted function it calls, compiled in: a kernel
-calling one from another module (the safety kernel calls `planning.braking_speed_scalar`) would load the old
-machine code after that module changed. So a kernel's index here is stamped with the sources of its module and
-of every module of its own package that it imports, transitively (`source_files`): a change to any of them
-recompiles it. Kernels are plain Python over arrays and floats, so
-`NUMBA_DISABLE_JIT=1` runs the very same source interpreted, and tests compare both (`.py_func`).
-Floating point follows IEEE without fast-math or contraction, as the interpreted source does.
+machine code on disk (`NUMBA_CACHE_DIR` moves it; the first import on a new install compiles), and releases the
+GIL while it runs (`nogil`). numba's own cache index is stamped with the source of the kernel's file only, yet
+a kernel's machine code holds every jitted function it calls, compiled in: a kernel calling one from another
+module (the safety kernel calls `planning.braking_speed_scalar`) would load the old machine code after that
+module changed. So a kernel's index here is stamped with the sources of its module and of every module of its
+own package that it imports, transitively (`source_files`): a change to any of them recompiles it. Kernels are
+plain Python over arrays and floats, so `NUMBA_DISABLE_JIT=1` runs the very same source interpreted, and tests
+compare both (`.py_func`). Floating point follows IEEE without fast-math or contraction, as the interpreted
+source does.
 """
 
 from __future__ import annotations

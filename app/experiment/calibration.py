@@ -50,7 +50,7 @@ TAKE_SETS: Final = ("console", "short")
 
 def take_set(name: str) -> tuple[str, ...]:
     """The calibration's actions: "console" (what the console's button plays: twenty takes) or "short" (its
-    first eight, the console's set before 2026-12-19)."""
+    first eight, the console's earlier and shorter set)."""
     if name not in TAKE_SETS:
         raise ValueError(f"unknown take set {name!r}; sets: {', '.join(TAKE_SETS)}")
     return calibration_actions(short=name == "short")

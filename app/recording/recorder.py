@@ -73,8 +73,8 @@ def _default(o: Any) -> Any:
 
 
 def dumps(msg: Any) -> bytes:
-    """One message as compact JSON (orjson: a tenth of `json.dumps`'s time, on the writer thread that shares the
-    control path's interpreter; numpy arrays and scalars as lists and numbers; a non-finite float as null)."""
+    """One message as compact JSON (orjson, much cheaper than `json.dumps`, on the writer thread that shares the
+    web process's interpreter; numpy arrays and scalars as lists and numbers; a non-finite float as null)."""
     return orjson.dumps(msg, default=_default, option=orjson.OPT_SERIALIZE_NUMPY)
 
 
@@ -200,7 +200,7 @@ class Recorder:
             ending = False
             while not ending:
                 # Wake on a clock, never on a message: a tap only enqueues, so the writer's work neither follows
-                # each frame into the control path's interpreter nor wakes this thread 400 times a second.
+                # each frame into the web process's interpreter nor wakes this thread 400 times a second.
                 now = time.monotonic()
                 wake = min(now + DRAIN_S, next_flush, next_state if self.state_fn else next_flush)
                 if wake > now:

@@ -2,8 +2,8 @@
 
 `GEN3_MESH_DIR` holds one binary STL per link (in each link's own frame, metres), reduced from Kinova's
 description (`shared/assets/gen3/meshes`, BSD-3-Clause: `assets/gen3/LICENSE` travels with them) by quadric
-decimation (fast-simplification) to about `FACES_PER_LINK` triangles each, so the whole arm is a few hundred
-kilobytes on the console's wire instead of 5.7 MB. The bracelet is the one without the vision module.
+decimation (fast-simplification) to about `FACES_PER_LINK` triangles each, so the whole arm is a small part of
+Kinova's meshes' size on the console's wire. The bracelet is the one without the vision module.
 
 Regenerate with `python -m app.robots.mesh_assets ../shared/assets/gen3/meshes` (needs fast-simplification).
 """

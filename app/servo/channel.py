@@ -8,8 +8,6 @@ frame (app/servo/messages.py `FRAME`), `T` a target's JSON text, `P` a pickled m
 - `send()` never waits: a packet the peer's buffer cannot take now is kept, in order, and sent by the next
   `flush()` (the servo's tick calls it, the web process's event loop when the socket is writable). Past
   `MAX_BACKLOG` kept packets the peer is not reading: `send` drops what it is given, the caller counts it.
-
-A socket pair was measured against a pipe and shared memory for this (bench/bench_servo_channel.py).
 """
 
 from __future__ import annotations

@@ -7,8 +7,7 @@ Per sample, with `dt` since the last one: the speed estimate is low-passed at `d
 `x = a(min_cutoff + beta |dx|) * x + (1 - a) * x_prev`, where `a(f) = 1 / (1 + 1 / (2 pi f dt))`.
 A first sample, or one not later than the last, restarts the filter at that sample.
 
-One compiled call per frame (it runs on the hot path; see app/core/jit.py). Its latency cost is measured in
-bench/bench_latency.py.
+One compiled call per frame (it runs in the servo loop; see app/core/jit.py).
 """
 
 from __future__ import annotations

@@ -2,8 +2,8 @@
 
 Scheduling is drift-free: frame i of loop k is due at `start + k * period + (t_i - t_0) / rate` on a monotonic
 clock, so a late frame never delays the ones after it and an hour-long replay ends on time. Each wait sleeps in
-asyncio until just before the deadline and yields for the last millisecond (`spin_s`), which holds the send
-time to well under a millisecond on an idle machine (bench/bench_sources.py measures it). A frame that is more
+asyncio until just before the deadline and yields for the last millisecond (`spin_s`), so a frame leaves at
+its time and not when a long sleep happens to wake. A frame that is more
 than `max_lag_s` late (the machine stalled, the socket was reconnecting) is skipped rather than sent in a burst:
 a robot should not be driven by a backlog of stale poses.
 

@@ -87,8 +87,9 @@ def _reporter(conn: Connection) -> Report:
 
 def lower_priority() -> str:
     """Let the calling process (a training job) run only on CPU time that nothing else wants: `SCHED_IDLE` where
-    the OS has it (Linux; any process may lower its own policy), else nice +10. The control path, the scene and
-    a browser on the same CPUs then preempt it at once instead of sharing their CPU with it. Returns which."""
+    the OS has it (Linux; any process may lower its own policy), else nice +10. The servo loop, the web
+    process, the scene and a browser on the same CPUs then preempt it at once instead of sharing their CPU with
+    it. Returns which."""
     idle = getattr(os, "SCHED_IDLE", None)
     if idle is not None:
         try:

@@ -99,8 +99,8 @@ _isfinite: Final = math.isfinite
 def parse_frame_fast(text: str) -> tuple[int, float | None, list[float]] | None:
     """(seq, t, angles) of a frame message that is provably one `OperatorFrame` accepts; None when not proven.
 
-    Why: `json.loads` + `OperatorFrame.model_validate` is the slowest stage of a cold frame (frames arrive every
-    5 ms; bench/RESULTS.md, hot path), most of it pydantic and its numpy range check. This does the same checks in a handful of
+    Why: `json.loads` + `OperatorFrame.model_validate` is the slowest stage of a cold frame in the web process,
+    most of it pydantic and its numpy range check. This does the same checks in a handful of
     plain Python comparisons on orjson's output. It only ever says "valid" or "don't know": on None the caller runs
     the normal `json.loads` + pydantic path, which accepts the frame or words the error, so the fast path never
     has to explain a rejection and cannot change which messages are accepted. Every check is at least as strict
@@ -203,7 +203,7 @@ class ContactMessage(BaseModel):
     force: float = Field(description="N, the normal force")
 
 
-# The hot path (app.teleop.service) builds the target as a dict with these keys and sends it with orjson, for
+# The servo loop (app/servo/loop.py) builds the target as a dict with these keys and sends it with orjson, for
 # speed; tests/wire/test_messages.py validates every target it emits against this model, which forbids other keys.
 # A new field is one line here, with a default (so earlier recordings stay valid), and one where the service
 # computes it; the MCAP channel schema and the OpenAPI document follow from this class.

@@ -4,8 +4,8 @@ The page at `/` shows the health summary and the model, recording and training l
 `StatusMessage` (app/wire/messages.py) every `interval_s` (`?interval_s=`, default 2, 0.25-60): `health` always,
 each list in the first message, after a `{"type": "refresh"}` from the client and when it changed since the
 socket's last message, else null. The message is built and serialised on a worker thread (the lists read the
-stores' folders), so the control path's loop only sends it; what that saves against the four routes polled is in
-bench/results/console_latency.notes.md. A bad `interval_s` or a bad client message gets an `ErrorMessage` and the
+stores' folders), so the event loop only sends it, and one socket replaces the four routes the page would poll.
+A bad `interval_s` or a bad client message gets an `ErrorMessage` and the
 socket stays open; a list that cannot be built gets one in that message's place. At most `MAX_SOCKETS` are open
 at once: one more is told so and closed (1013). The token rule is the reads' (app/api/token_gate.py: header,
 `?token=` or the cookie).
