@@ -13,10 +13,9 @@ from fastapi.responses import FileResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 
 from app import __version__
-from app.api import ws
 from app.api.openapi import document_messages
 from app.api.origin_guard import OriginGuard, OriginRules
-from app.api.routes import health, models, recordings, robot, scene, scene_proxy, status, training
+from app.api.routers import ROUTERS
 from app.api.token_gate import TokenGate
 from app.console.host import start_console
 from app.console.targets import TARGETS
@@ -69,10 +68,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         return JSONResponse({"detail": str(exc)}, status_code=503)
 
     app.state.service = service
-    for module in (health, robot, models, training, recordings, scene, status):
-        app.include_router(module.router)
-    app.include_router(ws.router)
-    app.include_router(scene_proxy.router)
+    for router in ROUTERS:
+        app.include_router(router)
     app.add_middleware(TokenGate, expected=lambda: service.settings.api_token)
     app.add_middleware(OriginGuard, rules=OriginRules(settings))  # outermost: no other site's page gets in
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 import ipaddress
 import math
 from pathlib import Path
-from typing import Literal
+from typing import Final, Literal
 
 from pydantic import Field, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
@@ -34,6 +34,10 @@ def parse_bounds(text: str, what: str) -> tuple[float, ...]:
     if not all(math.isfinite(v) and v > 0 for v in values):
         raise ValueError(f"{what}: every bound must be a positive number, got {text!r}")
     return values
+
+
+#: Other spellings of a setting's flag on `embody serve`, by field name (`--token` for `--api-token`).
+FLAG_ALIASES: Final[dict[str, list[str]]] = {"api_token": ["--token"]}
 
 
 class Settings(BaseSettings):

@@ -3,12 +3,14 @@
 Each field `some_name` becomes `--some-name` with the field's type (`int`, `float`, text), its `Literal`
 choices, or `--some-name/--no-some-name` for a bool; the help is the field's description with its default and
 its environment variable. Every flag defaults to None: a flag left out leaves the environment or the field's
-default in charge, and only the flags given are passed on (`overrides`).
+default in charge, and only the flags given are passed on (`overrides`). `settings_table` writes the same
+fields as a Markdown table (docs/configuration.md is generated with it: app/api/docs.py).
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import types
 from collections.abc import Callable
 from pathlib import Path
@@ -33,6 +35,51 @@ def _help(name: str, field: FieldInfo, env_prefix: str) -> str:
     shown = "unset" if default is None else str(default)
     text = field.description or name.replace("_", " ")
     return f"{text} (default {shown}; env {env_prefix}{name.upper()})".replace("%", "%%")
+
+
+def flags(name: str, field: FieldInfo, aliases: dict[str, list[str]] | None = None) -> list[str]:
+    """The flags of field `name`: `--some-name` (`--some-name` / `--no-some-name` for a bool) and its aliases."""
+    main = f"--{name.replace('_', '-')}"
+    out = [main, f"--no-{main[2:]}"] if _plain(field.annotation) is bool else [main]
+    return out + (aliases or {}).get(name, [])
+
+
+def _shown_default(field: FieldInfo, prefix: str, root: Path | None) -> str:
+    """The field's default as docs show it, whatever this machine's environment says (a default factory reads
+    the environment: it is called without the `prefix` variables) and wherever the checkout is (a path inside
+    `root` is shown relative to it)."""
+    saved = {k: os.environ.pop(k) for k in list(os.environ) if prefix and k.startswith(prefix)}
+    try:
+        default = field.get_default(call_default_factory=True)
+    finally:
+        os.environ.update(saved)
+    if default is None:
+        return "unset"
+    if isinstance(default, bool):
+        return "true" if default else "false"
+    if isinstance(default, Path) and root is not None and default.is_relative_to(root):
+        return default.relative_to(root).as_posix() + "/"
+    return f"`{default}`" if default != "" else "empty"
+
+
+def _kind(field: FieldInfo) -> str:
+    kind = _plain(field.annotation)
+    if get_origin(kind) is Literal:
+        return " \\| ".join(f"`{c}`" for c in get_args(kind))
+    return {bool: "bool", int: "integer", float: "number", str: "text", Path: "path"}.get(kind, str(kind))
+
+
+def settings_table(settings: type[BaseSettings], *, aliases: dict[str, list[str]] | None = None,
+                   root: Path | None = None) -> str:
+    """Every field of `settings` as a Markdown table: its flags, its environment variable, its type or choices,
+    its default (`root`: paths inside it shown relative to it) and its description."""
+    prefix = settings.model_config.get("env_prefix", "")
+    rows = ["| flag | environment | value | default | what |", "|---|---|---|---|---|"]
+    for name, field in settings.model_fields.items():
+        text = (field.description or name.replace("_", " ")).replace("|", "\\|")
+        shown = " ".join(f"`{f}`" for f in flags(name, field, aliases))
+        rows.append(f"| {shown} | `{prefix}{name.upper()}` | {_kind(field)} | {_shown_default(field, prefix, root)} | {text} |")
+    return "\n".join(rows) + "\n"
 
 
 def add_settings_arguments(parser: argparse.ArgumentParser, settings: type[BaseSettings], *,

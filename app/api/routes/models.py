@@ -34,6 +34,7 @@ def model_list(service: TeleopService) -> list[dict]:
 
 @router.get("/active", responses=responses(404))
 def active_model(service: ServiceDep) -> dict:
+    """The bundle driving the robot now; 404 when none is active."""
     return _active_info(service)
 
 
@@ -82,6 +83,7 @@ async def activate(model_id: str, service: ServiceDep) -> dict:
 
 @router.get("/{model_id}", responses=responses(404))
 def model_info(model_id: str, service: ServiceDep) -> dict:
+    """One stored bundle's metadata: architecture, robot, datasets, training settings, metrics."""
     try:
         return service.models.summary(model_id)
     except ModelNotFoundError as exc:
@@ -90,6 +92,7 @@ def model_info(model_id: str, service: ServiceDep) -> dict:
 
 @router.get("/{model_id}/download", responses=responses(404))
 def download(model_id: str, service: ServiceDep) -> FileResponse:
+    """The bundle's `.safetensors` file."""
     try:
         path = service.models.path_of(model_id)
     except ModelNotFoundError as exc:

@@ -76,6 +76,7 @@ def start_recording(body: StartRecording, service: ServiceDep) -> dict:
 
 @router.post("/{rec_id}/stop", dependencies=[TokenDep], responses=responses(401, 404, 409))
 def stop_recording(rec_id: str, service: ServiceDep) -> dict:
+    """Stop a recording in progress and close its file."""
     manager = _manager(service)
     try:
         info = manager.stop(rec_id)
@@ -106,6 +107,7 @@ def recording_list(service: TeleopService) -> list[dict]:
 
 @router.get("/{rec_id}/info", responses=responses(404))
 def recording_info(rec_id: str, service: ServiceDep) -> dict:
+    """One recording's summary: name, kind, size, whether it is complete, messages per channel, duration."""
     try:
         return _store(service).summary(rec_id)
     except RecordingNotFound as exc:
@@ -126,6 +128,7 @@ def download_recording(rec_id: str, service: ServiceDep) -> FileResponse:
 
 @router.delete("/{rec_id}", dependencies=[TokenDep], responses=responses(401, 404, 409))
 def delete_recording(rec_id: str, service: ServiceDep) -> dict:
+    """Delete a stopped recording (409 while it is in progress)."""
     if rec_id in _manager(service).active:
         raise HTTPException(status.HTTP_409_CONFLICT, f"recording {rec_id!r} is in progress: stop it first")
     try:

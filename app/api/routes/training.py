@@ -57,6 +57,7 @@ def job_status(job_id: str, service: ServiceDep) -> dict:
 
 @router.delete("/{job_id}", dependencies=[TokenDep], responses=responses(401, 404))
 def cancel_job(job_id: str, service: ServiceDep) -> dict:
+    """Ask a running job to stop (its process is ended if it has not within a few seconds)."""
     try:
         return service.training.cancel(job_id).public()
     except KeyError as exc:
