@@ -40,6 +40,12 @@ def relative_links(path: Path) -> list[str]:
     return out
 
 
+def test_the_readme_test_command_is_the_one_ci_runs():
+    ci = (ROOT / ".ci" / "run").read_text().splitlines()
+    command = ci[next(i for i, line in enumerate(ci) if "quick-start command of README.md, verbatim" in line) + 1]
+    assert f"```bash\n{command}\n```" in (ROOT / "README.md").read_text()
+
+
 def test_relative_links_find_the_link_pattern():
     sample = ROOT / "docs" / "api.md"
     assert "security.md" in relative_links(sample)  # the parser sees a link the page is known to have
@@ -53,6 +59,16 @@ def test_every_relative_link_points_at_a_file_that_exists(path):
         if file and not (path.parent / file).exists():
             missing.append(target)
     assert not missing, f"{path.relative_to(ROOT)} links to what is not there: {missing}"
+
+
+def test_the_import_order_the_docs_show_is_the_one_the_import_graph_test_holds():
+    from tests.test_import_graph import LAYERS
+
+    layers = LAYERS[: next(i for i, layer in enumerate(LAYERS) if "app.main" in layer) + 1]
+    names = [", ".join(p.removeprefix("app.") for p in layer if p != "app") for layer in layers]
+    order = " <- ".join(names)
+    for doc in ("README.md", "docs/architecture.md"):
+        assert order in (ROOT / doc).read_text(), f"{doc} should show the import order {order!r}"
 
 
 def test_the_generated_reference_is_what_its_generator_gives():

@@ -1,5 +1,6 @@
-"""The package graph is one-way (README, "How it fits together"): every import in app/, function-level ones
-included, goes from a package to one below it, and no modules import each other in a circle."""
+"""The package graph is one-way (README, "Package layout"; docs/architecture.md): every import in app/,
+function-level ones included, goes from a package to one below it, and no modules import each other in a
+circle."""
 
 from __future__ import annotations
 
@@ -127,7 +128,7 @@ def test_no_packages_import_each_other_in_a_circle():
 
 def test_every_package_has_a_layer():
     packages = {_package(m) for m in _modules()}
-    assert packages - set(RANK) == set(), "add the new package to LAYERS here and to the README's order"
+    assert packages - set(RANK) == set(), "add the new package to LAYERS here, and to the README's order"
 
 
 def test_every_import_goes_down_the_documented_order():

@@ -1,6 +1,7 @@
-"""README promises about the sockets and settings, each against a real server: the 2,000 frames/s flood limit,
-messages over 1 MiB closed with 1009, `/ws/robot` refusing a client without the token, and `EMBODY_<NAME>`
-settings from the environment reaching the service (smoothing, permessage-deflate, the watchdog)."""
+"""What the docs promise about the sockets and settings (docs/api.md, docs/configuration.md, the bridge guide),
+each against a real server: the 2,000 frames/s flood limit, messages over 1 MiB closed with 1009, `/ws/robot`
+refusing a client without the token, and `EMBODY_<NAME>` settings from the environment reaching the service
+(smoothing, permessage-deflate, the watchdog)."""
 
 from __future__ import annotations
 
