@@ -1,14 +1,14 @@
 """Single-frame inference for the hot path: operator angles (deg) -> robot joint command (rad).
 
 `TorchPipeline` is the reference: the bundle's eager modules, mapper -> decoder -> step 0 -> atan2. Each call
-pays PyTorch's per-op dispatch, which dominates for these two tiny networks (bench/RESULTS.md, inference).
+pays PyTorch's per-op dispatch, which dominates for these two tiny networks (the inference benchmark).
 
 Both clamp each operator angle into the range the bundle was trained on before the mapper
 (`app.learning.input_ranges`: past the edge the command saturates), and `out_of_range(angles)` names the angles
 that were clamped and by how much.
 
 `FastPipeline` computes the same function in one compiled call (`_pipeline_kernel`, numba, float64) over weights
-folded at load into one flat array (bench/bench_inference.py compares it side by side with eager torch,
+folded at load into one flat array (the inference benchmark compares it side by side with eager torch,
 TorchScript, onnxruntime and the precomputed-numpy version it replaced). What makes it short:
 
 * Only decoded time step 0 is the command (see docs/learning.md), and the decoder GRUs start from h0 = 0, so each

@@ -4,7 +4,7 @@ A mapper only knows the operator angles its demonstrations showed. Beyond them i
 a small network, which in practice turns the robot's wrist (J5 against J7) while the tool barely moves. So both
 pipelines (`app.learning.fast_inference`) clamp each of the 12 angles into its range before the mapper: past
 the edge the command saturates (constant, so monotonic, and no null-space spin beyond the edge), and the target
-message says which angles were clamped and by how much (`out_of_range`, README's /ws/robot section).
+message says which angles were clamped and by how much (`out_of_range`, docs/api.md, `/ws/robot`).
 
 The ranges are per angle (a box), in degrees, in `ANGLE_NAMES` order:
 

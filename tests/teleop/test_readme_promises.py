@@ -116,7 +116,8 @@ def test_ws_robot_refuses_a_client_without_the_token(make_server):
 
 
 def _step_response(live) -> tuple[list[list[float]], np.ndarray]:
-    """Hold NEUTRAL, then step to another pose and hold it: the q_raw of the targets after the step."""
+    """Hold NEUTRAL, then step to another pose and hold it: the q_raw of the targets after the step, in order (a
+    frame another of its servo tick superseded has none)."""
     step = wave(300)
 
     async def scenario():
@@ -129,11 +130,11 @@ def _step_response(live) -> tuple[list[list[float]], np.ndarray]:
                 await op.send(frame(seq, step))
                 await asyncio.sleep(0.005)
             raws = {}
-            while len(raws) < 40:
+            while 59 not in raws:
                 msg = await recv_json(robot, 5)
                 if msg["type"] == "target" and msg["seq"] >= 20:
                     raws[msg["seq"]] = msg["q_raw"]
-            return [raws[s] for s in range(20, 60)]
+            return [raws[s] for s in sorted(raws)]
 
     return run(scenario()), TorchPipeline(load_bundle(DEFAULT_BUNDLE), double=True).batch(np.array([step]))[0]
 

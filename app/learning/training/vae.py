@@ -31,7 +31,7 @@ from app.learning.vae import GRUVAE, VAEConfig, angular_error, kl_per_dim
 
 @dataclass(frozen=True)
 class VAETraining:
-    """How the VAE is trained; the defaults are the fast schedule measured in bench/bench_training.py."""
+    """How the VAE is trained; the defaults are the fast schedule (its training time: the training benchmark)."""
 
     steps: int = 8000
     batch: int = 1024
